@@ -1,0 +1,119 @@
+"""Compiled kernels for the hot path of a control loop (numba, cached on disk).
+
+Small dense QPs are solved thousands of times per closed-loop run; at that size
+every numpy call costs 1-4 us of Python overhead, so the KKT check written with numpy
+(:meth:`nmpc_vpc.QP.residuals`, the reference implementation) costs ~90 us, ten
+times a DAQP solve. These loops do the same arithmetic in well under a microsecond.
+Each kernel is tested against its numpy twin. ``NMPC_VPC_NO_JIT=1`` disables them
+(the numpy paths then run everywhere).
+"""
+
+from __future__ import annotations
+
+import math
+import os
+
+import numpy as np
+
+try:  # numba is a dependency, but a broken install must not break the toolkit
+    if os.environ.get("NMPC_VPC_NO_JIT"):
+        raise ImportError("disabled by NMPC_VPC_NO_JIT")
+    from numba import njit
+
+    HAVE_NUMBA = True
+except ImportError:  # pragma: no cover - exercised with NMPC_VPC_NO_JIT=1
+    HAVE_NUMBA = False
+
+    def njit(*args, **kwargs):  # type: ignore[no-redef]
+        def wrap(f):
+            return f
+
+        return wrap if not (args and callable(args[0])) else args[0]
+
+
+@njit(cache=True, nogil=True)
+def dense_kkt(P, q, G, h, A, b, lb, ub, x, y, z, zb):  # pragma: no cover - compiled
+    """Residuals and objective of a dense QP at ``(x, y, z, zb)``.
+
+    ``G, h`` / ``A, b`` have zero rows when absent; ``lb, ub`` are full length with
+    +-inf for absent bounds and ``zb`` is zeros when there are no bounds. Returns
+    ``(primal, dual, gap, dual_sign, objective)`` with the definitions of
+    :mod:`nmpc_vpc.qp`.
+    """
+    n = x.shape[0]
+    grad = np.empty(n)
+    xPx = 0.0
+    qx = 0.0
+    for i in range(n):
+        s = 0.0
+        for j in range(n):
+            s += P[i, j] * x[j]
+        xPx += x[i] * s
+        qx += q[i] * x[i]
+        grad[i] = s + q[i]
+    primal = 0.0
+    gap = xPx + qx
+    sign = 0.0
+    for k in range(G.shape[0]):
+        s = 0.0
+        for j in range(n):
+            s += G[k, j] * x[j]
+        viol = s - h[k]
+        if viol > primal:
+            primal = viol
+        zk = z[k]
+        for j in range(n):
+            grad[j] += G[k, j] * zk
+        if math.isfinite(h[k]):
+            gap += h[k] * zk
+            if -zk > sign:
+                sign = -zk
+        elif abs(zk) > sign:
+            sign = abs(zk)
+    for k in range(A.shape[0]):
+        s = 0.0
+        for j in range(n):
+            s += A[k, j] * x[j]
+        viol = abs(s - b[k])
+        if viol > primal:
+            primal = viol
+        for j in range(n):
+            grad[j] += A[k, j] * y[k]
+        gap += b[k] * y[k]
+    dual = 0.0
+    for i in range(n):
+        if lb[i] - x[i] > primal:
+            primal = lb[i] - x[i]
+        if x[i] - ub[i] > primal:
+            primal = x[i] - ub[i]
+        zi = zb[i]
+        g = grad[i] + zi
+        if abs(g) > dual:
+            dual = abs(g)
+        if zi < 0.0:
+            if math.isfinite(lb[i]):
+                gap += lb[i] * zi
+            elif -zi > sign:
+                sign = -zi
+        elif zi > 0.0:
+            if math.isfinite(ub[i]):
+                gap += ub[i] * zi
+            elif zi > sign:
+                sign = zi
+    return primal, dual, abs(gap), sign, 0.5 * xPx + qx
+
+
+@njit(cache=True, nogil=True)
+def first_impossible(h, lb, ub):  # pragma: no cover - compiled
+    """Index code of the first row no x satisfies: ``(field, i)`` with field 0 for
+    ``h = -inf``, 1 for ``lb = +inf``, 2 for ``ub = -inf``; ``(-1, -1)`` if none."""
+    for i in range(h.shape[0]):
+        if h[i] == -np.inf:
+            return 0, i
+    for i in range(lb.shape[0]):
+        if lb[i] == np.inf:
+            return 1, i
+    for i in range(ub.shape[0]):
+        if ub[i] == -np.inf:
+            return 2, i
+    return -1, -1

@@ -1,0 +1,1 @@
+"""Benchmarks: machine records, closed-loop and QP-set comparisons, reports."""

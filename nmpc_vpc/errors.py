@@ -1,0 +1,60 @@
+"""Exceptions raised by nmpc-vpc.
+
+Every error a user can cause is a ``ValueError`` subclass whose message names the
+offending field (and index, where there is one) and says how to fix it.
+"""
+
+from __future__ import annotations
+
+
+class NmpcVpcError(Exception):
+    """Base class of every exception raised on purpose by nmpc-vpc."""
+
+
+class QPValidationError(NmpcVpcError, ValueError):
+    """A QP's data are malformed.
+
+    Attributes
+    ----------
+    field : str
+        Name of the offending QP field (``"P"``, ``"q"``, ``"G"``, ...).
+    index : tuple of int or None
+        Index of the first offending entry, when there is one.
+    """
+
+    def __init__(self, message: str, field: str, index: tuple[int, ...] | None = None):
+        super().__init__(message)
+        self.field = field
+        self.index = index
+
+
+class ShapeError(QPValidationError):
+    """A QP field has the wrong shape, or two fields disagree on a dimension."""
+
+
+class NonFiniteError(QPValidationError):
+    """A QP field holds NaN (anywhere) or +-inf (where infinity has no meaning)."""
+
+
+class BoundsOrderError(QPValidationError):
+    """A lower bound exceeds its upper bound (``lb[i] > ub[i]``)."""
+
+
+class NotSymmetricError(QPValidationError):
+    """The cost matrix ``P`` is not symmetric within the tolerance."""
+
+
+class NotConvexError(QPValidationError):
+    """The cost matrix ``P`` is not positive semidefinite: the QP is not convex."""
+
+
+class UnknownSolverError(NmpcVpcError, ValueError):
+    """A solver name is not in the registry, or its package is not installed."""
+
+
+class SolverOptionError(NmpcVpcError, ValueError):
+    """An option is unknown to the chosen solver, or its value is invalid."""
+
+
+class ModelError(NmpcVpcError, ValueError):
+    """A dynamic model, reference or controller setting is malformed."""

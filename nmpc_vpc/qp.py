@@ -1,0 +1,578 @@
+"""The quadratic program: data, validation, KKT residuals and file I/O.
+
+A :class:`QP` is ::
+
+    minimize    1/2 x' P x + q' x
+    subject to  G x <= h,   A x = b,   lb <= x <= ub
+
+with qpsolvers' names and meaning (SPEC section 4). The paper's condensed problem
+(eqs. 24-26) maps onto it as ``P = M``, ``q = c``, ``G = E``, ``h = r`` and
+``lb, ub = Du-, Du+``.
+
+Residuals follow qpbenchmark's definitions, with the dual multipliers in qpsolvers'
+sign convention (``z >= 0``; ``z_box < 0`` where a lower bound is active and
+``z_box > 0`` where an upper bound is active)::
+
+    primal = max(||A x - b||inf, ||max(G x - h, 0)||inf, ||max(lb - x, 0)||inf,
+                 ||max(x - ub, 0)||inf)
+    dual   = ||P x + q + G' z + A' y + z_box||inf
+    gap    = |x' P x + q' x + h' z + b' y + lb' min(z_box, 0) + ub' max(z_box, 0)|
+
+qpbenchmark does not check the signs of the multipliers; a point with negative
+inequality multipliers can then pass all three (it is a KKT point of the problem with
+the inequalities read as equalities, which is the error of the paper's eq. 35). We add
+a fourth measure, ``dual_sign = max(||min(z, 0)||inf, wrong-sign z_box)``, and a result
+counts as solved only when all four meet the tolerance.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from dataclasses import dataclass
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+import scipy.sparse as sp
+
+from . import _kernels
+from .errors import (
+    BoundsOrderError,
+    NonFiniteError,
+    NotConvexError,
+    NotSymmetricError,
+    ShapeError,
+)
+
+if TYPE_CHECKING:  # pragma: no cover
+    import qpsolvers
+
+Matrix = np.ndarray | sp.spmatrix | sp.sparray
+
+_FIELDS = ("P", "q", "G", "h", "A", "b", "lb", "ub")
+
+
+@dataclass(frozen=True)
+class Residuals:
+    """KKT residuals of a candidate primal-dual point, computed by nmpc-vpc.
+
+    Attributes
+    ----------
+    primal : float
+        Largest violation of ``G x <= h``, ``A x = b`` and the bounds.
+    dual : float
+        Infinity norm of the gradient of the Lagrangian.
+    gap : float
+        Absolute duality gap.
+    dual_sign : float
+        Largest sign violation of the inequality and bound multipliers.
+    """
+
+    primal: float
+    dual: float
+    gap: float
+    dual_sign: float = 0.0
+
+    @property
+    def max(self) -> float:
+        """The largest of the four residuals."""
+        return max(self.primal, self.dual, self.gap, self.dual_sign)
+
+    def meets(self, tol: float) -> bool:
+        """Whether every residual is at most ``tol`` (NaN never meets it)."""
+        return self.max <= tol
+
+    @classmethod
+    def unavailable(cls) -> Residuals:
+        """Residuals of a result without a primal point: all infinite."""
+        return cls(math.inf, math.inf, math.inf, math.inf)
+
+
+def _fail(kind: type, message: str, field: str, index: tuple[int, ...] | None = None):
+    raise kind(message, field, index)
+
+
+def _idx(index: tuple[int, ...]) -> str:
+    return "[" + ", ".join(str(int(i)) for i in index) + "]"
+
+
+def _as_matrix(value: Any, field: str, n: int | None) -> Matrix:
+    """Normalize a matrix field to float64 dense or CSC; check its column count."""
+    if sp.issparse(value):
+        mat = sp.csc_matrix(value, dtype=np.float64)
+    else:
+        try:
+            mat = np.asarray(value, dtype=np.float64)
+        except (TypeError, ValueError) as exc:
+            _fail(ShapeError, f"QP.{field} cannot be read as a float array ({exc}).", field)
+        if mat.ndim == 1 and field in ("G", "A"):
+            mat = mat.reshape(1, -1)  # a single constraint row, as qpsolvers allows
+        elif mat.ndim == 0 and field == "P":
+            mat = mat.reshape(1, 1)
+        if mat.ndim != 2:
+            _fail(ShapeError, f"QP.{field} must be a 2-D matrix; got an array of shape "
+                  f"{mat.shape}.", field)
+    if n is not None and mat.shape[1] != n:
+        _fail(ShapeError, f"QP.{field} has shape {mat.shape} but q has {n} entries: {field} "
+              f"must have {n} columns, one per decision variable.", field)
+    return mat
+
+
+def _as_vector(value: Any, field: str, size: int, what: str) -> np.ndarray:
+    try:
+        vec = np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError) as exc:
+        _fail(ShapeError, f"QP.{field} cannot be read as a float array ({exc}).", field)
+    if vec.ndim == 0 and size == 1:
+        vec = vec.reshape(1)
+    if vec.ndim != 1 or vec.shape[0] != size:
+        _fail(ShapeError, f"QP.{field} has shape {vec.shape}; it must be a 1-D vector of "
+              f"length {size} ({what}). Use .ravel() on a column vector.", field)
+    return np.ascontiguousarray(vec)
+
+
+def _check_finite(arr: Matrix, field: str, allow_inf: bool) -> None:
+    data = arr.data if sp.issparse(arr) else arr
+    bad = np.isnan(data) if allow_inf else ~np.isfinite(data)
+    if not bad.any():
+        return
+    if sp.issparse(arr):
+        coo = arr.tocoo()
+        k = int(np.flatnonzero(np.isnan(coo.data) if allow_inf else ~np.isfinite(coo.data))[0])
+        index = (int(coo.row[k]), int(coo.col[k]))
+        value = coo.data[k]
+    else:
+        index = tuple(int(i) for i in np.argwhere(bad)[0])
+        value = arr[index]
+    if allow_inf:
+        hint = "use +inf (or -inf for lower bounds) for an absent bound, never NaN"
+    else:
+        hint = "every entry must be finite; check the data that built it"
+    _fail(NonFiniteError, f"QP.{field}{_idx(index)} is {value}: {hint}.", field, index)
+
+
+class QP:
+    """A convex quadratic program in qpsolvers' form.
+
+    ``minimize 1/2 x'Px + q'x  subject to  Gx <= h, Ax = b, lb <= x <= ub``.
+
+    Parameters
+    ----------
+    P : (n, n) array_like or scipy sparse matrix
+        Symmetric positive semidefinite cost matrix (the full matrix, not a triangle).
+    q : (n,) array_like
+        Linear cost.
+    G, h : (m, n) matrix and (m,) vector, optional
+        Inequality constraints ``G x <= h``; ``h`` may hold ``+inf`` (row inactive).
+    A, b : (p, n) matrix and (p,) vector, optional
+        Equality constraints ``A x = b``.
+    lb, ub : (n,) vectors, optional
+        Bounds; ``-inf`` / ``+inf`` entries mean "no bound".
+    validate : bool, default True
+        Check shapes, finiteness, bound order, symmetry and convexity. Code that
+        generates QPs of known structure (the NMPC condensing) may turn it off.
+    check_convexity : bool, default True
+        Check that ``P`` is positive semidefinite (a Cholesky factorization with a
+        tiny shift; dense problems and sparse ones up to 2000 variables).
+    sym_tol : float, default 1e-9
+        Relative tolerance of the symmetry check, ``|P - P'| <= sym_tol max(1, |P|)``.
+
+    Raises
+    ------
+    ShapeError, NonFiniteError, BoundsOrderError, NotSymmetricError, NotConvexError
+        All subclasses of :class:`ValueError`, with the field and index in the message.
+
+    Examples
+    --------
+    >>> import numpy as np, nmpc_vpc as nv
+    >>> qp = nv.QP(P=np.eye(2), q=[1.0, -1.0], G=[[1.0, 1.0]], h=[0.5], lb=[-1, -1], ub=[1, 1])
+    >>> qp.n, qp.m_ineq, qp.m_eq
+    (2, 1, 0)
+    """
+
+    __slots__ = (*_FIELDS, "_kernel_args")
+
+    def __init__(
+        self,
+        P: Any,
+        q: Any,
+        G: Any = None,
+        h: Any = None,
+        A: Any = None,
+        b: Any = None,
+        lb: Any = None,
+        ub: Any = None,
+        *,
+        validate: bool = True,
+        check_convexity: bool = True,
+        sym_tol: float = 1e-9,
+    ) -> None:
+        self._kernel_args: tuple | None = None
+        if not validate:
+            self.P, self.q, self.G, self.h = P, q, G, h
+            self.A, self.b, self.lb, self.ub = A, b, lb, ub
+            return
+        q = np.asarray(q, dtype=np.float64)
+        if q.ndim == 0:
+            q = q.reshape(1)
+        if q.ndim != 1:
+            _fail(ShapeError, f"QP.q has shape {q.shape}; it must be a 1-D vector "
+                  "(one entry per decision variable). Use .ravel() on a column vector.", "q")
+        n = q.shape[0]
+        P = _as_matrix(P, "P", n)
+        if P.shape[0] != n:
+            _fail(ShapeError, f"QP.P has shape {P.shape} but q has {n} entries: P must be "
+                  f"({n}, {n}).", "P")
+        self.P = P
+        self.q = np.ascontiguousarray(q)
+        self.G, self.h = self._pair(G, h, "G", "h", n, "one per inequality row")
+        self.A, self.b = self._pair(A, b, "A", "b", n, "one per equality row")
+        self.lb = None if lb is None else _as_vector(lb, "lb", n, "one per variable")
+        self.ub = None if ub is None else _as_vector(ub, "ub", n, "one per variable")
+        self._validate(check_convexity, sym_tol)
+
+    @staticmethod
+    def _pair(M: Any, v: Any, mname: str, vname: str, n: int, what: str):
+        if M is None and v is None:
+            return None, None
+        if M is None or v is None:
+            given, missing = (mname, vname) if v is None else (vname, mname)
+            _fail(ShapeError, f"QP.{given} is given without QP.{missing}: pass both or "
+                  "neither.", missing)
+        M = _as_matrix(M, mname, n)
+        v = _as_vector(v, vname, M.shape[0], what)
+        if M.shape[0] == 0:
+            return None, None
+        return M, v
+
+    def _validate(self, check_convexity: bool, sym_tol: float) -> None:
+        for field, allow_inf in (("P", False), ("q", False), ("G", False), ("A", False),
+                                 ("b", False), ("h", True), ("lb", True), ("ub", True)):
+            value = getattr(self, field)
+            if value is not None:
+                _check_finite(value, field, allow_inf)
+        if self.lb is not None and self.ub is not None:
+            bad = np.flatnonzero(self.lb > self.ub)
+            if bad.size:
+                i = int(bad[0])
+                _fail(BoundsOrderError, f"QP.lb[{i}] = {self.lb[i]} exceeds QP.ub[{i}] = "
+                      f"{self.ub[i]}: each lower bound must not exceed its upper bound; "
+                      "swap or widen them.", "lb", (i,))
+        self._check_symmetric(sym_tol)
+        if check_convexity:
+            self._check_psd()
+
+    def _check_symmetric(self, sym_tol: float) -> None:
+        P = self.P
+        diff = P - P.T
+        if sp.issparse(diff):
+            diff = diff.tocoo()
+            if diff.nnz == 0:
+                return
+            k = int(np.argmax(np.abs(diff.data)))
+            worst, index = abs(diff.data[k]), (int(diff.row[k]), int(diff.col[k]))
+            scale = max(1.0, abs(P).max())
+        else:
+            if diff.size == 0:
+                return
+            flat = int(np.argmax(np.abs(diff)))
+            worst = float(np.abs(diff).flat[flat])
+            index = tuple(int(i) for i in np.unravel_index(flat, diff.shape))
+            scale = max(1.0, float(np.abs(P).max()))
+        if worst > sym_tol * scale:
+            i, j = index
+            _fail(NotSymmetricError, f"QP.P is not symmetric: P[{i}, {j}] - P[{j}, {i}] = "
+                  f"{P[i, j] - P[j, i]:.3g}. Pass the full symmetric matrix (from an upper "
+                  "triangle U: P = U + U.T - diag(diag(U))), or symmetrize with (P + P.T)/2.",
+                  "P", (i, j))
+
+    def _check_psd(self) -> None:
+        n = self.n
+        if n == 0 or (sp.issparse(self.P) and n > 2000):
+            return
+        P = self.P.toarray() if sp.issparse(self.P) else self.P
+        scale = max(1.0, float(np.abs(P).max()))
+        try:
+            np.linalg.cholesky(P + (1e-10 * scale) * np.eye(n))
+            return
+        except np.linalg.LinAlgError:
+            pass
+        eigval, eigvec = np.linalg.eigh(P)
+        if eigval[0] >= -1e-9 * scale:
+            return
+        i = int(np.argmax(np.abs(eigvec[:, 0])))
+        _fail(NotConvexError, f"QP.P is not positive semidefinite: its smallest eigenvalue "
+              f"is {eigval[0]:.3g}, with the eigenvector largest at x[{i}], so the QP is not "
+              "convex. Fix the cost (e.g. add weight on that variable), or pass "
+              "check_convexity=False if you know better.", "P", (i,))
+
+    # ------------------------------------------------------------------ properties
+    @property
+    def n(self) -> int:
+        """Number of decision variables."""
+        return self.q.shape[0]
+
+    @property
+    def m_ineq(self) -> int:
+        """Number of rows of ``G``."""
+        return 0 if self.G is None else self.G.shape[0]
+
+    @property
+    def m_eq(self) -> int:
+        """Number of rows of ``A``."""
+        return 0 if self.A is None else self.A.shape[0]
+
+    @property
+    def is_sparse(self) -> bool:
+        """Whether any matrix field is a scipy sparse matrix."""
+        return any(sp.issparse(M) for M in (self.P, self.G, self.A) if M is not None)
+
+    def lower_bounds(self) -> np.ndarray:
+        """``lb`` with absent bounds as ``-inf`` (a new array when ``lb`` is None)."""
+        return np.full(self.n, -np.inf) if self.lb is None else self.lb
+
+    def upper_bounds(self) -> np.ndarray:
+        """``ub`` with absent bounds as ``+inf`` (a new array when ``ub`` is None)."""
+        return np.full(self.n, np.inf) if self.ub is None else self.ub
+
+    def dense(self) -> QP:
+        """This QP with every matrix as a dense array (self when already dense)."""
+        if not self.is_sparse:
+            return self
+        return QP(*(_dense(getattr(self, f)) for f in _FIELDS), validate=False)
+
+    def trivially_infeasible(self) -> str | None:
+        """Name the first constraint that no ``x`` satisfies (``h[i] = -inf`` and the
+        like), or return None. Such rows are legal data but no back-end should see them."""
+        args = self._dense_kernel_args()
+        if args is not None:
+            field, i = _kernels.first_impossible(args[3], args[6], args[7])
+            if field < 0:
+                return None
+            return f"QP.{('h', 'lb', 'ub')[field]}[{i}] = {('-inf', 'inf', '-inf')[field]}"
+        checks = (("h", self.h, -np.inf), ("lb", self.lb, np.inf), ("ub", self.ub, -np.inf))
+        for field, vec, bad in checks:
+            if vec is not None:
+                hit = np.flatnonzero(vec == bad)
+                if hit.size:
+                    return f"QP.{field}[{int(hit[0])}] = {bad}"
+        return None
+
+    def _dense_kernel_args(self) -> tuple | None:
+        """(P, q, G, h, A, b, lb, ub) with empty blocks and full bounds, for the compiled
+        kernels; None for sparse QPs or without numba. Computed once per QP."""
+        if self._kernel_args is None:
+            if not _kernels.HAVE_NUMBA or self.is_sparse:
+                return None
+            n = self.n
+            empty_rows, empty = np.zeros((0, n)), np.zeros(0)
+            self._kernel_args = (
+                self.P, self.q,
+                self.G if self.G is not None else empty_rows,
+                self.h if self.h is not None else empty,
+                self.A if self.A is not None else empty_rows,
+                self.b if self.b is not None else empty,
+                self.lower_bounds(), self.upper_bounds(),
+            )
+        return self._kernel_args
+
+    def __repr__(self) -> str:
+        kind = "sparse" if self.is_sparse else "dense"
+        nb = 0 if self.lb is None and self.ub is None else self.n
+        return (f"QP(n={self.n}, m_ineq={self.m_ineq}, m_eq={self.m_eq}, bounds={nb}, "
+                f"{kind})")
+
+    # ------------------------------------------------------------------ evaluation
+    def objective(self, x: Any) -> float:
+        """Cost ``1/2 x'Px + q'x`` at ``x``."""
+        x = np.asarray(x, dtype=np.float64)
+        return float(0.5 * x @ (self.P @ x) + self.q @ x)
+
+    def residuals(
+        self,
+        x: Any,
+        y: Any = None,
+        z: Any = None,
+        z_box: Any = None,
+    ) -> Residuals:
+        """KKT residuals of ``(x, y, z, z_box)`` (see the module docstring).
+
+        Missing multipliers for constraints that exist make the dual residual and the
+        gap infinite: without them optimality cannot be certified.
+
+        Parameters
+        ----------
+        x : (n,) array_like
+            Primal point.
+        y : (m_eq,) array_like, optional
+            Multipliers of ``A x = b``.
+        z : (m_ineq,) array_like, optional
+            Multipliers of ``G x <= h`` (nonnegative at a KKT point).
+        z_box : (n,) array_like, optional
+            Multipliers of the bounds (negative at active lower bounds).
+
+        Returns
+        -------
+        Residuals
+        """
+        return self.check(x, y, z, z_box)[0]
+
+    def check(
+        self,
+        x: Any,
+        y: Any = None,
+        z: Any = None,
+        z_box: Any = None,
+    ) -> tuple[Residuals, float]:
+        """:meth:`residuals` and :meth:`objective` in one pass.
+
+        Dense QPs use a compiled kernel (:mod:`nmpc_vpc._kernels`) that performs the
+        same arithmetic as the numpy reference in well under a microsecond.
+        Returns ``(residuals, objective)``; the objective is NaN without a valid ``x``.
+        """
+        if x is None:
+            return Residuals.unavailable(), math.nan
+        x = np.asarray(x, dtype=np.float64)
+        if x.shape != (self.n,) or not np.isfinite(x).all():
+            return Residuals.unavailable(), math.nan
+        args = self._dense_kernel_args()
+        if args is None:
+            return self._residuals_numpy(x, y, z, z_box), self.objective(x)
+        # Missing or misshapen multipliers cannot certify anything; the kernel does not
+        # bounds-check, so every array handed to it has exactly its block's length.
+        y = _multipliers(y, self.m_eq)
+        z = _multipliers(z, self.m_ineq)
+        has_bounds = self.lb is not None or self.ub is not None
+        z_box = _multipliers(z_box, self.n if has_bounds else 0)
+        missing = ((self.m_eq and y is None) or (self.m_ineq and z is None)
+                   or (has_bounds and z_box is None))
+        primal, dual, gap, sign, obj = _kernels.dense_kkt(
+            *args, x,
+            np.zeros(self.m_eq) if y is None else y,
+            np.zeros(self.m_ineq) if z is None else z,
+            np.zeros(self.n) if z_box is None else z_box)
+        if missing or not (math.isfinite(dual) and math.isfinite(gap)):
+            return Residuals(primal, math.inf, math.inf, math.inf), obj
+        return Residuals(primal, dual, gap, sign), obj
+
+    def _residuals_numpy(self, x: np.ndarray, y: Any, z: Any, z_box: Any) -> Residuals:
+        """The reference implementation of :meth:`residuals` (numpy, any matrix type)."""
+        y = _multipliers(y, self.m_eq)
+        z = _multipliers(z, self.m_ineq)
+        z_box = _multipliers(z_box, self.n if (self.lb is not None or self.ub is not None) else 0)
+        primal = 0.0
+        Px = self.P @ x
+        grad = Px + self.q
+        gap = float(x @ Px + self.q @ x)
+        sign = 0.0
+        duals_ok = True
+        if self.G is not None:
+            primal = max(primal, float(np.max(self.G @ x - self.h, initial=0.0)))
+            if z is None:
+                duals_ok = False
+            else:
+                grad = grad + self.G.T @ z
+                gap += _finite_dot(self.h, z)
+                # z >= 0, and z = 0 on rows with h = +inf (they can never be active).
+                sign = max(sign, float(np.max(-z, initial=0.0)),
+                           float(np.max(np.abs(z[np.isinf(self.h)]), initial=0.0)))
+        if self.A is not None:
+            primal = max(primal, float(np.max(np.abs(self.A @ x - self.b))))
+            if y is None:
+                duals_ok = False
+            else:
+                grad = grad + self.A.T @ y
+                gap += float(self.b @ y)
+        if self.lb is not None:
+            primal = max(primal, float(np.max(self.lb - x, initial=0.0)))
+        if self.ub is not None:
+            primal = max(primal, float(np.max(x - self.ub, initial=0.0)))
+        if self.lb is not None or self.ub is not None:
+            if z_box is None:
+                duals_ok = False
+            else:
+                grad = grad + z_box
+                neg, pos = np.minimum(z_box, 0.0), np.maximum(z_box, 0.0)
+                lb, ub = self.lower_bounds(), self.upper_bounds()
+                gap += _finite_dot(lb, neg) + _finite_dot(ub, pos)
+                # A multiplier pushing against an absent bound has the wrong sign.
+                sign = max(sign, float(np.max(-neg[np.isinf(lb)], initial=0.0)),
+                           float(np.max(pos[np.isinf(ub)], initial=0.0)))
+        if not duals_ok:
+            return Residuals(primal, math.inf, math.inf, math.inf)
+        dual = float(np.max(np.abs(grad), initial=0.0))
+        if not (math.isfinite(dual) and math.isfinite(gap)):
+            return Residuals(primal, math.inf, math.inf, math.inf)
+        return Residuals(primal, dual, abs(gap), sign)
+
+    # ------------------------------------------------------------------ conversion and I/O
+    def to_qpsolvers(self) -> qpsolvers.Problem:
+        """This QP as a :class:`qpsolvers.Problem` (arrays shared, not copied)."""
+        import qpsolvers
+
+        return qpsolvers.Problem(self.P, self.q, self.G, self.h, self.A, self.b, self.lb,
+                                 self.ub)
+
+    @classmethod
+    def from_qpsolvers(cls, problem: qpsolvers.Problem, **kwargs: Any) -> QP:
+        """Build (and validate) a QP from a :class:`qpsolvers.Problem`."""
+        return cls(*(getattr(problem, f) for f in _FIELDS), **kwargs)
+
+    def save(self, path: str | os.PathLike) -> Path:
+        """Write the QP as an ``.npz`` file in qpsolvers' layout.
+
+        Absent fields are stored as 0-d object arrays, as ``qpsolvers.Problem.save``
+        does, so that ``qpsolvers.Problem.load`` (and qpbenchmark) read the file and see
+        them as None. Sparse matrices are stored dense. Returns the path written.
+        """
+        path = Path(path)
+        if path.suffix != ".npz":
+            path = path.with_name(path.name + ".npz")
+        arrays = {f: (_dense(getattr(self, f)) if getattr(self, f) is not None
+                      else np.array(None)) for f in _FIELDS}
+        np.savez(path, **arrays)
+        return path
+
+    @classmethod
+    def load(cls, path: str | os.PathLike, **kwargs: Any) -> QP:
+        """Read a QP from an ``.npz`` file written by :meth:`save` or by qpsolvers.
+
+        The file is opened with ``allow_pickle=False``: object arrays (qpsolvers' way of
+        writing an absent field) are read as None and are never unpickled, so a file
+        from elsewhere cannot run code. The loaded data are validated.
+        """
+        with np.load(Path(path), allow_pickle=False) as data:
+            fields: dict[str, Any] = {}
+            for f in _FIELDS:
+                try:
+                    fields[f] = data[f] if f in data.files else None
+                except ValueError:  # an object array: qpsolvers' "absent"
+                    fields[f] = None
+        if fields["P"] is None or fields["q"] is None:
+            raise ShapeError(f"{path}: a QP file needs the arrays P and q.", "P")
+        return cls(**fields, **kwargs)
+
+
+def _multipliers(v: Any, size: int) -> np.ndarray | None:
+    """``v`` as a float vector of length ``size``, or None if absent or misshapen."""
+    if v is None or size == 0:
+        return None
+    v = np.asarray(v, dtype=np.float64)
+    return v if v.shape == (size,) else None
+
+
+def _dense(M: Any) -> Any:
+    return M.toarray() if sp.issparse(M) else M
+
+
+def _finite_dot(bound: np.ndarray, mult: np.ndarray) -> float:
+    """``bound' mult`` over the finite entries of ``bound``.
+
+    Multipliers of infinite bounds are measured by ``Residuals.dual_sign`` instead, so
+    that a solver's 1e-17 on a free row neither poisons the gap with inf nor passes unseen.
+    """
+    finite = np.isfinite(bound)
+    if finite.all():
+        return float(bound @ mult)
+    return float(bound[finite] @ mult[finite])

@@ -1,0 +1,93 @@
+"""Matrix conversions shared by the back-ends."""
+
+from __future__ import annotations
+
+import sys
+from collections.abc import Iterator
+from contextlib import contextmanager
+
+import numpy as np
+import scipy.sparse as sp
+
+
+def full_pattern_csc(M: np.ndarray) -> sp.csc_matrix:
+    """CSC matrix storing every entry of a dense ``M``, zeros included.
+
+    ``scipy.sparse.csc_matrix(M)`` drops zeros, so the sparsity pattern of a dense
+    input would change whenever an entry happens to be 0 and in-place updates (which
+    need the same pattern) would silently stop applying.
+    """
+    m, n = M.shape
+    indices = np.tile(np.arange(m, dtype=np.int32), n)
+    indptr = np.arange(0, m * n + 1, m, dtype=np.int32)
+    return sp.csc_matrix((np.asfortranarray(M).ravel(order="F"), indices, indptr), shape=(m, n))
+
+
+def upper_full_pattern_csc(P: np.ndarray) -> sp.csc_matrix:
+    """Upper triangle of a dense square ``P`` as CSC with every upper entry stored."""
+    n = P.shape[0]
+    rows = np.concatenate([np.arange(j + 1, dtype=np.int32) for j in range(n)]) if n else \
+        np.zeros(0, dtype=np.int32)
+    indptr = np.concatenate([[0], np.cumsum(np.arange(1, n + 1))]).astype(np.int32)
+    data = np.concatenate([P[: j + 1, j] for j in range(n)]) if n else np.zeros(0)
+    return sp.csc_matrix((data, rows, indptr), shape=(n, n))
+
+
+def as_csc(M, upper: bool = False) -> sp.csc_matrix:
+    """Dense or sparse ``M`` as CSC (dense inputs keep a full pattern)."""
+    if sp.issparse(M):
+        M = sp.triu(M, format="csc") if upper else sp.csc_matrix(M)
+        M.sort_indices()
+        return M
+    return upper_full_pattern_csc(M) if upper else full_pattern_csc(M)
+
+
+def same_pattern(a: sp.csc_matrix, b: sp.csc_matrix) -> bool:
+    """Whether two CSC matrices have the same shape and sparsity pattern."""
+    return (a.shape == b.shape and a.nnz == b.nnz and np.array_equal(a.indptr, b.indptr)
+            and np.array_equal(a.indices, b.indices))
+
+
+def dense(M) -> np.ndarray:
+    """``M`` as a dense C-contiguous float array."""
+    return np.ascontiguousarray(M.toarray() if sp.issparse(M) else M, dtype=np.float64)
+
+
+def stack_multipliers(parts: list[tuple[np.ndarray | None, int]]) -> np.ndarray | None:
+    """Concatenate warm-start multipliers in a back-end's row order.
+
+    ``parts`` lists ``(multipliers or None, row count)`` per block; a missing block
+    becomes zeros. Returns None when no block with rows has multipliers.
+    """
+    if all(v is None for v, size in parts if size):
+        return None
+    return np.concatenate([np.zeros(size) if v is None else np.asarray(v, dtype=np.float64)
+                           for v, size in parts])
+
+
+class _Discard:
+    """A write-only sink for text."""
+
+    def write(self, text: str) -> int:
+        return len(text)
+
+    def flush(self) -> None:
+        pass
+
+
+_DISCARD = _Discard()
+
+
+@contextmanager
+def silenced_stdout() -> Iterator[None]:
+    """Swap ``sys.stdout`` for a sink while a back-end runs.
+
+    OSQP's C code prints through Python's ``sys.stdout`` even when not verbose
+    (osqp/osqp#785). The swap is cheap; like any such swap it is process-wide.
+    """
+    saved = sys.stdout
+    sys.stdout = _DISCARD  # type: ignore[assignment]
+    try:
+        yield
+    finally:
+        sys.stdout = saved

@@ -1,0 +1,196 @@
+"""The contract between nmpc-vpc and a QP back-end.
+
+A back-end is a small class: it sets up a workspace for a :class:`~nmpc_vpc.QP`,
+optionally updates it in place for a QP of the same structure, and solves, returning
+a :class:`RawSolution` in qpsolvers' dual sign convention. It does not time itself,
+check residuals or decide the final status: :class:`~nmpc_vpc.solvers.Solver` does
+that, identically for every back-end.
+"""
+
+from __future__ import annotations
+
+import abc
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from typing import Any, ClassVar
+
+import numpy as np
+
+from ..errors import SolverOptionError
+from ..qp import QP
+from .result import Status, WarmStart
+
+
+@dataclass(frozen=True)
+class SolverInfo:
+    """Capabilities of a back-end: the table the tests and the CLI are driven by.
+
+    Attributes
+    ----------
+    name : str
+        Registry name.
+    kind : str
+        Algorithm family ("active-set", "interior-point", "ADMM", "neural", ...).
+    package : str or None
+        PyPI distribution that provides it (for the version and install hints).
+    module : str or None
+        Python module that must be importable for the back-end to be available.
+    warm_start : bool
+        Uses a primal (and dual) warm start.
+    duals : bool
+        Returns multipliers (needed to certify optimality).
+    detects_infeasibility : bool
+        Reports primal/dual infeasibility rather than running out of iterations.
+    stateful_update : bool
+        Updates its workspace in place between QPs of the same structure.
+    sparse : bool
+        Works on sparse matrices natively.
+    dense : bool
+        Works on dense matrices natively.
+    neural : bool
+        A neural-dynamic (ODE) solver.
+    time_limit : bool
+        Enforces ``time_limit`` itself; otherwise it is checked after the solve.
+    description : str
+        One line for tables.
+    """
+
+    name: str
+    kind: str
+    package: str | None
+    module: str | None
+    warm_start: bool
+    duals: bool
+    detects_infeasibility: bool
+    stateful_update: bool
+    sparse: bool
+    dense: bool
+    neural: bool = False
+    time_limit: bool = False
+    description: str = ""
+
+    @property
+    def version(self) -> str | None:
+        """Installed version of ``package`` (None if unknown or not installed)."""
+        if self.package is None:
+            from .. import __version__
+
+            return __version__
+        from importlib.metadata import PackageNotFoundError, version
+
+        try:
+            return version(self.package)
+        except PackageNotFoundError:
+            return None
+
+    def as_dict(self) -> dict[str, Any]:
+        """Plain dict, including the version (for JSON and tables)."""
+        out = {k: getattr(self, k) for k in self.__dataclass_fields__}
+        out["version"] = self.version
+        return out
+
+
+@dataclass(frozen=True)
+class SolverOptions:
+    """The option vocabulary shared by every back-end.
+
+    Attributes
+    ----------
+    tol : float
+        Absolute tolerance on our residuals; mapped onto each back-end's own
+        tolerances (as qpbenchmark's ``set_eps_abs`` does, relative ones set to 0).
+    max_iter : int or None
+        Iteration cap (None: the back-end's default).
+    time_limit : float or None
+        Seconds (None: no limit).
+    verbose : bool
+        Let the back-end print. Off by default: no banners, no per-solve lines.
+    native : dict
+        Back-end specific options, checked against the back-end's own list.
+    """
+
+    tol: float = 1e-6
+    max_iter: int | None = None
+    time_limit: float | None = None
+    verbose: bool = False
+    native: Mapping[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        if not (isinstance(self.tol, (int, float)) and math.isfinite(self.tol) and self.tol > 0):
+            raise SolverOptionError(f"tol = {self.tol!r}: it must be a positive finite number "
+                                    "(absolute tolerance on the KKT residuals, e.g. 1e-6).")
+        if self.max_iter is not None and (
+            isinstance(self.max_iter, bool) or not isinstance(self.max_iter, (int, np.integer))
+            or self.max_iter < 1
+        ):
+            raise SolverOptionError(f"max_iter = {self.max_iter!r}: it must be a positive "
+                                    "integer, or None for the solver's default.")
+        if self.time_limit is not None and not (
+            isinstance(self.time_limit, (int, float)) and self.time_limit > 0
+        ):
+            raise SolverOptionError(f"time_limit = {self.time_limit!r}: it must be a positive "
+                                    "number of seconds, or None for no limit.")
+        if not isinstance(self.verbose, (bool, np.bool_)):
+            raise SolverOptionError(f"verbose = {self.verbose!r}: it must be True or False.")
+
+
+COMMON_OPTIONS = ("tol", "max_iter", "time_limit", "warm_start", "verbose")
+
+
+@dataclass
+class RawSolution:
+    """What a back-end hands back, before our residual check.
+
+    Multipliers follow qpsolvers' convention: ``z >= 0`` for ``G x <= h``; ``z_box``
+    negative where a lower bound is active, positive where an upper one is.
+    """
+
+    x: np.ndarray | None
+    y: np.ndarray | None
+    z: np.ndarray | None
+    z_box: np.ndarray | None
+    claim: Status
+    raw_status: str
+    iterations: int = -1
+    warm_started: bool = False
+    trace: Any = None
+    info: dict[str, Any] = field(default_factory=dict)
+
+
+class Backend(abc.ABC):
+    """Base class of a QP back-end (see the module docstring).
+
+    Subclasses set ``info`` and implement :meth:`setup` and :meth:`solve`; stateful
+    ones also implement :meth:`update`. Register one with
+    :func:`nmpc_vpc.register_solver`.
+    """
+
+    info: ClassVar[SolverInfo]
+
+    def __init__(self, options: SolverOptions) -> None:
+        self.options = options
+        self.validate_native(dict(options.native))
+
+    @classmethod
+    def native_options(cls) -> Mapping[str, str]:
+        """Back-end specific option names (mapped to a short description)."""
+        return {}
+
+    def validate_native(self, native: dict[str, Any]) -> None:  # noqa: B027 - optional hook
+        """Check the values of back-end specific options; raise SolverOptionError."""
+
+    @abc.abstractmethod
+    def setup(self, qp: QP) -> None:
+        """Build a fresh workspace for ``qp``."""
+
+    def update(self, qp: QP) -> bool:
+        """Update the workspace in place for ``qp``; False if its structure differs.
+
+        The default (a stateless back-end) always answers False, so every solve sets up.
+        """
+        return False
+
+    @abc.abstractmethod
+    def solve(self, warm: WarmStart | None) -> RawSolution:
+        """Solve the QP last given to :meth:`setup` or :meth:`update`."""

@@ -1,0 +1,141 @@
+"""Clarabel (interior point) through its own ``clarabel.DefaultSolver``.
+
+Clarabel solves ``C x + s = d, s in K``. We stack the equalities (zero cone) and then
+the finite rows of ``G x <= h``, ``x <= ub`` and ``-x <= -lb`` (nonnegative cone).
+Rows with an infinite right-hand side are dropped here rather than by Clarabel's
+presolve, which is turned off because it forbids in-place data updates. A change in
+which entries are infinite is a change of structure (fresh setup).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import clarabel
+import numpy as np
+import scipy.sparse as sp
+
+from ..qp import QP
+from ._convert import as_csc, same_pattern
+from .base import Backend, RawSolution, SolverInfo
+from .registry import solver_info
+from .result import Status, WarmStart
+
+_S = clarabel.SolverStatus
+_STATUS = {
+    str(_S.Solved): Status.SOLVED,
+    str(_S.AlmostSolved): Status.SOLVED_INACCURATE,
+    str(_S.PrimalInfeasible): Status.PRIMAL_INFEASIBLE,
+    str(_S.AlmostPrimalInfeasible): Status.PRIMAL_INFEASIBLE,
+    str(_S.DualInfeasible): Status.DUAL_INFEASIBLE,
+    str(_S.AlmostDualInfeasible): Status.DUAL_INFEASIBLE,
+    str(_S.MaxIterations): Status.MAX_ITER,
+    str(_S.MaxTime): Status.TIME_LIMIT,
+}
+
+
+class ClarabelBackend(Backend):
+    """Clarabel back-end (see the module docstring)."""
+
+    info: SolverInfo = solver_info("clarabel")
+
+    @classmethod
+    def native_options(cls) -> dict[str, str]:
+        s = clarabel.DefaultSettings()
+        common = {"verbose", "max_iter", "time_limit"}
+        return {k: "Clarabel setting" for k in dir(s)
+                if not k.startswith("_") and not callable(getattr(s, k)) and k not in common}
+
+    def _settings(self) -> clarabel.DefaultSettings:
+        o = self.options
+        s = clarabel.DefaultSettings()
+        values: dict[str, Any] = {"tol_feas": o.tol, "tol_gap_abs": o.tol, "tol_gap_rel": 0.0,
+                                  "verbose": bool(o.verbose), "presolve_enable": False}
+        if o.max_iter is not None:
+            values["max_iter"] = int(o.max_iter)
+        if o.time_limit is not None:
+            values["time_limit"] = float(o.time_limit)
+        values.update(o.native)
+        for k, v in values.items():
+            setattr(s, k, v)
+        return s
+
+    def _stack(self, qp: QP):
+        n = qp.n
+        lb, ub = qp.lower_bounds(), qp.upper_bounds()
+        keep_g = np.isfinite(qp.h) if qp.G is not None else np.zeros(0, bool)
+        keep_u = np.isfinite(ub) if qp.ub is not None else np.zeros(n, bool)
+        keep_l = np.isfinite(lb) if qp.lb is not None else np.zeros(n, bool)
+        # Dense QPs are stacked densely so the CSC pattern (zeros included) never changes.
+        lib = sp if qp.is_sparse else np
+        eye = sp.identity(n, format="csr") if qp.is_sparse else np.eye(n)
+        blocks, rhs = [], []
+        if qp.A is not None:
+            blocks.append(sp.csr_matrix(qp.A) if qp.is_sparse else qp.A)
+            rhs.append(qp.b)
+        if keep_g.any():
+            blocks.append((sp.csr_matrix(qp.G) if qp.is_sparse else qp.G)[keep_g])
+            rhs.append(qp.h[keep_g])
+        if keep_u.any():
+            blocks.append(eye[keep_u])
+            rhs.append(ub[keep_u])
+        if keep_l.any():
+            blocks.append(-eye[keep_l])
+            rhs.append(-lb[keep_l])
+        C = as_csc(lib.vstack(blocks)) if blocks else sp.csc_matrix((0, n))
+        d = np.concatenate(rhs) if rhs else np.zeros(0)
+        return as_csc(qp.P, upper=True), C, d, (keep_g, keep_u, keep_l)
+
+    def setup(self, qp: QP) -> None:
+        P, C, d, masks = self._stack(qp)
+        self._P, self._C, self._masks = P, C, masks
+        self._m_eq = qp.m_eq
+        n_ineq = C.shape[0] - qp.m_eq
+        cones = []
+        if qp.m_eq:
+            cones.append(clarabel.ZeroConeT(qp.m_eq))
+        if n_ineq:
+            cones.append(clarabel.NonnegativeConeT(n_ineq))
+        self._solver = clarabel.DefaultSolver(P, qp.q, C, d, cones, self._settings())
+        self._n = qp.n
+        self._m_ineq = qp.m_ineq
+        self._has_bounds = qp.lb is not None or qp.ub is not None
+
+    def update(self, qp: QP) -> bool:
+        P, C, d, masks = self._stack(qp)
+        same_masks = all(np.array_equal(a, b) for a, b in zip(masks, self._masks, strict=True))
+        if not (same_masks and same_pattern(P, self._P) and same_pattern(C, self._C)):
+            return False
+        if not self._solver.is_data_update_allowed():
+            return False
+        self._solver.update(P=P, q=qp.q, A=C, b=d)
+        self._P, self._C = P, C
+        return True
+
+    def solve(self, warm: WarmStart | None) -> RawSolution:
+        # An interior-point method cannot use a warm start: it is ignored (see SolverInfo).
+        r = self._solver.solve()
+        raw = str(r.status)
+        claim = _STATUS.get(raw, Status.NUMERICAL_ERROR)
+        x = np.asarray(r.x, dtype=float)
+        found = claim in (Status.SOLVED, Status.SOLVED_INACCURATE, Status.MAX_ITER,
+                          Status.TIME_LIMIT) and np.isfinite(x).all()
+        if not found:
+            return RawSolution(None, None, None, None, claim, raw, int(r.iterations))
+        zc = np.asarray(r.z, dtype=float)
+        keep_g, keep_u, keep_l = self._masks
+        k = self._m_eq
+        y = zc[:k] if self._m_eq else None
+        z = None
+        if self._m_ineq:
+            z = np.zeros(self._m_ineq)
+            z[keep_g] = zc[k:k + keep_g.sum()]
+        k += int(keep_g.sum())
+        z_box = None
+        if self._has_bounds:
+            z_box = np.zeros(self._n)
+            nu = int(keep_u.sum())
+            z_box[keep_u] += zc[k:k + nu]
+            z_box[keep_l] -= zc[k + nu:k + nu + int(keep_l.sum())]
+        return RawSolution(x, y, z, z_box, claim, raw, int(r.iterations),
+                           info={"clarabel_solve_time": r.solve_time})

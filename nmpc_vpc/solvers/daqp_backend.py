@@ -1,0 +1,131 @@
+"""DAQP (dual active-set, dense) through its own ``daqp.Model`` workspace.
+
+DAQP stores simple bounds as the first ``n`` constraints, then the rows of ``G`` and
+``A`` (equalities flagged with ``sense = 5``). Its multipliers come back in one vector
+``lam`` with qpsolvers' signs (positive where an upper bound is active).
+
+Warm starts: an explicit ``warm_start`` is passed as ``primal_start`` / ``dual_start``
+when the workspace is set up. A stateful DAQP (``make_solver``) updated in place keeps
+the active set of its previous solve instead, which is what a warm start from the
+previous (shifted) plan gives in an MPC loop, without paying for a new setup.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import daqp
+import numpy as np
+
+from ..qp import QP
+from ._convert import dense, stack_multipliers
+from .base import Backend, RawSolution, SolverInfo
+from .registry import solver_info
+from .result import Status, WarmStart
+
+_EXITFLAGS = {
+    2: (Status.SOLVED_INACCURATE, "soft optimal"),
+    1: (Status.SOLVED, "optimal"),
+    -1: (Status.PRIMAL_INFEASIBLE, "infeasible"),
+    -2: (Status.NUMERICAL_ERROR, "cycling"),
+    -3: (Status.DUAL_INFEASIBLE, "unbounded"),
+    -4: (Status.MAX_ITER, "iteration limit"),
+    -5: (Status.NUMERICAL_ERROR, "nonconvex"),
+    -6: (Status.NUMERICAL_ERROR, "overdetermined initial active set"),
+}
+
+_SETTINGS = ("primal_tol", "dual_tol", "zero_tol", "pivot_tol", "progress_tol", "cycle_tol",
+             "iter_limit", "fval_bound", "eps_prox", "eta_prox", "rho_soft", "rel_subopt",
+             "abs_subopt", "sing_tol", "refactor_tol", "time_limit", "eq_reduction")
+
+
+class DAQPBackend(Backend):
+    """DAQP back-end (see the module docstring)."""
+
+    info: SolverInfo = solver_info("daqp")
+
+    @classmethod
+    def native_options(cls) -> dict[str, str]:
+        return {k: "DAQP setting" for k in _SETTINGS}
+
+    def _settings(self) -> dict[str, Any]:
+        o = self.options
+        s: dict[str, Any] = {"primal_tol": o.tol, "dual_tol": o.tol}  # qpbenchmark's mapping
+        if o.max_iter is not None:
+            s["iter_limit"] = int(o.max_iter)
+        if o.time_limit is not None:
+            s["time_limit"] = float(o.time_limit)
+        s.update(o.native)
+        return s
+
+    def _allocate(self, qp: QP) -> None:
+        n, mi, me = qp.n, qp.m_ineq, qp.m_eq
+        ms = n if (qp.lb is not None or qp.ub is not None) else 0
+        self._sizes = (ms, mi, me)
+        self._H = np.empty((n, n))
+        self._A = np.empty((mi + me, n))
+        self._bu = np.empty(ms + mi + me)
+        self._bl = np.full(ms + mi + me, -np.inf)
+        self._sense = np.zeros(ms + mi + me, dtype=np.intc)
+        self._sense[ms + mi:] = 5  # equality rows
+
+    def _fill(self, qp: QP) -> None:
+        """Copy the QP into the preallocated buffers DAQP reads."""
+        ms, mi, me = self._sizes
+        self._H[:] = dense(qp.P)
+        self._f = qp.q
+        if mi:
+            self._A[:mi] = dense(qp.G)
+            self._bu[ms:ms + mi] = qp.h
+        if me:
+            self._A[mi:] = dense(qp.A)
+            self._bu[ms + mi:] = qp.b
+            self._bl[ms + mi:] = qp.b
+        if ms:
+            self._bu[:ms] = np.inf if qp.ub is None else qp.ub
+            self._bl[:ms] = -np.inf if qp.lb is None else qp.lb
+
+    def setup(self, qp: QP) -> None:
+        self._allocate(qp)
+        self._fill(qp)
+        self._model: daqp.Model | None = None
+        self._fresh = True
+
+    def update(self, qp: QP) -> bool:
+        # The Solver only calls update for an unchanged structure (sizes, bounds).
+        if self._model is None:
+            return False
+        self._fill(qp)
+        self._model.update(H=self._H, f=self._f, A=self._A, bupper=self._bu, blower=self._bl)
+        self._fresh = False
+        return True
+
+    def solve(self, warm: WarmStart | None) -> RawSolution:
+        if self._model is None:
+            primal, dual = (None, None) if warm is None else (warm.x, stack_multipliers(
+                [(warm.z_box, self._sizes[0]), (warm.z, self._sizes[1]), (warm.y, self._sizes[2])]))
+            self._model = daqp.Model()
+            self._model.settings = self._settings()
+            exitflag, _ = self._model.setup(self._H, self._f, self._A, self._bu, self._bl,
+                                            self._sense, primal_start=primal,
+                                            dual_start=dual)
+            if exitflag < 0:
+                claim, text = _EXITFLAGS.get(exitflag, (Status.NUMERICAL_ERROR, "setup failed"))
+                self._model = None
+                return RawSolution(None, None, None, None, claim,
+                                   f"setup exitflag {exitflag}: {text}")
+        x, _fval, exitflag, info = self._model.solve()
+        claim, text = _EXITFLAGS.get(exitflag, (Status.NUMERICAL_ERROR, "unknown"))
+        ms, mi, _me = self._sizes
+        lam = np.asarray(info["lam"])
+        found = exitflag > 0
+        z_box = lam[:ms] if ms else None
+        return RawSolution(
+            np.asarray(x) if found else None,
+            lam[ms + mi:] if found and self._sizes[2] else None,
+            lam[ms:ms + mi] if found and mi else None,
+            z_box if found else None,
+            claim, f"exitflag {exitflag}: {text}", int(info["iterations"]),
+            warm_started=warm is not None or not self._fresh,
+            info={"daqp_solve_time": info["solve_time"]},
+        )

@@ -1,0 +1,140 @@
+"""OSQP (ADMM) through its own ``osqp.OSQP`` workspace.
+
+OSQP solves ``l <= C x <= u``; we stack ``C = [G; A; I]`` with
+``l = [-inf; b; lb]`` and ``u = [h; b; ub]``. Its multipliers ``y`` of the stacked rows
+are qpsolvers' ``(z, y, z_box)`` directly.
+
+Defaults differ from OSQP's on purpose: ``eps_abs = tol``, ``eps_rel = 0`` (qpbenchmark's
+mapping) and ``polishing = True``. At its own defaults OSQP leaves constraint
+violations of ~5e-4 on the MPC QPs; polishing recovers the active set and an exact
+solution for a negligible cost at these sizes. Override with ``polishing=False``.
+
+OSQP 1.x prints "Polishing not needed - no active set detected" from C whatever
+``verbose`` says (osqp/osqp#785), through Python's ``sys.stdout``; while it is not
+verbose, the solve runs with ``sys.stdout`` swapped for a sink (``_convert.silenced_stdout``).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+import osqp
+import scipy.sparse as sp
+
+from ..qp import QP
+from ._convert import as_csc, same_pattern, silenced_stdout, stack_multipliers
+from .base import Backend, RawSolution, SolverInfo
+from .registry import solver_info
+from .result import Status, WarmStart
+
+_S = osqp.SolverStatus
+_STATUS = {
+    _S.OSQP_SOLVED: Status.SOLVED,
+    _S.OSQP_SOLVED_INACCURATE: Status.SOLVED_INACCURATE,
+    _S.OSQP_PRIMAL_INFEASIBLE: Status.PRIMAL_INFEASIBLE,
+    _S.OSQP_PRIMAL_INFEASIBLE_INACCURATE: Status.PRIMAL_INFEASIBLE,
+    _S.OSQP_DUAL_INFEASIBLE: Status.DUAL_INFEASIBLE,
+    _S.OSQP_DUAL_INFEASIBLE_INACCURATE: Status.DUAL_INFEASIBLE,
+    _S.OSQP_MAX_ITER_REACHED: Status.MAX_ITER,
+    _S.OSQP_TIME_LIMIT_REACHED: Status.TIME_LIMIT,
+}
+
+
+def _osqp_setting_names() -> list[str]:
+    settings_type = osqp.ext_builtin.OSQPSettings
+    names = [k for k in settings_type.__dict__ if not k.startswith("_")]
+    return [*names, "solver_type", "cg_preconditioner"]
+
+
+class OSQPBackend(Backend):
+    """OSQP back-end (see the module docstring)."""
+
+    info: SolverInfo = solver_info("osqp")
+
+    @classmethod
+    def native_options(cls) -> dict[str, str]:
+        common = {"verbose", "max_iter", "time_limit"}
+        return {k: "OSQP setting" for k in _osqp_setting_names() if k not in common}
+
+    def _settings(self) -> dict[str, Any]:
+        o = self.options
+        s: dict[str, Any] = {"eps_abs": o.tol, "eps_rel": 0.0, "polishing": True,
+                             "verbose": bool(o.verbose)}
+        if o.max_iter is not None:
+            s["max_iter"] = int(o.max_iter)
+        if o.time_limit is not None:
+            s["time_limit"] = float(o.time_limit)
+        s.update(o.native)
+        return s
+
+    def _stack(self, qp: QP) -> tuple[sp.csc_matrix, sp.csc_matrix, np.ndarray, np.ndarray]:
+        blocks, lower, upper = [], [], []
+        if qp.G is not None:
+            blocks.append(qp.G)
+            lower.append(np.full(qp.m_ineq, -np.inf))
+            upper.append(qp.h)
+        if qp.A is not None:
+            blocks.append(qp.A)
+            lower.append(qp.b)
+            upper.append(qp.b)
+        if qp.lb is not None or qp.ub is not None:
+            blocks.append(sp.identity(qp.n, format="csc") if qp.is_sparse else np.eye(qp.n))
+            lower.append(qp.lower_bounds())
+            upper.append(qp.upper_bounds())
+        if not blocks:
+            C = sp.csc_matrix((0, qp.n))
+        elif qp.is_sparse:
+            C = sp.vstack([sp.csc_matrix(b) for b in blocks], format="csc")
+            C.sort_indices()
+        else:
+            C = as_csc(np.vstack(blocks))
+        low = np.concatenate(lower) if lower else np.zeros(0)
+        up = np.concatenate(upper) if upper else np.zeros(0)
+        return as_csc(qp.P, upper=True), C, low, up
+
+    def setup(self, qp: QP) -> None:
+        self._sizes = (qp.m_ineq, qp.m_eq, qp.n if (qp.lb is not None or qp.ub is not None)
+                       else 0)
+        P, C, low, up = self._stack(qp)
+        self._P, self._C = P, C
+        settings = self._settings()
+        self._silence = bool(settings["polishing"]) and not settings["verbose"]
+        self._solver = osqp.OSQP()
+        self._solver.setup(P, qp.q, C, low, up, **settings)
+        self._fresh = True
+
+    def update(self, qp: QP) -> bool:
+        P, C, low, up = self._stack(qp)
+        if not (same_pattern(P, self._P) and same_pattern(C, self._C)):
+            return False
+        self._solver.update(q=qp.q, l=low, u=up, Px=P.data, Ax=C.data)
+        self._P, self._C = P, C
+        self._fresh = False
+        return True
+
+    def solve(self, warm: WarmStart | None) -> RawSolution:
+        if warm is not None:
+            mi, me, mb = self._sizes
+            y = stack_multipliers([(warm.z, mi), (warm.y, me), (warm.z_box, mb)])
+            self._solver.warm_start(x=warm.x, y=y)
+        if self._silence:
+            with silenced_stdout():
+                res = self._solver.solve(raise_error=False)
+        else:
+            res = self._solver.solve(raise_error=False)
+        info = res.info
+        claim = _STATUS.get(info.status_val, Status.NUMERICAL_ERROR)
+        x = np.array(res.x) if res.x is not None else None
+        y = np.array(res.y) if res.y is not None else None
+        found = x is not None and np.isfinite(x).all() and claim in (
+            Status.SOLVED, Status.SOLVED_INACCURATE, Status.MAX_ITER, Status.TIME_LIMIT)
+        mi, me, mb = self._sizes
+        z = y[:mi] if found and mi else None
+        yy = y[mi:mi + me] if found and me else None
+        z_box = y[mi + me:] if found and mb else None
+        return RawSolution(
+            x if found else None, yy, z, z_box, claim, str(info.status), int(info.iter),
+            warm_started=warm is not None or not self._fresh,
+            info={"osqp_run_time": info.run_time, "osqp_polish": int(info.status_polish)},
+        )

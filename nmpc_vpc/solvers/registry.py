@@ -1,0 +1,189 @@
+"""The solver registry: built-in back-ends, plug-ins, and ``qpsolvers:<name>``.
+
+Built-ins are declared here with their capabilities and imported only when first
+used, so that ``import nmpc_vpc`` does not pay for every solver library. Third-party
+back-ends register through :func:`register_solver` or the entry-point group
+``nmpc_vpc.solvers`` (each entry point names a :class:`Backend` subclass).
+"""
+
+from __future__ import annotations
+
+import importlib
+import importlib.util
+import warnings
+from collections.abc import Callable
+from dataclasses import dataclass
+from importlib.metadata import entry_points
+
+from ..errors import UnknownSolverError
+from .base import Backend, SolverInfo
+
+ENTRY_POINT_GROUP = "nmpc_vpc.solvers"
+QPSOLVERS_PREFIX = "qpsolvers:"
+
+
+@dataclass
+class _Entry:
+    info: SolverInfo
+    load: Callable[[], type[Backend]]
+
+
+def _lazy(path: str) -> Callable[[], type[Backend]]:
+    module, cls = path.split(":")
+
+    def load() -> type[Backend]:
+        return getattr(importlib.import_module(module, __package__), cls)
+
+    return load
+
+
+_BUILTINS = [
+    (SolverInfo("daqp", "active-set (dual)", "daqp", "daqp", warm_start=True, duals=True,
+                detects_infeasibility=True, stateful_update=True, sparse=False, dense=True,
+                time_limit=True, description="DAQP dual active-set solver (C, dense)"),
+     ".daqp_backend:DAQPBackend"),
+    (SolverInfo("osqp", "ADMM", "osqp", "osqp", warm_start=True, duals=True,
+                detects_infeasibility=True, stateful_update=True, sparse=True, dense=False,
+                time_limit=True, description="OSQP operator-splitting solver, with polishing"),
+     ".osqp_backend:OSQPBackend"),
+    (SolverInfo("clarabel", "interior-point", "clarabel", "clarabel", warm_start=False,
+                duals=True, detects_infeasibility=True, stateful_update=True, sparse=True,
+                dense=False, time_limit=True,
+                description="Clarabel interior-point conic solver (Rust)"),
+     ".clarabel_backend:ClarabelBackend"),
+    (SolverInfo("proxsuite", "proximal augmented Lagrangian", "proxsuite", "proxsuite",
+                warm_start=True, duals=True, detects_infeasibility=True, stateful_update=True,
+                sparse=False, dense=True, time_limit=False,
+                description="ProxSuite ProxQP, dense backend"),
+     ".proxsuite_backend:ProxSuiteBackend"),
+]
+
+_registry: dict[str, _Entry] = {
+    info.name: _Entry(info, _lazy(path)) for info, path in _BUILTINS
+}
+_plugins_loaded = False
+
+
+def _load_plugins() -> None:
+    global _plugins_loaded
+    if _plugins_loaded:
+        return
+    _plugins_loaded = True
+    for ep in entry_points(group=ENTRY_POINT_GROUP):
+        try:
+            backend = ep.load()
+            register_solver(backend, replace=False)
+        except Exception as exc:  # a broken plug-in must not break the toolkit
+            warnings.warn(f"nmpc-vpc: solver plug-in {ep.name!r} ({ep.value}) could not be "
+                          f"loaded: {exc}", RuntimeWarning, stacklevel=2)
+
+
+def register_solver(backend: type[Backend], *, replace: bool = False) -> SolverInfo:
+    """Add a back-end to the registry under ``backend.info.name``.
+
+    Parameters
+    ----------
+    backend : Backend subclass
+        A class with an ``info`` :class:`SolverInfo` and the :class:`Backend` methods.
+    replace : bool, default False
+        Allow replacing an existing entry of the same name.
+
+    Returns
+    -------
+    SolverInfo
+        The registered capabilities.
+    """
+    if not (isinstance(backend, type) and issubclass(backend, Backend)):
+        raise TypeError(f"register_solver expects a Backend subclass, got {backend!r}.")
+    info = getattr(backend, "info", None)
+    if not isinstance(info, SolverInfo):
+        raise TypeError(f"{backend.__name__}.info must be a SolverInfo.")
+    if info.name.startswith(QPSOLVERS_PREFIX):
+        raise ValueError(f"solver names starting with {QPSOLVERS_PREFIX!r} are reserved.")
+    if info.name in _registry and not replace:
+        raise ValueError(f"a solver named {info.name!r} is already registered; pass "
+                         "replace=True to override it.")
+    _registry[info.name] = _Entry(info, lambda: backend)
+    return info
+
+
+def unregister_solver(name: str) -> None:
+    """Remove a registered back-end (mainly for tests and plug-in development)."""
+    _registry.pop(name, None)
+
+
+def _is_available(info: SolverInfo) -> bool:
+    return info.module is None or importlib.util.find_spec(info.module) is not None
+
+
+def available_solvers(include_qpsolvers: bool = False) -> list[str]:
+    """Names of the back-ends that can run here.
+
+    Parameters
+    ----------
+    include_qpsolvers : bool, default False
+        Also list ``qpsolvers:<name>`` for every solver qpsolvers finds installed.
+    """
+    _load_plugins()
+    names = [name for name, entry in _registry.items() if _is_available(entry.info)]
+    if include_qpsolvers:
+        names += [QPSOLVERS_PREFIX + s for s in _qpsolvers_available()]
+    return names
+
+
+def registered_solvers() -> list[str]:
+    """Every registered name, installed or not."""
+    _load_plugins()
+    return list(_registry)
+
+
+def _qpsolvers_available() -> list[str]:
+    try:
+        import qpsolvers
+    except ImportError:  # pragma: no cover - a declared dependency
+        return []
+    return sorted(qpsolvers.available_solvers)
+
+
+def _unknown(name: str) -> UnknownSolverError:
+    via = ", ".join(QPSOLVERS_PREFIX + s for s in _qpsolvers_available()) or "none"
+    return UnknownSolverError(
+        f"unknown solver {name!r}. Available: {', '.join(available_solvers())}. Through "
+        f"qpsolvers: {via}. To add one: install its package (e.g. pip install piqp, then "
+        "use 'qpsolvers:piqp'), or register a Backend with nmpc_vpc.register_solver()."
+    )
+
+
+def _entry(name: str) -> _Entry:
+    if not isinstance(name, str):
+        raise UnknownSolverError(f"solver must be a name (str), got {name!r}.")
+    if name.startswith(QPSOLVERS_PREFIX):
+        from .qpsolvers_backend import qpsolvers_entry
+
+        inner = name[len(QPSOLVERS_PREFIX):]
+        if inner not in _qpsolvers_available():
+            raise UnknownSolverError(
+                f"qpsolvers cannot reach solver {inner!r} here. qpsolvers finds: "
+                f"{', '.join(_qpsolvers_available())}. Install it (pip install {inner}) or "
+                "pick one of those."
+            )
+        info, backend = qpsolvers_entry(inner)
+        return _Entry(info, lambda: backend)
+    _load_plugins()
+    entry = _registry.get(name)
+    if entry is None:
+        raise _unknown(name)
+    if not _is_available(entry.info):
+        raise UnknownSolverError(f"solver {name!r} is registered but its package is not "
+                                 f"installed: pip install {entry.info.package}")
+    return entry
+
+
+def solver_info(name: str) -> SolverInfo:
+    """Capabilities of a solver (see :class:`SolverInfo`)."""
+    return _entry(name).info
+
+
+def backend_class(name: str) -> type[Backend]:
+    """The :class:`Backend` subclass behind a solver name (imports it on first use)."""
+    return _entry(name).load()

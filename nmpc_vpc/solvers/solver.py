@@ -1,0 +1,214 @@
+"""One ``solve(qp)`` over every back-end, and the stateful :class:`Solver` for loops."""
+
+from __future__ import annotations
+
+from time import perf_counter
+from typing import Any
+
+from ..errors import SolverOptionError
+from ..qp import QP
+from .base import COMMON_OPTIONS, Backend, SolverInfo, SolverOptions
+from .registry import backend_class, solver_info
+from .result import QPResult, Status, WarmStart, classify
+
+#: Default back-end of :func:`solve`. Chosen by measurement (``benchmarks/solver_micro.py``):
+#: on the paper's 4-variable, 26-row QP DAQP is the fastest exact solver cold and
+#: stateful, it returns exact active-set solutions (residuals ~1e-15), detects
+#: infeasibility, and takes warm starts. Clarabel is the robust choice for large
+#: sparse problems.
+DEFAULT_SOLVER = "daqp"
+
+
+def _structure(qp: QP) -> tuple:
+    return (qp.n, qp.m_ineq, qp.m_eq, qp.lb is not None, qp.ub is not None, qp.is_sparse)
+
+
+class Solver:
+    """A configured back-end that keeps its workspace between solves.
+
+    Create one with :func:`make_solver`. :meth:`solve` updates the back-end's
+    workspace in place when the QP's structure is unchanged (OSQP / Clarabel /
+    ProxSuite ``update``, a DAQP ``Model``) and sets it up afresh otherwise; results
+    equal those of a cold :func:`solve` within ``tol``.
+
+    Attributes
+    ----------
+    name : str
+        Registry name of the back-end.
+    info : SolverInfo
+        Its capabilities.
+    options : SolverOptions
+        Common and back-end specific options.
+    """
+
+    def __init__(self, name: str, backend_cls: type[Backend], options: SolverOptions) -> None:
+        self.name = name
+        self.info: SolverInfo = getattr(backend_cls, "info", None) or solver_info(name)
+        self.options = options
+        self._backend_cls = backend_cls
+        self._backend: Backend | None = None
+        self._structure: tuple | None = None
+        self._tol = options.tol
+        self._time_limit = options.time_limit
+
+    def reset(self) -> None:
+        """Drop the workspace: the next solve sets up from scratch."""
+        self._backend = None
+        self._structure = None
+
+    def _new_backend(self) -> Backend:
+        return self._backend_cls(self.options)
+
+    def solve(self, qp: QP, warm_start: Any = None) -> QPResult:
+        """Solve ``qp``, reusing the workspace where the structure allows.
+
+        Parameters
+        ----------
+        qp : QP
+            The problem.
+        warm_start : array, WarmStart or QPResult, optional
+            Primal start, or primal and duals (used where the back-end takes them).
+
+        Returns
+        -------
+        QPResult
+            Never raises for a hard or infeasible problem: the status says what happened.
+        """
+        warm = WarmStart.coerce(warm_start, qp.n)
+        reason = qp.trivially_infeasible()
+        if reason is not None:
+            return QPResult(None, None, None, None, Status.PRIMAL_INFEASIBLE,
+                            f"trivially infeasible: {reason}", self.name, self._tol)
+        structure = _structure(qp)
+        t0 = perf_counter()
+        try:
+            reused = (self._backend is not None and structure == self._structure
+                      and self._backend.update(qp))
+            if not reused:
+                self._backend = self._new_backend()
+                self._backend.setup(qp)
+                self._structure = structure
+            t1 = perf_counter()
+            raw = self._backend.solve(warm)
+        except SolverOptionError:
+            raise
+        except Exception as exc:  # a back-end crash is a status, not a crash of the loop
+            self.reset()
+            t1 = t2 = perf_counter()
+            return QPResult(None, None, None, None, Status.NUMERICAL_ERROR,
+                            f"exception: {type(exc).__name__}: {exc}", self.name, self._tol,
+                            setup_time=t1 - t0, info={"exception": repr(exc)})
+        t2 = perf_counter()
+        residuals, objective = qp.check(raw.x, raw.y, raw.z, raw.z_box)
+        status = classify(raw.claim, residuals, self._tol)
+        if (self._time_limit is not None and not self.info.time_limit
+                and t2 - t1 > self._time_limit):
+            status = Status.TIME_LIMIT  # checked after the fact; see SolverInfo.time_limit
+        t3 = perf_counter()
+        info = raw.info
+        info["workspace"] = "updated" if reused else "setup"
+        return QPResult(raw.x, raw.y, raw.z, raw.z_box, status, raw.raw_status, self.name,
+                        self._tol, raw.iterations, t1 - t0, t2 - t1, t3 - t2, objective,
+                        residuals, raw.warm_started, raw.trace, info)
+
+    def __repr__(self) -> str:
+        return f"Solver({self.name!r}, tol={self._tol:g})"
+
+
+def make_solver(
+    name: str = DEFAULT_SOLVER,
+    *,
+    tol: float = 1e-6,
+    max_iter: int | None = None,
+    time_limit: float | None = None,
+    verbose: bool = False,
+    **solver_options: Any,
+) -> Solver:
+    """Configure a back-end once, for many solves (see :class:`Solver`).
+
+    Parameters
+    ----------
+    name : str
+        A registered name (:func:`available_solvers`) or ``"qpsolvers:<name>"``.
+    tol : float, default 1e-6
+        Absolute tolerance on our KKT residuals, mapped onto the back-end's own.
+    max_iter : int, optional
+        Iteration cap (back-end default when None).
+    time_limit : float, optional
+        Seconds per solve.
+    verbose : bool, default False
+        Let the back-end print.
+    **solver_options
+        Back-end specific options; unknown names raise :class:`SolverOptionError`
+        listing the legal ones (``qpsolvers:<name>`` passes them through to qpsolvers).
+
+    Raises
+    ------
+    UnknownSolverError
+        Unknown or uninstalled solver; the message lists the available ones.
+    SolverOptionError
+        Unknown option or invalid value.
+    """
+    backend_cls = backend_class(name)
+    if "warm_start" in solver_options:
+        raise SolverOptionError("warm_start is given per solve: solver.solve(qp, "
+                                "warm_start=...), or solve(qp, warm_start=...).")
+    legal = backend_cls.native_options()
+    if legal is not None:  # None: the back-end passes options through unchecked
+        unknown = sorted(set(solver_options) - set(legal))
+        if unknown:
+            raise SolverOptionError(
+                f"unknown option(s) {', '.join(map(repr, unknown))} for solver {name!r}. "
+                f"Common options: {', '.join(COMMON_OPTIONS)}. {name}-specific options: "
+                f"{', '.join(sorted(legal)) or 'none'}."
+            )
+    options = SolverOptions(tol=tol, max_iter=max_iter, time_limit=time_limit,
+                            verbose=verbose, native=solver_options)
+    solver = Solver(name, backend_cls, options)
+    solver._new_backend()  # validate option values now, not at the first solve
+    return solver
+
+
+def solve(
+    qp: QP,
+    solver: str = DEFAULT_SOLVER,
+    *,
+    tol: float = 1e-6,
+    max_iter: int | None = None,
+    time_limit: float | None = None,
+    warm_start: Any = None,
+    verbose: bool = False,
+    **solver_options: Any,
+) -> QPResult:
+    """Solve a QP with any registered back-end.
+
+    Parameters
+    ----------
+    qp : QP
+        The problem.
+    solver : str, default ``DEFAULT_SOLVER`` ("daqp")
+        A name from :func:`available_solvers`, or ``"qpsolvers:<name>"``.
+    tol : float, default 1e-6
+        Absolute tolerance: the result is ``solved`` only if our primal and dual
+        residuals, duality gap and multiplier signs are all within it.
+    max_iter, time_limit, verbose
+        See :func:`make_solver`.
+    warm_start : array, WarmStart or QPResult, optional
+        Starting point (primal, and duals where the back-end takes them).
+    **solver_options
+        Back-end specific options.
+
+    Returns
+    -------
+    QPResult
+
+    Examples
+    --------
+    >>> import numpy as np, nmpc_vpc as nv
+    >>> qp = nv.QP(np.eye(2), [1.0, 1.0], lb=[0.0, -np.inf], ub=[1.0, np.inf])
+    >>> res = nv.solve(qp, "clarabel")
+    >>> res.status.value, np.round(res.x, 6).tolist()
+    ('solved', [0.0, -1.0])
+    """
+    return make_solver(solver, tol=tol, max_iter=max_iter, time_limit=time_limit,
+                       verbose=verbose, **solver_options).solve(qp, warm_start)

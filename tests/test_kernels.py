@@ -1,0 +1,56 @@
+"""The compiled KKT kernel computes exactly what the numpy reference computes."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import nmpc_vpc as nv
+from nmpc_vpc import _kernels
+from nmpc_vpc.testing import paper_qp, random_qp
+
+pytestmark = pytest.mark.skipif(not _kernels.HAVE_NUMBA, reason="numba unavailable")
+
+
+def random_point(rng, qp):
+    x = rng.standard_normal(qp.n)
+    y = rng.standard_normal(qp.m_eq) if qp.m_eq else None
+    z = np.abs(rng.standard_normal(qp.m_ineq)) * (rng.random(qp.m_ineq) < 0.5) if qp.m_ineq \
+        else None
+    if z is not None and rng.random() < 0.3:
+        z[0] = -0.1  # a sign error
+    zb = rng.standard_normal(qp.n) * (rng.random(qp.n) < 0.5) \
+        if qp.lb is not None or qp.ub is not None else None
+    return x, y, z, zb
+
+
+@pytest.mark.parametrize("seed", range(40))
+def test_kernel_matches_numpy_reference(seed):
+    rng = np.random.default_rng(seed)
+    qp = random_qp(seed, n=int(rng.integers(1, 9)), m_ineq=int(rng.integers(0, 12)),
+                   m_eq=int(rng.integers(0, 2)), bounds=bool(rng.random() < 0.7),
+                   infinite_fraction=0.3)
+    x, y, z, zb = random_point(rng, qp)
+    fast, obj = qp.check(x, y, z, zb)
+    ref = qp._residuals_numpy(x, y, z, zb)
+    for a, b in zip((fast.primal, fast.dual, fast.gap, fast.dual_sign),
+                    (ref.primal, ref.dual, ref.gap, ref.dual_sign), strict=True):
+        assert a == pytest.approx(b, rel=1e-12, abs=1e-12)
+    assert obj == pytest.approx(qp.objective(x), rel=1e-12, abs=1e-12)
+
+
+def test_missing_or_misshapen_multipliers_give_inf_on_both_paths():
+    qp = paper_qp()
+    x = np.zeros(4)
+    for z, zb in [(None, np.zeros(4)), (np.zeros(25), np.zeros(4)), (np.zeros(26), None)]:
+        fast = qp.check(x, None, z, zb)[0]
+        ref = qp._residuals_numpy(x, None, z, zb)
+        assert np.isinf(fast.dual) and np.isinf(ref.dual)
+        assert fast.primal == ref.primal
+
+
+def test_trivially_infeasible_same_on_both_paths():
+    qp = nv.QP(np.eye(2), np.zeros(2), G=[[1.0, 0.0]], h=[np.inf], lb=[0.0, np.inf],
+               ub=[1.0, np.inf])
+    assert qp.trivially_infeasible() == "QP.lb[1] = inf"
+    assert qp.dense().trivially_infeasible() == "QP.lb[1] = inf"

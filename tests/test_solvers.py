@@ -1,0 +1,338 @@
+"""One parametrized suite over every registered back-end, driven by its capabilities.
+
+Each test runs for every solver in ``available_solvers()`` (the native back-ends, the
+neural ones and any plug-in) and one ``qpsolvers:<name>`` route; what is expected of a
+solver (infeasibility detection, in-place updates, warm starts) is read from its
+``SolverInfo``, as CasADi's plugin tests read their capability table.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+import nmpc_vpc as nv
+from nmpc_vpc.solvers import RawSolution, unregister_solver
+from nmpc_vpc.testing import infeasible_qp, paper_qp, paper_qp_sequence, random_qp, unbounded_qp
+
+SOLVERS = [*nv.available_solvers(), "qpsolvers:clarabel"]
+REFERENCE = "clarabel"
+TOL = 1e-7
+# Residuals within TOL bound x - x* by O(sqrt(TOL / mu)) in theory (mu: smallest
+# eigenvalue of P); this is the bound the solvers meet in practice on these problems.
+X_ATOL = 1e-4
+
+
+def reference(qp: nv.QP) -> nv.QPResult:
+    ref = nv.solve(qp, REFERENCE, tol=1e-10)
+    assert ref.residuals.max <= TOL / 5 * (1.0 + abs(ref.objective)), ref
+    return ref
+
+
+def assert_agrees(res: nv.QPResult, ref: nv.QPResult, tol: float = TOL,
+                  x_atol: float = X_ATOL) -> None:
+    """Certified by our residuals, and the same optimum as the reference."""
+    assert res.status is nv.Status.SOLVED, res
+    assert res.residuals.meets(tol)
+    scale = 1.0 + abs(ref.objective)
+    assert abs(res.objective - ref.objective) <= 10 * tol * scale, (res.objective, ref.objective)
+    np.testing.assert_allclose(res.x, ref.x, atol=x_atol)
+
+
+def info(name: str) -> nv.SolverInfo:
+    return nv.solver_info(name)
+
+
+@pytest.fixture(params=SOLVERS)
+def solver(request) -> str:
+    return request.param
+
+
+# --------------------------------------------------------------------------- agreement
+@settings(max_examples=15, deadline=None, derandomize=True,
+          suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(seed=st.integers(0, 2**31 - 1), n=st.integers(1, 12), m=st.integers(0, 20),
+       m_eq=st.integers(0, 3), log_cond=st.floats(0.0, 3.0), bounds=st.booleans(),
+       inf_frac=st.sampled_from([0.0, 0.3]))
+def test_random_strictly_convex_qps(solver, seed, n, m, m_eq, log_cond, bounds, inf_frac):
+    m_eq = min(m_eq, n - 1)
+    qp = random_qp(seed, n, m, m_eq, cond=10.0**log_cond, bounds=bounds,
+                   infinite_fraction=inf_frac)
+    assert_agrees(nv.solve(qp, solver, tol=TOL), reference(qp))
+
+
+def test_paper_qp(solver):
+    qp = paper_qp()
+    assert_agrees(nv.solve(qp, solver, tol=TOL), reference(qp))
+
+
+def test_equality_constrained(solver):
+    qp = random_qp(7, n=6, m_ineq=0, m_eq=3, bounds=False)
+    res = nv.solve(qp, solver, tol=TOL)
+    assert_agrees(res, reference(qp))
+    np.testing.assert_allclose(qp.A @ res.x, qp.b, atol=TOL)
+
+
+def test_infinite_bounds_everywhere(solver):
+    qp = nv.QP(np.diag([1.0, 2.0]), [-1.0, 1.0], G=[[1.0, 1.0], [1.0, -1.0]],
+               h=[np.inf, 0.25], lb=[-np.inf, -np.inf], ub=[np.inf, np.inf])
+    assert_agrees(nv.solve(qp, solver, tol=TOL), reference(qp))
+
+
+def test_unconstrained_and_tiny(solver):
+    qp = nv.QP([[2.0]], [-4.0])
+    res = nv.solve(qp, solver, tol=TOL)
+    assert res.success and res.x == pytest.approx([2.0], abs=1e-6)
+    qp = nv.QP([[2.0]], [-4.0], lb=[0.0], ub=[1.0])
+    res = nv.solve(qp, solver, tol=TOL)
+    assert res.success and res.x == pytest.approx([1.0], abs=1e-6)
+    assert res.z_box[0] > 0  # upper bound active: qpsolvers' sign
+
+
+def test_degenerate_duplicate_and_redundant_rows(solver):
+    # Same active row twice plus a weakly active bound: multipliers are not unique.
+    G = np.array([[1.0, 1.0], [1.0, 1.0], [2.0, 2.0]])
+    qp = nv.QP(np.eye(2), [-2.0, -2.0], G=G, h=[1.0, 1.0, 2.0], lb=[0.5, -5.0], ub=[5, 5])
+    res = nv.solve(qp, solver, tol=TOL)
+    # Degenerate: the cost rises only quadratically along the active face, so a gap of
+    # TOL leaves x within sqrt(TOL) of the optimum, and no closer.
+    assert_agrees(res, reference(qp), x_atol=3 * np.sqrt(TOL))
+    np.testing.assert_allclose(res.x, [0.5, 0.5], atol=3 * np.sqrt(TOL))
+
+
+# --------------------------------------------------------------------------- failures
+@pytest.mark.parametrize("make", [infeasible_qp, unbounded_qp])
+def test_infeasible_and_unbounded_are_never_solved(solver, make):
+    res = nv.solve(make(), solver, tol=TOL, max_iter=5000)
+    assert res.status is not nv.Status.SOLVED
+    if info(solver).detects_infeasibility:
+        expected = (nv.Status.PRIMAL_INFEASIBLE if make is infeasible_qp
+                    else nv.Status.DUAL_INFEASIBLE)
+        assert res.status in (expected, nv.Status.MAX_ITER, nv.Status.NUMERICAL_ERROR)
+
+
+def test_trivially_infeasible_bound_is_caught_for_every_solver(solver):
+    qp = nv.QP(np.eye(2), np.zeros(2), lb=[np.inf, 0.0], ub=[np.inf, 1.0])
+    res = nv.solve(qp, solver)
+    assert res.status is nv.Status.PRIMAL_INFEASIBLE and "lb[0]" in res.raw_status
+
+
+def test_results_always_carry_timings_and_residuals(solver):
+    res = nv.solve(paper_qp(), solver)
+    assert res.setup_time >= 0 and res.solve_time > 0 and res.check_time >= 0
+    assert res.solver == solver and res.raw_status
+    assert res.residuals == paper_qp().residuals(res.x, res.y, res.z, res.z_box)
+
+
+# --------------------------------------------------------------------------- loops
+def test_stateful_sequence_matches_cold_solves(solver):
+    qps = paper_qp_sequence(25, seed=3)
+    s = nv.make_solver(solver, tol=TOL)
+    prev = None
+    workspaces = []
+    for qp in qps:
+        res = s.solve(qp, warm_start=prev)
+        cold = nv.solve(qp, solver, tol=TOL)
+        assert_agrees(res, reference(qp))
+        np.testing.assert_allclose(res.x, cold.x, atol=X_ATOL)
+        workspaces.append(res.info["workspace"])
+        prev = res
+    if info(solver).stateful_update:
+        assert workspaces.count("updated") == len(qps) - 1
+    else:
+        assert set(workspaces) == {"setup"}
+
+
+def test_structure_change_falls_back_to_setup(solver):
+    s = nv.make_solver(solver)
+    a = s.solve(paper_qp())
+    b = s.solve(random_qp(0, n=4, m_ineq=5))  # different number of rows
+    c = s.solve(paper_qp(N=4, Nu=3))  # different n
+    assert a.success and b.success and c.success
+    assert b.info["workspace"] == c.info["workspace"] == "setup"
+
+
+def test_warm_start_is_used_where_supported(solver):
+    qp = paper_qp()
+    first = nv.solve(qp, solver, tol=TOL)
+    res = nv.solve(qp, solver, tol=TOL, warm_start=first)
+    assert res.success
+    assert res.warm_started == info(solver).warm_start
+    assert nv.solve(qp, solver, warm_start=first.x).success
+
+
+class _Liar(nv.Backend):
+    """Claims success with a wrong answer."""
+
+    info = nv.SolverInfo("liar", "test double", None, None, warm_start=False, duals=True,
+                         detects_infeasibility=False, stateful_update=False, sparse=False,
+                         dense=True)
+
+    def setup(self, qp):
+        self.qp = qp
+
+    def solve(self, warm):
+        n = self.qp.n
+        return RawSolution(np.full(n, 0.123), None, np.zeros(self.qp.m_ineq), np.zeros(n),
+                           nv.Status.SOLVED, "OPTIMAL (trust me)", 1)
+
+
+def test_a_wrong_answer_claimed_solved_is_reported_inaccurate():
+    nv.register_solver(_Liar)
+    try:
+        res = nv.solve(paper_qp(), "liar")
+        assert res.status is nv.Status.SOLVED_INACCURATE and not res.success
+        assert res.raw_status == "OPTIMAL (trust me)"
+    finally:
+        unregister_solver("liar")
+
+
+class _Crasher(_Liar):
+    info = nv.SolverInfo("crasher", "test double", None, None, False, True, False, False,
+                         False, True)
+
+    def solve(self, warm):
+        raise RuntimeError("segfault-ish")
+
+
+def test_a_crashing_backend_is_a_status_not_an_exception():
+    nv.register_solver(_Crasher)
+    try:
+        res = nv.solve(paper_qp(), "crasher")
+        assert res.status is nv.Status.NUMERICAL_ERROR and "segfault-ish" in res.raw_status
+        assert res.x is None
+    finally:
+        unregister_solver("crasher")
+
+
+class _Slow(_Liar):
+    info = nv.SolverInfo("slow", "test double", None, None, False, True, False, False,
+                         False, True, time_limit=False)
+
+    def solve(self, warm):
+        import time
+
+        time.sleep(0.02)
+        r = nv.solve(self.qp, "daqp")
+        return RawSolution(r.x, r.y, r.z, r.z_box, nv.Status.SOLVED, "ok", 1)
+
+
+def test_time_limit_is_checked_after_the_fact_when_not_native():
+    nv.register_solver(_Slow)
+    try:
+        assert nv.solve(paper_qp(), "slow").success
+        res = nv.solve(paper_qp(), "slow", time_limit=1e-3)
+        assert res.status is nv.Status.TIME_LIMIT and res.x is not None
+    finally:
+        unregister_solver("slow")
+
+
+# --------------------------------------------------------------------------- errors
+def test_unknown_solver_lists_available_and_how_to_install():
+    with pytest.raises(nv.UnknownSolverError) as exc:
+        nv.solve(paper_qp(), "gurobix")
+    msg = str(exc.value)
+    assert "gurobix" in msg and "daqp" in msg and "pip install" in msg
+    assert isinstance(exc.value, ValueError)
+    with pytest.raises(nv.UnknownSolverError, match="qpsolvers cannot reach"):
+        nv.solve(paper_qp(), "qpsolvers:nonexistent")
+
+
+@pytest.mark.parametrize("name", ["daqp", "osqp", "clarabel", "proxsuite"])
+def test_unknown_option_lists_the_legal_ones(name):
+    with pytest.raises(nv.SolverOptionError) as exc:
+        nv.solve(paper_qp(), name, no_such_option=1)
+    msg = str(exc.value)
+    assert "no_such_option" in msg and "tol" in msg and "max_iter" in msg
+    assert name in msg
+
+
+def test_native_options_pass_when_legal():
+    res = nv.solve(paper_qp(), "osqp", polishing=False, eps_abs=1e-3)
+    assert res.status in (nv.Status.SOLVED, nv.Status.SOLVED_INACCURATE)
+    assert nv.solve(paper_qp(), "clarabel", equilibrate_enable=False).success
+
+
+@pytest.mark.parametrize(("kwargs", "fragment"), [
+    ({"tol": -1.0}, "tol"), ({"tol": float("nan")}, "tol"), ({"max_iter": 0}, "max_iter"),
+    ({"max_iter": 2.5}, "max_iter"), ({"time_limit": -1}, "time_limit"),
+    ({"verbose": "yes"}, "verbose"),
+])
+def test_bad_common_option_values(kwargs, fragment):
+    with pytest.raises(nv.SolverOptionError, match=fragment):
+        nv.solve(paper_qp(), "daqp", **kwargs)
+
+
+def test_bad_warm_start_shape():
+    with pytest.raises(nv.SolverOptionError, match="warm_start"):
+        nv.solve(paper_qp(), "daqp", warm_start=np.zeros(3))
+
+
+def test_quiet_by_default(capfd, solver):
+    nv.solve(paper_qp(), solver)
+    nv.solve(infeasible_qp(), solver)
+    out, err = capfd.readouterr()
+    assert out == "" and err == ""
+
+
+# --------------------------------------------------------------------------- registry
+def test_capability_table_is_complete():
+    for name in nv.available_solvers():
+        i = nv.solver_info(name)
+        assert i.name == name and i.kind and (i.sparse or i.dense)
+        assert i.version is not None
+        assert isinstance(i.as_dict()["warm_start"], bool)
+
+
+def test_entry_point_plugins_are_loaded(monkeypatch):
+    from nmpc_vpc.solvers import registry
+
+    class EP:
+        name, value = "liar", "tests:_Liar"
+
+        def load(self):
+            return _Liar
+
+    monkeypatch.setattr(registry, "_plugins_loaded", False)
+    monkeypatch.setattr(registry, "entry_points", lambda group: [EP()] if group ==
+                        registry.ENTRY_POINT_GROUP else [])
+    try:
+        assert "liar" in nv.available_solvers()
+    finally:
+        unregister_solver("liar")
+
+
+def test_a_broken_plugin_warns_and_does_not_break(monkeypatch):
+    from nmpc_vpc.solvers import registry
+
+    class EP:
+        name, value = "broken", "nowhere:Nothing"
+
+        def load(self):
+            raise ImportError("no module named nowhere")
+
+    monkeypatch.setattr(registry, "_plugins_loaded", False)
+    monkeypatch.setattr(registry, "entry_points", lambda group: [EP()])
+    with pytest.warns(RuntimeWarning, match="broken"):
+        names = nv.available_solvers()
+    assert "daqp" in names
+
+
+def test_register_rejects_duplicates_and_non_backends():
+    with pytest.raises(ValueError, match="already registered"):
+        nv.register_solver(type("D", (_Liar,), {"info": nv.solver_info("daqp")}))
+    with pytest.raises(TypeError):
+        nv.register_solver(object)  # type: ignore[arg-type]
+
+
+def test_quiet_without_active_constraints(capfd, solver):
+    # OSQP prints about skipped polishing here whatever its verbose flag (osqp#785).
+    qp = nv.QP(np.eye(2), np.ones(2), G=[[1.0, 1.0]], h=[10.0], lb=[-10, -10], ub=[10, 10])
+    assert nv.solve(qp, solver).success
+    s = nv.make_solver(solver)
+    for _ in range(3):
+        s.solve(qp)
+    out, err = capfd.readouterr()
+    assert out == "" and err == ""
