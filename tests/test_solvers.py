@@ -47,6 +47,13 @@ def info(name: str) -> nv.SolverInfo:
 
 @pytest.fixture(params=SOLVERS)
 def solver(request) -> str:
+    """Every solver (failure-handling tests apply to all)."""
+    return request.param
+
+
+@pytest.fixture(params=[s for s in SOLVERS if nv.solver_info(s).convergent])
+def exact(request) -> str:
+    """The solvers expected to solve every convex QP (agreement tests)."""
     return request.param
 
 
@@ -56,46 +63,46 @@ def solver(request) -> str:
 @given(seed=st.integers(0, 2**31 - 1), n=st.integers(1, 12), m=st.integers(0, 20),
        m_eq=st.integers(0, 3), log_cond=st.floats(0.0, 3.0), bounds=st.booleans(),
        inf_frac=st.sampled_from([0.0, 0.3]))
-def test_random_strictly_convex_qps(solver, seed, n, m, m_eq, log_cond, bounds, inf_frac):
+def test_random_strictly_convex_qps(exact, seed, n, m, m_eq, log_cond, bounds, inf_frac):
     m_eq = min(m_eq, n - 1)
     qp = random_qp(seed, n, m, m_eq, cond=10.0**log_cond, bounds=bounds,
                    infinite_fraction=inf_frac)
-    assert_agrees(nv.solve(qp, solver, tol=TOL), reference(qp))
+    assert_agrees(nv.solve(qp, exact, tol=TOL), reference(qp))
 
 
-def test_paper_qp(solver):
+def test_paper_qp(exact):
     qp = paper_qp()
-    assert_agrees(nv.solve(qp, solver, tol=TOL), reference(qp))
+    assert_agrees(nv.solve(qp, exact, tol=TOL), reference(qp))
 
 
-def test_equality_constrained(solver):
+def test_equality_constrained(exact):
     qp = random_qp(7, n=6, m_ineq=0, m_eq=3, bounds=False)
-    res = nv.solve(qp, solver, tol=TOL)
+    res = nv.solve(qp, exact, tol=TOL)
     assert_agrees(res, reference(qp))
     np.testing.assert_allclose(qp.A @ res.x, qp.b, atol=TOL)
 
 
-def test_infinite_bounds_everywhere(solver):
+def test_infinite_bounds_everywhere(exact):
     qp = nv.QP(np.diag([1.0, 2.0]), [-1.0, 1.0], G=[[1.0, 1.0], [1.0, -1.0]],
                h=[np.inf, 0.25], lb=[-np.inf, -np.inf], ub=[np.inf, np.inf])
-    assert_agrees(nv.solve(qp, solver, tol=TOL), reference(qp))
+    assert_agrees(nv.solve(qp, exact, tol=TOL), reference(qp))
 
 
-def test_unconstrained_and_tiny(solver):
+def test_unconstrained_and_tiny(exact):
     qp = nv.QP([[2.0]], [-4.0])
-    res = nv.solve(qp, solver, tol=TOL)
+    res = nv.solve(qp, exact, tol=TOL)
     assert res.success and res.x == pytest.approx([2.0], abs=1e-6)
     qp = nv.QP([[2.0]], [-4.0], lb=[0.0], ub=[1.0])
-    res = nv.solve(qp, solver, tol=TOL)
+    res = nv.solve(qp, exact, tol=TOL)
     assert res.success and res.x == pytest.approx([1.0], abs=1e-6)
     assert res.z_box[0] > 0  # upper bound active: qpsolvers' sign
 
 
-def test_degenerate_duplicate_and_redundant_rows(solver):
+def test_degenerate_duplicate_and_redundant_rows(exact):
     # Same active row twice plus a weakly active bound: multipliers are not unique.
     G = np.array([[1.0, 1.0], [1.0, 1.0], [2.0, 2.0]])
     qp = nv.QP(np.eye(2), [-2.0, -2.0], G=G, h=[1.0, 1.0, 2.0], lb=[0.5, -5.0], ub=[5, 5])
-    res = nv.solve(qp, solver, tol=TOL)
+    res = nv.solve(qp, exact, tol=TOL)
     # Degenerate: the cost rises only quadratically along the active face, so a gap of
     # TOL leaves x within sqrt(TOL) of the optimum, and no closer.
     assert_agrees(res, reference(qp), x_atol=3 * np.sqrt(TOL))
@@ -127,26 +134,26 @@ def test_results_always_carry_timings_and_residuals(solver):
 
 
 # --------------------------------------------------------------------------- loops
-def test_stateful_sequence_matches_cold_solves(solver):
+def test_stateful_sequence_matches_cold_solves(exact):
     qps = paper_qp_sequence(25, seed=3)
-    s = nv.make_solver(solver, tol=TOL)
+    s = nv.make_solver(exact, tol=TOL)
     prev = None
     workspaces = []
     for qp in qps:
         res = s.solve(qp, warm_start=prev)
-        cold = nv.solve(qp, solver, tol=TOL)
+        cold = nv.solve(qp, exact, tol=TOL)
         assert_agrees(res, reference(qp))
         np.testing.assert_allclose(res.x, cold.x, atol=X_ATOL)
         workspaces.append(res.info["workspace"])
         prev = res
-    if info(solver).stateful_update:
+    if info(exact).stateful_update:
         assert workspaces.count("updated") == len(qps) - 1
     else:
         assert set(workspaces) == {"setup"}
 
 
-def test_structure_change_falls_back_to_setup(solver):
-    s = nv.make_solver(solver)
+def test_structure_change_falls_back_to_setup(exact):
+    s = nv.make_solver(exact)
     a = s.solve(paper_qp())
     b = s.solve(random_qp(0, n=4, m_ineq=5))  # different number of rows
     c = s.solve(paper_qp(N=4, Nu=3))  # different n
@@ -154,13 +161,13 @@ def test_structure_change_falls_back_to_setup(solver):
     assert b.info["workspace"] == c.info["workspace"] == "setup"
 
 
-def test_warm_start_is_used_where_supported(solver):
+def test_warm_start_is_used_where_supported(exact):
     qp = paper_qp()
-    first = nv.solve(qp, solver, tol=TOL)
-    res = nv.solve(qp, solver, tol=TOL, warm_start=first)
+    first = nv.solve(qp, exact, tol=TOL)
+    res = nv.solve(qp, exact, tol=TOL, warm_start=first)
     assert res.success
-    assert res.warm_started == info(solver).warm_start
-    assert nv.solve(qp, solver, warm_start=first.x).success
+    assert res.warm_started == info(exact).warm_start
+    assert nv.solve(qp, exact, warm_start=first.x).success
 
 
 class _Liar(nv.Backend):
@@ -327,11 +334,11 @@ def test_register_rejects_duplicates_and_non_backends():
         nv.register_solver(object)  # type: ignore[arg-type]
 
 
-def test_quiet_without_active_constraints(capfd, solver):
+def test_quiet_without_active_constraints(capfd, exact):
     # OSQP prints about skipped polishing here whatever its verbose flag (osqp#785).
     qp = nv.QP(np.eye(2), np.ones(2), G=[[1.0, 1.0]], h=[10.0], lb=[-10, -10], ub=[10, 10])
-    assert nv.solve(qp, solver).success
-    s = nv.make_solver(solver)
+    assert nv.solve(qp, exact).success
+    s = nv.make_solver(exact)
     for _ in range(3):
         s.solve(qp)
     out, err = capfd.readouterr()

@@ -52,6 +52,10 @@ class SolverInfo:
         A neural-dynamic (ODE) solver.
     time_limit : bool
         Enforces ``time_limit`` itself; otherwise it is checked after the solve.
+    convergent : bool
+        Converges to the KKT point of every convex QP it accepts. False for faithful
+        reproductions of published methods that cannot (the paper's eq. 35): from
+        those, tests expect honest non-solved statuses, not answers.
     description : str
         One line for tables.
     """
@@ -68,6 +72,7 @@ class SolverInfo:
     dense: bool
     neural: bool = False
     time_limit: bool = False
+    convergent: bool = True
     description: str = ""
 
     @property
