@@ -6,6 +6,8 @@ Mobile Robot Using Varying-Parameter Convergent Differential Neural Network".
 
 __version__ = "0.1.0"
 
+from . import models, references, scenarios
+from .controller import NMPC, Bounds, StepInfo
 from .errors import (
     BoundsOrderError,
     ModelError,
@@ -17,7 +19,9 @@ from .errors import (
     SolverOptionError,
     UnknownSolverError,
 )
+from .metrics import Metrics
 from .qp import QP, Residuals
+from .simulate import SimResult, simulate
 from .solvers import (
     DEFAULT_SOLVER,
     Backend,
@@ -37,9 +41,12 @@ from .solvers import (
 
 __all__ = [
     "DEFAULT_SOLVER",
+    "NMPC",
     "QP",
     "Backend",
+    "Bounds",
     "BoundsOrderError",
+    "Metrics",
     "ModelError",
     "NonFiniteError",
     "NotConvexError",
@@ -49,17 +56,23 @@ __all__ = [
     "RawSolution",
     "Residuals",
     "ShapeError",
+    "SimResult",
     "Solver",
     "SolverInfo",
     "SolverOptionError",
     "SolverOptions",
     "Status",
+    "StepInfo",
     "UnknownSolverError",
     "WarmStart",
     "__version__",
     "available_solvers",
     "make_solver",
+    "models",
+    "references",
     "register_solver",
+    "scenarios",
+    "simulate",
     "solve",
     "solver_info",
 ]

@@ -1,0 +1,460 @@
+"""Condensed MPC problems, derived symbolically by CasADi (SPEC sections 2-3).
+
+Each formulation writes the predicted trajectory, the cost and the constraints as CasADi
+expressions of the decision vector ``dec = (d, s)``: ``d`` stacks the input increments
+``Du_0, ..., Du_{Nu-1}`` (inputs are held after ``Nu``), ``s`` the slacks of soft state
+bounds. Everything is affine in ``dec`` (the dynamics are linear or linearized), so
+CasADi's derivatives give the QP exactly::
+
+    P = d2J/ddec2,  q = dJ/ddec (dec = 0),  G = dg/ddec,  h = -g(dec = 0)
+
+That happens once, at construction, into one ``casadi.Function``
+``(x, w_prev, ref, plan_x, plan_u) -> (P, q, G, h, lb, ub, predictions)``, evaluated each
+control step through a ``casadi.FunctionBuffer`` (no per-call Python overhead: ~1 us
+for N = 3 where an ordinary call with ``.full()`` costs ~60 us), or compiled with gcc
+(``codegen="jit"``).
+
+Formulations
+------------
+``"paper"``
+    Eqs. (18)-(26) as printed: Euler error model, decision = increments of the error
+    input ``u_e`` (eq. 5), prediction ``Xbar = H d + nu1hat + nu2hat`` with ``psi2`` in
+    every block of ``H`` (so the lateral error is not steerable inside the horizon),
+    hard rows ``E d <= r`` on ``u_e`` and ``X_e``. For reproduction only.
+``"ltv"``
+    The error model linearized along the reference (eq. 7, derived by CasADi for any
+    planar model), discretized per stage, driven by ``u - u_r`` of the physical input,
+    with the exact condensed prediction.
+``"rti"``
+    Real-time iteration NMPC: the nonlinear model in the world frame, discretized
+    (RK4 / Euler) and linearized with CasADi Jacobians along the previous plan shifted
+    by one step; ``sqp_iters > 1`` iterates to the full NMPC solution.
+"""
+
+from __future__ import annotations
+
+import hashlib
+from dataclasses import dataclass, field
+from typing import Any
+
+import casadi as ca
+import numpy as np
+
+from .errors import ModelError
+from .models import Model
+from .models.base import wrap_angle
+from .models.error import (
+    discretize_linear,
+    pose_error_linearization,
+    rotation,
+    tracking_error,
+)
+from .qp import QP
+
+FORMULATIONS = ("paper", "ltv", "rti")
+REF_COLUMNS = 5  # x_r, y_r, theta_r, v_r, omega_r (see nmpc_vpc.references)
+SDA_ITERATIONS = 12
+
+
+@dataclass(frozen=True, eq=False)
+class MPCSettings:
+    """Everything that defines a condensed MPC problem (validated by the controller).
+
+    Bounds are in the formulation's own input: the physical input for ``"ltv"`` and
+    ``"rti"``, the error input ``u_e`` of eq. (5) for ``"paper"``. State bounds act on
+    the formulation's state: the tracking error for ``"paper"`` / ``"ltv"``, the world
+    state for ``"rti"``.
+    """
+
+    model: Model
+    formulation: str
+    N: int
+    Nu: int
+    dt: float
+    Q: np.ndarray
+    R: np.ndarray
+    Ru: np.ndarray | None = None
+    terminal: str | np.ndarray | None = None
+    terminal_scale: float = 1.0
+    input_lb: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    input_ub: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    du_lb: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    du_ub: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    input_rows: tuple[np.ndarray, np.ndarray] | None = None
+    state_lb: np.ndarray | None = None
+    state_ub: np.ndarray | None = None
+    soft_states: bool = True
+    soft_penalty: tuple[float, float] = (1e3, 1e2)
+    discretization: str = "rk4"
+
+    @property
+    def nz(self) -> int:
+        """Size of the formulation's state (3 for the error formulations)."""
+        return self.model.nx if self.formulation == "rti" else 3
+
+    def key(self) -> str:
+        """Hash identifying the problem (for caches of built functions)."""
+        h = hashlib.sha256()
+        v, w = ca.SX.sym("v"), ca.SX.sym("w")
+        flat = str(self.model.reference_input(v, w)) if self.model.flat_input else ""
+        h.update(repr((self.model.name, str(self.model.ode), flat, self.formulation, self.N,
+                       self.Nu, self.dt, self.terminal_scale, self.soft_states,
+                       self.soft_penalty, self.discretization,
+                       None if self.terminal is None or isinstance(self.terminal, str)
+                       else "matrix", self.terminal if isinstance(self.terminal, str)
+                       else None)).encode())
+        for arr in (self.Q, self.R, self.Ru, None if isinstance(self.terminal, str)
+                    else self.terminal, self.input_lb, self.input_ub, self.du_lb, self.du_ub,
+                    self.state_lb, self.state_ub,
+                    *(self.input_rows or ())):
+            h.update(b"|" if arr is None else np.ascontiguousarray(arr, dtype=float).tobytes())
+        return h.hexdigest()[:16]
+
+
+def sda_riccati(A: Any, B: Any, Q: Any, R: Any, iterations: int = SDA_ITERATIONS) -> Any:
+    """Stabilizing solution of the discrete algebraic Riccati equation, symbolically.
+
+    The structured doubling algorithm (Chu, Fan & Lin, 2005) converges quadratically,
+    so a fixed, small number of iterations runs inside the compiled build function::
+
+        A+ = A W^-1 A,  G+ = G + A W^-1 G A',  H+ = H + A' H W^-1 A,  W = I + G H
+
+    from ``G = B R^-1 B'``, ``H = Q``; ``H`` tends to ``P`` with
+    ``P = A'PA - A'PB (R + B'PB)^-1 B'PA + Q``.
+    """
+    n = A.shape[0]
+    G = B @ ca.solve(R, B.T) if isinstance(R, ca.SX) else B @ ca.DM(np.linalg.inv(R)) @ B.T
+    H = ca.SX(Q)
+    Ak = A
+    eye = ca.SX.eye(n)
+    for _ in range(iterations):
+        Winv = ca.inv(eye + G @ H)
+        Ak, G, H = Ak @ Winv @ Ak, G + Ak @ Winv @ G @ Ak.T, H + Ak.T @ H @ Winv @ Ak
+        H = 0.5 * (H + H.T)
+    return H
+
+
+@dataclass
+class BuildOutput:
+    """Numerical result of one evaluation of a :class:`Condensed` build function."""
+
+    qp: QP
+    z_free: np.ndarray  # (N+1, nz) predicted formulation states at dec = 0
+    z_jac: np.ndarray  # ((N+1) nz, ndec) their sensitivity to dec
+    u_free: np.ndarray  # (N, nu) planned physical inputs at dec = 0
+    u_jac: np.ndarray  # (N nu, ndec)
+    error: np.ndarray  # (3,) current tracking error X_e (eq. 3)
+
+
+class Condensed:
+    """A formulation compiled into one CasADi build function (see the module docstring).
+
+    Parameters
+    ----------
+    settings : MPCSettings
+        The problem.
+    codegen : {"buffer", "jit"}
+        Evaluate through a FunctionBuffer of the SX function, or compile it with the
+        system C compiler (CasADi ``jit``) first.
+
+    Attributes
+    ----------
+    n_dec, n_slack, n_rows : int
+        Decision size (increments + slacks), number of slacks, number of rows of ``G``.
+    row_names : list of str
+        What each row of ``G`` constrains.
+    function : casadi.Function
+        The build function.
+    """
+
+    def __init__(self, settings: MPCSettings, codegen: str = "buffer") -> None:
+        self.settings = s = settings
+        model = s.model
+        N, Nu, nu, nz = s.N, s.Nu, model.nu, s.nz
+        self.nu, self.nz = nu, nz
+        x = ca.SX.sym("x", model.nx)
+        w_prev = ca.SX.sym("w_prev", nu)
+        ref = ca.SX.sym("ref", REF_COLUMNS * (N + 1))
+        plan_x = ca.SX.sym("plan_x", model.nx * (N + 1))
+        plan_u = ca.SX.sym("plan_u", nu * N)
+        d = ca.SX.sym("d", nu * Nu)
+        refm = ca.reshape(ref, REF_COLUMNS, N + 1)  # column k: stage k
+        D = [d[nu * i: nu * (i + 1)] for i in range(Nu)]
+        # Formulation input trajectory w_k = w_prev + sum_{i <= min(k, Nu-1)} Du_i (hold).
+        W, acc = [], w_prev
+        for k in range(N):
+            if k < Nu:
+                acc = acc + D[k]
+            W.append(acc)
+        pose = model.pose
+        if pose is None:
+            raise ModelError(f"model {model.name!r} has no pose (x, y, heading) indices: "
+                             "trajectory tracking needs them.")
+        ref_pose = [refm[0:3, k] for k in range(N + 1)]
+        v_r = [refm[3, k] for k in range(N + 1)]
+        w_r = [refm[4, k] for k in range(N + 1)]
+        state_pose = ca.vertcat(*[x[i] for i in pose])
+        error0 = tracking_error(state_pose, ref_pose[0])
+
+        build = {"paper": self._paper, "ltv": self._ltv, "rti": self._rti}[s.formulation]
+        Z, U, stage_cost, Zbound = build(x, w_prev, W, error0, ref_pose, v_r, w_r,
+                                         plan_x, plan_u)
+        # ---- cost
+        J = stage_cost
+        for i in range(Nu):
+            J = J + ca.bilin(ca.DM(s.R), D[i], D[i])
+        # ---- rows: input bounds and input rows on w_k, k < Nu (held afterwards)
+        rows, names = [], []
+        lb_w, ub_w = s.input_lb, s.input_ub
+        for k in range(Nu):
+            for i in range(nu):
+                if np.isfinite(ub_w[i]):
+                    rows.append(W[k][i] - ub_w[i])
+                    names.append(f"w[{k}][{i}] <= {ub_w[i]:g}")
+                if np.isfinite(lb_w[i]):
+                    rows.append(lb_w[i] - W[k][i])
+                    names.append(f"w[{k}][{i}] >= {lb_w[i]:g}")
+            if s.input_rows is not None:
+                C, dd = s.input_rows
+                for r in range(C.shape[0]):
+                    rows.append(ca.mtimes(ca.DM(C[r:r + 1]), U[k]) - dd[r])
+                    names.append(f"input row {r} at stage {k}")
+        # ---- state bounds, soft (one slack per bounded component) or hard
+        slack_of: dict[int, int] = {}
+        ns = 0
+        if s.state_lb is not None or s.state_ub is not None:
+            lo = s.state_lb if s.state_lb is not None else np.full(nz, -np.inf)
+            hi = s.state_ub if s.state_ub is not None else np.full(nz, np.inf)
+            bounded = [i for i in range(nz) if np.isfinite(lo[i]) or np.isfinite(hi[i])]
+            if s.soft_states:
+                slack_of = {i: j for j, i in enumerate(bounded)}
+                ns = len(bounded)
+        else:
+            lo = hi = None
+            bounded = []
+        sl = ca.SX.sym("s", ns)
+        if bounded:
+            for k in range(1, N + 1):
+                zk = Zbound[k]
+                for i in bounded:
+                    slack = sl[slack_of[i]] if i in slack_of else 0
+                    if np.isfinite(hi[i]):
+                        rows.append(zk[i] - slack - hi[i])
+                        names.append(f"z[{k}][{i}] <= {hi[i]:g}")
+                    if np.isfinite(lo[i]):
+                        rows.append(lo[i] - zk[i] - slack)
+                        names.append(f"z[{k}][{i}] >= {lo[i]:g}")
+            rho2, rho1 = s.soft_penalty
+            J = J + rho2 * ca.sumsqr(sl) + rho1 * ca.sum1(sl) if ns else J
+        dec = ca.vertcat(d, sl)
+        zero = ca.DM.zeros(dec.shape[0])
+        g = ca.vertcat(*rows) if rows else ca.SX.zeros(0, 1)
+        P = ca.substitute(ca.hessian(J, dec)[0], dec, zero)
+        q = ca.substitute(ca.gradient(J, dec), dec, zero)
+        G = ca.jacobian(g, dec)
+        h = -ca.substitute(g, dec, zero)
+        Zv, Uv = ca.vertcat(*Z), ca.vertcat(*U)
+        lb = np.concatenate([np.tile(s.du_lb, Nu), np.zeros(ns)])
+        ub = np.concatenate([np.tile(s.du_ub, Nu), np.full(ns, np.inf)])
+        self.n_dec, self.n_slack, self.n_rows = int(dec.shape[0]), ns, int(g.shape[0])
+        self.row_names = names
+        self._lb, self._ub = lb, ub
+        # Transposed matrix outputs: CasADi's column-major buffer is then numpy's C order.
+        outputs = [P, q, G.T, h, ca.substitute(Zv, dec, zero), ca.jacobian(Zv, dec).T,
+                   ca.substitute(Uv, dec, zero), ca.jacobian(Uv, dec).T, error0]
+        for i, o in enumerate(outputs):  # affine in dec, so nothing may remain of it
+            if ca.depends_on(o, dec):  # pragma: no cover - a formulation bug
+                raise AssertionError(f"build output {i} is not affine in the decision")
+        self.function = ca.Function(
+            f"build_{s.formulation}", [x, w_prev, ref, plan_x, plan_u],
+            [ca.densify(o) for o in outputs],
+            ["x", "w_prev", "ref", "plan_x", "plan_u"],
+            ["P", "q", "Gt", "h", "z_free", "z_jac_t", "u_free", "u_jac_t", "error"],
+            {"cse": True},
+        )
+        if codegen == "jit":
+            self.function = _jit(self.function)
+        elif codegen != "buffer":
+            raise ModelError(f"codegen {codegen!r} is unknown; use 'buffer' or 'jit'.")
+        self._setup_buffer()
+
+    # ------------------------------------------------------------------ formulations
+    def _terminal(self, Qe: Any, ref_pose: Any, v_r: Any, w_r: Any) -> Any:
+        """Terminal weight on the tracking error at stage N (3x3), or None."""
+        s = self.settings
+        if s.terminal is None:
+            return None
+        if isinstance(s.terminal, str):  # "riccati": SPEC 3
+            lin = pose_error_linearization(s.model)
+            Ac, Bc = lin(ref_pose, v_r, w_r)
+            Ad, Bd = discretize_linear(Ac, Bc, s.dt, s.discretization)
+            P = sda_riccati(Ad, Bd, ca.DM(Qe), s.R)
+            # No stabilizing solution when the reference stops: fall back to Q (SPEC 3).
+            P = ca.if_else(ca.fabs(v_r) > 1e-3, P, ca.DM(Qe))
+            return s.terminal_scale * P
+        return s.terminal_scale * ca.DM(s.terminal)
+
+    def _paper(self, x, w_prev, W, error0, ref_pose, v_r, w_r, plan_x, plan_u):
+        """Eqs. (13)-(26) as printed (SPEC 2)."""
+        s = self.settings
+        N, Nu, T = s.N, s.Nu, s.dt
+        psi2 = T * ca.DM([[1, 0], [0, 0], [0, 1]])  # eq. (14)
+
+        def psi1(X, k):  # eq. (13), with the reference velocities of stage k
+            return X + T * ca.vertcat(w_r[k] * X[1], -w_r[k] * X[0] + v_r[k] * X[2], 0)
+
+        Xhat = [error0]  # free response (nu1hat + nu2hat), input held at u_e(j-1)
+        for i in range(N):
+            Xhat.append(psi1(Xhat[i], i) + psi2 @ w_prev)
+        Z = [error0]
+        J = 0
+        for i in range(1, N + 1):
+            # Row block i of H holds psi2 in block columns 1..min(i, Nu): eq. (18).
+            Xi = Xhat[i] + psi2 @ (W[min(i, Nu) - 1] - w_prev)
+            Z.append(Xi)
+            J = J + ca.bilin(ca.DM(s.Q), Xi, Xi)
+        Pn = self._terminal(s.Q, ref_pose[N], v_r[N], w_r[N])
+        if Pn is not None:
+            J = J + ca.bilin(Pn, Z[N], Z[N])
+        # Physical inputs from u_e = (v_r cos(theta_e) - v, omega_r - omega), eq. (5).
+        U = [ca.vertcat(v_r[k] * ca.cos(Xhat[k][2]) - W[k][0], w_r[k] - W[k][1])
+             for k in range(N)]
+        return Z, U, J, Z
+
+    def _ltv(self, x, w_prev, W, error0, ref_pose, v_r, w_r, plan_x, plan_u):
+        """Error model linearized along the reference, exact condensing (SPEC 3)."""
+        s = self.settings
+        lin = pose_error_linearization(s.model)
+        Z, J = [error0], 0
+        U = list(W)
+        for k in range(s.N):
+            Ac, Bc = lin(ref_pose[k], v_r[k], w_r[k])
+            Ad, Bd = discretize_linear(Ac, Bc, s.dt, s.discretization)
+            u_ref = s.model.reference_input(v_r[k], w_r[k])
+            Z.append(Ad @ Z[k] + Bd @ (W[k] - u_ref))
+            J = J + ca.bilin(ca.DM(s.Q), Z[k + 1], Z[k + 1])
+            if s.Ru is not None:
+                J = J + ca.bilin(ca.DM(s.Ru), W[k] - u_ref, W[k] - u_ref)
+        Pn = self._terminal(s.Q, ref_pose[s.N], v_r[s.N], w_r[s.N])
+        if Pn is not None:
+            J = J + ca.bilin(Pn, Z[s.N], Z[s.N])
+        return Z, U, J, Z
+
+    def _rti(self, x, w_prev, W, error0, ref_pose, v_r, w_r, plan_x, plan_u):
+        """Nonlinear model linearized along the shifted previous plan (SPEC 3)."""
+        s = self.settings
+        model = s.model
+        nx, N = model.nx, s.N
+        F = model.discretize(s.dt, s.discretization)
+        xs, us = ca.SX.sym("xs", nx), ca.SX.sym("us", model.nu)
+        Fx = ca.Function("F_lin", [xs, us], [F(xs, us), ca.jacobian(F(xs, us), xs),
+                                              ca.jacobian(F(xs, us), us)])
+        xbar = [plan_x[nx * k: nx * (k + 1)] for k in range(N + 1)]
+        ubar = [plan_u[model.nu * k: model.nu * (k + 1)] for k in range(N)]
+        angles = list(model.angle_states)
+
+        def wrapped(v):  # wrap the angle components of a state difference
+            comps = [wrap_angle(v[i]) if i in angles else v[i] for i in range(nx)]
+            return ca.vertcat(*comps)
+
+        ix, iy, ith = model.pose
+        xref = []
+        for k in range(N + 1):
+            r = ca.SX.zeros(nx)
+            r[ix], r[iy], r[ith] = ref_pose[k][0], ref_pose[k][1], ref_pose[k][2]
+            xref.append(r)
+        pose_idx = list(model.pose)
+
+        def path_frame(diff, k):
+            # Pose components in the reference frame (x_e along, y_e across the path,
+            # to first order), so that Q weighs the tracking error as in "ltv"/"paper".
+            e = rotation(ref_pose[k][2]) @ ca.vertcat(*[diff[i] for i in pose_idx])
+            out = [diff[i] for i in range(nx)]
+            for j, i in enumerate(pose_idx):
+                out[i] = e[j]
+            return ca.vertcat(*out)
+
+        dx = wrapped(x - xbar[0])
+        Z = [xbar[0] + dx]
+        diffs = []
+        J = 0
+        for k in range(N):
+            Fk, Ak, Bk = Fx(xbar[k], ubar[k])
+            dx = Ak @ dx + Bk @ (W[k] - ubar[k]) + (Fk - xbar[k + 1])
+            Z.append(xbar[k + 1] + dx)
+            diff = path_frame(wrapped(xbar[k + 1] - xref[k + 1]) + dx, k + 1)
+            diffs.append(diff)
+            J = J + ca.bilin(ca.DM(s.Q), diff, diff)
+            if s.Ru is not None:
+                u_ref = model.reference_input(v_r[k], w_r[k])
+                J = J + ca.bilin(ca.DM(s.Ru), W[k] - u_ref, W[k] - u_ref)
+        if s.terminal is not None:
+            Qe = np.asarray(s.Q)[np.ix_(pose_idx, pose_idx)]
+            Pn = self._terminal(Qe, ref_pose[N], v_r[N], w_r[N])
+            if isinstance(s.terminal, str):  # P acts on the pose error, already in frame
+                pose_diff = ca.vertcat(*[diffs[-1][i] for i in pose_idx])
+                J = J + ca.bilin(Pn, pose_diff, pose_diff)
+            else:
+                J = J + ca.bilin(Pn, diffs[-1], diffs[-1])
+        return Z, list(W), J, Z
+
+    # ------------------------------------------------------------------ evaluation
+    def _setup_buffer(self) -> None:
+        s, f = self.settings, self.function
+        nd, m, N, nu, nz = self.n_dec, self.n_rows, s.N, self.nu, self.nz
+        self._in = [np.zeros(f.nnz_in(i)) for i in range(f.n_in())]
+        shapes = [(nd, nd), (nd,), (m, nd), (m,), (N + 1, nz), ((N + 1) * nz, nd), (N, nu),
+                  (N * nu, nd), (3,)]
+        self._out = [np.zeros(f.nnz_out(i)) for i in range(f.n_out())]
+        self._shapes = shapes
+        self._buffer, self._trigger = f.buffer()
+        for i, a in enumerate(self._in):
+            self._buffer.set_arg(i, memoryview(a))
+        for i, a in enumerate(self._out):
+            self._buffer.set_res(i, memoryview(a))
+
+    def evaluate(self, x: np.ndarray, w_prev: np.ndarray, ref: np.ndarray,
+                 plan_x: np.ndarray | None = None, plan_u: np.ndarray | None = None
+                 ) -> BuildOutput:
+        """Build the QP for one control step.
+
+        Parameters
+        ----------
+        x : (nx,) array
+            Measured state.
+        w_prev : (nu,) array
+            Previous formulation input (physical input; ``u_e`` for ``"paper"``).
+        ref : (N + 1, 5) array
+            Reference window (see :meth:`nmpc_vpc.references.Reference.window`).
+        plan_x, plan_u : arrays, optional
+            Linearization plan ``(N + 1, nx)`` and ``(N, nu)`` (``"rti"`` only).
+        """
+        a = self._in
+        a[0][:] = x
+        a[1][:] = w_prev
+        a[2][:] = ref.ravel()
+        if plan_x is not None:
+            a[3][:] = plan_x.ravel()
+            a[4][:] = plan_u.ravel()
+        self._trigger()
+        o, sh = self._out, self._shapes
+        P = o[0].reshape(sh[0]).copy()
+        G = o[2].reshape(sh[2]).copy() if self.n_rows else None
+        h = o[3].copy() if self.n_rows else None
+        qp = QP(P, o[1].copy(), G, h, None, None, self._lb, self._ub, validate=False)
+        return BuildOutput(qp, o[4].reshape(sh[4]).copy(), o[5].reshape(sh[5]).copy(),
+                           o[6].reshape(sh[6]).copy(), o[7].reshape(sh[7]).copy(),
+                           o[8].copy())
+
+
+_JIT_CACHE: dict[str, ca.Function] = {}
+
+
+def _jit(fn: ca.Function) -> ca.Function:
+    """Compile ``fn`` to machine code with CasADi's JIT (the system C compiler)."""
+    key = hashlib.sha256(fn.serialize().encode()).hexdigest()[:16]
+    if key not in _JIT_CACHE:
+        _JIT_CACHE[key] = ca.Function(fn.name() + "_jit", fn, {
+            "jit": True, "compiler": "shell",
+            "jit_options": {"flags": ["-O2"], "verbose": False}})
+    return _JIT_CACHE[key]

@@ -1,0 +1,27 @@
+"""Dynamic models in CasADi: the paper's robot, a kinematic bicycle, your own."""
+
+from .base import DISCRETIZATIONS, Model, integrate, wrap_angle
+from .error import (
+    discretize_linear,
+    pose_error_linearization,
+    rotation,
+    tracking_error,
+    unicycle_error_dynamics,
+    unicycle_error_linearization,
+)
+from .robots import differential_drive, kinematic_bicycle
+
+__all__ = [
+    "DISCRETIZATIONS",
+    "Model",
+    "differential_drive",
+    "discretize_linear",
+    "integrate",
+    "kinematic_bicycle",
+    "pose_error_linearization",
+    "rotation",
+    "tracking_error",
+    "unicycle_error_dynamics",
+    "unicycle_error_linearization",
+    "wrap_angle",
+]

@@ -1,0 +1,199 @@
+"""Ready-made closed-loop scenarios: the paper's two (SPEC 8) and a car on a sinusoid.
+
+A :class:`Scenario` bundles a model, a reference, an initial state, a duration and the
+controller settings of the experiment; :func:`nmpc_vpc.simulate` runs it with any
+solver and formulation. Scenarios are registered by name for the command line
+(``paper-circle``, ``paper-figure8``, ``sinusoid-bicycle``); add yours with
+:func:`register_scenario`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from .errors import ModelError
+from .models import Model, differential_drive, kinematic_bicycle
+from .references import Reference, circle, figure8, sinusoid
+
+#: Physical limits of the paper presets (SPEC 8): |Dv| <= 0.05 m/s, |Domega| <= 0.2 rad/s
+#: per step; |v| <= 0.5 m/s and |omega| <= 1 rad/s are the model's input limits.
+PAPER_INCREMENTS = (0.05, 0.2)
+
+
+@dataclass(frozen=True, eq=False)
+class Scenario:
+    """A closed-loop experiment.
+
+    Attributes
+    ----------
+    name : str
+        Registry name.
+    model : Model
+        Plant and prediction model.
+    reference : Reference
+        Trajectory to track.
+    x0 : ndarray
+        Initial state; the robot starts at rest (``u0 = 0``).
+    duration : float
+        Seconds simulated.
+    dt : float
+        Sampling period.
+    controller : dict
+        Default :class:`nmpc_vpc.NMPC` keyword arguments of the experiment.
+    transient : float
+        Seconds excluded from the "after transient" metrics.
+    figures : dict
+        Paper figure numbers of this scenario's plots (for titles).
+    description : str
+        One line.
+    """
+
+    name: str
+    model: Model
+    reference: Reference
+    x0: np.ndarray
+    duration: float
+    dt: float = 0.1
+    controller: dict[str, Any] = field(default_factory=dict)
+    transient: float = 10.0
+    figures: dict[str, int] = field(default_factory=dict)
+    description: str = ""
+
+    def replace(self, **changes: Any) -> Scenario:
+        """A copy with some fields changed (``controller`` entries are merged)."""
+        if "controller" in changes:
+            changes["controller"] = {**self.controller, **changes["controller"]}
+        return dataclasses.replace(self, **changes)
+
+    @property
+    def steps(self) -> int:
+        """Number of control steps."""
+        return round(self.duration / self.dt)
+
+
+#: Our tuning of the paper presets (same horizon, bounds and solver): the error weight
+#: is anisotropic in the path frame (x_e along, y_e across, theta_e), 10 / 100 / 1, and
+#: the Riccati terminal cost of that weight is scaled by 3. Found by a grid search over
+#: Q in {3, 10, 30} x {10, 30, 100} x {1, 3} and scale in {1, 3, 10} on the figure 8
+#: (docs/nmpc.md); it reaches the 1 cm tube in under 6 s with every formulation.
+TUNED = {"Q": [10.0, 100.0, 1.0], "terminal_cost": "riccati", "terminal_scale": 3.0}
+TUNINGS = ("paper", "tuned")
+
+
+def _paper_controller(tuning: str) -> dict[str, Any]:
+    # SPEC 8: N = 3, Nu = 2, eta1 = 3 I, eta2 = I, T = 0.1 s.
+    if tuning not in TUNINGS:
+        raise ModelError(f"tuning {tuning!r} is unknown; use one of {', '.join(TUNINGS)}.")
+    base = {"horizon": 3, "control_horizon": 2, "Q": 3.0, "R": 1.0, "dt": 0.1,
+            "increment_bounds": PAPER_INCREMENTS}
+    return {**base, **(TUNED if tuning == "tuned" else {})}
+
+
+def paper_circle(start: str = "ahead", duration: float = 10 * np.pi, tuning: str = "paper"
+                 ) -> Scenario:
+    """The paper's circle (Section 5.1): ``v_r = 0.2 m/s``, ``omega_r = 0.2 rad/s``.
+
+    Parameters
+    ----------
+    start : {"ahead", "behind"}
+        The paper's sentence contradicts itself (SPEC 8). ``"ahead"`` follows its symbols:
+        reference from ``X_r(0) = (1, 0, 0)``, robot at ``X(0) = (1.2, 0, 0)``, 0.2 m ahead
+        on the track. ``"behind"`` follows its words: the reference starts at 1.2, the
+        robot at 1.0.
+    duration : float
+        Seconds (default one lap, 10 pi).
+    tuning : {"paper", "tuned"}
+        The paper's weights (``Q = 3 I``, ``R = I``, no terminal cost) or ours
+        (:data:`TUNED`).
+    """
+    if start == "ahead":
+        ref, x0 = circle(1.0, 0.2, start=(1.0, 0.0)), np.array([1.2, 0.0, 0.0])
+    elif start == "behind":
+        ref, x0 = circle(1.0, 0.2, start=(1.2, 0.0)), np.array([1.0, 0.0, 0.0])
+    else:
+        raise ModelError(f"start {start!r} is unknown; use 'ahead' or 'behind'.")
+    name = "paper-circle" + ("" if start == "ahead" else "-behind") + \
+        ("" if tuning == "paper" else "-tuned")
+    return Scenario(
+        name, differential_drive(), ref, x0, duration, controller=_paper_controller(tuning),
+        transient=5.0,
+        figures={"path": 4, "heading": 5, "v": 6, "omega": 7, "position_error": 8,
+                 "heading_error": 9},
+        description="Hu et al. (2019) Sec. 5.1: circle of radius 1 m at 0.2 m/s",
+    )
+
+
+def paper_figure8(duration: float = 40 * np.pi, tuning: str = "paper") -> Scenario:
+    """The paper's figure 8 (Section 5.2): ``x_r = sin(0.1 t)``, ``y_r = 2 sin(0.05 t)``.
+
+    Reference from ``(0, 0, 0.7854)``, robot from ``(0.3, 0, 0.7)`` (SPEC 8); one period
+    is 40 pi s. With the paper's weights at N = 3 the lateral error stays at 0.16-0.2 m
+    for the whole period; ``tuning="tuned"`` (:data:`TUNED`) reaches 1 cm within 6 s.
+    """
+    return Scenario(
+        "paper-figure8" + ("" if tuning == "paper" else "-tuned"), differential_drive(),
+        figure8(), np.array([0.3, 0.0, 0.7]), duration,
+        controller=_paper_controller(tuning), transient=20.0,
+        figures={"path": 10, "heading": 11, "v": 12, "omega": 13, "position_error": 14,
+                 "heading_error": 15},
+        description="Hu et al. (2019) Sec. 5.2: figure 8, x = sin(0.1 t), y = 2 sin(0.05 t)",
+    )
+
+
+def sinusoid_bicycle(duration: float = 16.0) -> Scenario:
+    """A kinematic bicycle (car, L = 2.7 m) on a sinusoid at 5 m/s, starting 1 m off.
+
+    Stands in for the paper's CarSim experiment (Fig. 19), which needs proprietary
+    software (SPEC 8).
+    """
+    model = kinematic_bicycle(wheelbase=2.7, v_min=0.0, v_max=10.0, steer_max=0.5)
+    ref = sinusoid(amplitude=2.0, wavelength=40.0, speed=5.0)
+    return Scenario(
+        "sinusoid-bicycle", model, ref, np.array([0.0, 1.0, 0.0]), duration,
+        controller={"formulation": "rti", "horizon": 10, "control_horizon": 4,
+                    "Q": [1.0, 1.0, 0.5], "R": [0.1, 1.0], "dt": 0.1,
+                    "increment_bounds": (1.0, 0.1)},
+        transient=6.0, figures={"path": 19},
+        description="Kinematic bicycle on y = 2 sin(2 pi x / 40) at 5 m/s (cf. paper Fig. 19)",
+    )
+
+
+_SCENARIOS: dict[str, Callable[[], Scenario]] = {
+    "paper-circle": paper_circle,
+    "paper-circle-behind": lambda: paper_circle("behind"),
+    "paper-figure8": paper_figure8,
+    "paper-circle-tuned": lambda: paper_circle(tuning="tuned"),
+    "paper-figure8-tuned": lambda: paper_figure8(tuning="tuned"),
+    "sinusoid-bicycle": sinusoid_bicycle,
+}
+
+
+def register_scenario(name: str, factory: Callable[[], Scenario], replace: bool = False
+                      ) -> None:
+    """Make ``factory()`` available by ``name`` (CLI, benchmark suites)."""
+    if name in _SCENARIOS and not replace:
+        raise ValueError(f"scenario {name!r} exists; pass replace=True to override it.")
+    _SCENARIOS[name] = factory
+
+
+def available_scenarios() -> list[str]:
+    """Registered scenario names."""
+    return list(_SCENARIOS)
+
+
+def get_scenario(name: str) -> Scenario:
+    """The scenario registered as ``name``."""
+    factory = _SCENARIOS.get(name)
+    if factory is None:
+        raise ModelError(f"unknown scenario {name!r}; available: "
+                         f"{', '.join(available_scenarios())}.")
+    return factory()
+
+
+__all__ = ["Model", "Reference", "Scenario", "available_scenarios", "get_scenario",
+           "paper_circle", "paper_figure8", "register_scenario", "sinusoid_bicycle"]

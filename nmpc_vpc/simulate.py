@@ -1,0 +1,342 @@
+"""Closed-loop simulation: an NMPC controller driving a plant, recorded in a SimResult.
+
+>>> import nmpc_vpc as nv
+>>> res = nv.simulate(nv.scenarios.paper_circle(), solver="daqp", formulation="ltv",
+...                   duration=3.0)
+>>> res.state.shape, res.input.shape
+((31, 3), (30, 2))
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from functools import cached_property
+from pathlib import Path
+from typing import Any
+
+import casadi as ca
+import numpy as np
+
+from .controller import NMPC
+from .errors import ModelError
+from .metrics import Metrics, compute_metrics, input_violation
+from .models import Model, tracking_error
+from .qp import QP
+from .scenarios import Scenario, get_scenario
+
+PLANTS = ("auto", "exact", "rk4", "cvodes")
+_ARRAYS = ("time", "state", "input", "reference", "reference_input", "error", "w", "w_prev",
+           "success", "qp_iterations", "sqp_iterations", "residual", "build_time",
+           "solve_time", "glue_time", "step_time", "fallback", "status")
+
+
+@dataclass(eq=False)
+class SimResult:
+    """Arrays of a closed-loop run (``K`` steps, ``K + 1`` samples).
+
+    Attributes
+    ----------
+    time : (K+1,) array
+        Sample times.
+    state : (K+1, nx) array
+        Plant states.
+    input : (K, nu) array
+        Inputs applied (before input noise).
+    reference : (K+1, 5) array
+        ``x_r, y_r, theta_r, v_r, omega_r`` at the samples.
+    reference_input : (K+1, nu) array
+        The model's reference input ``u_r``.
+    error : (K+1, 3) array
+        Tracking error ``(x_e, y_e, theta_e)`` (eq. 3).
+    w, w_prev : (K, nu) arrays
+        The formulation's input and its previous value at each step (``u_e`` for the
+        paper formulation), for constraint checks.
+    success : (K,) bool array
+        Whether our residual check accepted the QP of each step.
+    status, fallback : (K,) str arrays
+        QP status and fallback used (``""`` for none).
+    qp_iterations, sqp_iterations : (K,) arrays
+        Back-end iterations and QPs per step.
+    residual : (K,) array
+        Largest KKT residual of each step's QP solution.
+    build_time, solve_time, glue_time, step_time : (K,) arrays
+        Seconds per step (see :class:`nmpc_vpc.controller.StepInfo`).
+    meta : dict
+        Scenario, solver, formulation, horizons, options, seed, package versions.
+    limits : dict
+        The controller's limits (for :attr:`metrics`).
+    qps : list of QP
+        The QP of every step, if recorded (``record_qps=True``).
+    """
+
+    time: np.ndarray
+    state: np.ndarray
+    input: np.ndarray
+    reference: np.ndarray
+    reference_input: np.ndarray
+    error: np.ndarray
+    w: np.ndarray
+    w_prev: np.ndarray
+    success: np.ndarray
+    qp_iterations: np.ndarray
+    sqp_iterations: np.ndarray
+    residual: np.ndarray
+    build_time: np.ndarray
+    solve_time: np.ndarray
+    glue_time: np.ndarray
+    step_time: np.ndarray
+    fallback: np.ndarray
+    status: np.ndarray
+    meta: dict[str, Any] = field(default_factory=dict)
+    limits: dict[str, Any] = field(default_factory=dict)
+    qps: list[QP] = field(default_factory=list)
+
+    @cached_property
+    def metrics(self) -> Metrics:
+        """Tracking, constraint, solver and timing metrics (see :class:`Metrics`)."""
+        viol = input_violation(self.w, self.w_prev, self.input, self.limits) \
+            if self.limits else 0.0
+        return compute_metrics(
+            self.time, self.error, self.success, int(np.sum(self.fallback != "")),
+            self.step_time, self.solve_time, self.build_time, self.glue_time,
+            self.qp_iterations, viol, float(self.meta.get("transient", 10.0)))
+
+    @property
+    def label(self) -> str:
+        """``scenario / formulation / solver / N``, for legends."""
+        m = self.meta
+        return (f"{m.get('scenario', '?')} {m.get('formulation', '?')} {m.get('solver', '?')} "
+                f"N={m.get('horizon', '?')}")
+
+    def plot(self, out_dir: str | Path | None = None, **kwargs: Any):
+        """The paper-style figures (see :func:`nmpc_vpc.plots.paper_figures`)."""
+        from .plots import paper_figures
+
+        return paper_figures(self, out_dir=out_dir, **kwargs)
+
+    def save(self, path: str | Path) -> Path:
+        """Write the arrays and the metadata to an ``.npz`` file (no pickles)."""
+        path = Path(path)
+        if path.suffix != ".npz":
+            path = path.with_name(path.name + ".npz")
+        arrays = {k: np.asarray(getattr(self, k)) for k in _ARRAYS}
+        arrays["fallback"] = arrays["fallback"].astype(str)
+        arrays["status"] = arrays["status"].astype(str)
+        limits = {k: (None if v is None else [np.asarray(a).tolist() for a in v]
+                      if isinstance(v, tuple) else np.asarray(v).tolist()
+                      if isinstance(v, np.ndarray) else v) for k, v in self.limits.items()}
+        arrays["meta_json"] = np.array(json.dumps({"meta": self.meta, "limits": limits},
+                                                  default=_json_default))
+        np.savez_compressed(path, **arrays)
+        return path
+
+    @classmethod
+    def load(cls, path: str | Path) -> SimResult:
+        """Read a result written by :meth:`save` (``allow_pickle=False``)."""
+        with np.load(Path(path), allow_pickle=False) as data:
+            arrays = {k: data[k] for k in _ARRAYS}
+            extra = json.loads(str(data["meta_json"]))
+        limits = {}
+        for k, v in extra["limits"].items():
+            if k == "rows" and v is not None:
+                limits[k] = tuple(np.asarray(a) for a in v)
+            elif isinstance(v, list):
+                limits[k] = np.asarray(v, dtype=float)
+            else:
+                limits[k] = v
+        return cls(**arrays, meta=extra["meta"], limits=limits)
+
+
+def _json_default(obj: Any) -> Any:
+    if isinstance(obj, np.ndarray):
+        return obj.tolist()
+    if isinstance(obj, (np.floating, np.integer)):
+        return obj.item()
+    return str(obj)
+
+
+def plant_stepper(model: Model, dt: float, plant: str = "auto"
+                  ) -> Callable[[np.ndarray, np.ndarray], np.ndarray]:
+    """``x_next = step(x, u)`` over ``dt`` for the simulated plant.
+
+    ``"exact"``: the model's closed form (the unicycle); ``"cvodes"``: CasADi's CVODES
+    integrator (tolerances 1e-10); ``"rk4"``: RK4 with 20 sub-steps; ``"auto"``: exact
+    where available, else CVODES.
+    """
+    if plant not in PLANTS:
+        raise ModelError(f"plant {plant!r} is unknown; use one of {', '.join(PLANTS)}.")
+    if plant == "auto":
+        plant = "exact" if model.exact_step is not None else "cvodes"
+    if plant == "exact":
+        if model.exact_step is None:
+            raise ModelError(f"model {model.name!r} has no closed-form step; use "
+                             "plant='cvodes' or 'rk4'.")
+        exact = model.exact_step
+        return lambda x, u: exact(x, u, dt)
+    if plant == "rk4":
+        F = model.discretize(dt, "rk4", steps=20)
+    else:
+        F = ca.integrator("plant", "cvodes", {"x": model.x, "p": model.u, "ode": model.ode},
+                          0.0, dt, {"abstol": 1e-10, "reltol": 1e-10})
+        F = ca.Function("plant_step", [model.x, model.u],
+                        [F(x0=model.x, p=model.u)["xf"]])
+    return lambda x, u: np.asarray(F(x, u)).ravel()
+
+
+def simulate(
+    scenario: Scenario | str | None = None,
+    *,
+    controller: NMPC | None = None,
+    solver: str | None = None,
+    formulation: str | None = None,
+    horizon: int | None = None,
+    control_horizon: int | None = None,
+    terminal_cost: Any = None,
+    solver_options: dict[str, Any] | None = None,
+    duration: float | None = None,
+    x0: Any = None,
+    plant: str = "auto",
+    input_noise: Any = None,
+    disturbance: Any = None,
+    seed: int = 0,
+    record_qps: bool = False,
+    on_step: Callable[[int, int], None] | None = None,
+    **controller_options: Any,
+) -> SimResult:
+    """Run a closed loop and record it.
+
+    Parameters
+    ----------
+    scenario : Scenario or str
+        The experiment (or its registered name). Its controller settings are the
+        defaults; the keywords below override them.
+    controller : NMPC, optional
+        A ready controller (then solver, formulation, horizons and other controller
+        options must not be given).
+    solver, formulation, horizon, control_horizon, terminal_cost, solver_options
+        Controller settings (see :class:`nmpc_vpc.NMPC`).
+    duration : float, optional
+        Seconds (default: the scenario's).
+    x0 : array, optional
+        Initial state (default: the scenario's).
+    plant : {"auto", "exact", "cvodes", "rk4"}
+        How the plant is integrated (see :func:`plant_stepper`).
+    input_noise : float or array, optional
+        Standard deviation of Gaussian noise added to the applied input.
+    disturbance : float, array or callable, optional
+        Additive state disturbance after each step: a standard deviation, or
+        ``f(t, x) -> dx``.
+    seed : int
+        Seed of the noise generator (recorded).
+    record_qps : bool
+        Keep every step's QP in :attr:`SimResult.qps` (for export).
+    on_step : callable, optional
+        ``on_step(k, K)`` after each step (progress bars).
+    **controller_options
+        Further :class:`nmpc_vpc.NMPC` keywords (Q, R, terminal_scale, ...).
+    """
+    if isinstance(scenario, str):
+        scenario = get_scenario(scenario)
+    if scenario is None and controller is None:
+        raise ModelError("simulate needs a scenario, or a controller with x0 and duration.")
+    given = {k: v for k, v in dict(solver=solver, formulation=formulation, horizon=horizon,
+                                    control_horizon=control_horizon,
+                                    terminal_cost=terminal_cost,
+                                    solver_options=solver_options).items() if v is not None}
+    given.update(controller_options)
+    if controller is None:
+        opts = {**scenario.controller, **given}
+        controller = NMPC(scenario.model, scenario.reference, **opts)
+    elif given:
+        raise ModelError(f"simulate got a ready controller and controller options "
+                         f"{sorted(given)}: configure the controller instead.")
+    ctrl = controller
+    model, ref, dt = ctrl.model, ctrl.reference, ctrl.dt
+    if scenario is not None and abs(scenario.dt - dt) > 1e-12 and "dt" not in given:
+        raise ModelError(f"controller dt = {dt} differs from the scenario's {scenario.dt}.")
+    x = np.asarray(scenario.x0 if x0 is None else x0, dtype=float).copy() \
+        if (x0 is not None or scenario is not None) else None
+    if x is None:
+        raise ModelError("simulate needs x0 when no scenario is given.")
+    T = duration if duration is not None else scenario.duration if scenario else None
+    if T is None or T <= 0:
+        raise ModelError(f"duration = {T!r}: give a positive number of seconds.")
+    K = round(T / dt)
+    step_plant = plant_stepper(model, dt, plant)
+    rng = np.random.default_rng(seed)
+    noise = None if input_noise is None else np.broadcast_to(
+        np.asarray(input_noise, float), (model.nu,))
+    ctrl.reset()
+    nx, nu = model.nx, model.nu
+    time = dt * np.arange(K + 1)
+    states = np.empty((K + 1, nx))
+    inputs, ws, wps = (np.empty((K, nu)) for _ in range(3))
+    success = np.zeros(K, bool)
+    iters, sqp, resid = np.zeros(K, int), np.zeros(K, int), np.full(K, np.nan)
+    times = {k: np.zeros(K) for k in ("build", "solve", "glue", "step")}
+    fallback = np.empty(K, dtype=object)
+    status = np.empty(K, dtype=object)
+    qps: list[QP] = []
+    states[0] = x
+    w_prev = None
+    u_prev = np.zeros(nu)
+    for k in range(K):
+        t = time[k]
+        # The paper formulation's input u_e depends on the reference (eq. 5).
+        ref0 = ref.window(t, dt, 0)[0] if ctrl.formulation == "paper" else None
+        if w_prev is None:
+            w_prev = ctrl.formulation_input(u_prev, x, ref0)
+        u, info = ctrl.step(x, t)
+        if not np.isfinite(u).all():  # the failure policy guarantees this never happens
+            raise AssertionError(f"non-finite input at t = {t}")  # pragma: no cover
+        inputs[k] = u
+        wps[k] = w_prev
+        ws[k] = w_prev = ctrl.formulation_input(u, x, ref0)
+        r = info.result
+        success[k] = r is not None and r.success
+        status[k] = r.status.value if r is not None else "none"
+        resid[k] = r.residuals.max if r is not None else np.nan
+        fallback[k] = info.fallback or ""
+        iters[k], sqp[k] = info.qp_iterations, info.sqp_iterations
+        times["build"][k], times["solve"][k] = info.build_time, info.solve_time
+        times["glue"][k], times["step"][k] = info.glue_time, info.total_time
+        if record_qps:
+            qps.append(info.qp)
+        u_apply = u if noise is None else u + noise * rng.standard_normal(nu)
+        x = step_plant(x, u_apply)
+        if disturbance is not None:
+            x = x + (disturbance(t, x) if callable(disturbance)
+                     else np.asarray(disturbance, float) * rng.standard_normal(nx))
+        states[k + 1] = x
+        if on_step is not None:
+            on_step(k, K)
+    refs = ref.sample(time)
+    pose = list(model.pose)
+    error = tracking_error(states[:, pose], refs[:, :3])
+    flat = ca.Function("flat", [v := ca.SX.sym("v"), w := ca.SX.sym("w")],
+                       [model.reference_input(v, w)]).map(K + 1)
+    u_ref = np.asarray(flat(refs[:, 3].reshape(1, -1), refs[:, 4].reshape(1, -1))).T
+    from . import __version__
+    meta = {
+        "scenario": scenario.name if scenario is not None else "custom",
+        "model": model.name, "reference": ref.name, "solver": ctrl.solver_name,
+        "solver_options": {k: v for k, v in ctrl.solver_options.items()},
+        "formulation": ctrl.formulation, "horizon": ctrl.N, "control_horizon": ctrl.Nu,
+        "dt": dt, "duration": float(K * dt), "terminal_cost": _describe(ctrl.settings.terminal),
+        "terminal_scale": ctrl.settings.terminal_scale, "sqp_iters": ctrl.sqp_iters,
+        "plant": plant, "seed": seed, "input_noise": None if noise is None else noise.tolist(),
+        "transient": scenario.transient if scenario is not None else 10.0,
+        "figures": dict(scenario.figures) if scenario is not None else {},
+        "state_names": list(model.state_names), "input_names": list(model.input_names),
+        "input_units": list(model.input_units),
+        "nmpc_vpc": __version__,
+    }
+    return SimResult(time, states, inputs, refs, u_ref, error, ws, wps, success, iters, sqp,
+                     resid, times["build"], times["solve"], times["glue"], times["step"],
+                     fallback.astype(str), status.astype(str), meta, ctrl.input_limits, qps)
+
+
+def _describe(terminal: Any) -> Any:
+    return terminal if terminal is None or isinstance(terminal, str) else "matrix"
