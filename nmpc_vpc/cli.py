@@ -1,69 +1,494 @@
 """The ``nmpc-vpc`` command line.
 
-User mistakes (unknown solver, scenario, bad horizon, ...) print one line naming the
+``nmpc-vpc --help`` lists the commands; each has ``--help`` with examples. User mistakes
+(unknown solver, scenario, formulation, bad horizon, ...) print one line naming the
 legal values and exit with status 2, without a traceback.
 """
 
 from __future__ import annotations
 
 import argparse
+import shlex
 import sys
 from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any
 
 from .errors import NmpcVpcError
 
-EPILOG_SOLVERS = """examples:
-  nmpc-vpc solvers
-  nmpc-vpc solvers --qpsolvers      # also list qpsolvers:<name> back-ends
-"""
+DEFAULTS: dict[str, Any] = {
+    "scenarios": "paper-circle,paper-figure8", "formulations": "ltv", "horizons": "3,20",
+    "control_horizon": 2, "tol": 1e-6, "repeat": 1, "seed": 0, "warm": True,
+}
 
 
 class UsageError(Exception):
     """A command-line mistake: reported in one line, exit status 2."""
 
 
-def _table(rows: list[list[str]], header: list[str]) -> str:
-    widths = [max(len(str(r[i])) for r in [header, *rows]) for i in range(len(header))]
-    line = "  ".join(h.ljust(w) for h, w in zip(header, widths, strict=True))
-    sep = "  ".join("-" * w for w in widths)
-    body = ["  ".join(str(c).ljust(w) for c, w in zip(r, widths, strict=True)) for r in rows]
-    return "\n".join([line, sep, *body])
+class _Parser(argparse.ArgumentParser):
+    """An ArgumentParser whose errors are one line: ``nmpc-vpc CMD: error: ...``."""
+
+    def error(self, message: str) -> None:  # type: ignore[override]
+        self.exit(2, f"{self.prog}: error: {message}\n")
 
 
+# ---------------------------------------------------------------------------- validation
+def _split(text: str | None) -> list[str]:
+    return [t.strip() for t in (text or "").split(",") if t.strip()]
+
+
+def _check_solvers(names: Sequence[str]) -> list[str]:
+    from .solvers import available_solvers
+    from .solvers.registry import QPSOLVERS_PREFIX, _qpsolvers_available
+
+    legal = available_solvers()
+    via = [QPSOLVERS_PREFIX + s for s in _qpsolvers_available()]
+    for n in names:
+        if n not in legal and n not in via:
+            raise UsageError(f"unknown solver {n!r}; legal: {', '.join(legal + via)}")
+    return list(names)
+
+
+def _check_scenarios(names: Sequence[str]) -> list[str]:
+    from .scenarios import available_scenarios
+
+    legal = available_scenarios()
+    for n in names:
+        if n not in legal:
+            raise UsageError(f"unknown scenario {n!r}; legal: {', '.join(legal)}")
+    return list(names)
+
+
+def _check_formulations(names: Sequence[str]) -> list[str]:
+    from .condensing import FORMULATIONS
+
+    for n in names:
+        if n not in FORMULATIONS:
+            raise UsageError(f"unknown formulation {n!r}; legal: {', '.join(FORMULATIONS)}")
+    return list(names)
+
+
+def _check_horizons(text: str, control: int | None) -> list[int]:
+    try:
+        values = [int(t) for t in _split(text)]
+    except ValueError:
+        raise UsageError(f"bad horizon list {text!r}; give positive integers, e.g. 3,10,20"
+                         ) from None
+    if not values or any(v < 1 for v in values):
+        raise UsageError(f"bad horizon list {text!r}; give positive integers, e.g. 3,10,20")
+    if control is not None and (control < 1 or control > min(values)):
+        raise UsageError(f"bad control horizon {control}; it must be in [1, {min(values)}] "
+                         "(at most the smallest horizon)")
+    return values
+
+
+def _positive(kind: type, what: str) -> Callable[[str], Any]:
+    def parse(text: str) -> Any:
+        try:
+            value = kind(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{what} must be a positive {kind.__name__}, "
+                                             f"got {text!r}") from None
+        if not value > 0:
+            raise argparse.ArgumentTypeError(f"{what} must be positive, got {text!r}")
+        return value
+
+    return parse
+
+
+def _progress(total: int, desc: str):
+    from tqdm import tqdm
+
+    return tqdm(total=total, desc=desc, delay=1.0, file=sys.stderr, leave=False,
+                dynamic_ncols=True)
+
+
+def _out_dir(path: str | None, default: str) -> Path:
+    out = Path(path or default)
+    out.mkdir(parents=True, exist_ok=True)
+    return out
+
+
+def _command_line(argv: Sequence[str] | None) -> str:
+    args = sys.argv[1:] if argv is None else list(argv)
+    return "nmpc-vpc " + " ".join(shlex.quote(a) for a in args)
+
+
+# ---------------------------------------------------------------------------- commands
 def cmd_solvers(args: argparse.Namespace) -> int:
+    from .bench.report import text_table, write_json
     from .solvers import available_solvers, solver_info
 
     def yes(flag: bool) -> str:
         return "yes" if flag else "-"
 
-    rows = []
-    for name in available_solvers(include_qpsolvers=args.qpsolvers):
-        info = solver_info(name)
-        rows.append([name, info.kind, info.version or "?", yes(info.warm_start), yes(info.duals),
-                     yes(info.detects_infeasibility), yes(info.stateful_update),
-                     "sparse" if info.sparse else "dense", yes(info.neural)])
-    print(_table(rows, ["solver", "kind", "version", "warm", "duals", "infeas.", "stateful",
-                        "matrices", "neural"]))
+    infos = [solver_info(n) for n in available_solvers(include_qpsolvers=args.qpsolvers)]
+    if args.json:
+        write_json([i.as_dict() for i in infos], Path(args.json))
+    rows = [[i.name, i.kind, i.version or "?", yes(i.warm_start), yes(i.duals),
+             yes(i.detects_infeasibility), yes(i.stateful_update),
+             "sparse" if i.sparse else "dense", yes(i.neural), yes(i.convergent)]
+            for i in infos]
+    print(text_table(rows, ["solver", "kind", "version", "warm", "duals", "infeas.",
+                            "stateful", "matrices", "neural", "convergent"]))
     return 0
+
+
+def cmd_run(args: argparse.Namespace) -> int:
+    from .bench.machine import machine_info
+    from .bench.report import markdown_table, text_table
+    from .scenarios import get_scenario
+    from .simulate import simulate
+
+    _check_scenarios([args.scenario])
+    _check_solvers([args.solver])
+    if args.formulation:
+        _check_formulations([args.formulation])
+    sc = get_scenario(args.scenario)
+    opts = {k: v for k, v in {"formulation": args.formulation, "horizon": args.horizon,
+                              "control_horizon": args.control_horizon,
+                              "terminal_cost": args.terminal_cost}.items() if v is not None}
+    n = opts.get("horizon", sc.controller.get("horizon", 3))
+    nu = opts.get("control_horizon", sc.controller.get("control_horizon", 2))
+    if nu > n:
+        raise UsageError(f"bad control horizon {nu}; it must be in [1, horizon = {n}]")
+    out = _out_dir(args.out, f"results/run-{args.scenario}")
+    duration = args.duration or sc.duration
+    bar = _progress(round(duration / sc.dt), f"{args.scenario} {args.solver}")
+    try:
+        res = simulate(sc, solver=args.solver, solver_options={"tol": args.tol},
+                       duration=duration, on_step=lambda k, K: bar.update(1), **opts)
+    finally:
+        bar.close()
+    m = res.metrics.as_dict()
+    rows = [[k, _fmt_metric(k, v)] for k, v in m.items()]
+    print(f"{res.label}: {res.input.shape[0]} steps")
+    print(text_table(rows, ["metric", "value"]))
+    path = res.save(out / "result.npz")
+    figures = {} if args.no_plots else res.plot(out / "figures")
+    report = ["# nmpc-vpc run", "", f"Command: `{args.command_line}`", "",
+              f"Run: {res.label}, {res.input.shape[0]} steps of {res.meta['dt']} s.", "",
+              markdown_table(rows, ["metric", "value"]), ""]
+    report += [f"![{k}](figures/{p.name})" for k, p in figures.items()]
+    report += ["", "## Machine", "", _machine_md(machine_info())]
+    (out / "report.md").write_text("\n".join(report) + "\n")
+    print(f"wrote {path}, {out / 'report.md'} and {len(figures)} figures in {out}")
+    return 0
+
+
+def _machine_md(info: dict[str, Any]) -> str:
+    from .bench.machine import machine_markdown
+
+    return machine_markdown(info)
+
+
+def _fmt_metric(key: str, value: Any) -> str:
+    if key.startswith(("step_time", "solve_time", "build_time", "glue_time")):
+        return f"{value * 1e6:.1f} us"
+    if isinstance(value, float):
+        return f"{value:.4g}"
+    return str(value)
+
+
+def _resolve_bench(args: argparse.Namespace) -> dict[str, Any]:
+    """Command-line values over suite-file values over defaults."""
+    suite: dict[str, Any] = {}
+    if args.suite:
+        from .bench.suites import load_suite
+
+        suite = load_suite(args.suite)
+    out = dict(DEFAULTS)
+    out.update(suite)
+    for key in ("solvers", "scenarios", "formulations", "horizons", "control_horizon", "tol",
+                "repeat", "seed", "duration", "warm"):
+        value = getattr(args, key, None)
+        if value is not None:
+            out[key] = value
+    return out
+
+
+def cmd_bench(args: argparse.Namespace) -> int:
+    from .solvers import available_solvers
+
+    cfg = _resolve_bench(args)
+    solvers = _check_solvers(_split(cfg.get("solvers")) if cfg.get("solvers")
+                             else available_solvers())
+    out = _out_dir(args.out, "results/bench")
+    if args.qp_set:
+        return _bench_qp_set(args, cfg, solvers, out)
+    from .bench.closed_loop import RunConfig
+
+    scenarios = _check_scenarios(_split(cfg["scenarios"]))
+    formulations = _check_formulations(_split(cfg["formulations"]))
+    horizons = _check_horizons(str(cfg["horizons"]), int(cfg["control_horizon"]))
+    repeat = int(cfg["repeat"])
+    configs = [RunConfig(sc, s, f, n, int(cfg["control_horizon"]), float(cfg["tol"]),
+                         bool(cfg["warm"]), r, int(cfg["seed"]), cfg.get("duration"))
+               for sc in scenarios for f in formulations for n in horizons
+               for s in solvers for r in range(repeat)]
+    return _bench_closed_loop(args, configs, out)
+
+
+def _bench_closed_loop(args: argparse.Namespace, configs, out: Path) -> int:
+    import numpy as np
+
+    from .bench.closed_loop import COLUMNS
+    from .bench.machine import machine_info
+    from .bench.report import (
+        CLOSED_LOOP_HEADER,
+        closed_loop_markdown,
+        closed_loop_table,
+        horizon_figure,
+        save_figure,
+        step_time_figure,
+        text_table,
+        tracking_figure,
+        write_csv,
+        write_json,
+    )
+    from .bench.sweep import run_configs
+
+    bar = _progress(len(configs), "bench")
+    try:
+        outcomes = run_configs(configs, jobs=args.jobs, scheduler=args.scheduler,
+                               progress=bar.update)
+    finally:
+        bar.close()
+    rows = [o[0] for o in outcomes]
+    print(text_table(closed_loop_table(rows), CLOSED_LOOP_HEADER))
+    if args.profile:
+        _print_profile(rows)
+    machine = machine_info()
+    write_csv(rows, COLUMNS, out / "results.csv")
+    write_json({"machine": machine, "command": args.command_line,
+                "configs": [c.as_dict() for c in configs], "rows": rows}, out / "results.json")
+    np.savez_compressed(out / "series.npz", **{
+        f"{i}__{k}": v for i, (_, s) in enumerate(outcomes) for k, v in s.items()})
+    plots = []
+    groups: dict[tuple, dict[str, Any]] = {}
+    for (_, series), cfg in zip(outcomes, configs, strict=True):
+        if series:
+            key = (cfg.scenario, cfg.formulation, cfg.horizon)
+            groups.setdefault(key, {})[cfg.solver + (f" r{cfg.repeat}" if cfg.repeat else "")
+                                       ] = series
+    for (sc, form, n), series in groups.items():
+        name = f"step_times_{sc}_{form}_N{n}.png"
+        save_figure(step_time_figure({k: s["step_time"] for k, s in series.items()},
+                                     f"Per-step time: {sc}, {form}, N = {n}"), out / name)
+        plots.append(name)
+        name = f"tracking_{sc}_{form}_N{n}.png"
+        save_figure(tracking_figure(series, f"Position error: {sc}, {form}, N = {n}"),
+                    out / name)
+        plots.append(name)
+    if len({c.horizon for c in configs}) > 1:
+        for sc in sorted({c.scenario for c in configs}):
+            for form in sorted({c.formulation for c in configs}):
+                sel = [r for r in rows if r["scenario"] == sc and r["formulation"] == form]
+                name = f"horizon_{sc}_{form}.png"
+                save_figure(horizon_figure(sel, f"Step time vs horizon: {sc}, {form}"),
+                            out / name)
+                plots.append(name)
+    (out / "report.md").write_text(closed_loop_markdown(rows, machine, args.command_line,
+                                                        plots))
+    failed = sum(1 for r in rows if r["error"])
+    print(f"wrote {out / 'results.csv'}, results.json, report.md and {len(plots)} plots in "
+          f"{out}" + (f"; {failed} runs failed (see the error column)" if failed else ""))
+    return 0
+
+
+def _print_profile(rows: list[dict[str, Any]]) -> None:
+    from .bench.report import text_table, us
+
+    table = []
+    for r in rows:
+        if r["error"]:
+            continue
+        total = r["step_time_median"]
+        parts = [r["build_time_median"], r["solve_time_median"], r["glue_time_median"]]
+        table.append([r["run_id"], us(total), *(f"{us(p)} ({p / total:.0%})" for p in parts)])
+    print("\nWhere the time goes (medians per step):")
+    print(text_table(table, ["run", "step [us]", "build [us]", "solve+check [us]",
+                             "glue [us]"]))
+
+
+def _bench_qp_set(args: argparse.Namespace, cfg: dict[str, Any], solvers: list[str],
+                  out: Path) -> int:
+    from .bench.machine import machine_info
+    from .bench.qpset import COLUMNS, aggregate, load_qp_set, performance_profiles, run_qp_set
+    from .bench.report import (
+        QPSET_HEADER,
+        profile_figure,
+        qpset_markdown,
+        qpset_table,
+        save_figure,
+        text_table,
+        write_csv,
+        write_json,
+    )
+
+    try:
+        problems = load_qp_set(args.qp_set)
+    except FileNotFoundError as exc:
+        raise UsageError(str(exc)) from None
+    tol, repeat = float(cfg["tol"]), int(cfg["repeat"])
+    bar = _progress(len(problems) * len(solvers) * repeat, "qp-set")
+    try:
+        rows = run_qp_set(problems, solvers, tol=tol, repeat=repeat, warm=bool(cfg["warm"]),
+                          on_solve=lambda: bar.update(1))
+    finally:
+        bar.close()
+    stats = aggregate(rows, tol)
+    print(f"{len(problems)} QPs from {args.qp_set}, tol = {tol:g}")
+    print(text_table(qpset_table(stats), QPSET_HEADER))
+    machine = machine_info()
+    write_csv(rows, COLUMNS, out / "qpset_results.csv")
+    write_json({"machine": machine, "command": args.command_line, "tol": tol, "stats": stats,
+                "rows": rows}, out / "qpset_results.json")
+    taus, profiles = performance_profiles(rows)
+    save_figure(profile_figure(taus, profiles, f"Performance profiles ({len(problems)} QPs)"),
+                out / "performance_profiles.png")
+    (out / "qpset_report.md").write_text(
+        qpset_markdown(stats, machine, args.command_line, tol, ["performance_profiles.png"]))
+    print(f"wrote qpset_results.csv, qpset_results.json, qpset_report.md and "
+          f"performance_profiles.png in {out}")
+    return 0
+
+
+def cmd_export_qps(args: argparse.Namespace) -> int:
+    from .bench.report import write_json
+    from .scenarios import get_scenario
+    from .simulate import simulate
+
+    _check_scenarios([args.scenario])
+    _check_solvers([args.solver])
+    if args.formulation:
+        _check_formulations([args.formulation])
+    sc = get_scenario(args.scenario)
+    opts = {k: v for k, v in {"formulation": args.formulation, "horizon": args.horizon,
+                              "control_horizon": args.control_horizon}.items()
+            if v is not None}
+    out = _out_dir(args.out, "")
+    res = simulate(sc, solver=args.solver, duration=args.duration, record_qps=True, **opts)
+    index = []
+    for k, qp in enumerate(res.qps):
+        if k % args.every == 0:
+            path = qp.save(out / f"{sc.name}_{res.meta['formulation']}_{k:05d}")
+            index.append({"file": path.name, "step": k, "t": float(res.time[k])})
+    write_json({"scenario": sc.name, "meta": res.meta, "qps": index}, out / "index.json")
+    print(f"wrote {len(index)} QPs ({res.qps[0]!r}) to {out}")
+    return 0
+
+
+def cmd_demo(args: argparse.Namespace) -> int:
+    from .bench.demo import run_demo
+
+    out = _out_dir(args.out, "results/demo")
+    run_demo(out, quick=args.quick, command=args.command_line, echo=print)
+    return 0
+
+
+# ---------------------------------------------------------------------------- parser
+_EPILOGS = {
+    "solvers": "examples:\n  nmpc-vpc solvers\n  nmpc-vpc solvers --qpsolvers --json solvers.json",
+    "run": "examples:\n  nmpc-vpc run paper-circle\n"
+           "  nmpc-vpc run paper-figure8 --solver vpcdnn --formulation paper --out out/fig8\n"
+           "  nmpc-vpc run paper-figure8 --terminal-cost riccati --horizon 3",
+    "demo": "examples:\n  nmpc-vpc demo\n  nmpc-vpc demo --out out/demo --quick",
+    "bench": "examples:\n  nmpc-vpc bench --solvers daqp,osqp,vpcdnn --horizons 3,20\n"
+             "  nmpc-vpc bench --suite benchmarks/suites/paper.toml --out out/paper\n"
+             "  nmpc-vpc bench --horizons 3,10,20,50 --formulations ltv,rti --jobs 2\n"
+             "  nmpc-vpc bench --qp-set out/qps --solvers daqp,clarabel,vpcdnn\n"
+             "  nmpc-vpc bench --scheduler tcp://127.0.0.1:8786 --repeat 3\n"
+             "  nmpc-vpc bench --solvers daqp --horizons 3 --profile",
+    "export-qps": "examples:\n  nmpc-vpc export-qps paper-figure8 --out out/qps\n"
+                  "  nmpc-vpc export-qps paper-circle --out out/qps --every 10 "
+                  "--formulation rti",
+}
 
 
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of ``nmpc-vpc`` (exposed for documentation and tests)."""
     from . import __version__
 
-    parser = argparse.ArgumentParser(
-        prog="nmpc-vpc",
-        description="Nonlinear MPC with pluggable QP solvers; reproduces Hu et al. (2019).",
-        formatter_class=argparse.RawDescriptionHelpFormatter,
-    )
+    raw = argparse.RawDescriptionHelpFormatter
+    parser = _Parser(prog="nmpc-vpc", formatter_class=raw,
+                     description="Nonlinear MPC with pluggable QP solvers; reproduces and "
+                     "corrects Hu et al. (2019).")
     parser.add_argument("--version", action="version", version=f"nmpc-vpc {__version__}")
-    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
-    p = sub.add_parser("solvers", help="list the solver registry with versions and capabilities",
-                       description="List the registered QP back-ends.", epilog=EPILOG_SOLVERS,
-                       formatter_class=argparse.RawDescriptionHelpFormatter)
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
+
+    def command(name: str, help_: str, func) -> argparse.ArgumentParser:
+        p = sub.add_parser(name, help=help_, description=help_, epilog=_EPILOGS[name],
+                           formatter_class=raw)
+        p.set_defaults(func=func)
+        return p
+
+    p = command("solvers", "list the solver registry with versions and capabilities",
+                cmd_solvers)
     p.add_argument("--qpsolvers", action="store_true",
                    help="also list the solvers reachable as qpsolvers:<name>")
-    p.set_defaults(func=cmd_solvers)
+    p.add_argument("--json", metavar="FILE", help="also write the table as JSON")
+
+    p = command("run", "one closed-loop run: summary table, figures, result file, report",
+                cmd_run)
+    p.add_argument("scenario", help="paper-circle, paper-figure8, sinusoid-bicycle, ...")
+    p.add_argument("--solver", default="daqp", help="any registered solver (default daqp)")
+    p.add_argument("--formulation", help="paper, ltv or rti (default: the scenario's, rti)")
+    p.add_argument("--horizon", type=_positive(int, "--horizon"), help="prediction horizon N")
+    p.add_argument("--control-horizon", type=_positive(int, "--control-horizon"),
+                   help="control horizon Nu <= N")
+    p.add_argument("--terminal-cost", choices=["riccati"], help="terminal cost")
+    p.add_argument("--duration", type=_positive(float, "--duration"), help="seconds")
+    p.add_argument("--tol", type=_positive(float, "--tol"), default=1e-6,
+                   help="QP tolerance (default 1e-6)")
+    p.add_argument("--out", help="output folder (default results/run-SCENARIO)")
+    p.add_argument("--no-plots", action="store_true", help="skip the figures")
+
+    p = command("demo", "reproduce the paper on its scenarios: figures, claims, report",
+                cmd_demo)
+    p.add_argument("--out", help="output folder (default results/demo)")
+    p.add_argument("--quick", action="store_true", help="short runs (for tests)")
+
+    p = command("bench", "solvers head to head, in the closed loop or on a QP set", cmd_bench)
+    p.add_argument("--solvers", help="comma-separated (default: all available)")
+    p.add_argument("--scenarios", help=f"comma-separated (default {DEFAULTS['scenarios']})")
+    p.add_argument("--formulations", help="comma-separated paper,ltv,rti (default ltv)")
+    p.add_argument("--horizons", help="comma-separated, e.g. 3,10,20,50 (default 3,20)")
+    p.add_argument("--control-horizon", type=_positive(int, "--control-horizon"),
+                   help="Nu for every horizon (default 2, the paper's)")
+    p.add_argument("--tol", type=_positive(float, "--tol"), help="QP tolerance (default 1e-6)")
+    warm = p.add_mutually_exclusive_group()
+    warm.add_argument("--warm", dest="warm", action="store_true", default=None,
+                      help="warm starts and workspace reuse (default)")
+    warm.add_argument("--cold", dest="warm", action="store_false", default=None,
+                      help="every QP solved from scratch")
+    p.add_argument("--repeat", type=_positive(int, "--repeat"), help="runs per configuration")
+    p.add_argument("--seed", type=int, help="noise seed (recorded)")
+    p.add_argument("--duration", type=_positive(float, "--duration"),
+                   help="seconds per run (default: the scenario's)")
+    p.add_argument("--qp-set", metavar="PATH",
+                   help="benchmark on a folder of qpsolvers .npz QPs instead")
+    p.add_argument("--suite", metavar="FILE", help="a suite file (benchmarks/suites/*.toml)")
+    p.add_argument("--jobs", type=_positive(int, "--jobs"), default=1,
+                   help="local processes for independent runs (default 1)")
+    p.add_argument("--scheduler", metavar="ADDRESS",
+                   help="run on an existing Dask cluster (e.g. tcp://127.0.0.1:8786)")
+    p.add_argument("--profile", action="store_true",
+                   help="print where the time of a step goes (build / solve / glue)")
+    p.add_argument("--out", help="output folder (default results/bench)")
+
+    p = command("export-qps", "write the QPs of a closed-loop run as qpsolvers .npz files",
+                cmd_export_qps)
+    p.add_argument("scenario", help="paper-circle, paper-figure8, sinusoid-bicycle, ...")
+    p.add_argument("--out", required=True, help="output folder")
+    p.add_argument("--solver", default="daqp", help="solver of the run (default daqp)")
+    p.add_argument("--formulation", help="paper, ltv or rti")
+    p.add_argument("--horizon", type=_positive(int, "--horizon"))
+    p.add_argument("--control-horizon", type=_positive(int, "--control-horizon"))
+    p.add_argument("--duration", type=_positive(float, "--duration"), help="seconds")
+    p.add_argument("--every", type=_positive(int, "--every"), default=1,
+                   help="keep every k-th QP (default 1)")
     return parser
 
 
@@ -75,6 +500,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     if func is None:
         parser.print_help()
         return 2
+    args.command_line = _command_line(argv)
     try:
         return func(args)
     except (UsageError, NmpcVpcError) as exc:

@@ -192,6 +192,9 @@ class NMPC:
         Options for :func:`nmpc_vpc.make_solver` (``tol``, ``max_iter``, back-end ones).
     warm_start : bool, default True
         Start each solve from the shifted previous plan and multipliers.
+    reuse_workspace : bool, default True
+        Keep the solver's workspace between steps (in-place updates); False sets it up
+        from scratch every step (a "cold" solver, for benchmarks).
     codegen : {"buffer", "jit"}
         How the build function is evaluated (see :class:`nmpc_vpc.condensing.Condensed`).
     """
@@ -220,6 +223,7 @@ class NMPC:
         solver: str = "daqp",
         solver_options: dict[str, Any] | None = None,
         warm_start: bool = True,
+        reuse_workspace: bool = True,
         codegen: str = "buffer",
     ) -> None:
         if formulation not in FORMULATIONS:
@@ -289,6 +293,7 @@ class NMPC:
         self.formulation, self.N, self.Nu, self.dt = formulation, int(N), int(Nu), float(dt)
         self.sqp_iters = sqp_iters
         self.warm_start = warm_start
+        self.reuse_workspace = reuse_workspace
         self.condensed = _condensed(self.settings, codegen)
         self._flat = ca.Function("flat", [v := ca.SX.sym("v"), w := ca.SX.sym("w")],
                                  [model.reference_input(v, w)])
@@ -357,6 +362,8 @@ class NMPC:
             tb = perf_counter()
             out = self.condensed.evaluate(x, self._w_prev, ref, plan_x, plan_u)
             ts = perf_counter()
+            if not self.reuse_workspace:
+                self.solver.reset()
             result = self.solver.solve(out.qp, self._warm(out.qp) if self.warm_start else None)
             te = perf_counter()
             build_time += ts - tb

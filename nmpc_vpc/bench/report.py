@@ -1,0 +1,212 @@
+"""Benchmark outputs: terminal tables, CSV and JSON, Markdown reports, PNG plots."""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from matplotlib.figure import Figure
+
+from .machine import machine_markdown
+
+
+def text_table(rows: Sequence[Sequence[Any]], header: Sequence[str]) -> str:
+    """A plain aligned table for the terminal."""
+    cells = [[str(c) for c in r] for r in rows]
+    widths = [max(len(r[i]) for r in [list(header), *cells]) for i in range(len(header))]
+    fmt = "  ".join(f"{{:<{w}}}" for w in widths)
+    return "\n".join([fmt.format(*header), fmt.format(*("-" * w for w in widths)),
+                      *(fmt.format(*r) for r in cells)])
+
+
+def markdown_table(rows: Sequence[Sequence[Any]], header: Sequence[str]) -> str:
+    """A GitHub-flavoured Markdown table."""
+    lines = ["| " + " | ".join(header) + " |", "|" + "|".join("---" for _ in header) + "|"]
+    lines += ["| " + " | ".join(str(c) for c in r) + " |" for r in rows]
+    return "\n".join(lines)
+
+
+def us(seconds: float) -> str:
+    """Seconds as microseconds with one decimal ("-" for NaN)."""
+    return "-" if seconds is None or not math.isfinite(seconds) else f"{seconds * 1e6:.1f}"
+
+
+def num(value: float, fmt: str = ".4g") -> str:
+    """A number, "-" for NaN / None."""
+    if value is None or (isinstance(value, float) and math.isnan(value)):
+        return "-"
+    return format(value, fmt)
+
+
+def write_csv(rows: Sequence[Mapping[str, Any]], columns: Sequence[str], path: Path) -> Path:
+    """Rows as CSV with exactly ``columns``, in that order."""
+    with open(path, "w", newline="") as fh:
+        writer = csv.DictWriter(fh, fieldnames=list(columns), extrasaction="ignore")
+        writer.writeheader()
+        for r in rows:
+            writer.writerow(r)
+    return path
+
+
+def _jsonable(obj: Any) -> Any:
+    if isinstance(obj, dict):
+        return {k: _jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_jsonable(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return _jsonable(obj.tolist())
+    if isinstance(obj, (np.floating, float)):
+        v = float(obj)
+        return v if math.isfinite(v) else None  # JSON has no NaN / inf
+    if isinstance(obj, np.integer):
+        return int(obj)
+    if isinstance(obj, np.bool_):
+        return bool(obj)
+    return obj
+
+
+def write_json(obj: Any, path: Path) -> Path:
+    """JSON with NaN and inf written as null."""
+    with open(path, "w") as fh:
+        json.dump(_jsonable(obj), fh, indent=2)
+    return path
+
+
+CLOSED_LOOP_HEADER = ["scenario", "formulation", "N", "solver", "mode", "step med [us]",
+                      "step p95 [us]", "build", "solve", "glue", "iters", "success",
+                      "fallbacks", "RMSE pos [m]", "in 1 cm from [s]", "max viol."]
+
+
+def closed_loop_table(rows: Sequence[Mapping[str, Any]]) -> list[list[str]]:
+    """Table rows for :data:`CLOSED_LOOP_HEADER`."""
+    out = []
+    for r in rows:
+        if r.get("error"):
+            out.append([r["scenario"], r["formulation"], r["horizon"], r["solver"],
+                        "warm" if r["warm"] else "cold", "error: " + r["error"][:60]]
+                       + [""] * (len(CLOSED_LOOP_HEADER) - 6))
+            continue
+        out.append([r["scenario"], r["formulation"], r["horizon"], r["solver"],
+                    "warm" if r["warm"] else "cold", us(r["step_time_median"]),
+                    us(r["step_time_p95"]), us(r["build_time_median"]),
+                    us(r["solve_time_median"]), us(r["glue_time_median"]),
+                    num(r["qp_iterations_median"], ".0f"), f"{r['solve_success_rate']:.1%}",
+                    r["fallbacks"], num(r["rmse_position"]), num(r["time_in_tube"], ".1f"),
+                    num(r["max_violation"], ".1e")])
+    return out
+
+
+def closed_loop_markdown(rows: Sequence[Mapping[str, Any]], machine: Mapping[str, Any],
+                         command: str, plots: Sequence[str] = ()) -> str:
+    """The Markdown report of a closed-loop benchmark."""
+    parts = ["# nmpc-vpc closed-loop benchmark", "", f"Command: `{command}`", "",
+             "Per-step times are medians and 95th percentiles over the control steps of "
+             "one run (build: QP construction; solve: the solver call with our residual "
+             "check; glue: the rest). Success: QPs our KKT check accepted at the tolerance.",
+             "", markdown_table(closed_loop_table(rows), CLOSED_LOOP_HEADER), ""]
+    parts += [f"![{p}]({p})" for p in plots]
+    parts += ["", "## Machine", "", machine_markdown(machine), ""]
+    return "\n".join(parts)
+
+
+QPSET_HEADER = ["solver", "problems", "success", "runtime shgeom (norm.)",
+                "runtime median [us]", "primal shgeom", "dual shgeom", "gap shgeom"]
+
+
+def qpset_table(stats: Sequence[Mapping[str, Any]]) -> list[list[str]]:
+    """Table rows for :data:`QPSET_HEADER`."""
+    return [[s["solver"], s["problems"], f"{s['success_rate']:.1%}",
+             num(s["runtime_shgeom_normalized"], ".2f"), us(s["runtime_median"]),
+             num(s["primal_shgeom"], ".1e"), num(s["dual_shgeom"], ".1e"),
+             num(s["gap_shgeom"], ".1e")] for s in stats]
+
+
+def qpset_markdown(stats: Sequence[Mapping[str, Any]], machine: Mapping[str, Any],
+                   command: str, tol: float, plots: Sequence[str] = ()) -> str:
+    """The Markdown report of a QP-set benchmark."""
+    from .qpset import RUNTIME_SHIFT
+
+    parts = ["# nmpc-vpc QP-set benchmark", "", f"Command: `{command}`", "",
+             f"Success: our residuals (primal, dual, gap, multiplier signs) within "
+             f"tol = {tol:g}. Shifted geometric means: runtime normalized to the fastest "
+             f"solver (1.00), shift {RUNTIME_SHIFT * 1e6:g} us, failures counted at 10x the "
+             "slowest runtime on the problem; residuals absolute, shift 10 tol (0: below "
+             "the shift's resolution).", "",
+             markdown_table(qpset_table(stats), QPSET_HEADER), ""]
+    parts += [f"![{p}]({p})" for p in plots]
+    parts += ["", "## Machine", "", machine_markdown(machine), ""]
+    return "\n".join(parts)
+
+
+# ---------------------------------------------------------------------------- plots
+def _fig(title: str, size: tuple[float, float] = (7.0, 4.0)):
+    fig = Figure(figsize=size, dpi=100, layout="constrained")
+    ax = fig.add_subplot()
+    ax.set_title(title, fontsize=10)
+    ax.grid(True, alpha=0.3)
+    return fig, ax
+
+
+def step_time_figure(series: Mapping[str, np.ndarray], title: str) -> Figure:
+    """Distributions of per-step times (box plots, microseconds, log scale)."""
+    fig, ax = _fig(title, (max(6.0, 0.6 * len(series) + 2), 4.2))
+    labels = list(series)
+    ax.boxplot([np.asarray(series[k]) * 1e6 for k in labels], whis=(5, 95), showfliers=False)
+    ax.set_xticks(range(1, len(labels) + 1), labels, rotation=35, ha="right", fontsize=7)
+    ax.set_ylabel("time per control step [us] (box: quartiles, whiskers: p5-p95)", fontsize=8)
+    ax.set_yscale("log")
+    return fig
+
+
+def horizon_figure(rows: Sequence[Mapping[str, Any]], title: str) -> Figure:
+    """Median step time against the horizon, one line per solver (log-log)."""
+    fig, ax = _fig(title)
+    by_solver: dict[str, list[tuple[int, float]]] = {}
+    for r in rows:
+        if not r.get("error") and math.isfinite(r["step_time_median"]):
+            by_solver.setdefault(r["solver"], []).append((r["horizon"], r["step_time_median"]))
+    for s, pts in sorted(by_solver.items()):
+        pts.sort()
+        ax.plot([p[0] for p in pts], [p[1] * 1e6 for p in pts], "o-", label=s, lw=1.2, ms=3)
+    ax.set_xscale("log")
+    ax.set_yscale("log")
+    ax.set_xlabel("prediction horizon N")
+    ax.set_ylabel("median step time [us]")
+    ax.legend(fontsize=7)
+    return fig
+
+
+def tracking_figure(series: Mapping[str, Mapping[str, np.ndarray]], title: str) -> Figure:
+    """Position error over time, one line per run."""
+    fig, ax = _fig(title)
+    for label, s in series.items():
+        ax.semilogy(s["time"], np.maximum(s["position_error"], 1e-7), lw=1.0, label=label)
+    ax.axhline(0.01, color="k", ls=":", lw=0.8, label="1 cm")
+    ax.set_xlabel("t [s]")
+    ax.set_ylabel("position error [m]")
+    ax.legend(fontsize=7)
+    return fig
+
+
+def profile_figure(taus: np.ndarray, profiles: Mapping[str, np.ndarray], title: str) -> Figure:
+    """Dolan-More performance profiles."""
+    fig, ax = _fig(title)
+    for s, rho in sorted(profiles.items()):
+        ax.step(taus, rho, where="post", label=s, lw=1.2)
+    ax.set_xscale("log")
+    ax.set_ylim(0, 1.02)
+    ax.set_xlabel("tau: runtime / fastest runtime on the problem")
+    ax.set_ylabel("fraction of problems solved within tau")
+    ax.legend(fontsize=7)
+    return fig
+
+
+def save_figure(fig: Figure, path: Path) -> Path:
+    """Write a PNG."""
+    fig.savefig(path)
+    return path
