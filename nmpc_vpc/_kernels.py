@@ -38,9 +38,12 @@ def dense_kkt(P, q, G, h, A, b, lb, ub, x, y, z, zb):  # pragma: no cover - comp
     ``G, h`` / ``A, b`` have zero rows when absent; ``lb, ub`` are full length with
     +-inf for absent bounds and ``zb`` is zeros when there are no bounds. Returns
     ``(primal, dual, gap, dual_sign, objective)`` with the definitions of
-    :mod:`nmpc_vpc.qp`.
+    :mod:`nmpc_vpc.qp`; all residuals infinite (objective NaN) if ``x`` is not finite.
     """
     n = x.shape[0]
+    for i in range(n):
+        if not math.isfinite(x[i]):  # no point: nothing to certify
+            return math.inf, math.inf, math.inf, math.inf, math.nan
     grad = np.empty(n)
     xPx = 0.0
     qx = 0.0
@@ -117,3 +120,12 @@ def first_impossible(h, lb, ub):  # pragma: no cover - compiled
         if ub[i] == -np.inf:
             return 2, i
     return -1, -1
+
+
+@njit(cache=True, nogil=True)
+def all_finite(x):  # pragma: no cover - compiled
+    """Whether every entry of a vector is finite (no NaN, no inf)."""
+    for i in range(x.shape[0]):
+        if not math.isfinite(x[i]):
+            return False
+    return True

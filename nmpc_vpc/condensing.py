@@ -10,9 +10,9 @@ CasADi's derivatives give the QP exactly::
 
 That happens once, at construction, into one ``casadi.Function``
 ``(x, w_prev, ref, plan_x, plan_u) -> (P, q, G, h, lb, ub, predictions)``, evaluated each
-control step through a ``casadi.FunctionBuffer`` (no per-call Python overhead: ~1 us
-for N = 3 where an ordinary call with ``.full()`` costs ~60 us), or compiled with gcc
-(``codegen="jit"``).
+control step through a ``casadi.FunctionBuffer`` (no per-call Python overhead, where an
+ordinary call with ``.full()`` costs ~60 us), compiled to machine code by default
+(``codegen="auto"``, see :mod:`nmpc_vpc.codegen`).
 
 Formulations
 ------------
@@ -33,6 +33,7 @@ Formulations
 
 from __future__ import annotations
 
+import copy
 import hashlib
 from dataclasses import dataclass, field
 from typing import Any
@@ -40,6 +41,7 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
+from .codegen import compile_function, compiler
 from .errors import ModelError
 from .models import Model
 from .models.base import wrap_angle
@@ -136,7 +138,7 @@ def sda_riccati(A: Any, B: Any, Q: Any, R: Any, iterations: int = SDA_ITERATIONS
 
 @dataclass
 class BuildOutput:
-    """Numerical result of one evaluation of a :class:`Condensed` build function."""
+    """Result of one evaluation of a :class:`Condensed` build function (buffer views)."""
 
     qp: QP
     z_free: np.ndarray  # (N+1, nz) predicted formulation states at dec = 0
@@ -144,6 +146,7 @@ class BuildOutput:
     u_free: np.ndarray  # (N, nu) planned physical inputs at dec = 0
     u_jac: np.ndarray  # (N nu, ndec)
     error: np.ndarray  # (3,) current tracking error X_e (eq. 3)
+    ref: np.ndarray | None = None  # (N+1, 5) reference window, when embedded
 
 
 class Condensed:
@@ -153,9 +156,16 @@ class Condensed:
     ----------
     settings : MPCSettings
         The problem.
-    codegen : {"buffer", "jit"}
-        Evaluate through a FunctionBuffer of the SX function, or compile it with the
-        system C compiler (CasADi ``jit``) first.
+    codegen : {"auto", "jit", "buffer"}
+        ``"jit"``: generate C, compile it with the system compiler (cached on disk, see
+        :mod:`nmpc_vpc.codegen`) and evaluate the machine code; ``"buffer"``: evaluate
+        the SX function in CasADi's virtual machine; ``"auto"``: jit when a compiler
+        is available. Both run through a ``FunctionBuffer``.
+    reference : casadi.Function, optional
+        ``t -> (x_r, y_r, theta_r, v_r, omega_r)`` (a :class:`CurveReference`'s
+        ``function``). When given, the reference window is computed inside the build
+        function, which then takes the time ``t`` instead of the window: one evaluation
+        per control step instead of two.
 
     Attributes
     ----------
@@ -167,7 +177,8 @@ class Condensed:
         The build function.
     """
 
-    def __init__(self, settings: MPCSettings, codegen: str = "buffer") -> None:
+    def __init__(self, settings: MPCSettings, codegen: str = "buffer",
+                 reference: ca.Function | None = None) -> None:
         self.settings = s = settings
         model = s.model
         N, Nu, nu, nz = s.N, s.Nu, model.nu, s.nz
@@ -265,17 +276,28 @@ class Condensed:
         for i, o in enumerate(outputs):  # affine in dec, so nothing may remain of it
             if ca.depends_on(o, dec):  # pragma: no cover - a formulation bug
                 raise AssertionError(f"build output {i} is not affine in the decision")
-        self.function = ca.Function(
-            f"build_{s.formulation}", [x, w_prev, ref, plan_x, plan_u],
-            [ca.densify(o) for o in outputs],
-            ["x", "w_prev", "ref", "plan_x", "plan_u"],
-            ["P", "q", "Gt", "h", "z_free", "z_jac_t", "u_free", "u_jac_t", "error"],
-            {"cse": True},
-        )
+        names_out = ["P", "q", "Gt", "h", "z_free", "z_jac_t", "u_free", "u_jac_t", "error"]
+        if reference is None:
+            self.function = ca.Function(
+                f"build_{s.formulation}", [x, w_prev, ref, plan_x, plan_u],
+                [ca.densify(o) for o in outputs], ["x", "w_prev", "ref", "plan_x", "plan_u"],
+                names_out, {"cse": True})
+        else:
+            t = ca.SX.sym("t")
+            window = ca.vertcat(*[reference(t + k * s.dt) for k in range(N + 1)])
+            outputs = [ca.substitute(o, ref, window) for o in outputs] + [window]
+            self.function = ca.Function(
+                f"build_{s.formulation}_t", [x, w_prev, t, plan_x, plan_u],
+                [ca.densify(o) for o in outputs], ["x", "w_prev", "t", "plan_x", "plan_u"],
+                [*names_out, "ref"], {"cse": True})
+        self.has_reference = reference is not None
+        if codegen == "auto":
+            codegen = "jit" if compiler() is not None else "buffer"
         if codegen == "jit":
-            self.function = _jit(self.function)
+            self.function = compile_function(self.function)
         elif codegen != "buffer":
-            raise ModelError(f"codegen {codegen!r} is unknown; use 'buffer' or 'jit'.")
+            raise ModelError(f"codegen {codegen!r} is unknown; use 'auto', 'jit' or 'buffer'.")
+        self.codegen = codegen
         self._setup_buffer()
 
     # ------------------------------------------------------------------ formulations
@@ -400,23 +422,42 @@ class Condensed:
 
     # ------------------------------------------------------------------ evaluation
     def _setup_buffer(self) -> None:
+        """Bind numpy arrays to the function's inputs and outputs once.
+
+        The QP and the predictions returned by :meth:`evaluate` are views of these
+        output buffers: nothing is allocated or copied per step.
+        """
         s, f = self.settings, self.function
         nd, m, N, nu, nz = self.n_dec, self.n_rows, s.N, self.nu, self.nz
         self._in = [np.zeros(f.nnz_in(i)) for i in range(f.n_in())]
-        shapes = [(nd, nd), (nd,), (m, nd), (m,), (N + 1, nz), ((N + 1) * nz, nd), (N, nu),
-                  (N * nu, nd), (3,)]
         self._out = [np.zeros(f.nnz_out(i)) for i in range(f.n_out())]
-        self._shapes = shapes
         self._buffer, self._trigger = f.buffer()
         for i, a in enumerate(self._in):
             self._buffer.set_arg(i, memoryview(a))
         for i, a in enumerate(self._out):
             self._buffer.set_res(i, memoryview(a))
+        o = self._out
+        qp = QP(o[0].reshape(nd, nd), o[1], o[2].reshape(m, nd) if m else None,
+                o[3] if m else None, None, None, self._lb, self._ub, validate=False)
+        self._output = BuildOutput(qp, o[4].reshape(N + 1, nz), o[5].reshape((N + 1) * nz, nd),
+                                   o[6].reshape(N, nu), o[7].reshape(N * nu, nd), o[8],
+                                   o[9].reshape(N + 1, REF_COLUMNS) if self.has_reference
+                                   else None)
 
-    def evaluate(self, x: np.ndarray, w_prev: np.ndarray, ref: np.ndarray,
+    def clone(self) -> Condensed:
+        """The same compiled function with fresh evaluation buffers."""
+        other = copy.copy(self)
+        other._setup_buffer()
+        return other
+
+    def evaluate(self, x: np.ndarray, w_prev: np.ndarray, ref: Any,
                  plan_x: np.ndarray | None = None, plan_u: np.ndarray | None = None
                  ) -> BuildOutput:
         """Build the QP for one control step.
+
+        The returned object (its QP included) is a view of this builder's buffers: it
+        is refreshed in place by the next call. Copy what must outlive the step
+        (:meth:`nmpc_vpc.QP.copy`).
 
         Parameters
         ----------
@@ -424,37 +465,21 @@ class Condensed:
             Measured state.
         w_prev : (nu,) array
             Previous formulation input (physical input; ``u_e`` for ``"paper"``).
-        ref : (N + 1, 5) array
-            Reference window (see :meth:`nmpc_vpc.references.Reference.window`).
+        ref : (N + 1, 5) array, or float
+            Reference window (see :meth:`nmpc_vpc.references.Reference.window`), or the
+            time ``t`` when the reference is embedded (``has_reference``).
         plan_x, plan_u : arrays, optional
             Linearization plan ``(N + 1, nx)`` and ``(N, nu)`` (``"rti"`` only).
         """
         a = self._in
         a[0][:] = x
         a[1][:] = w_prev
-        a[2][:] = ref.ravel()
+        if self.has_reference:
+            a[2][0] = ref
+        else:
+            a[2][:] = np.ravel(ref)
         if plan_x is not None:
             a[3][:] = plan_x.ravel()
             a[4][:] = plan_u.ravel()
         self._trigger()
-        o, sh = self._out, self._shapes
-        P = o[0].reshape(sh[0]).copy()
-        G = o[2].reshape(sh[2]).copy() if self.n_rows else None
-        h = o[3].copy() if self.n_rows else None
-        qp = QP(P, o[1].copy(), G, h, None, None, self._lb, self._ub, validate=False)
-        return BuildOutput(qp, o[4].reshape(sh[4]).copy(), o[5].reshape(sh[5]).copy(),
-                           o[6].reshape(sh[6]).copy(), o[7].reshape(sh[7]).copy(),
-                           o[8].copy())
-
-
-_JIT_CACHE: dict[str, ca.Function] = {}
-
-
-def _jit(fn: ca.Function) -> ca.Function:
-    """Compile ``fn`` to machine code with CasADi's JIT (the system C compiler)."""
-    key = hashlib.sha256(fn.serialize().encode()).hexdigest()[:16]
-    if key not in _JIT_CACHE:
-        _JIT_CACHE[key] = ca.Function(fn.name() + "_jit", fn, {
-            "jit": True, "compiler": "shell",
-            "jit_options": {"flags": ["-O2"], "verbose": False}})
-    return _JIT_CACHE[key]
+        return self._output

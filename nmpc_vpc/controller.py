@@ -25,6 +25,9 @@ counted and reported in :class:`StepInfo`.
 
 from __future__ import annotations
 
+import hashlib
+import math
+import os
 from dataclasses import dataclass
 from time import perf_counter
 from typing import Any
@@ -34,7 +37,7 @@ import numpy as np
 
 from .condensing import FORMULATIONS, Condensed, MPCSettings
 from .errors import ModelError
-from .models import Model, tracking_error
+from .models import Model
 from .qp import QP
 from .references import Reference
 from .solvers import QPResult, WarmStart, make_solver
@@ -45,7 +48,7 @@ PAPER_INCREMENT_BOUND = np.array([0.03, 0.06])
 PAPER_STATE_BOUND = np.ones(3)
 
 
-@dataclass
+@dataclass(slots=True)
 class StepInfo:
     """What one control step did.
 
@@ -73,8 +76,8 @@ class StepInfo:
         ``(N, nu)`` planned physical inputs.
     error : ndarray
         Tracking error ``X_e`` (eq. 3) at the step.
-    qp : QP
-        The (last) QP of the step.
+
+    The step's QP is :attr:`NMPC.last_qp` (a copy).
     """
 
     t: float
@@ -90,7 +93,6 @@ class StepInfo:
     predicted_states: np.ndarray
     predicted_inputs: np.ndarray
     error: np.ndarray
-    qp: QP
 
 
 def _matrix(value: Any, size: int, what: str, default: Any) -> np.ndarray:
@@ -195,8 +197,10 @@ class NMPC:
     reuse_workspace : bool, default True
         Keep the solver's workspace between steps (in-place updates); False sets it up
         from scratch every step (a "cold" solver, for benchmarks).
-    codegen : {"buffer", "jit"}
+    codegen : {"auto", "jit", "buffer"}, optional
         How the build function is evaluated (see :class:`nmpc_vpc.condensing.Condensed`).
+        Default: the ``NMPC_VPC_CODEGEN`` environment variable, else ``"auto"``
+        (compiled machine code when a C compiler is available).
     """
 
     def __init__(
@@ -224,7 +228,7 @@ class NMPC:
         solver_options: dict[str, Any] | None = None,
         warm_start: bool = True,
         reuse_workspace: bool = True,
-        codegen: str = "buffer",
+        codegen: str | None = None,
     ) -> None:
         if formulation not in FORMULATIONS:
             raise ModelError(f"formulation {formulation!r} is unknown; use one of "
@@ -294,7 +298,10 @@ class NMPC:
         self.sqp_iters = sqp_iters
         self.warm_start = warm_start
         self.reuse_workspace = reuse_workspace
-        self.condensed = _condensed(self.settings, codegen)
+        self._nx, self._nu = model.nx, model.nu
+        if codegen is None:
+            codegen = os.environ.get("NMPC_VPC_CODEGEN", "auto")
+        self.condensed = _condensed(self.settings, codegen, reference)
         self._flat = ca.Function("flat", [v := ca.SX.sym("v"), w := ca.SX.sym("w")],
                                  [model.reference_input(v, w)])
         self.set_solver(solver, **(solver_options or {}))
@@ -316,7 +323,11 @@ class NMPC:
         self._plan_age = 0
         self._last_result: QPResult | None = None
         self._last_d: np.ndarray | None = None
-        self.last_qp: QP | None = None
+        self._last_out = None
+        # Preallocated per-step arrays (shifted linearization plan, warm start).
+        self._shift_x = np.zeros((self.N + 1, self._nx))
+        self._shift_u = np.zeros((self.N, self._nu))
+        self._warm_x: np.ndarray | None = None
         self.fallbacks = {"shifted_plan": 0, "reference_input": 0}
 
     @property
@@ -332,8 +343,9 @@ class NMPC:
         ``"paper"``; ``u`` itself otherwise)."""
         if self.formulation != "paper":
             return np.asarray(u, dtype=float)
-        e = tracking_error(x[list(self.model.pose)], ref0[:3])
-        return np.array([ref0[3] * np.cos(e[2]) - u[0], ref0[4] - u[1]])
+        d = float(ref0[2]) - float(x[self.model.pose[2]])
+        theta_e = math.atan2(math.sin(d), math.cos(d))  # eq. (3), wrapped
+        return np.array([ref0[3] * math.cos(theta_e) - u[0], ref0[4] - u[1]])
 
     # ------------------------------------------------------------------ the step
     def step(self, x: Any, t: float) -> tuple[np.ndarray, StepInfo]:
@@ -347,20 +359,24 @@ class NMPC:
         """
         t0 = perf_counter()
         x = np.asarray(x, dtype=float)
-        if x.shape != (self.model.nx,) or not np.isfinite(x).all():
-            raise ModelError(f"state {x!r} must be a finite vector of {self.model.nx} entries.")
-        N, nu = self.N, self.model.nu
-        ref = self.reference.window(t, self.dt, N)
+        # x.sum() is NaN/inf whenever an entry is; cheaper than isfinite().all() per step
+        if x.shape != (self._nx,) or not math.isfinite(x.sum()):
+            raise ModelError(f"state {x!r} must be a finite vector of {self._nx} entries.")
+        N, nu = self.N, self._nu
+        embedded = self.condensed.has_reference
+        ref = None if embedded else self.reference.window(t, self.dt, N)
         if self._w_prev is None:
-            self._w_prev = self.formulation_input(self._u_prev, x, ref[0])
-        plan_x, plan_u = self._linearization_plan(x, ref)
+            first = ref if ref is not None else self.reference.window(t, self.dt, N)
+            self._w_prev = self.formulation_input(self._u_prev, x, first[0])
+        plan_x, plan_u = self._linearization_plan(x, t, ref)
         build_time = solve_time = 0.0
-        qp_iters = 0
+        qp_iters = it = 0
         result: QPResult | None = None
         out = None
         for it in range(self.sqp_iters):
             tb = perf_counter()
-            out = self.condensed.evaluate(x, self._w_prev, ref, plan_x, plan_u)
+            out = self.condensed.evaluate(x, self._w_prev, t if embedded else ref, plan_x,
+                                          plan_u)
             ts = perf_counter()
             if not self.reuse_workspace:
                 self.solver.reset()
@@ -371,12 +387,13 @@ class NMPC:
             qp_iters += max(result.iterations, 0)
             if not result.success:
                 break
-            dec = result.x
             if it + 1 < self.sqp_iters:  # full-step SQP: relinearize along the new iterate
-                plan_x = (out.z_free.ravel() + out.z_jac @ dec).reshape(N + 1, -1)
-                plan_u = (out.u_free.ravel() + out.u_jac @ dec).reshape(N, nu)
+                plan_x = (out.z_free.ravel() + out.z_jac @ result.x).reshape(N + 1, -1)
+                plan_u = (out.u_free.ravel() + out.u_jac @ result.x).reshape(N, nu)
         assert out is not None and result is not None
-        self.last_qp = out.qp
+        if embedded:
+            ref = out.ref
+        self._last_out = out
         fallback = None
         if result.success:
             dec = result.x
@@ -386,7 +403,7 @@ class NMPC:
             self._plan_x, self._plan_u, self._plan_age = z_plan, u_plan, 0
             self._last_result, self._last_d = result, dec
         else:
-            z_plan, u_plan = out.z_free, out.u_free
+            z_plan, u_plan = out.z_free.copy(), out.u_free.copy()
             u, fallback = self._fallback(ref)
             self.fallbacks[fallback] += 1
             self._last_result = None
@@ -395,8 +412,13 @@ class NMPC:
         total = perf_counter() - t0
         info = StepInfo(t, u, result, fallback, build_time, solve_time,
                         total - build_time - solve_time, total, qp_iters,
-                        it + 1, z_plan, u_plan, out.error, out.qp)
+                        it + 1, z_plan, u_plan, out.error.copy())
         return u, info
+
+    @property
+    def last_qp(self) -> QP | None:
+        """A copy of the QP of the last step (for export), or None before the first."""
+        return None if self._last_out is None else self._last_out.qp.copy()
 
     # ------------------------------------------------------------------ helpers
     def _reference_plan(self, ref: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -406,31 +428,35 @@ class NMPC:
         plan_u = np.array([np.asarray(self._flat(r[3], r[4])).ravel() for r in ref[:-1]])
         return plan_x, plan_u
 
-    def _linearization_plan(self, x: np.ndarray, ref: np.ndarray):
+    def _linearization_plan(self, x: np.ndarray, t: float, ref: np.ndarray | None):
         """RTI: the previous plan shifted by one step (the reference on the first step)."""
         if self.formulation != "rti":
             return None, None
         if self._plan_x is None:
+            if ref is None:
+                ref = self.reference.window(t, self.dt, self.N)
             plan_x, plan_u = self._reference_plan(ref)
             plan_x[0] = x
             return plan_x, plan_u
         # Shift: stage k of the new plan is stage k+1 of the old; the last is repeated.
-        px, pu = self._plan_x, self._plan_u
-        plan_x = np.vstack([px[1:], px[-1:]])
-        plan_u = np.vstack([pu[1:], pu[-1:]])
-        return plan_x, plan_u
+        px, pu, sx, su = self._plan_x, self._plan_u, self._shift_x, self._shift_u
+        sx[:-1], sx[-1] = px[1:], px[-1]
+        su[:-1], su[-1] = pu[1:], pu[-1]
+        return sx, su
 
     def _warm(self, qp: QP) -> WarmStart | None:
         """Shifted previous decision (increments move up one stage) and multipliers."""
         r, d = self._last_result, self._last_d
-        if r is None or d is None or d.shape[0] != qp.n:
+        if r is None:
             return None
-        nu, nd_inc = self.model.nu, self.model.nu * self.Nu
-        x = d.copy()
-        x[:nd_inc - nu] = d[nu:nd_inc]
-        x[nd_inc - nu:nd_inc] = 0.0
-        z = r.z if r.z is not None and qp.m_ineq and r.z.shape[0] == qp.m_ineq else None
-        return WarmStart(x, None, z, r.z_box)
+        k, nu = self._nu * self.Nu, self._nu
+        x = self._warm_x
+        if x is None or x.shape != d.shape:
+            x = self._warm_x = np.zeros_like(d)
+        x[:k - nu] = d[nu:k]
+        x[k - nu:k] = 0.0
+        x[k:] = d[k:]  # slacks
+        return WarmStart(x, None, r.z, r.z_box)
 
     def _saturate(self, u: np.ndarray) -> np.ndarray:
         """Clip to the physical limits and increments; shrink into the input rows."""
@@ -460,18 +486,20 @@ class NMPC:
                 f"Nu={self.Nu}, solver={self.solver_name!r})")
 
 
-_CONDENSED_CACHE: dict[tuple[str, str], Condensed] = {}
+_CONDENSED_CACHE: dict[tuple[str, str, str], Condensed] = {}
 
 
-def _condensed(settings: MPCSettings, codegen: str) -> Condensed:
-    """Build (or reuse) the compiled build function of a problem.
+def _condensed(settings: MPCSettings, codegen: str, reference: Reference) -> Condensed:
+    """A build function for ``settings`` with buffers of its own.
 
-    A cached :class:`Condensed` is shared by controllers with identical settings: its
-    evaluation copies the outputs out of its buffers at once, so sharing is safe as long
-    as controllers are stepped from one thread.
+    Deriving and compiling the function is the expensive part, so it is cached by the
+    problem's settings (and the reference, when embedded); every controller gets a
+    clone with its own evaluation buffers, since evaluation results are buffer views.
     """
-    key = (settings.key(), codegen)
+    fn = getattr(reference, "function", None)  # a CasADi curve: embed it in the build
+    ref_key = "" if fn is None else hashlib.sha256(fn.serialize().encode()).hexdigest()
+    key = (settings.key(), codegen, ref_key)
     c = _CONDENSED_CACHE.get(key)
     if c is None:
-        c = _CONDENSED_CACHE[key] = Condensed(settings, codegen)
-    return c
+        c = _CONDENSED_CACHE[key] = Condensed(settings, codegen, fn)
+    return c.clone()

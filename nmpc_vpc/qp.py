@@ -29,9 +29,8 @@ from __future__ import annotations
 
 import math
 import os
-from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, NamedTuple
 
 import numpy as np
 import scipy.sparse as sp
@@ -53,8 +52,7 @@ Matrix = np.ndarray | sp.spmatrix | sp.sparray
 _FIELDS = ("P", "q", "G", "h", "A", "b", "lb", "ub")
 
 
-@dataclass(frozen=True)
-class Residuals:
+class Residuals(NamedTuple):
     """KKT residuals of a candidate primal-dual point, computed by nmpc-vpc.
 
     Attributes
@@ -191,7 +189,10 @@ class QP:
     (2, 1, 0)
     """
 
-    __slots__ = (*_FIELDS, "_kernel_args")
+    # Treated as immutable once built (caches below): to change a problem, make a new QP.
+    # The QP that NMPC's condensing returns is the exception: its arrays are buffers
+    # refreshed in place every control step (same shapes); see QP.copy().
+    __slots__ = (*_FIELDS, "_kernel_args", "_structure")
 
     def __init__(
         self,
@@ -209,6 +210,7 @@ class QP:
         sym_tol: float = 1e-9,
     ) -> None:
         self._kernel_args: tuple | None = None
+        self._structure: tuple | None = None
         if not validate:
             self.P, self.q, self.G, self.h = P, q, G, h
             self.A, self.b, self.lb, self.ub = A, b, lb, ub
@@ -328,6 +330,20 @@ class QP:
         """Whether any matrix field is a scipy sparse matrix."""
         return any(sp.issparse(M) for M in (self.P, self.G, self.A) if M is not None)
 
+    def structure(self) -> tuple:
+        """What a solver workspace depends on: sizes, which blocks exist, sparsity."""
+        if self._structure is None:
+            self._structure = (self.n, self.m_ineq, self.m_eq, self.lb is not None,
+                               self.ub is not None, self.is_sparse)
+        return self._structure
+
+    def copy(self) -> QP:
+        """A deep copy (arrays copied), e.g. to keep a buffer-backed QP beyond its step."""
+        def cp(a: Any) -> Any:
+            return None if a is None else a.copy()
+
+        return QP(*(cp(getattr(self, f)) for f in _FIELDS), validate=False)
+
     def lower_bounds(self) -> np.ndarray:
         """``lb`` with absent bounds as ``-inf`` (a new array when ``lb`` is None)."""
         return np.full(self.n, -np.inf) if self.lb is None else self.lb
@@ -434,10 +450,12 @@ class QP:
         if x is None:
             return Residuals.unavailable(), math.nan
         x = np.asarray(x, dtype=np.float64)
-        if x.shape != (self.n,) or not np.isfinite(x).all():
+        if x.shape != (self.n,):
             return Residuals.unavailable(), math.nan
         args = self._dense_kernel_args()
         if args is None:
+            if not np.isfinite(x).all():
+                return Residuals.unavailable(), math.nan
             return self._residuals_numpy(x, y, z, z_box), self.objective(x)
         # Missing or misshapen multipliers cannot certify anything; the kernel does not
         # bounds-check, so every array handed to it has exactly its block's length.
@@ -452,7 +470,7 @@ class QP:
             np.zeros(self.m_eq) if y is None else y,
             np.zeros(self.m_ineq) if z is None else z,
             np.zeros(self.n) if z_box is None else z_box)
-        if missing or not (math.isfinite(dual) and math.isfinite(gap)):
+        if missing or not (dual < math.inf and gap < math.inf):  # also catches NaN
             return Residuals(primal, math.inf, math.inf, math.inf), obj
         return Residuals(primal, dual, gap, sign), obj
 

@@ -303,7 +303,7 @@ def simulate(
         times["build"][k], times["solve"][k] = info.build_time, info.solve_time
         times["glue"][k], times["step"][k] = info.glue_time, info.total_time
         if record_qps:
-            qps.append(info.qp)
+            qps.append(ctrl.last_qp)
         u_apply = u if noise is None else u + noise * rng.standard_normal(nu)
         x = step_plant(x, u_apply)
         if disturbance is not None:

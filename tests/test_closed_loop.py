@@ -180,7 +180,9 @@ def test_step_info_and_export(tmp_path):
     assert info.total_time >= info.build_time + info.solve_time
     np.testing.assert_allclose(info.predicted_inputs[0], u)
     np.testing.assert_allclose(info.predicted_states[0], sc.x0)
-    path = ctrl.last_qp.save(tmp_path / "last")
+    qp = ctrl.last_qp
+    assert qp is not ctrl.last_qp  # a copy, safe to keep
+    path = qp.save(tmp_path / "last")
     again = nv.QP.load(path)
     assert nv.solve(again, "daqp").success
 

@@ -232,11 +232,12 @@ def test_qp_is_convex_and_sized_per_formulation():
     sc = nv.scenarios.paper_circle()
     for form, n in (("paper", 4), ("ltv", 4), ("rti", 4)):
         ctrl = nv.NMPC(sc.model, sc.reference, formulation=form, **sc.controller)
-        _, info = ctrl.step(sc.x0, 0.0)
-        qp = info.qp
+        ctrl.step(sc.x0, 0.0)
+        qp = ctrl.last_qp
         assert qp.n == n
         nv.QP(qp.P, qp.q, qp.G, qp.h, lb=qp.lb, ub=qp.ub)  # passes full validation
     ctrl = nv.NMPC(sc.model, sc.reference, formulation="ltv", state_bounds=0.5, **sc.controller)
-    _, info = ctrl.step(sc.x0, 0.0)
-    assert info.qp.n == 4 + 3  # one slack per bounded error component
-    assert np.all(info.qp.lb[4:] == 0) and np.all(np.isinf(info.qp.ub[4:]))
+    ctrl.step(sc.x0, 0.0)
+    qp = ctrl.last_qp
+    assert qp.n == 4 + 3  # one slack per bounded error component
+    assert np.all(qp.lb[4:] == 0) and np.all(np.isinf(qp.ub[4:]))

@@ -121,6 +121,9 @@ class Model:
             raise ModelError(f"Model.ode depends on symbols {sorted(free)} that are neither "
                              "states nor inputs; substitute parameter values first.")
         set_(self, "ode", ode)
+        # Plain ints: CasADi's shape() costs ~1 us a call and these sit on the hot path.
+        set_(self, "_nx", int(self.x.shape[0]))
+        set_(self, "_nu", int(self.u.shape[0]))
         nx, nu = self.nx, self.nu
         set_(self, "state_names", _names(self.state_names, nx, "x", "state_names"))
         set_(self, "input_names", _names(self.input_names, nu, "u", "input_names"))
@@ -159,12 +162,12 @@ class Model:
     @property
     def nx(self) -> int:
         """Number of states."""
-        return self.x.shape[0]
+        return self._nx  # type: ignore[attr-defined]
 
     @property
     def nu(self) -> int:
         """Number of inputs."""
-        return self.u.shape[0]
+        return self._nu  # type: ignore[attr-defined]
 
     @property
     def f(self) -> ca.Function:

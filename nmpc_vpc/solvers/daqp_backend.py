@@ -24,15 +24,22 @@ from .registry import solver_info
 from .result import Status, WarmStart
 
 _EXITFLAGS = {
-    2: (Status.SOLVED_INACCURATE, "soft optimal"),
-    1: (Status.SOLVED, "optimal"),
-    -1: (Status.PRIMAL_INFEASIBLE, "infeasible"),
-    -2: (Status.NUMERICAL_ERROR, "cycling"),
-    -3: (Status.DUAL_INFEASIBLE, "unbounded"),
-    -4: (Status.MAX_ITER, "iteration limit"),
-    -5: (Status.NUMERICAL_ERROR, "nonconvex"),
-    -6: (Status.NUMERICAL_ERROR, "overdetermined initial active set"),
+    flag: (status, f"exitflag {flag}: {text}") for flag, (status, text) in {
+        2: (Status.SOLVED_INACCURATE, "soft optimal"),
+        1: (Status.SOLVED, "optimal"),
+        -1: (Status.PRIMAL_INFEASIBLE, "infeasible"),
+        -2: (Status.NUMERICAL_ERROR, "cycling"),
+        -3: (Status.DUAL_INFEASIBLE, "unbounded"),
+        -4: (Status.MAX_ITER, "iteration limit"),
+        -5: (Status.NUMERICAL_ERROR, "nonconvex"),
+        -6: (Status.NUMERICAL_ERROR, "overdetermined initial active set"),
+    }.items()
 }
+
+
+def _direct(M) -> bool:
+    """Whether DAQP can read ``M`` as it is (dense, float64, C order)."""
+    return isinstance(M, np.ndarray) and M.dtype == np.float64 and M.flags.c_contiguous
 
 _SETTINGS = ("primal_tol", "dual_tol", "zero_tol", "pivot_tol", "progress_tol", "cycle_tol",
              "iter_limit", "fval_bound", "eps_prox", "eta_prox", "rho_soft", "rel_subopt",
@@ -62,23 +69,35 @@ class DAQPBackend(Backend):
         n, mi, me = qp.n, qp.m_ineq, qp.m_eq
         ms = n if (qp.lb is not None or qp.ub is not None) else 0
         self._sizes = (ms, mi, me)
-        self._H = np.empty((n, n))
-        self._A = np.empty((mi + me, n))
+        self._A_buffer: np.ndarray | None = None
         self._bu = np.empty(ms + mi + me)
         self._bl = np.full(ms + mi + me, -np.inf)
         self._sense = np.zeros(ms + mi + me, dtype=np.intc)
         self._sense[ms + mi:] = 5  # equality rows
 
     def _fill(self, qp: QP) -> None:
-        """Copy the QP into the preallocated buffers DAQP reads."""
+        """Point DAQP at the QP's data, copying only what must be stacked.
+
+        DAQP copies what it is given into its own workspace, so dense C-contiguous
+        ``P`` and ``G`` (without equality rows) are handed over as they are.
+        """
         ms, mi, me = self._sizes
-        self._H[:] = dense(qp.P)
+        P, G = qp.P, qp.G
+        self._H = P if _direct(P) else dense(P)
         self._f = qp.q
+        if mi and not me and _direct(G):
+            self._A = G
+        else:
+            if self._A_buffer is None:
+                self._A_buffer = np.empty((mi + me, qp.n))
+            if mi:
+                self._A_buffer[:mi] = dense(G)
+            if me:
+                self._A_buffer[mi:] = dense(qp.A)
+            self._A = self._A_buffer
         if mi:
-            self._A[:mi] = dense(qp.G)
             self._bu[ms:ms + mi] = qp.h
         if me:
-            self._A[mi:] = dense(qp.A)
             self._bu[ms + mi:] = qp.b
             self._bl[ms + mi:] = qp.b
         if ms:
@@ -110,12 +129,13 @@ class DAQPBackend(Backend):
                                             self._sense, primal_start=primal,
                                             dual_start=dual)
             if exitflag < 0:
-                claim, text = _EXITFLAGS.get(exitflag, (Status.NUMERICAL_ERROR, "setup failed"))
+                claim, text = _EXITFLAGS.get(exitflag, (Status.NUMERICAL_ERROR,
+                                                        f"exitflag {exitflag}"))
                 self._model = None
-                return RawSolution(None, None, None, None, claim,
-                                   f"setup exitflag {exitflag}: {text}")
+                return RawSolution(None, None, None, None, claim, f"setup {text}")
         x, _fval, exitflag, info = self._model.solve()
-        claim, text = _EXITFLAGS.get(exitflag, (Status.NUMERICAL_ERROR, "unknown"))
+        claim, text = _EXITFLAGS.get(exitflag) or (Status.NUMERICAL_ERROR,
+                                                   f"exitflag {exitflag}: unknown")
         ms, mi, _me = self._sizes
         lam = np.asarray(info["lam"])
         found = exitflag > 0
@@ -125,7 +145,7 @@ class DAQPBackend(Backend):
             lam[ms + mi:] if found and self._sizes[2] else None,
             lam[ms:ms + mi] if found and mi else None,
             z_box if found else None,
-            claim, f"exitflag {exitflag}: {text}", int(info["iterations"]),
+            claim, text, int(info["iterations"]),
             warm_started=warm is not None or not self._fresh,
             info={"daqp_solve_time": info["solve_time"]},
         )

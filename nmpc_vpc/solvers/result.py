@@ -9,6 +9,7 @@ from typing import Any
 
 import numpy as np
 
+from .._kernels import all_finite
 from ..qp import Residuals
 
 
@@ -35,7 +36,7 @@ class Status(str, enum.Enum):
 
 def classify(claim: Status, residuals: Residuals, tol: float) -> Status:
     """Final status from the back-end's claim and our residuals (SPEC section 4)."""
-    if residuals.meets(tol):
+    if max(residuals) <= tol:  # Residuals.meets, inlined: this runs every solve
         return Status.SOLVED
     if claim in (Status.SOLVED, Status.SOLVED_INACCURATE):
         return Status.SOLVED_INACCURATE
@@ -61,7 +62,9 @@ class WarmStart:
 
         Returns None when there is nothing usable (None, or a result without x).
         """
-        if value is None or isinstance(value, WarmStart):
+        if value is None:
+            return None
+        if isinstance(value, WarmStart):
             ws = value
         elif isinstance(value, QPResult):
             if value.x is None:
@@ -69,20 +72,18 @@ class WarmStart:
             ws = cls(value.x, value.y, value.z, value.z_box)
         else:
             ws = cls(np.asarray(value, dtype=np.float64))
-        if ws is None:
-            return None
         x = np.asarray(ws.x, dtype=np.float64)
         if x.shape != (n,):
             from ..errors import SolverOptionError
 
             raise SolverOptionError(f"warm_start.x has shape {x.shape}; it must have shape "
                                     f"({n},), one entry per decision variable.")
-        if not np.isfinite(x).all():
+        if not all_finite(x):
             return None  # a broken previous answer is no start at all
         return ws
 
 
-@dataclass
+@dataclass(slots=True)
 class QPResult:
     """The answer of one solve, with residuals computed by nmpc-vpc.
 

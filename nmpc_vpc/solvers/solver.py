@@ -19,10 +19,6 @@ from .result import QPResult, Status, WarmStart, classify
 DEFAULT_SOLVER = "daqp"
 
 
-def _structure(qp: QP) -> tuple:
-    return (qp.n, qp.m_ineq, qp.m_eq, qp.lb is not None, qp.ub is not None, qp.is_sparse)
-
-
 class Solver:
     """A configured back-end that keeps its workspace between solves.
 
@@ -79,7 +75,7 @@ class Solver:
         if reason is not None:
             return QPResult(None, None, None, None, Status.PRIMAL_INFEASIBLE,
                             f"trivially infeasible: {reason}", self.name, self._tol)
-        structure = _structure(qp)
+        structure = qp.structure()
         t0 = perf_counter()
         try:
             reused = (self._backend is not None and structure == self._structure
