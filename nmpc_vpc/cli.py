@@ -291,10 +291,32 @@ def _bench_closed_loop(args: argparse.Namespace, configs, out: Path) -> int:
                 plots.append(name)
     (out / "report.md").write_text(closed_loop_markdown(rows, machine, args.command_line,
                                                         plots))
+    if args.update_readme:
+        _update_readme(args, rows, machine)
     failed = sum(1 for r in rows if r["error"])
     print(f"wrote {out / 'results.csv'}, results.json, report.md and {len(plots)} plots in "
           f"{out}" + (f"; {failed} runs failed (see the error column)" if failed else ""))
     return 0
+
+
+def _update_readme(args: argparse.Namespace, rows: list[dict[str, Any]],
+                   machine: dict[str, Any]) -> None:
+    """Write the head-to-head table between ``<!-- SUITE:begin/end -->`` in the README."""
+    from .bench.report import head_to_head_markdown
+
+    if not args.suite:
+        raise UsageError("--update-readme needs --suite (its name marks the README section)")
+    readme = Path(args.readme)
+    name = Path(args.suite).stem
+    begin, end = f"<!-- {name}:begin -->", f"<!-- {name}:end -->"
+    text = readme.read_text() if readme.exists() else ""
+    if begin not in text or end not in text:
+        raise UsageError(f"{readme} has no section {begin} ... {end}")
+    head, rest = text.split(begin)
+    _, tail = rest.split(end)
+    block = head_to_head_markdown(rows, machine, args.command_line)
+    readme.write_text(f"{head}{begin}\n{block}\n{end}{tail}")
+    print(f"updated {readme}")
 
 
 def _print_profile(rows: list[dict[str, Any]]) -> None:
@@ -476,6 +498,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="run on an existing Dask cluster (e.g. tcp://127.0.0.1:8786)")
     p.add_argument("--profile", action="store_true",
                    help="print where the time of a step goes (build / solve / glue)")
+    p.add_argument("--update-readme", action="store_true",
+                   help="write the head-to-head table into --readme (section named by --suite)")
+    p.add_argument("--readme", default="benchmarks/README.md", help=argparse.SUPPRESS)
     p.add_argument("--out", help="output folder (default results/bench)")
 
     p = command("export-qps", "write the QPs of a closed-loop run as qpsolvers .npz files",

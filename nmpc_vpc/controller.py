@@ -327,7 +327,7 @@ class NMPC:
         # Preallocated per-step arrays (shifted linearization plan, warm start).
         self._shift_x = np.zeros((self.N + 1, self._nx))
         self._shift_u = np.zeros((self.N, self._nu))
-        self._warm_x: np.ndarray | None = None
+        self._warm_start: WarmStart | None = None
         self.fallbacks = {"shifted_plan": 0, "reference_input": 0}
 
     @property
@@ -445,18 +445,22 @@ class NMPC:
         return sx, su
 
     def _warm(self, qp: QP) -> WarmStart | None:
-        """Shifted previous decision (increments move up one stage) and multipliers."""
+        """Shifted previous decision (increments move up one stage) and multipliers.
+
+        One WarmStart and its array are reused from step to step (no allocation).
+        """
         r, d = self._last_result, self._last_d
         if r is None:
             return None
-        k, nu = self._nu * self.Nu, self._nu
-        x = self._warm_x
-        if x is None or x.shape != d.shape:
-            x = self._warm_x = np.zeros_like(d)
+        ws = self._warm_start
+        if ws is None or ws.x.shape != d.shape:
+            ws = self._warm_start = WarmStart(np.zeros_like(d))
+        k, nu, x = self._nu * self.Nu, self._nu, ws.x
         x[:k - nu] = d[nu:k]
         x[k - nu:k] = 0.0
         x[k:] = d[k:]  # slacks
-        return WarmStart(x, None, r.z, r.z_box)
+        ws.z, ws.z_box = r.z, r.z_box
+        return ws
 
     def _saturate(self, u: np.ndarray) -> np.ndarray:
         """Clip to the physical limits and increments; shrink into the input rows."""

@@ -114,6 +114,19 @@ def closed_loop_markdown(rows: Sequence[Mapping[str, Any]], machine: Mapping[str
     return "\n".join(parts)
 
 
+def head_to_head_markdown(rows: Sequence[Mapping[str, Any]], machine: Mapping[str, Any],
+                          command: str) -> str:
+    """The compact head-to-head table of the benchmark README."""
+    table = [[r["scenario"], r["formulation"], r["horizon"], r["solver"],
+              us(r["step_time_median"]), us(r["step_time_p95"]), us(r["solve_time_median"]),
+              f"{r['solve_success_rate']:.1%}", r["fallbacks"], num(r["rmse_position"]),
+              num(r["time_in_tube"], ".1f")] for r in rows if not r.get("error")]
+    header = ["scenario", "formulation", "N", "solver", "step median [us]", "step p95 [us]",
+              "solve median [us]", "QPs solved", "fallbacks", "RMSE [m]", "in 1 cm from [s]"]
+    return "\n".join([f"Command: `{command}` ({machine['date']}, {machine['cpu']}, "
+                      f"{machine['cores']} cores).", "", markdown_table(table, header)])
+
+
 QPSET_HEADER = ["solver", "problems", "success", "runtime shgeom (norm.)",
                 "runtime median [us]", "primal shgeom", "dual shgeom", "gap shgeom"]
 

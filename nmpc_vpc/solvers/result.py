@@ -43,12 +43,13 @@ def classify(claim: Status, residuals: Residuals, tol: float) -> Status:
     return claim
 
 
-@dataclass(frozen=True)
+@dataclass(slots=True)
 class WarmStart:
     """A primal (and optionally dual) starting point.
 
     ``solve(..., warm_start=...)`` also accepts a bare primal array or a previous
-    :class:`QPResult`.
+    :class:`QPResult`. Back-ends read it during the solve and keep no reference, so a
+    caller may reuse one instance (and its arrays) from solve to solve.
     """
 
     x: np.ndarray
