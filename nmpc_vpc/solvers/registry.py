@@ -56,6 +56,27 @@ _BUILTINS = [
                 sparse=False, dense=True, time_limit=False,
                 description="ProxSuite ProxQP, dense backend"),
      ".proxsuite_backend:ProxSuiteBackend"),
+    (SolverInfo("vpcdnn", "neural (zeroing dynamics)", None, None, warm_start=True, duals=True,
+                detects_infeasibility=False, stateful_update=True, sparse=False, dense=True,
+                neural=True, time_limit=True,
+                description="corrected VPCDNN: varying-gain zeroing dynamics on the "
+                            "smoothed Fischer-Burmeister KKT map (SPEC 6)"),
+     ".vpcdnn:VPCDNNBackend"),
+    (SolverInfo("vpcdnn-paper", "neural (zeroing dynamics)", None, None, warm_start=True,
+                duals=True, detects_infeasibility=False, stateful_update=True, sparse=False,
+                dense=True, neural=True, time_limit=True, convergent=False,
+                description="VPCDNN eq. (35) as printed, for comparison (SPEC 5)"),
+     ".vpcdnn:VPCDNNPaperBackend"),
+    (SolverInfo("grnn", "neural (gradient)", None, None, warm_start=True, duals=True,
+                detects_infeasibility=False, stateful_update=True, sparse=False, dense=True,
+                neural=True, time_limit=True,
+                description="projected primal-dual gradient network, constant gain (SPEC 7)"),
+     ".grnn:GRNNBackend"),
+    (SolverInfo("grnn-paper", "neural (gradient)", None, None, warm_start=True, duals=True,
+                detects_infeasibility=False, stateful_update=True, sparse=False, dense=True,
+                neural=True, time_limit=True, convergent=False,
+                description="gradient network on the paper's W p = l (SPEC 7)"),
+     ".grnn:GRNNPaperBackend"),
 ]
 
 _registry: dict[str, _Entry] = {

@@ -1,0 +1,190 @@
+"""VPCDNN back-ends: the corrected network "vpcdnn" and eq. (35) as printed, "vpcdnn-paper".
+
+"vpcdnn" (SPEC 6) drives the smoothed Fischer-Burmeister KKT error to zero,
+``e' = -lambda(tau) F(e)`` with ``e = Phi_mu(d, y) = [P d + q + Gt' y + A' w ;
+phi_mu(y_i, s_i) ; A d - b]``, bounds as rows ``Gt = [G; I; -I]``, ``s = ht - Gt d``.
+Explicit Euler in network time ``tau`` with the capped step ``alpha_k = min(1, h
+lambda(tau_k))`` gives ``J dp = -alpha_k F(e)``, solved through the reduced system
+``P + Gt' diag(D_b/D_a) Gt`` (plus the equality rows): damped Newton on ``Phi_mu``
+with a schedule set by the varying gain. Two safeguards beyond SPEC 6, both measured
+necessary on random QPs (n <= 30, m <= 60, cond <= 1e3) and both switchable:
+
+- ``backtrack`` (default on): Armijo backtracking on ``||Phi||``, which SPEC 6 lists as
+  optional;
+- ``smoothing="adaptive"`` (default): ``mu_k = max(mu, min(mu_{k-1}, 0.1
+  ||e_k||_inf^2))``, a continuation that ends at SPEC 6's ``mu``. With a fixed
+  ``mu = 1e-12`` the merit function has kinks of curvature ``~1/sqrt(mu)`` at every
+  degenerate row, and Newton with backtracking stalls there on about 1% of such QPs
+  (measured: 3 of 300; 0 with both safeguards).
+
+It stops on our residuals (SPEC 4) at ``tol``; when it does not converge it returns
+the state with the smallest residual, so a warm start is never made worse.
+
+"vpcdnn-paper" (SPEC 5) is eq. (35) as printed: ``W p' = -lambda exp(kappa tau)
+P_Omega(W p - l)`` with ``W = [[M, E'], [E, 0]]``, solved for ``p'`` by the
+pseudo-inverse, explicit Euler in ``tau``, stop on a stalled step. It treats every row
+of ``G`` (and of ``A``) as an equality and ignores the bounds, so it solves the QP only
+when all inequality rows are active at the optimum with nonnegative multipliers; our
+residual check then says "solved", and otherwise it does not.
+"""
+
+from __future__ import annotations
+
+from typing import Any, ClassVar
+
+import numpy as np
+
+from . import _neural_kernels as K
+from . import _neural_numpy as NP
+from ._neural import (
+    ACTIVATIONS,
+    GAINS,
+    JIT_OPTION,
+    RECORD_OPTION,
+    STALL_FACTOR,
+    NeuralBackend,
+    Option,
+    boolean,
+    choice,
+    nonnegative,
+    positive,
+    positive_or_inf,
+)
+from .base import SolverInfo
+from .registry import solver_info
+from .result import Status
+
+#: The paper's constants (Section 5): lambda = 0.1, kappa = 1e-4.
+PAPER_GAIN = {"lambda0": 0.1, "kappa": 1e-4}
+#: SPEC 6 defaults.
+DEFAULT_GAIN = {"lambda0": 500.0, "kappa": 300.0}
+
+
+def _gain_options(lambda0: float, kappa: float, presets: tuple[str, ...], preset: str
+                  ) -> dict[str, Option]:
+    return {
+        "lambda0": Option(lambda0, positive, "a positive finite number",
+                          "gain lambda(0) of the error dynamics"),
+        "kappa": Option(kappa, nonnegative, "a nonnegative finite number",
+                        "growth rate of the exponential gain lambda0 exp(kappa tau)"),
+        "gain": choice("exp", tuple(GAINS), "gain type: lambda0 exp(kappa tau), "
+                       "lambda0 (tau^q + q) with q = exponent, or lambda0"),
+        "exponent": Option(2.0, positive, "a positive finite number",
+                           "q of the power gain lambda0 (tau^q + q)"),
+        "preset": choice(preset, presets, "named defaults of lambda0 and kappa: 'paper' = "
+                         "the paper's 0.1 and 1e-4; explicit lambda0 / kappa override it"),
+        "record": RECORD_OPTION,
+        "jit": JIT_OPTION,
+    }
+
+
+class VPCDNNBackend(NeuralBackend):
+    """Corrected VPCDNN (SPEC 6); see the module docstring."""
+
+    info: ClassVar[SolverInfo] = solver_info("vpcdnn")
+    OPTIONS: ClassVar[dict[str, Option]] = {
+        **_gain_options(DEFAULT_GAIN["lambda0"], DEFAULT_GAIN["kappa"],
+                        ("default", "paper"), "default"),
+        "h": Option(1e-3, positive, "a positive finite number",
+                    "Euler step in network time tau; alpha_k = min(1, h lambda(tau_k))"),
+        "mu": Option(1e-12, positive, "a positive finite number",
+                     "smoothing of the Fischer-Burmeister function (the final value with "
+                     "smoothing='adaptive'); keep it well below tol / rows"),
+        "smoothing": choice("adaptive", ("adaptive", "fixed"),
+                            "mu continuation max(mu, min(mu_prev, 0.1 ||e||_inf^2)), or "
+                            "mu fixed as in SPEC 6"),
+        "activation": choice("linear", tuple(ACTIVATIONS),
+                             "F of e' = -lambda F(e); power-sigmoid: e^3 outside [-1, 1]"),
+        "backtrack": Option(True, boolean, "True or False",
+                            "Armijo backtracking on ||Phi|| along each step"),
+    }
+    PRESETS: ClassVar[dict[str, dict[str, Any]]] = {"default": DEFAULT_GAIN,
+                                                    "paper": PAPER_GAIN}
+    DEFAULT_MAX_ITER: ClassVar[int] = 50  # SPEC 6; measured worst case 25 (docs/neural.md)
+
+    def _build(self) -> None:
+        s, pk = self.settings, self.packed
+        par = self.base_par()
+        par[K.P_H], par[K.P_LAMBDA0], par[K.P_KAPPA] = s["h"], s["lambda0"], s["kappa"]
+        par[K.P_EXPONENT], par[K.P_MU] = s["exponent"], s["mu"]
+        par[K.P_GAIN], par[K.P_ACT] = GAINS[s["gain"]], ACTIVATIONS[s["activation"]]
+        par[K.P_BACKTRACK] = float(s["backtrack"])
+        par[K.P_ADAPTIVE] = float(s["smoothing"] == "adaptive")
+        self.par = par
+        mg, nu, nl = pk.gidx.size, pk.uidx.size, pk.lidx.size
+        self.nv = pk.n + mg + nu + nl + pk.pe
+        self.state_blocks = (("d", pk.n), ("y_G", mg), ("y_ub", nu), ("y_lb", nl),
+                             ("y_eq", pk.pe))
+        twin = None if s["jit"] else NP.VPCDNN(pk.numpy_problem())
+        self._bind(K.vpcdnn_run, twin)
+
+    def _claim(self, code: int, k: int, timed_out: bool) -> tuple[Status, str]:
+        if code == K.STALLED:
+            return (Status.NUMERICAL_ERROR,
+                    f"line search failed at step {k}: no step along J^-1 F(e) decreases ||e||")
+        return super()._claim(code, k, timed_out)
+
+
+class WNetBackend(NeuralBackend):
+    """The paper's ``W p = l`` networks (shared by "vpcdnn-paper" and "grnn-paper")."""
+
+    KEEPS_BEST: ClassVar[bool] = False
+
+    def _refresh(self) -> None:
+        self._build()  # W and its pseudo-inverse follow the data
+
+    def _w_system(self) -> tuple[np.ndarray, np.ndarray]:
+        """``W = [[M, E'], [E, 0]]`` and ``l = (-c, r)`` (eq. 32) with ``E = [G_kept; A]``:
+        every row an equality, the bounds absent (SPEC 5, errors 2 and 3)."""
+        pk = self.packed
+        blocks = pk.blocks()
+        E = np.vstack([blocks["G"][pk.gidx], blocks["A"]])
+        r = np.concatenate([blocks["h"][pk.gidx], blocks["b"]])
+        N = pk.n + E.shape[0]
+        W = np.zeros((N, N))
+        W[:pk.n, :pk.n] = blocks["P"]
+        W[:pk.n, pk.n:] = E.T
+        W[pk.n:, :pk.n] = E
+        return W, np.concatenate([-blocks["q"], r])
+
+    def _bind_w(self, W: np.ndarray, rhs: np.ndarray, S: np.ndarray) -> None:
+        pk = self.packed
+        self.nv = W.shape[0]
+        self.state_blocks = (("d", pk.n), ("y_G", pk.gidx.size), ("y_eq", pk.pe))
+        twin = None if self.settings["jit"] else NP.WNet(pk.numpy_problem(), W, rhs, S)
+        wdata = np.concatenate([W.ravel(), rhs, S.ravel()])
+        self._bind(K.wnet_run, twin, wdata)
+
+    def _claim(self, code: int, k: int, timed_out: bool) -> tuple[Status, str]:
+        if code == K.STALLED:  # the network believes it has converged; our check decides
+            return Status.SOLVED, f"stalled: the network came to rest after {k} steps"
+        return super()._claim(code, k, timed_out)
+
+
+class VPCDNNPaperBackend(WNetBackend):
+    """Eq. (35) as printed (SPEC 5); see the module docstring."""
+
+    info: ClassVar[SolverInfo] = solver_info("vpcdnn-paper")
+    OPTIONS: ClassVar[dict[str, Option]] = {
+        **_gain_options(PAPER_GAIN["lambda0"], PAPER_GAIN["kappa"], ("paper",), "paper"),
+        "h": Option(None, lambda v: v is None or positive(v), "a positive finite number",
+                    "Euler step in tau; default 1/lambda0, the largest step that does not "
+                    "overshoot (smaller steps reach the same equilibrium, slower)"),
+        "clip": Option(np.inf, positive_or_inf, "a positive number or inf",
+                       "limits +-clip of the activation P_Omega (eq. 34)"),
+    }
+    PRESETS: ClassVar[dict[str, dict[str, Any]]] = {"paper": PAPER_GAIN}
+    DEFAULT_MAX_ITER: ClassVar[int] = 50
+
+    def _build(self) -> None:
+        s = self.settings
+        W, rhs = self._w_system()
+        par = self.base_par()
+        par[K.P_H] = s["h"] if s["h"] is not None else 1.0 / s["lambda0"]
+        par[K.P_LAMBDA0], par[K.P_KAPPA] = s["lambda0"], s["kappa"]
+        par[K.P_EXPONENT], par[K.P_GAIN] = s["exponent"], GAINS[s["gain"]]
+        par[K.P_STALL], par[K.P_CLIP] = STALL_FACTOR * self.options.tol, s["clip"]
+        self.par = par
+        # W is singular on the MPC QP (SPEC 5, error 1): solve (35) for p' in the
+        # least-squares sense, p' = -lambda exp(kappa tau) pinv(W) P_Omega(W p - l).
+        self._bind_w(W, rhs, np.linalg.pinv(W))
