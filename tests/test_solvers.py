@@ -209,7 +209,7 @@ def test_a_crashing_backend_is_a_status_not_an_exception():
     try:
         res = nv.solve(paper_qp(), "crasher")
         assert res.status is nv.Status.NUMERICAL_ERROR and "segfault-ish" in res.raw_status
-        assert res.x is None
+        assert res.x is None and "Traceback" in res.info["traceback"]
     finally:
         unregister_solver("crasher")
 
@@ -279,7 +279,7 @@ def test_bad_warm_start_shape():
 
 def test_quiet_by_default(capfd, solver):
     nv.solve(paper_qp(), solver)
-    nv.solve(infeasible_qp(), solver)
+    nv.solve(infeasible_qp(), solver, max_iter=5000)
     out, err = capfd.readouterr()
     assert out == "" and err == ""
 

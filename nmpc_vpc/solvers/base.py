@@ -143,7 +143,7 @@ class SolverOptions:
 COMMON_OPTIONS = ("tol", "max_iter", "time_limit", "warm_start", "verbose")
 
 
-@dataclass
+@dataclass(slots=True)
 class RawSolution:
     """What a back-end hands back, before our residual check.
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import traceback
 from time import perf_counter
 from typing import Any
 
@@ -90,10 +91,11 @@ class Solver:
             raise
         except Exception as exc:  # a back-end crash is a status, not a crash of the loop
             self.reset()
-            t1 = t2 = perf_counter()
+            t1 = perf_counter()
             return QPResult(None, None, None, None, Status.NUMERICAL_ERROR,
                             f"exception: {type(exc).__name__}: {exc}", self.name, self._tol,
-                            setup_time=t1 - t0, info={"exception": repr(exc)})
+                            setup_time=t1 - t0, info={"exception": repr(exc),
+                                                      "traceback": traceback.format_exc()})
         t2 = perf_counter()
         residuals, objective = qp.check(raw.x, raw.y, raw.z, raw.z_box)
         status = classify(raw.claim, residuals, self._tol)
