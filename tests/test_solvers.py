@@ -343,3 +343,13 @@ def test_quiet_without_active_constraints(capfd, exact):
         s.solve(qp)
     out, err = capfd.readouterr()
     assert out == "" and err == ""
+
+
+def test_sparse_input_gives_the_dense_answer(exact):
+    import scipy.sparse as sp
+
+    dense = random_qp(11, n=8, m_ineq=10, m_eq=2)
+    sparse = nv.QP(sp.csc_matrix(dense.P), dense.q, sp.csr_matrix(dense.G), dense.h,
+                   sp.csc_matrix(dense.A), dense.b, dense.lb, dense.ub)
+    assert sparse.is_sparse
+    assert_agrees(nv.solve(sparse, exact, tol=TOL), reference(dense))
