@@ -404,7 +404,7 @@ class NMPC:
             self._last_result, self._last_d = result, dec
         else:
             z_plan, u_plan = out.z_free.copy(), out.u_free.copy()
-            u, fallback = self._fallback(ref)
+            u, fallback = self._fallback(x, ref)
             self.fallbacks[fallback] += 1
             self._last_result = None
         self._w_prev = self.formulation_input(u, x, ref[0])
@@ -462,14 +462,26 @@ class NMPC:
         ws.z, ws.z_box = r.z, r.z_box
         return ws
 
-    def _saturate(self, u: np.ndarray) -> np.ndarray:
-        """Clip to the physical limits and increments; shrink into the input rows."""
+    def _physical_input(self, w: np.ndarray, x: np.ndarray, ref0: np.ndarray) -> np.ndarray:
+        """Inverse of :meth:`formulation_input`."""
+        if self.formulation != "paper":
+            return w
+        d = float(ref0[2]) - float(x[self.model.pose[2]])
+        theta_e = math.atan2(math.sin(d), math.cos(d))
+        return np.array([ref0[3] * math.cos(theta_e) - w[0], ref0[4] - w[1]])
+
+    def _saturate(self, u: np.ndarray, x: np.ndarray, ref0: np.ndarray) -> np.ndarray:
+        """Clip a fallback input to the controller's limits, then to the model's.
+
+        The formulation's input (``u_e`` for ``"paper"``) is clipped to its bounds and its
+        increments from the last applied one; the physical input then to the model's
+        limits, and scaled towards zero until the input rows hold: safety last.
+        """
         m, s = self.model, self.settings
-        u = np.asarray(u, dtype=float).copy()
-        if self.formulation != "paper":  # the paper bounds u_e, not u; keep physical ones
-            u = np.clip(u, self._u_prev + s.du_lb, self._u_prev + s.du_ub)
-            u = np.clip(u, s.input_lb, s.input_ub)
-        u = np.clip(u, m.input_lb, m.input_ub)
+        w = self.formulation_input(np.asarray(u, dtype=float), x, ref0)
+        w = np.clip(w, self._w_prev + s.du_lb, self._w_prev + s.du_ub)
+        w = np.clip(w, s.input_lb, s.input_ub)
+        u = np.clip(self._physical_input(w, x, ref0), m.input_lb, m.input_ub)
         if m.input_rows is not None:
             C, d = m.input_rows
             load = C @ u
@@ -478,12 +490,12 @@ class NMPC:
                 u = u * float(np.min(d[over] / load[over]))
         return np.where(np.isfinite(u), u, 0.0)
 
-    def _fallback(self, ref: np.ndarray) -> tuple[np.ndarray, str]:
+    def _fallback(self, x: np.ndarray, ref: np.ndarray) -> tuple[np.ndarray, str]:
         self._plan_age += 1
         if self._plan_u is not None and self._plan_age < self.N:
-            return self._saturate(self._plan_u[self._plan_age]), "shifted_plan"
+            return self._saturate(self._plan_u[self._plan_age], x, ref[0]), "shifted_plan"
         u_r = np.asarray(self._flat(ref[0, 3], ref[0, 4])).ravel()
-        return self._saturate(u_r), "reference_input"
+        return self._saturate(u_r, x, ref[0]), "reference_input"
 
     def __repr__(self) -> str:
         return (f"NMPC({self.model.name}, formulation={self.formulation!r}, N={self.N}, "

@@ -235,3 +235,24 @@ def test_wheel_speed_limits_hold():
     C, d = model.input_rows
     assert np.max(res.input @ C.T - d) <= 1e-6
     assert res.metrics.max_violation <= 1e-6
+
+
+def test_paper_fallbacks_respect_the_error_input_limits():
+    class Never(nv.Backend):
+        info = nv.SolverInfo("never2", "test double", None, None, False, True, False, False,
+                             False, True)
+
+        def setup(self, qp):
+            pass
+
+        def solve(self, warm):
+            return RawSolution(None, None, None, None, nv.Status.NUMERICAL_ERROR, "nope")
+
+    nv.register_solver(Never, replace=True)
+    try:
+        res = nv.simulate(nv.scenarios.paper_figure8(), solver="never2", formulation="paper",
+                          duration=5.0)
+    finally:
+        unregister_solver("never2")
+    assert res.metrics.fallbacks == res.input.shape[0]
+    assert res.metrics.max_violation <= 1e-12  # u_e and Du_e bounds of SPEC 2 hold

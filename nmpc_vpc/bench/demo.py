@@ -34,6 +34,26 @@ ROW_KEYS = ("scenario", "formulation", "solver", "tuning", "solve_success_rate",
             "step_time_p95")
 
 
+def _steps_figure(results: list[SimResult], path: Path) -> Path:
+    """Network steps per QP along the closed loop (the quantity behind Figs. 16-18)."""
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(6.0, 4.0), dpi=100, layout="constrained")
+    ax = fig.add_subplot()
+    for r in results:
+        ax.plot(r.time[:-1], np.maximum(r.qp_iterations, 1), lw=1.0,
+                label=f"{r.meta['solver']} ({r.metrics.solve_success_rate:.0%} of QPs solved)")
+    ax.set_yscale("log")
+    ax.set_xlabel("t [s]")
+    ax.set_ylabel("network steps per QP")
+    ax.set_title("Figs. 16-18 (paper), behind the curves: network steps per QP, figure 8",
+                 fontsize=10)
+    ax.grid(True, alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.savefig(path)
+    return path
+
+
 def _row(res: SimResult, tuning: str) -> dict[str, Any]:
     m = res.metrics
     row = {"scenario": res.meta["scenario"], "formulation": res.meta["formulation"],
@@ -99,10 +119,12 @@ def run_demo(out: Path, quick: bool = False, command: str = "nmpc-vpc demo",
     for sc, base in ((circle, "circle"), (fig8, "figure8")):
         r = runs[sc.name, "paper", neural, "paper"]
         written += list(paper_figures(r, figs, prefix=f"{base}_paper_{neural}").values())
-    pair = [runs[fig8.name, "paper", s, "paper"] for s in ("vpcdnn", "grnn")
+    nets = [runs[fig8.name, "paper", s, "paper"] for s in
+            ("vpcdnn", "grnn", "vpcdnn-paper", "grnn-paper")
             if (fig8.name, "paper", s, "paper") in runs]
-    if len(pair) == 2:
-        written += list(comparison_figures(pair, figs, prefix="figure8_vpcdnn_vs_grnn").values())
+    if len(nets) >= 2:
+        written += list(comparison_figures(nets, figs, prefix="figure8_networks").values())
+        written.append(_steps_figure(nets, figs / "figure8_networks_steps.png"))
     fig = path_figure([bike], "Fig. 19 (paper, CarSim there): kinematic bicycle on a sinusoid")
     fig.savefig(figs / "fig19_bicycle_sinusoid.png")
     written.append(figs / "fig19_bicycle_sinusoid.png")
