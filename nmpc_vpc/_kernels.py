@@ -129,3 +129,14 @@ def all_finite(x):  # pragma: no cover - compiled
         if not math.isfinite(x[i]):
             return False
     return True
+
+
+@njit(cache=True, nogil=True)
+def same_finite_pattern(v, mask):  # pragma: no cover - compiled
+    """Whether ``isfinite(v)`` equals the boolean ``mask`` entry by entry."""
+    if v.shape[0] != mask.shape[0]:
+        return False
+    for i in range(v.shape[0]):
+        if math.isfinite(v[i]) != mask[i]:
+            return False
+    return True

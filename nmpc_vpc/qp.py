@@ -328,13 +328,14 @@ class QP:
     @property
     def is_sparse(self) -> bool:
         """Whether any matrix field is a scipy sparse matrix."""
-        return any(sp.issparse(M) for M in (self.P, self.G, self.A) if M is not None)
+        return self.structure()[-1]
 
     def structure(self) -> tuple:
         """What a solver workspace depends on: sizes, which blocks exist, sparsity."""
         if self._structure is None:
+            sparse = any(sp.issparse(M) for M in (self.P, self.G, self.A) if M is not None)
             self._structure = (self.n, self.m_ineq, self.m_eq, self.lb is not None,
-                               self.ub is not None, self.is_sparse)
+                               self.ub is not None, sparse)
         return self._structure
 
     def copy(self) -> QP:

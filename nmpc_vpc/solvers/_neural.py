@@ -24,6 +24,7 @@ from typing import Any, ClassVar
 
 import numpy as np
 
+from .._kernels import same_finite_pattern
 from ..errors import SolverOptionError
 from ..qp import QP
 from . import _neural_kernels as K
@@ -188,6 +189,7 @@ class Packed:
         self.masks = self._masks(qp)
         self.gidx, self.uidx, self.lidx = (np.flatnonzero(v) for v in self.masks)
         mg = self.gidx.size
+        self.all_rows = mg == m
         self.ints = np.concatenate([
             np.array([n, m, pe, mg, self.uidx.size, self.lidx.size]),
             self.gidx, self.uidx, self.lidx]).astype(np.int64)
@@ -220,8 +222,12 @@ class Packed:
         if qp.G is not None:
             v["G"][:] = qp.G
             v["h"][:] = qp.h
-            v["GT"][:] = qp.G[self.gidx].T  # the kept rows, transposed
-            v["hk"][:] = qp.h[self.gidx]
+            if self.all_rows:  # no fancy indexing when every row is kept (the usual case)
+                v["GT"][:] = qp.G.T
+                v["hk"][:] = qp.h
+            else:
+                v["GT"][:] = qp.G[self.gidx].T  # the kept rows, transposed
+                v["hk"][:] = qp.h[self.gidx]
         if qp.A is not None:
             v["A"][:] = qp.A
             v["b"][:] = qp.b
@@ -238,9 +244,13 @@ class Packed:
         if (qp.n, qp.m_ineq, qp.m_eq) != (self.n, self.m, self.pe) or \
                 (qp.lb is not None or qp.ub is not None) != self.has_bounds:
             return False
-        if not all(np.array_equal(a, b) for a, b in zip(self._masks(qp), self.masks,
-                                                           strict=True)):
-            return False
+        mh, mu, ml = self.masks
+        for v, mask in ((qp.h, mh), (qp.ub, mu), (qp.lb, ml)):
+            if v is None:
+                if mask.any():
+                    return False
+            elif not same_finite_pattern(v, mask):  # compiled: this runs every step
+                return False
         self._fill(qp)
         return True
 
@@ -350,6 +360,7 @@ class NeuralBackend(Backend):
         self._slices = (slice(n, n + pe) if pe else None, slice(n + pe, n + pe + m) if m
                         else None, slice(n + pe + m, no) if pk.has_bounds else None)
         self._zeros = (np.zeros(pe), np.zeros(m), np.zeros(n), np.zeros(self.buf_size - no))
+        self._wbuf = np.zeros(no)  # the warm start in the layout of buf's head
 
     def base_par(self) -> np.ndarray:
         """``par`` with the entries every network reads."""
@@ -398,8 +409,14 @@ class NeuralBackend(Backend):
                          else warm.z_box is None)):
                 return last
         zy, zz, zb, _ = self._zeros
-        return np.concatenate((warm.x, _block(warm.y, zy), _block(warm.z, zz),
-                               _block(warm.z_box, zb)))
+        ys, zs, bs = self._slices
+        n = self.packed.n
+        wbuf = self._wbuf  # filled block by block: no concatenation per solve
+        wbuf[:n] = warm.x
+        for sl, v, zero in ((ys, warm.y, zy), (zs, warm.z, zz), (bs, warm.z_box, zb)):
+            if sl is not None:
+                wbuf[sl] = _block(v, zero)
+        return wbuf
 
     def _chunked(self, buf: np.ndarray, wbuf: np.ndarray
                  ) -> tuple[int, int, bool, NeuralTrace | None]:
