@@ -1,19 +1,22 @@
 """Median solve time per back-end on the paper's QP (4 variables, 26 rows, 8 bounds).
 
-Measures, round-robin over the solvers so that machine noise hits all alike:
+Measures in blocks of ``--block`` consecutive solves per solver and mode, the blocks
+rotating over the solvers (so that machine noise hits all alike, while each block runs
+with the caches a loop would have):
 - cold: ``nv.solve(qp, name)``, a fresh workspace per call;
 - stateful: ``make_solver(name).solve(qp, warm_start=previous)`` along a sequence of
   related QPs, as in an MPC loop (workspace updated in place).
 Reported: median and p95 of the whole call (our residual check and result included)
 and of the back-end's solve alone. Run:
 
-    python benchmarks/solver_micro.py [--repeat 2000] [--json out.json]
+    python benchmarks/solver_micro.py [--repeat 2000] [--block 100] [--json out.json]
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import sys
 import time
 
 import numpy as np
@@ -26,6 +29,7 @@ from nmpc_vpc.testing import paper_qp_sequence
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeat", type=int, default=2000, help="solves per solver and mode")
+    ap.add_argument("--block", type=int, default=100, help="consecutive solves per block")
     ap.add_argument("--solvers", default=None, help="comma-separated (default: all)")
     ap.add_argument("--qpsolvers", action="store_true", help="add qpsolvers:<name> routes")
     ap.add_argument("--json", default=None, help="write the results here")
@@ -42,20 +46,20 @@ def main() -> None:
     for n in names:  # warm-up: imports, first-call costs
         nv.solve(qps[0], n)
         stateful[n].solve(qps[0])
-    for k in range(args.repeat):
-        qp = qps[k % len(qps)]
+    for start in range(0, args.repeat, args.block):
         for n in names:
-            t = time.perf_counter()
-            r = nv.solve(qp, n)
-            wall[n, "cold"].append(time.perf_counter() - t)
-            inner[n, "cold"].append(r.solve_time)
-            fails[n, "cold"] += not r.success
-            t = time.perf_counter()
-            r = stateful[n].solve(qp, warm_start=prev[n])
-            wall[n, "stateful"].append(time.perf_counter() - t)
-            inner[n, "stateful"].append(r.solve_time)
-            fails[n, "stateful"] += not r.success
-            prev[n] = r
+            for mode in ("cold", "stateful"):
+                for k in range(start, min(start + args.block, args.repeat)):
+                    qp = qps[k % len(qps)]
+                    t = time.perf_counter()
+                    if mode == "cold":
+                        r = nv.solve(qp, n)
+                    else:
+                        r = stateful[n].solve(qp, warm_start=prev[n])
+                        prev[n] = r
+                    wall[n, mode].append(time.perf_counter() - t)
+                    inner[n, mode].append(r.solve_time)
+                    fails[n, mode] += not r.success
     rows = []
     for n in names:
         for m in ("cold", "stateful"):
@@ -65,7 +69,9 @@ def main() -> None:
                          "solve_median_us": float(np.median(s)), "failures": fails[n, m],
                          "solves": args.repeat})
     best = min(r["call_median_us"] for r in rows if r["mode"] == "stateful")
-    print(f"paper QP (n=4, 26 rows, 8 bounds), {args.repeat} solves per cell")
+    print(f"paper QP (n=4, 26 rows, 8 bounds), {args.repeat} solves per cell in blocks of "
+          f"{args.block}; call: the whole solve() (our check and result included), solve: "
+          "the back-end's own call")
     print(f"{'solver':20s} {'mode':9s} {'call med':>9s} {'call p95':>9s} {'solve med':>10s}"
           f" {'x best':>7s} {'fails':>6s}")
     for r in rows:
@@ -74,7 +80,8 @@ def main() -> None:
               f"{r['call_median_us'] / best:7.2f} {r['failures']:6d}")
     if args.json:
         with open(args.json, "w") as fh:
-            json.dump({"machine": machine_info(), "results": rows}, fh, indent=2)
+            json.dump({"machine": machine_info(), "command": " ".join(sys.argv),
+                       "results": rows}, fh, indent=2)
 
 
 if __name__ == "__main__":

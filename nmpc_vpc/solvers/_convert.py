@@ -33,6 +33,17 @@ def upper_full_pattern_csc(P: np.ndarray) -> sp.csc_matrix:
     return sp.csc_matrix((data, rows, indptr), shape=(n, n))
 
 
+def upper_triangle_index(n: int) -> tuple[np.ndarray, np.ndarray]:
+    """(rows, cols) of the upper triangle of an n x n matrix in CSC order.
+
+    ``P[rows, cols]`` is the ``data`` of :func:`upper_full_pattern_csc` ``(P)``: the fast
+    way to refresh a CSC upper triangle from a dense ``P`` of fixed pattern.
+    """
+    rows = np.concatenate([np.arange(j + 1) for j in range(n)]) if n else np.zeros(0, int)
+    cols = np.concatenate([np.full(j + 1, j) for j in range(n)]) if n else np.zeros(0, int)
+    return rows, cols
+
+
 def as_csc(M, upper: bool = False) -> sp.csc_matrix:
     """Dense or sparse ``M`` as CSC (dense inputs keep a full pattern)."""
     if sp.issparse(M):

@@ -15,8 +15,9 @@ import clarabel
 import numpy as np
 import scipy.sparse as sp
 
+from .._kernels import same_finite_pattern
 from ..qp import QP
-from ._convert import as_csc, same_pattern
+from ._convert import as_csc, same_pattern, upper_triangle_index
 from .base import Backend, RawSolution, SolverInfo
 from .registry import solver_info
 from .result import Status, WarmStart
@@ -100,8 +101,15 @@ class ClarabelBackend(Backend):
         self._n = qp.n
         self._m_ineq = qp.m_ineq
         self._has_bounds = qp.lb is not None or qp.ub is not None
+        self._dense = not qp.is_sparse
+        if self._dense:  # what the fast in-place update refreshes (see update)
+            self._P_index = upper_triangle_index(qp.n)
+            self._C_dense, self._d = C.toarray(), d.copy()
+            self._all_g = bool(masks[0].all())
 
     def update(self, qp: QP) -> bool:
+        if self._dense:
+            return self._refresh_dense(qp)
         P, C, d, masks = self._stack(qp)
         same_masks = all(np.array_equal(a, b) for a, b in zip(masks, self._masks, strict=True))
         if not (same_masks and same_pattern(P, self._P) and same_pattern(C, self._C)):
@@ -110,6 +118,36 @@ class ClarabelBackend(Backend):
             return False
         self._solver.update(P=P, q=qp.q, A=C, b=d)
         self._P, self._C = P, C
+        return True
+
+    def _refresh_dense(self, qp: QP) -> bool:
+        """Refresh the nonzeros in place from the dense blocks (no sparse matrices)."""
+        keep_g, keep_u, keep_l = self._masks
+        for v, mask in ((qp.h, keep_g), (qp.ub, keep_u), (qp.lb, keep_l)):
+            if v is None:
+                if mask.any():
+                    return False
+            elif not same_finite_pattern(v, mask):
+                return False  # rows appear or vanish: a new structure
+        if not self._solver.is_data_update_allowed():
+            return False
+        C, d, me = self._C_dense, self._d, self._m_eq
+        if me:
+            C[:me] = qp.A
+            d[:me] = qp.b
+        k = me
+        mg = int(keep_g.sum())
+        if mg:
+            C[k:k + mg] = qp.G if self._all_g else qp.G[keep_g]
+            d[k:k + mg] = qp.h if self._all_g else qp.h[keep_g]
+        k += mg
+        nu_, nl_ = int(keep_u.sum()), int(keep_l.sum())
+        if nu_:
+            d[k:k + nu_] = qp.ub[keep_u]
+        if nl_:
+            d[k + nu_:k + nu_ + nl_] = -qp.lb[keep_l]
+        rows, cols = self._P_index
+        self._solver.update(P=qp.P[rows, cols], q=qp.q, A=C.ravel(order="F"), b=d)
         return True
 
     def solve(self, warm: WarmStart | None) -> RawSolution:

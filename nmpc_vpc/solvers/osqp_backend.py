@@ -23,7 +23,13 @@ import osqp
 import scipy.sparse as sp
 
 from ..qp import QP
-from ._convert import as_csc, same_pattern, silenced_stdout, stack_multipliers
+from ._convert import (
+    as_csc,
+    same_pattern,
+    silenced_stdout,
+    stack_multipliers,
+    upper_triangle_index,
+)
 from .base import Backend, RawSolution, SolverInfo
 from .registry import solver_info
 from .result import Status, WarmStart
@@ -98,6 +104,11 @@ class OSQPBackend(Backend):
                        else 0)
         P, C, low, up = self._stack(qp)
         self._P, self._C = P, C
+        self._dense = not qp.is_sparse
+        if self._dense:  # what the fast in-place update refreshes (see update)
+            self._P_index = upper_triangle_index(qp.n)
+            self._C_dense = C.toarray()
+            self._low, self._up = low.copy(), up.copy()
         settings = self._settings()
         self._silence = bool(settings["polishing"]) and not settings["verbose"]
         self._solver = osqp.OSQP()
@@ -105,6 +116,12 @@ class OSQPBackend(Backend):
         self._fresh = True
 
     def update(self, qp: QP) -> bool:
+        if self._dense:
+            # Dense QPs keep the full CSC pattern: refresh the nonzeros from the dense
+            # blocks in place, without building sparse matrices (~10x cheaper per step).
+            self._refresh_dense(qp)
+            self._fresh = False
+            return True
         P, C, low, up = self._stack(qp)
         if not (same_pattern(P, self._P) and same_pattern(C, self._C)):
             return False
@@ -112,6 +129,22 @@ class OSQPBackend(Backend):
         self._P, self._C = P, C
         self._fresh = False
         return True
+
+    def _refresh_dense(self, qp: QP) -> None:
+        mi, me, mb = self._sizes
+        C, low, up = self._C_dense, self._low, self._up
+        if mi:
+            C[:mi] = qp.G
+            up[:mi] = qp.h
+        if me:
+            C[mi:mi + me] = qp.A
+            low[mi:mi + me] = qp.b
+            up[mi:mi + me] = qp.b
+        if mb:
+            low[mi + me:] = -np.inf if qp.lb is None else qp.lb
+            up[mi + me:] = np.inf if qp.ub is None else qp.ub
+        rows, cols = self._P_index
+        self._solver.update(q=qp.q, l=low, u=up, Px=qp.P[rows, cols], Ax=C.ravel(order="F"))
 
     def solve(self, warm: WarmStart | None) -> RawSolution:
         if warm is not None:

@@ -8,6 +8,7 @@ back-ends register through :func:`register_solver` or the entry-point group
 
 from __future__ import annotations
 
+import functools
 import importlib
 import importlib.util
 import warnings
@@ -133,8 +134,14 @@ def unregister_solver(name: str) -> None:
     _registry.pop(name, None)
 
 
+@functools.cache
+def _module_available(module: str) -> bool:
+    # find_spec searches the file system (~50 us): once per module is enough.
+    return importlib.util.find_spec(module) is not None
+
+
 def _is_available(info: SolverInfo) -> bool:
-    return info.module is None or importlib.util.find_spec(info.module) is not None
+    return info.module is None or _module_available(info.module)
 
 
 def available_solvers(include_qpsolvers: bool = False) -> list[str]:
