@@ -135,24 +135,32 @@ def cmd_solvers(args: argparse.Namespace) -> int:
     return 0
 
 
-def cmd_run(args: argparse.Namespace) -> int:
-    from .bench.machine import machine_info
-    from .bench.report import markdown_table, text_table
+def _scenario_run(args: argparse.Namespace) -> tuple[Any, dict[str, Any]]:
+    """The scenario of ``run`` / ``export-qps`` and the controller options given."""
     from .scenarios import get_scenario
-    from .simulate import simulate
 
     _check_scenarios([args.scenario])
     _check_solvers([args.solver])
     if args.formulation:
         _check_formulations([args.formulation])
     sc = get_scenario(args.scenario)
-    opts = {k: v for k, v in {"formulation": args.formulation, "horizon": args.horizon,
-                              "control_horizon": args.control_horizon,
-                              "terminal_cost": args.terminal_cost}.items() if v is not None}
+    given = {"formulation": args.formulation, "horizon": args.horizon,
+             "control_horizon": args.control_horizon,
+             "terminal_cost": getattr(args, "terminal_cost", None)}
+    opts = {k: v for k, v in given.items() if v is not None}
     n = opts.get("horizon", sc.controller.get("horizon", 3))
     nu = opts.get("control_horizon", sc.controller.get("control_horizon", 2))
     if nu > n:
         raise UsageError(f"bad control horizon {nu}; it must be in [1, horizon = {n}]")
+    return sc, opts
+
+
+def cmd_run(args: argparse.Namespace) -> int:
+    from .bench.machine import machine_info
+    from .bench.report import markdown_table, text_table
+    from .simulate import simulate
+
+    sc, opts = _scenario_run(args)
     out = _out_dir(args.out, f"results/run-{args.scenario}")
     duration = args.duration or sc.duration
     bar = _progress(round(duration / sc.dt), f"{args.scenario} {args.solver}")
@@ -379,17 +387,9 @@ def _bench_qp_set(args: argparse.Namespace, cfg: dict[str, Any], solvers: list[s
 
 def cmd_export_qps(args: argparse.Namespace) -> int:
     from .bench.report import write_json
-    from .scenarios import get_scenario
     from .simulate import simulate
 
-    _check_scenarios([args.scenario])
-    _check_solvers([args.solver])
-    if args.formulation:
-        _check_formulations([args.formulation])
-    sc = get_scenario(args.scenario)
-    opts = {k: v for k, v in {"formulation": args.formulation, "horizon": args.horizon,
-                              "control_horizon": args.control_horizon}.items()
-            if v is not None}
+    sc, opts = _scenario_run(args)
     out = _out_dir(args.out, "")
     res = simulate(sc, solver=args.solver, duration=args.duration, record_qps=True, **opts)
     index = []

@@ -137,15 +137,21 @@ def test_failing_solver_triggers_the_fallback_and_no_nan_reaches_the_plant(formu
     assert m.rmse_position_after < 0.05  # 40% of the QPs fail, yet it keeps tracking
 
 
+class _Never(nv.Backend):
+    """Never returns an answer."""
+
+    info = nv.SolverInfo("never", "test double", None, None, False, True, False, False,
+                         False, True)
+
+    def setup(self, qp):
+        pass
+
+    def solve(self, warm):
+        return RawSolution(None, None, None, None, nv.Status.NUMERICAL_ERROR, "nope")
+
+
 def test_reference_input_fallback_when_no_plan():
-    class Never(_Flaky):
-        info = nv.SolverInfo("never", "test double", None, None, False, True, False, False,
-                             False, True)
-
-        def solve(self, warm):
-            return RawSolution(None, None, None, None, nv.Status.NUMERICAL_ERROR, "nope")
-
-    nv.register_solver(Never, replace=True)
+    nv.register_solver(_Never, replace=True)
     try:
         res = nv.simulate(nv.scenarios.paper_circle(), solver="never", formulation="ltv",
                           duration=2.0)
@@ -238,21 +244,11 @@ def test_wheel_speed_limits_hold():
 
 
 def test_paper_fallbacks_respect_the_error_input_limits():
-    class Never(nv.Backend):
-        info = nv.SolverInfo("never2", "test double", None, None, False, True, False, False,
-                             False, True)
-
-        def setup(self, qp):
-            pass
-
-        def solve(self, warm):
-            return RawSolution(None, None, None, None, nv.Status.NUMERICAL_ERROR, "nope")
-
-    nv.register_solver(Never, replace=True)
+    nv.register_solver(_Never, replace=True)
     try:
-        res = nv.simulate(nv.scenarios.paper_figure8(), solver="never2", formulation="paper",
+        res = nv.simulate(nv.scenarios.paper_figure8(), solver="never", formulation="paper",
                           duration=5.0)
     finally:
-        unregister_solver("never2")
+        unregister_solver("never")
     assert res.metrics.fallbacks == res.input.shape[0]
     assert res.metrics.max_violation <= 1e-12  # u_e and Du_e bounds of SPEC 2 hold

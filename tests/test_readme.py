@@ -19,7 +19,7 @@ def test_first_block_is_the_two_setup_commands():
     assert lines[0].startswith("pip install") and "nmpc-vpc demo" in lines[0]
     assert lines[1].startswith("pip install") and "pytest" in lines[1]
     ci = (README.parent / ".ci" / "run").read_text()
-    assert "sed -n 2p" in ci  # .ci/run runs exactly that second line
+    assert f"test_command='{lines[1]}'" in ci  # .ci/run runs exactly that line
 
 
 def test_quick_start_runs(tmp_path, monkeypatch):

@@ -446,6 +446,9 @@ def _vp_inline(q, hk, b, lb, ub, uidx, lidx, p, e, s, Pd, zb):  # pragma: no cov
     return pri, du, abs(gap), sg
 
 
+_NO_ROWS = np.zeros(0, dtype=np.int64)
+
+
 @njit(**_OPT)
 def _vp_unpack(p, n, m, pe, gidx, uidx, lidx, out):  # pragma: no cover - compiled
     """Multipliers of the rows of ``Gt`` onto qpsolvers' ``(x, y, z, z_box)``."""
@@ -865,19 +868,8 @@ def grnn_run(data, ints, buf, warm, rec, ctl):
 @njit(**_OPT)
 def _w_unpack(p, n, m, pe, gidx, out):  # pragma: no cover - compiled
     """``p = [d | y_E | w]``: z on the kept rows of G, y on the equalities, z_box = 0
-    (the bounds never enter eq. 35)."""
-    mg = gidx.shape[0]
-    zo = n + pe
-    zbo = n + pe + m
-    for i in range(n):
-        out[i] = p[i]
-        out[zbo + i] = 0.0
-    for r in range(pe):
-        out[n + r] = p[n + mg + r]
-    for i in range(m):
-        out[zo + i] = 0.0
-    for r in range(mg):
-        out[zo + gidx[r]] = p[n + r]
+    (the bounds never enter eq. 35): :func:`_vp_unpack` without bound rows."""
+    _vp_unpack(p, n, m, pe, gidx, _NO_ROWS, _NO_ROWS, out)
 
 
 @njit(fastmath=_FM, **_OPT)
