@@ -450,6 +450,21 @@ _NO_ROWS = np.zeros(0, dtype=np.int64)
 
 
 @njit(**_OPT)
+def _warm_plain(p, warm, n, m, pe, gidx, nonneg):  # pragma: no cover - compiled
+    """``p = [d | y_G | y_E]`` from a warm start, zeros without one (the networks
+    without bound rows: grnn and the W networks)."""
+    if warm.shape[0] == 0:
+        for i in range(p.shape[0]):
+            p[i] = 0.0
+        return
+    mg = gidx.shape[0]
+    wx, wy, wz, _ = _warm_views(warm, n, m, pe)
+    _warm_block(p[:n], wx)
+    _warm_rows(p[n:n + mg], wz, gidx, nonneg)
+    _warm_block(p[n + mg:], wy)
+
+
+@njit(**_OPT)
 def _vp_unpack(p, n, m, pe, gidx, uidx, lidx, out):  # pragma: no cover - compiled
     """Multipliers of the rows of ``Gt`` onto qpsolvers' ``(x, y, z, z_box)``."""
     mg, nu, nl = gidx.shape[0], uidx.shape[0], lidx.shape[0]
@@ -811,14 +826,7 @@ def grnn_run(data, ints, buf, warm, rec, ctl):
     F, zbar, znew, Pd = work[:nv], work[nv:2 * nv], work[2 * nv:3 * nv], work[3 * nv:]
     k = k0
     if k0 == 0:
-        if warm.shape[0] == 0:
-            for i in range(nv):
-                z[i] = 0.0
-        else:
-            wx, wy, wz, _ = _warm_views(warm, n, m, pe)
-            _warm_block(z[:n], wx)
-            _warm_rows(z[n:n + mg], wz, gidx, True)
-            _warm_block(z[n + mg:], wy)
+        _warm_plain(z, warm, n, m, pe, gidx, True)
         for i in range(n):  # the network lives in Omega
             z[i] = min(max(z[i], lb[i]), ub[i])
         _init_scalars(sc, zbest, z)
@@ -915,14 +923,7 @@ def wnet_run(data, ints, buf, warm, rec, ctl):
     noshift = work[:0]
     k = k0
     if k0 == 0:
-        if warm.shape[0] == 0:
-            for i in range(N):
-                p[i] = 0.0
-        else:
-            wx, wy, wz, _ = _warm_views(warm, n, m, pe)
-            _warm_block(p[:n], wx)
-            _warm_rows(p[n:n + mg], wz, gidx, False)
-            _warm_block(p[n + mg:], wy)
+        _warm_plain(p, warm, n, m, pe, gidx, False)
         _init_scalars(sc, pbest, p)
     tau = sc[S_TAU]
     _matvec(W, p, e, rhs, 1.0)  # e = W p - l (eq. 33)
