@@ -79,8 +79,8 @@ GAIN_EXP, GAIN_POWER, GAIN_CONSTANT = 0, 1, 2
 ACT_LINEAR, ACT_POWER_SIGMOID = 0, 1
 # Indices into ``par``.
 (P_TOL, P_H, P_LAMBDA0, P_KAPPA, P_EXPONENT, P_MU, P_GAIN, P_ACT, P_BACKTRACK, P_ADAPTIVE,
- P_BEST, P_STALL, P_CLIP, P_BETA) = range(14)
-N_PAR = 14
+ P_BEST, P_STALL, P_CLIP, P_BETA, P_RESUME) = range(15)
+N_PAR = 15
 # Indices into the scalar tail of the state.
 (S_TAU, S_MU, S_BEST, S_BEST_K, S_BEST_TAU, S_BEST_ERR, S_BEST_PRI, S_BEST_DUAL, S_BEST_GAP,
  S_BEST_SIGN) = range(10)
@@ -147,6 +147,25 @@ def gain(code, lambda0, kappa, exponent, tau):  # pragma: no cover - compiled
     if code == GAIN_POWER:
         return lambda0 * (tau ** exponent + exponent)
     return lambda0
+
+
+@njit(**_OPT)
+def full_step_tau(code, lambda0, kappa, exponent, h):  # pragma: no cover - compiled
+    """The network time from which the capped Euler step is full, ``h lambda(tau) >= 1``.
+
+    A warm start from the previous solution resumes the gain schedule there (vpcdnn's
+    ``resume`` option): the network takes Newton steps at once instead of restarting
+    from its damped start. 0 when the step is full from the start or never is.
+    """
+    need = 1.0 / (h * lambda0)  # lambda(tau) / lambda0 at the full step
+    if need <= 1.0:
+        return 0.0
+    if code == GAIN_EXP:
+        return math.log(need) / kappa if kappa > 0.0 else 0.0
+    if code == GAIN_POWER:
+        rest = need - exponent
+        return rest ** (1.0 / exponent) if rest > 0.0 else 0.0
+    return 0.0
 
 
 @njit(**_OPT)
@@ -611,6 +630,9 @@ def vpcdnn_run(data, ints, buf, warm, rec, ctl):
             _warm_block(p[n + mt:], wy)
         _init_scalars(sc, pbest, p)
         sc[S_MU] = mu
+        if warm.shape[0] != 0 and par[P_RESUME] != 0.0:
+            sc[S_TAU] = full_step_tau(int(par[P_GAIN]), par[P_LAMBDA0], par[P_KAPPA],
+                                      par[P_EXPONENT], hstep)
     tau = sc[S_TAU]
     mu_k = sc[S_MU]
     # One loop evaluates every point, so that the error evaluation is compiled once:

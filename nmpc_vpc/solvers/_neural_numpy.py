@@ -264,6 +264,9 @@ class VPCDNN:
             p[n + mt:] = wy
             _init_scalars(sc, pbest, p)
             sc[K.S_MU] = mu
+            if warm.shape[0] != 0 and par[K.P_RESUME] != 0.0:
+                sc[K.S_TAU] = K.full_step_tau(gcode, par[K.P_LAMBDA0], par[K.P_KAPPA],
+                                              par[K.P_EXPONENT], hstep)
         tau, mu_k = sc[K.S_TAU], sc[K.S_MU]
         e, s, ida, db, Pd = self._eval(p, mu_k)
         evaluated_new = k0 == 0

@@ -6,11 +6,15 @@ phi_mu(y_i, s_i) ; A d - b]``, bounds as rows ``Gt = [G; I; -I]``, ``s = ht - Gt
 Explicit Euler in network time ``tau`` with the capped step ``alpha_k = min(1, h
 lambda(tau_k))`` gives ``J dp = -alpha_k F(e)``, solved through the reduced system
 ``P + Gt' diag(D_b/D_a) Gt`` (plus the equality rows): damped Newton on ``Phi_mu``
-with a schedule set by the varying gain. Two safeguards beyond SPEC 6, both measured
+with a schedule set by the varying gain. Three choices beyond SPEC 6, the first two measured
 necessary on random QPs (n <= 30, m <= 60, cond <= 1e3) and both switchable:
 
 - ``backtrack`` (default on): Armijo backtracking on ``||Phi||``, which SPEC 6 lists as
   optional;
+- ``resume`` (default on): a warm-started solve starts its network time where the
+  capped step is full, ``h lambda(tau) = 1``, instead of at ``tau = 0``: the previous
+  solution is close, so the damped start only spends steps (4 -> 2 per QP along the
+  closed loop); backtracking keeps the full steps safe;
 - ``smoothing="adaptive"`` (default): ``mu_k = max(mu, min(mu_{k-1}, 0.1
   ||e_k||_inf^2))``, a continuation that ends at SPEC 6's ``mu``. With a fixed
   ``mu = 1e-12`` the merit function has kinks of curvature ``~1/sqrt(mu)`` at every
@@ -97,6 +101,9 @@ class VPCDNNBackend(NeuralBackend):
                              "F of e' = -lambda F(e); power-sigmoid: e^3 outside [-1, 1]"),
         "backtrack": Option(True, boolean, "True or False",
                             "Armijo backtracking on ||Phi|| along each step"),
+        "resume": Option(True, boolean, "True or False",
+                         "a warm start resumes the gain schedule where the step is full "
+                         "(Newton at once, from a point near the solution)"),
     }
     PRESETS: ClassVar[dict[str, dict[str, Any]]] = {"default": DEFAULT_GAIN,
                                                     "paper": PAPER_GAIN}
@@ -110,6 +117,7 @@ class VPCDNNBackend(NeuralBackend):
         par[K.P_GAIN], par[K.P_ACT] = GAINS[s["gain"]], ACTIVATIONS[s["activation"]]
         par[K.P_BACKTRACK] = float(s["backtrack"])
         par[K.P_ADAPTIVE] = float(s["smoothing"] == "adaptive")
+        par[K.P_RESUME] = float(s["resume"])
         self.par = par
         mg, nu, nl = pk.gidx.size, pk.uidx.size, pk.lidx.size
         self.nv = pk.n + mg + nu + nl + pk.pe
