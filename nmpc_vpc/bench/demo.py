@@ -191,7 +191,7 @@ def _claims(runs, circle: str, fig8: str, tuned: str, neural: str) -> list[dict[
     if v and g:
         claims.append({
             "claim": "VPCDNN converges faster than the gradient RNN (Figs. 16-18)",
-            "measured": f"median {v.qp_iterations_median:.0f} network steps per QP vs "
+            "measured": f"median network steps per QP {v.qp_iterations_median:.0f} vs "
                         f"{g.qp_iterations_median:.0f}; {us(v.solve_time_median)} vs "
                         f"{us(g.solve_time_median)} us per solve; same tracking (RMSE "
                         f"{num(v.rmse_position, '.4f')} vs {num(g.rmse_position, '.4f')} m)",
