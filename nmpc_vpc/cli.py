@@ -156,7 +156,7 @@ def _scenario_run(args: argparse.Namespace) -> tuple[Any, dict[str, Any]]:
 
 
 def cmd_run(args: argparse.Namespace) -> int:
-    from .bench.machine import machine_info
+    from .bench.machine import machine_info, machine_markdown
     from .bench.report import markdown_table, text_table
     from .simulate import simulate
 
@@ -179,16 +179,10 @@ def cmd_run(args: argparse.Namespace) -> int:
               f"Run: {res.label}, {res.input.shape[0]} steps of {res.meta['dt']} s.", "",
               markdown_table(rows, ["metric", "value"]), ""]
     report += [f"![{k}](figures/{p.name})" for k, p in figures.items()]
-    report += ["", "## Machine", "", _machine_md(machine_info())]
+    report += ["", "## Machine", "", machine_markdown(machine_info())]
     (out / "report.md").write_text("\n".join(report) + "\n")
     print(f"wrote {path}, {out / 'report.md'} and {len(figures)} figures in {out}")
     return 0
-
-
-def _machine_md(info: dict[str, Any]) -> str:
-    from .bench.machine import machine_markdown
-
-    return machine_markdown(info)
 
 
 def _fmt_metric(key: str, value: Any) -> str:
@@ -249,13 +243,13 @@ def _bench_closed_loop(args: argparse.Namespace, configs, out: Path) -> int:
         closed_loop_table,
         horizon_figure,
         save_figure,
-        step_time_figure,
         text_table,
         tracking_figure,
         write_csv,
         write_json,
     )
     from .bench.sweep import run_configs
+    from .plots import timing_figure
 
     bar = _progress(len(configs), "bench")
     try:
@@ -282,8 +276,8 @@ def _bench_closed_loop(args: argparse.Namespace, configs, out: Path) -> int:
                                        ] = series
     for (sc, form, n), series in groups.items():
         name = f"step_times_{sc}_{form}_N{n}.png"
-        save_figure(step_time_figure({k: s["step_time"] for k, s in series.items()},
-                                     f"Per-step time: {sc}, {form}, N = {n}"), out / name)
+        save_figure(timing_figure({k: s["step_time"] for k, s in series.items()},
+                                  f"Per-step time: {sc}, {form}, N = {n}"), out / name)
         plots.append(name)
         name = f"tracking_{sc}_{form}_N{n}.png"
         save_figure(tracking_figure(series, f"Position error: {sc}, {form}, N = {n}"),

@@ -155,14 +155,19 @@ def comparison_figures(results: Sequence[SimResult], out_dir: str | Path | None 
     return _save(figs, out_dir, prefix)
 
 
-def timing_figure(samples: Mapping[str, np.ndarray], title: str = "Per-step time",
-                  unit: float = 1e6) -> Figure:
-    """Box plot of per-step times (seconds) per label, in microseconds."""
-    fig, ax = _figure(title)
+def timing_figure(samples: Mapping[str, np.ndarray], title: str = "Per-step time") -> Figure:
+    """Box plots of per-step times (seconds) per label, in microseconds on a log scale
+    (box: quartiles, whiskers: 5th to 95th percentile)."""
+    fig = Figure(figsize=(max(6.0, 0.6 * len(samples) + 2), 4.2), dpi=DPI,
+                 layout="constrained")
+    ax = fig.add_subplot()
+    ax.set_title(title, fontsize=10)
+    ax.grid(True, alpha=0.3)
     labels = list(samples)
-    ax.boxplot([np.asarray(samples[k]) * unit for k in labels], showfliers=False)
-    ax.set_xticks(range(1, len(labels) + 1), labels, rotation=30, ha="right", fontsize=8)
-    ax.set_ylabel("time per step [us]")
+    ax.boxplot([np.asarray(samples[k]) * 1e6 for k in labels], whis=(5, 95),
+               showfliers=False)
+    ax.set_xticks(range(1, len(labels) + 1), labels, rotation=35, ha="right", fontsize=7)
+    ax.set_ylabel("time per control step [us] (box: quartiles, whiskers: p5-p95)", fontsize=8)
     ax.set_yscale("log")
     return fig
 

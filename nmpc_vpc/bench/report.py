@@ -165,17 +165,6 @@ def _fig(title: str, size: tuple[float, float] = (7.0, 4.0)):
     return fig, ax
 
 
-def step_time_figure(series: Mapping[str, np.ndarray], title: str) -> Figure:
-    """Distributions of per-step times (box plots, microseconds, log scale)."""
-    fig, ax = _fig(title, (max(6.0, 0.6 * len(series) + 2), 4.2))
-    labels = list(series)
-    ax.boxplot([np.asarray(series[k]) * 1e6 for k in labels], whis=(5, 95), showfliers=False)
-    ax.set_xticks(range(1, len(labels) + 1), labels, rotation=35, ha="right", fontsize=7)
-    ax.set_ylabel("time per control step [us] (box: quartiles, whiskers: p5-p95)", fontsize=8)
-    ax.set_yscale("log")
-    return fig
-
-
 def horizon_figure(rows: Sequence[Mapping[str, Any]], title: str) -> Figure:
     """Median step time against the horizon, one line per solver (log-log)."""
     fig, ax = _fig(title)
