@@ -45,6 +45,23 @@ def compiler() -> str | None:
 def compile_function(fn: ca.Function) -> ca.Function:
     """``fn`` compiled to a shared library (cached by a hash of its serialization).
 
+    Returns the library's function loaded by ``casadi.external``; the library's path
+    is :func:`compile_library`'s.
+
+    Raises
+    ------
+    ModelError
+        No C compiler, or compilation failed (the message has the compiler's output).
+    """
+    return ca.external(fn.name(), str(compile_library(fn)))
+
+
+def compile_library(fn: ca.Function) -> Path:
+    """The shared library holding ``fn``'s generated C (compiled on a cache miss).
+
+    The library exports CasADi's C API for ``fn``: ``<name>`` and ``<name>_work``
+    (see CasADi's code-generation documentation).
+
     Raises
     ------
     ModelError
@@ -72,4 +89,4 @@ def compile_function(fn: ca.Function) -> ca.Function:
                 raise ModelError(f"compiling {fn.name()} with {cc} failed: "
                                  f"{proc.stderr.strip()[:500]}")
             os.replace(out, lib)  # atomic: concurrent processes never load half a file
-    return ca.external(fn.name(), str(lib))
+    return lib

@@ -36,12 +36,13 @@ from __future__ import annotations
 import copy
 import hashlib
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 import casadi as ca
 import numpy as np
 
-from .codegen import compile_function, compiler
+from .codegen import compile_library, compiler
 from .errors import ModelError
 from .models import Model
 from .models.base import wrap_angle
@@ -293,8 +294,10 @@ class Condensed:
         self.has_reference = reference is not None
         if codegen == "auto":
             codegen = "jit" if compiler() is not None else "buffer"
+        self.library: Path | None = None  # the compiled shared library ("jit")
         if codegen == "jit":
-            self.function = compile_function(self.function)
+            self.library = compile_library(self.function)
+            self.function = ca.external(self.function.name(), str(self.library))
         elif codegen != "buffer":
             raise ModelError(f"codegen {codegen!r} is unknown; use 'auto', 'jit' or 'buffer'.")
         self.codegen = codegen
@@ -449,6 +452,11 @@ class Condensed:
         other = copy.copy(self)
         other._setup_buffer()
         return other
+
+    def set_reference(self, ref: np.ndarray) -> None:
+        """Write the reference window (``(N + 1, 5)``) into the build function's input,
+        for a caller that evaluates the function itself (the compiled step)."""
+        self._in[2][:] = np.ravel(ref)
 
     def evaluate(self, x: np.ndarray, w_prev: np.ndarray, ref: Any,
                  plan_x: np.ndarray | None = None, plan_u: np.ndarray | None = None

@@ -35,12 +35,30 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
+from .compiled_step import (
+    BAD_STATE,
+    IMPOSSIBLE,
+    PLAN_AS_IS,
+    PLAN_SHIFT,
+    RESTRUCTURED,
+    S_ITER,
+    S_SQP,
+    S_T_BUILD,
+    S_T_SOLVE,
+    SOLVED,
+    CompiledStep,
+    SetupFailed,
+    StepMemory,
+    unsupported_reason,
+    warm_up,
+)
 from .condensing import FORMULATIONS, Condensed, MPCSettings
 from .errors import ModelError
 from .models import Model
 from .qp import QP
 from .references import Reference
 from .solvers import QPResult, WarmStart, make_solver
+from .solvers.daqp_capi import LayoutError
 
 #: The paper's error-input limits for the "paper" formulation (SPEC 2, ours).
 PAPER_INPUT_BOUND = np.array([0.3, 0.6])
@@ -48,7 +66,6 @@ PAPER_INCREMENT_BOUND = np.array([0.03, 0.06])
 PAPER_STATE_BOUND = np.ones(3)
 
 
-@dataclass(slots=True)
 class StepInfo:
     """What one control step did.
 
@@ -63,8 +80,8 @@ class StepInfo:
     fallback : str or None
         None, ``"shifted_plan"`` or ``"reference_input"``.
     build_time, solve_time, glue_time, total_time : float
-        Seconds: QP construction (CasADi evaluation and the QP object), the solver
-        call (its residual check included), everything else, and the whole step.
+        Seconds: QP construction (CasADi evaluation), the solver call (its residual
+        check included), everything else, and the whole step.
     qp_iterations : int
         Iterations of the back-end, summed over SQP iterations.
     sqp_iterations : int
@@ -77,22 +94,90 @@ class StepInfo:
     error : ndarray
         Tracking error ``X_e`` (eq. 3) at the step.
 
-    The step's QP is :attr:`NMPC.last_qp` (a copy).
+    After a compiled step, all but ``t``, ``u``, ``fallback`` and ``total_time`` are
+    read from the step's record when first accessed (arrays are views of it), which
+    keeps that work out of the step's time. The step's QP is :attr:`NMPC.last_qp`
+    (a copy).
     """
 
-    t: float
-    u: np.ndarray
-    result: QPResult | None
-    fallback: str | None
-    build_time: float
-    solve_time: float
-    glue_time: float
-    total_time: float
-    qp_iterations: int
-    sqp_iterations: int
-    predicted_states: np.ndarray
-    predicted_inputs: np.ndarray
-    error: np.ndarray
+    __slots__ = (
+        "build_time",
+        "error",
+        "fallback",
+        "glue_time",
+        "predicted_inputs",
+        "predicted_states",
+        "qp_iterations",
+        "result",
+        "solve_time",
+        "sqp_iterations",
+        "t",
+        "total_time",
+        "u",
+    )
+
+    def __init__(self, t: float, u: np.ndarray, result: QPResult | None, fallback: str | None,
+                 build_time: float, solve_time: float, glue_time: float, total_time: float,
+                 qp_iterations: int, sqp_iterations: int, predicted_states: np.ndarray,
+                 predicted_inputs: np.ndarray, error: np.ndarray) -> None:
+        self.t, self.u, self.result, self.fallback = t, u, result, fallback
+        self.build_time, self.solve_time = build_time, solve_time
+        self.glue_time, self.total_time = glue_time, total_time
+        self.qp_iterations, self.sqp_iterations = qp_iterations, sqp_iterations
+        self.predicted_states, self.predicted_inputs = predicted_states, predicted_inputs
+        self.error = error
+
+    def __repr__(self) -> str:
+        r = self.result
+        return (f"{type(self).__name__}(t={self.t:g}, u={np.array2string(self.u, precision=4)}, "
+                f"status={'none' if r is None else r.status.value}, "
+                f"fallback={self.fallback}, total_time={self.total_time * 1e6:.1f}us)")
+
+
+def _from_record(name: str, index: int | None = None, cast: type = float) -> property:
+    """A StepInfo attribute read from a compiled step's record on first access."""
+    def get(self: _RecordStepInfo) -> Any:
+        cache = self._cache
+        if name not in cache:
+            if index is not None:
+                cache[name] = cast(self._step.scalars_of(self._rec)[index])
+            elif name == "result":
+                cache[name] = self._step.result(self._rec)
+            elif name == "error":
+                cache[name] = self._step.error(self._rec)
+            else:
+                cache["predicted_states"], cache["predicted_inputs"] = \
+                    self._step.predictions(self._rec)
+        return cache[name]
+
+    return property(get, doc=f"See :class:`StepInfo` ({name}).")
+
+
+class _RecordStepInfo(StepInfo):
+    """The StepInfo of a compiled step: what it reports is read from the step's record
+    when first accessed (views of it), which keeps that work out of the step's time."""
+
+    __slots__ = ("_cache", "_rec", "_step")
+
+    def __init__(self, t: float, u: np.ndarray, fallback: str | None, total_time: float,
+                 step: CompiledStep, rec: np.ndarray, result: QPResult | None) -> None:
+        self.t, self.u, self.fallback, self.total_time = t, u, fallback, total_time
+        self._step, self._rec = step, rec
+        self._cache: dict[str, Any] = {} if result is None else {"result": result}
+
+    result = _from_record("result")
+    build_time = _from_record("build_time", S_T_BUILD)
+    solve_time = _from_record("solve_time", S_T_SOLVE)
+    qp_iterations = _from_record("qp_iterations", S_ITER, int)
+    sqp_iterations = _from_record("sqp_iterations", S_SQP, int)
+    predicted_states = _from_record("predicted_states")
+    predicted_inputs = _from_record("predicted_inputs")
+    error = _from_record("error")
+
+    @property
+    def glue_time(self) -> float:
+        """See :class:`StepInfo`."""
+        return self.total_time - self.build_time - self.solve_time
 
 
 def _matrix(value: Any, size: int, what: str, default: Any) -> np.ndarray:
@@ -201,6 +286,13 @@ class NMPC:
         How the build function is evaluated (see :class:`nmpc_vpc.condensing.Condensed`).
         Default: the ``NMPC_VPC_CODEGEN`` environment variable, else ``"auto"``
         (compiled machine code when a C compiler is available).
+    compiled_step : bool, optional
+        Run each step as one compiled kernel call (:mod:`nmpc_vpc.compiled_step`: build,
+        solve, check and plan without Python in between; same results). None (default):
+        whenever the configuration allows it (a compiled build function, solver
+        ``"daqp"`` or ``"vpcdnn"``, a kept workspace); True: require it (ModelError
+        with the reason otherwise); False: always the Python path.
+        :attr:`compiled_step_reason` says why a controller does not use it.
     """
 
     def __init__(
@@ -229,6 +321,7 @@ class NMPC:
         warm_start: bool = True,
         reuse_workspace: bool = True,
         codegen: str | None = None,
+        compiled_step: bool | None = None,
     ) -> None:
         if formulation not in FORMULATIONS:
             raise ModelError(f"formulation {formulation!r} is unknown; use one of "
@@ -299,11 +392,21 @@ class NMPC:
         self.warm_start = warm_start
         self.reuse_workspace = reuse_workspace
         self._nx, self._nu = model.nx, model.nu
+        self._x_shape = (model.nx,)
+        self._rti = formulation == "rti"
         if codegen is None:
             codegen = os.environ.get("NMPC_VPC_CODEGEN", "auto")
         self.condensed = _condensed(self.settings, codegen, reference)
+        #: The state carried from step to step (previous inputs, last successful plan
+        #: and its multipliers), shared by the compiled and the Python step.
+        self.memory = StepMemory(nu, nz, self.N, self.condensed.n_dec, self.condensed.n_rows)
+        self._embedded = self.condensed.has_reference
         self._flat = ca.Function("flat", [v := ca.SX.sym("v"), w := ca.SX.sym("w")],
                                  [model.reference_input(v, w)])
+        if compiled_step not in (None, True, False):
+            raise ModelError(f"compiled_step = {compiled_step!r}: use None (when possible), "
+                             "True (required) or False (the Python path).")
+        self._compiled_request = compiled_step
         self.set_solver(solver, **(solver_options or {}))
         self.reset()
 
@@ -313,17 +416,33 @@ class NMPC:
         self.solver = make_solver(solver, **options)
         self.solver_name = solver
         self.solver_options = options
+        self._configure_compiled_step()
+
+    def _configure_compiled_step(self) -> None:
+        self._compiled: CompiledStep | None = None
+        reason = None if self._compiled_request is False else unsupported_reason(self)
+        if self._compiled_request is False:
+            reason = "compiled_step=False"
+        elif reason is not None and self._compiled_request:
+            raise ModelError(f"compiled_step=True, but {reason}.")
+        self.compiled_step_reason: str | None = reason
+        if reason is None:
+            warm_up(self.solver.name)  # compile (or load) the kernel now, not in a step
+
+    @property
+    def compiled_step(self) -> bool:
+        """Whether steps run as one compiled kernel call (see :attr:`compiled_step_reason`
+        when not)."""
+        return self.compiled_step_reason is None
 
     def reset(self, u0: Any = None) -> None:
-        """Forget the plan and the previous input (``u0``: input applied before t = 0)."""
-        self._u_prev = np.zeros(self.model.nu) if u0 is None else np.asarray(u0, float).copy()
-        self._w_prev: np.ndarray | None = None
-        self._plan_x: np.ndarray | None = None
-        self._plan_u: np.ndarray | None = None
-        self._plan_age = 0
-        self._last_result: QPResult | None = None
-        self._last_d: np.ndarray | None = None
+        """Start over as a new controller: forget the plan, the previous input (``u0``:
+        the input applied before t = 0) and the solver's workspace (its active set)."""
+        self.memory.clear(np.zeros(self.model.nu) if u0 is None else np.asarray(u0, float))
+        self._fresh = True  # no step since the reset: w_prev is not set
         self._last_out = None
+        self.solver.reset()
+        self._compiled = None
         # Preallocated per-step arrays (shifted linearization plan, warm start).
         self._shift_x = np.zeros((self.N + 1, self._nx))
         self._shift_u = np.zeros((self.N, self._nu))
@@ -358,29 +477,54 @@ class NMPC:
         info : StepInfo
         """
         t0 = perf_counter()
-        x = np.asarray(x, dtype=float)
-        # x.sum() is NaN/inf whenever an entry is; cheaper than isfinite().all() per step
-        if x.shape != (self._nx,) or not math.isfinite(x.sum()):
-            raise ModelError(f"state {x!r} must be a finite vector of {self._nx} entries.")
-        N, nu = self.N, self._nu
+        x = np.ascontiguousarray(x, dtype=float)  # the compiled step reads C order
+        if x.shape != self._x_shape:
+            raise ModelError(f"state {x!r} must be a vector of {self._nx} entries.")
+        ref = None if self._embedded else self.reference.window(t, self.dt, self.N)
+        if self._fresh or (self._rti and self.memory.plan_state != PLAN_SHIFT):
+            if not math.isfinite(x.sum()):
+                raise ModelError(f"state {x!r} must be finite.")
+            self._first_step_state(x, t, ref)
+        if self.compiled_step_reason is None:
+            done = self._step_compiled(x, t, t0, ref)
+            if done is not None:
+                return done
+        elif not math.isfinite(x.sum()):  # x.sum() is NaN/inf whenever an entry is
+            raise ModelError(f"state {x!r} must be finite.")
+        return self._step_python(x, t, t0, ref)
+
+    def _first_step_state(self, x: np.ndarray, t: float, ref: np.ndarray | None) -> None:
+        """Before a step without history: the formulation input of the previous input
+        and, for RTI without a successful plan, the reference's plan (from ``x``)."""
+        mem = self.memory
+        window = ref if ref is not None else self.reference.window(t, self.dt, self.N)
+        if self._fresh:
+            mem.w_prev[:] = self.formulation_input(mem.u_prev, x, window[0])
+            self._fresh = False
+        if self._rti and mem.plan_state != PLAN_SHIFT:
+            mem.plan_x[:], mem.plan_u[:] = self._reference_plan(window)
+            mem.plan_x[0] = x
+            mem.plan_state = PLAN_AS_IS
+
+    def _step_python(self, x: np.ndarray, t: float, t0: float, ref: np.ndarray | None
+                     ) -> tuple[np.ndarray, StepInfo]:
+        """:meth:`step` with the configured :class:`~nmpc_vpc.Solver`, in Python."""
+        N, nu, mem = self.N, self._nu, self.memory
         embedded = self.condensed.has_reference
-        ref = None if embedded else self.reference.window(t, self.dt, N)
-        if self._w_prev is None:
-            first = ref if ref is not None else self.reference.window(t, self.dt, N)
-            self._w_prev = self.formulation_input(self._u_prev, x, first[0])
-        plan_x, plan_u = self._linearization_plan(x, t, ref)
+        plan_x, plan_u = self._linearization_plan()
         build_time = solve_time = 0.0
         qp_iters = it = 0
         result: QPResult | None = None
         out = None
+        warm = self._warm() if self.warm_start else None
         for it in range(self.sqp_iters):
             tb = perf_counter()
-            out = self.condensed.evaluate(x, self._w_prev, t if embedded else ref, plan_x,
+            out = self.condensed.evaluate(x, mem.w_prev, t if embedded else ref, plan_x,
                                           plan_u)
             ts = perf_counter()
             if not self.reuse_workspace:
                 self.solver.reset()
-            result = self.solver.solve(out.qp, self._warm(out.qp) if self.warm_start else None)
+            result = self.solver.solve(out.qp, warm)
             te = perf_counter()
             build_time += ts - tb
             solve_time += te - ts
@@ -400,20 +544,66 @@ class NMPC:
             z_plan = (out.z_free.ravel() + out.z_jac @ dec).reshape(N + 1, -1)
             u_plan = (out.u_free.ravel() + out.u_jac @ dec).reshape(N, nu)
             u = u_plan[0].copy()
-            self._plan_x, self._plan_u, self._plan_age = z_plan, u_plan, 0
-            self._last_result, self._last_d = result, dec
+            mem.plan_x[:], mem.plan_u[:] = z_plan, u_plan
+            mem.plan_state, mem.plan_age = PLAN_SHIFT, 0
+            mem.last_d[:] = dec
+            duals = result.z_box is not None and (result.z is not None or not mem.last_z.size)
+            if duals:
+                mem.last_zb[:] = result.z_box
+                if mem.last_z.size:
+                    mem.last_z[:] = result.z
+            mem.has_warm, mem.has_duals = 1, int(duals)
         else:
             z_plan, u_plan = out.z_free.copy(), out.u_free.copy()
             u, fallback = self._fallback(x, ref)
             self.fallbacks[fallback] += 1
-            self._last_result = None
-        self._w_prev = self.formulation_input(u, x, ref[0])
-        self._u_prev = u
+            mem.has_warm = 0
+        mem.w_prev[:] = self.formulation_input(u, x, ref[0])
+        mem.u_prev[:] = u
         total = perf_counter() - t0
         info = StepInfo(t, u, result, fallback, build_time, solve_time,
                         total - build_time - solve_time, total, qp_iters,
                         it + 1, z_plan, u_plan, out.error.copy())
         return u, info
+
+    def _step_compiled(self, x: np.ndarray, t: float, t0: float, ref: np.ndarray | None
+                       ) -> tuple[np.ndarray, StepInfo] | None:
+        """:meth:`step` as one kernel call (None: let the Python path take this step)."""
+        if ref is not None:
+            self.condensed.set_reference(ref)
+        cs = self._compiled
+        if cs is None:
+            if not math.isfinite(x.sum()):
+                raise ModelError(f"state {x!r} must be finite.")
+            try:
+                cs = self._compiled = CompiledStep(self, x, t)
+            except SetupFailed:
+                return None  # the Python path solves this step (and reports the failure)
+            except LayoutError as exc:
+                self.compiled_step_reason = str(exc)
+                return None
+            self._last_out = self.condensed._output
+        rec = np.zeros(cs.rec_len)  # inlined CompiledStep.run: this is the hot path
+        code = cs.kernel(cs.ctx, x, t, rec)
+        if code == SOLVED:
+            u = rec[:self._nu]  # the record starts with u
+            return u, _RecordStepInfo(t, u, None, perf_counter() - t0, cs, rec, None)
+        if code == BAD_STATE:
+            raise ModelError(f"state {x!r} must be finite.")
+        if code == RESTRUCTURED:
+            self._compiled = None  # set up again on a later step
+            return None
+        out, mem = self.condensed._output, self.memory
+        if ref is None:
+            ref = out.ref
+        result = (cs.infeasible_result(out.qp.trivially_infeasible()) if code == IMPOSSIBLE
+                  else None)
+        u, fallback = self._fallback(x, ref)
+        self.fallbacks[fallback] += 1
+        mem.has_warm = 0
+        mem.w_prev[:] = self.formulation_input(u, x, ref[0])
+        mem.u_prev[:] = u
+        return u, _RecordStepInfo(t, u, fallback, perf_counter() - t0, cs, rec, result)
 
     @property
     def last_qp(self) -> QP | None:
@@ -428,38 +618,38 @@ class NMPC:
         plan_u = np.array([np.asarray(self._flat(r[3], r[4])).ravel() for r in ref[:-1]])
         return plan_x, plan_u
 
-    def _linearization_plan(self, x: np.ndarray, t: float, ref: np.ndarray | None):
-        """RTI: the previous plan shifted by one step (the reference on the first step)."""
+    def _linearization_plan(self) -> tuple[np.ndarray | None, np.ndarray | None]:
+        """RTI: the last successful plan shifted by one stage (the last repeated), or the
+        reference's plan before there is one (see :meth:`_first_step_state`)."""
         if self.formulation != "rti":
             return None, None
-        if self._plan_x is None:
-            if ref is None:
-                ref = self.reference.window(t, self.dt, self.N)
-            plan_x, plan_u = self._reference_plan(ref)
-            plan_x[0] = x
-            return plan_x, plan_u
-        # Shift: stage k of the new plan is stage k+1 of the old; the last is repeated.
-        px, pu, sx, su = self._plan_x, self._plan_u, self._shift_x, self._shift_u
+        mem = self.memory
+        if mem.plan_state != PLAN_SHIFT:
+            return mem.plan_x, mem.plan_u
+        px, pu, sx, su = mem.plan_x, mem.plan_u, self._shift_x, self._shift_u
         sx[:-1], sx[-1] = px[1:], px[-1]
         su[:-1], su[-1] = pu[1:], pu[-1]
         return sx, su
 
-    def _warm(self, qp: QP) -> WarmStart | None:
-        """Shifted previous decision (increments move up one stage) and multipliers.
+    def _warm(self) -> WarmStart | None:
+        """Shifted last decision (increments move up one stage) and its multipliers.
 
         One WarmStart and its array are reused from step to step (no allocation).
         """
-        r, d = self._last_result, self._last_d
-        if r is None:
+        mem = self.memory
+        if not mem.has_warm:
             return None
+        d = mem.last_d
         ws = self._warm_start
-        if ws is None or ws.x.shape != d.shape:
+        if ws is None:
             ws = self._warm_start = WarmStart(np.zeros_like(d))
         k, nu, x = self._nu * self.Nu, self._nu, ws.x
         x[:k - nu] = d[nu:k]
         x[k - nu:k] = 0.0
         x[k:] = d[k:]  # slacks
-        ws.z, ws.z_box = r.z, r.z_box
+        duals = mem.has_duals == 1
+        ws.z = mem.last_z if duals and mem.last_z.size else None
+        ws.z_box = mem.last_zb if duals else None
         return ws
 
     def _physical_input(self, w: np.ndarray, x: np.ndarray, ref0: np.ndarray) -> np.ndarray:
@@ -479,7 +669,8 @@ class NMPC:
         """
         m, s = self.model, self.settings
         w = self.formulation_input(np.asarray(u, dtype=float), x, ref0)
-        w = np.clip(w, self._w_prev + s.du_lb, self._w_prev + s.du_ub)
+        w_prev = self.memory.w_prev
+        w = np.clip(w, w_prev + s.du_lb, w_prev + s.du_ub)
         w = np.clip(w, s.input_lb, s.input_ub)
         u = np.clip(self._physical_input(w, x, ref0), m.input_lb, m.input_ub)
         if m.input_rows is not None:
@@ -491,9 +682,10 @@ class NMPC:
         return np.where(np.isfinite(u), u, 0.0)
 
     def _fallback(self, x: np.ndarray, ref: np.ndarray) -> tuple[np.ndarray, str]:
-        self._plan_age += 1
-        if self._plan_u is not None and self._plan_age < self.N:
-            return self._saturate(self._plan_u[self._plan_age], x, ref[0]), "shifted_plan"
+        mem = self.memory
+        mem.plan_age += 1
+        if mem.plan_state == PLAN_SHIFT and mem.plan_age < self.N:
+            return self._saturate(mem.plan_u[mem.plan_age], x, ref[0]), "shifted_plan"
         u_r = np.asarray(self._flat(ref[0, 3], ref[0, 4])).ravel()
         return self._saturate(u_r, x, ref[0]), "reference_input"
 

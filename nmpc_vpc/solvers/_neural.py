@@ -380,10 +380,7 @@ class NeuralBackend(Backend):
         else:  # the fast path: one kernel call
             k, code = self._run(buf, wbuf, _NO_REC, self._ctl)
             timed_out, trace = False, None
-        if code == K.CONVERGED:  # the common case, without formatting a string
-            claim, text = Status.SOLVED, _CONVERGED_TEXTS.get(k) or _converged_text(k)
-        else:
-            claim, text = self._claim(code, k, timed_out)
+        claim, text = self.claim(code, k, timed_out)
         if self.options.verbose:
             print(f"{self.info.name}: {text}")
         ys, zs, bs = self._slices
@@ -471,6 +468,13 @@ class NeuralBackend(Backend):
                            rec[:, K.R_ERR].copy(), rec[:, K.R_PRI].copy(),
                            rec[:, K.R_DUAL].copy(), rec[:, K.R_GAP].copy(),
                            rec[:, K.R_SIGN].copy(), self.state_blocks)
+
+    def claim(self, code: int, k: int, timed_out: bool) -> tuple[Status, str]:
+        """The back-end's claim and raw status for a kernel's exit ``code`` after ``k``
+        steps (also used by the compiled control step, which runs the kernel itself)."""
+        if code == K.CONVERGED:  # the common case, without formatting a string
+            return Status.SOLVED, _CONVERGED_TEXTS.get(k) or _converged_text(k)
+        return self._claim(code, k, timed_out)
 
     def _claim(self, code: int, k: int, timed_out: bool) -> tuple[Status, str]:
         """The back-end's claim and raw status for a kernel's exit code."""

@@ -19,12 +19,15 @@ import numpy as np
 
 from ..qp import QP
 from ._convert import dense, stack_multipliers
-from .base import Backend, RawSolution, SolverInfo
+from .base import Backend, RawSolution, SolverInfo, SolverOptions
 from .registry import solver_info
 from .result import Status, WarmStart
 
 _EXITFLAGS = {
     flag: (status, f"exitflag {flag}: {text}") for flag, (status, text) in {
+        5: (Status.SOLVED_INACCURATE, "feasible point (no optimality check)"),
+        4: (Status.SOLVED_INACCURATE, "optimal, inexact"),
+        3: (Status.SOLVED_INACCURATE, "constrained stationary point"),
         2: (Status.SOLVED_INACCURATE, "soft optimal"),
         1: (Status.SOLVED, "optimal"),
         -1: (Status.PRIMAL_INFEASIBLE, "infeasible"),
@@ -33,17 +36,37 @@ _EXITFLAGS = {
         -4: (Status.MAX_ITER, "iteration limit"),
         -5: (Status.NUMERICAL_ERROR, "nonconvex"),
         -6: (Status.NUMERICAL_ERROR, "overdetermined initial active set"),
+        -7: (Status.TIME_LIMIT, "time limit"),
+        -8: (Status.NUMERICAL_ERROR, "unsupported problem"),
     }.items()
 }
+
+
+def exitflag_claim(flag: int) -> tuple[Status, str]:
+    """DAQP's claim and raw status text for an exit flag (DAQP's constants.h)."""
+    return _EXITFLAGS.get(flag) or (Status.NUMERICAL_ERROR, f"exitflag {flag}: unknown")
 
 
 def _direct(M) -> bool:
     """Whether DAQP can read ``M`` as it is (dense, float64, C order)."""
     return isinstance(M, np.ndarray) and M.dtype == np.float64 and M.flags.c_contiguous
 
+
 _SETTINGS = ("primal_tol", "dual_tol", "zero_tol", "pivot_tol", "progress_tol", "cycle_tol",
              "iter_limit", "fval_bound", "eps_prox", "eta_prox", "rho_soft", "rel_subopt",
              "abs_subopt", "sing_tol", "refactor_tol", "time_limit", "eq_reduction")
+
+
+def daqp_settings(options: SolverOptions) -> dict[str, Any]:
+    """DAQP settings for our options: ``tol`` is its primal and dual tolerance (as
+    qpbenchmark maps it), ``max_iter`` its ``iter_limit``, then the native settings."""
+    s: dict[str, Any] = {"primal_tol": options.tol, "dual_tol": options.tol}
+    if options.max_iter is not None:
+        s["iter_limit"] = int(options.max_iter)
+    if options.time_limit is not None:
+        s["time_limit"] = float(options.time_limit)
+    s.update(options.native)
+    return s
 
 
 class DAQPBackend(Backend):
@@ -54,16 +77,6 @@ class DAQPBackend(Backend):
     @classmethod
     def native_options(cls) -> dict[str, str]:
         return {k: "DAQP setting" for k in _SETTINGS}
-
-    def _settings(self) -> dict[str, Any]:
-        o = self.options
-        s: dict[str, Any] = {"primal_tol": o.tol, "dual_tol": o.tol}  # qpbenchmark's mapping
-        if o.max_iter is not None:
-            s["iter_limit"] = int(o.max_iter)
-        if o.time_limit is not None:
-            s["time_limit"] = float(o.time_limit)
-        s.update(o.native)
-        return s
 
     def _allocate(self, qp: QP) -> None:
         n, mi, me = qp.n, qp.m_ineq, qp.m_eq
@@ -109,13 +122,15 @@ class DAQPBackend(Backend):
         self._fill(qp)
         self._model: daqp.Model | None = None
         self._fresh = True
+        self._update_flag = 0
 
     def update(self, qp: QP) -> bool:
         # The Solver only calls update for an unchanged structure (sizes, bounds).
         if self._model is None:
             return False
         self._fill(qp)
-        self._model.update(H=self._H, f=self._f, A=self._A, bupper=self._bu, blower=self._bl)
+        self._update_flag = self._model.update(H=self._H, f=self._f, A=self._A,
+                                               bupper=self._bu, blower=self._bl)
         self._fresh = False
         return True
 
@@ -124,18 +139,19 @@ class DAQPBackend(Backend):
             primal, dual = (None, None) if warm is None else (warm.x, stack_multipliers(
                 [(warm.z_box, self._sizes[0]), (warm.z, self._sizes[1]), (warm.y, self._sizes[2])]))
             self._model = daqp.Model()
-            self._model.settings = self._settings()
+            self._model.settings = daqp_settings(self.options)
             exitflag, _ = self._model.setup(self._H, self._f, self._A, self._bu, self._bl,
                                             self._sense, primal_start=primal,
                                             dual_start=dual)
             if exitflag < 0:
-                claim, text = _EXITFLAGS.get(exitflag, (Status.NUMERICAL_ERROR,
-                                                        f"exitflag {exitflag}"))
+                claim, text = exitflag_claim(exitflag)
                 self._model = None
                 return RawSolution(None, None, None, None, claim, f"setup {text}")
+        if self._update_flag < 0:  # DAQP keeps the failed parts pending for the next update
+            claim, text = exitflag_claim(self._update_flag)
+            return RawSolution(None, None, None, None, claim, f"update {text}")
         x, _fval, exitflag, info = self._model.solve()
-        claim, text = _EXITFLAGS.get(exitflag) or (Status.NUMERICAL_ERROR,
-                                                   f"exitflag {exitflag}: unknown")
+        claim, text = exitflag_claim(exitflag)
         ms, mi, _me = self._sizes
         lam = np.asarray(info["lam"])
         found = exitflag > 0

@@ -1,0 +1,138 @@
+"""Calling C from compiled kernels: function pointers and raw memory (numba intrinsics).
+
+The compiled control step (:mod:`nmpc_vpc.compiled_step`) calls three C libraries
+without going back to Python: the CasADi-generated build function, DAQP, and the C
+library's clock. Each is reached through a function pointer held as an integer in the
+step's context, so one cached kernel serves every problem (a pointer baked into the
+code at compile time would change with every process and every build function).
+
+Every intrinsic here is a single LLVM ``inttoptr`` plus a call or a load: no checks.
+The callers own the invariants (pointer validity, buffer sizes), established once in
+Python when the context is built.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import ctypes.util
+import time
+
+from ._kernels import HAVE_NUMBA
+
+if HAVE_NUMBA:
+    from llvmlite import ir
+    from numba import types
+    from numba.extending import intrinsic
+
+    _I8P = ir.IntType(8).as_pointer()
+    _I32 = ir.IntType(32)
+
+    def _call(builder, address, restype, argtypes, args):
+        fnty = ir.FunctionType(restype, argtypes)
+        return builder.call(builder.inttoptr(address, fnty.as_pointer()), args)
+
+    @intrinsic
+    def call_casadi(typingctx, fn, arg, res, iw, w):  # pragma: no cover - compiled
+        """``int fn(const double** arg, double** res, casadi_int* iw, double* w, int mem)``
+        with ``mem = 0``: a CasADi-generated function (its C API)."""
+        sig = types.int32(types.intp, types.intp, types.intp, types.intp, types.intp)
+
+        def codegen(context, builder, signature, args):
+            ptrs = [builder.inttoptr(a, _I8P) for a in args[1:]]
+            return _call(builder, args[0], _I32, [_I8P] * 4 + [_I32],
+                         [*ptrs, ir.Constant(_I32, 0)])
+
+        return sig, codegen
+
+    @intrinsic
+    def call_int_ptr_ptr(typingctx, fn, flag, a, b):  # pragma: no cover - compiled
+        """``int fn(int flag, void* a, void* b)`` (``daqp_update_ldp``)."""
+        sig = types.int32(types.intp, types.int32, types.intp, types.intp)
+
+        def codegen(context, builder, signature, args):
+            return _call(builder, args[0], _I32, [_I32, _I8P, _I8P],
+                         [args[1], builder.inttoptr(args[2], _I8P),
+                          builder.inttoptr(args[3], _I8P)])
+
+        return sig, codegen
+
+    @intrinsic
+    def call_void_ptr_ptr(typingctx, fn, a, b):  # pragma: no cover - compiled
+        """``void fn(void* a, void* b)`` (``daqp_solve``)."""
+        sig = types.void(types.intp, types.intp, types.intp)
+
+        def codegen(context, builder, signature, args):
+            _call(builder, args[0], ir.VoidType(), [_I8P, _I8P],
+                  [builder.inttoptr(args[1], _I8P), builder.inttoptr(args[2], _I8P)])
+            return context.get_dummy_value()
+
+        return sig, codegen
+
+    @intrinsic
+    def call_int_int_ptr(typingctx, fn, flag, a):  # pragma: no cover - compiled
+        """``int fn(int flag, void* a)`` (``clock_gettime``)."""
+        sig = types.int32(types.intp, types.int32, types.intp)
+
+        def codegen(context, builder, signature, args):
+            return _call(builder, args[0], _I32, [_I32, _I8P],
+                         [args[1], builder.inttoptr(args[2], _I8P)])
+
+        return sig, codegen
+
+    def _pointer_intrinsic(dtype, llvm_type):
+        @intrinsic
+        def cast(typingctx, address):  # pragma: no cover - compiled
+            sig = types.CPointer(dtype)(types.intp)
+
+            def codegen(context, builder, signature, args):
+                return builder.inttoptr(args[0], llvm_type.as_pointer())
+
+            return sig, codegen
+
+        return cast
+
+    #: ``double*`` / ``int64*`` at an address, for ``numba.carray(pointer, shape)``.
+    f64_pointer = _pointer_intrinsic(types.float64, ir.DoubleType())
+    i64_pointer = _pointer_intrinsic(types.int64, ir.IntType(64))
+
+    @intrinsic
+    def load_int32(typingctx, address):  # pragma: no cover - compiled
+        """The ``int`` at ``address``."""
+        sig = types.int32(types.intp)
+
+        def codegen(context, builder, signature, args):
+            return builder.load(builder.inttoptr(args[0], _I32.as_pointer()))
+
+        return sig, codegen
+
+    @intrinsic
+    def load_double(typingctx, address):  # pragma: no cover - compiled
+        """The ``double`` at ``address``."""
+        sig = types.float64(types.intp)
+
+        def codegen(context, builder, signature, args):
+            return builder.load(builder.inttoptr(args[0], ir.DoubleType().as_pointer()))
+
+        return sig, codegen
+
+
+def address(fn: ctypes._CFuncPtr) -> int:
+    """The address of a ctypes function, as an integer for a kernel's context."""
+    return ctypes.cast(fn, ctypes.c_void_p).value or 0
+
+
+#: The clock behind ``time.perf_counter`` on Linux (0: the platform has no such id).
+CLOCK_MONOTONIC = getattr(time, "CLOCK_MONOTONIC", 0)
+
+
+def clock_gettime_address() -> int:
+    """Address of the C library's ``clock_gettime`` (0 if there is none).
+
+    Kernels time their phases with it (about 20 ns per reading through the vDSO), in
+    the same clock as ``time.perf_counter``.
+    """
+    try:
+        libc = ctypes.CDLL(ctypes.util.find_library("c") or None)
+        return address(libc.clock_gettime)
+    except (OSError, AttributeError):  # pragma: no cover - not a POSIX C library
+        return 0

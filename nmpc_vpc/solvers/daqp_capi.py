@@ -1,0 +1,233 @@
+"""DAQP's C API, for compiled callers (the compiled control step).
+
+The ``daqp`` Python package is a Cython extension that also exports DAQP's C
+functions. This module mirrors the C structures of DAQP 0.11 with ``ctypes`` (as the
+Julia interface, DAQP.jl, mirrors them in Julia), owns one DAQP workspace, and hands
+its addresses to a numba kernel, which then updates and solves without a Python call.
+
+The mirror is only trusted after a check of the workspace DAQP filled in (its sizes,
+its problem pointer and the settings read back); a ``daqp`` whose layout differs is
+refused with :class:`LayoutError`, and callers fall back to the ``daqp.Model`` path
+(:mod:`.daqp_backend`), which needs no mirror.
+
+Sequence (as ``daqp.Model`` does it): :meth:`DAQPWorkspace.setup` once, then per QP
+``daqp_update_ldp(UPDATE_ALL, work, problem)`` and ``daqp_solve(result, work)``, with
+``problem.sense`` pointing at the workspace's own constraint states so that each
+update keeps the previous active set: the warm start of a stateful DAQP.
+"""
+
+from __future__ import annotations
+
+import ctypes
+from typing import Any
+
+import numpy as np
+
+_D = ctypes.c_double
+_I = ctypes.c_int
+_P = ctypes.c_void_p
+
+#: The layout below is DAQP 0.11's (csrc/include/types.h and api.h).
+SUPPORTED_VERSIONS = ("0.11.",)
+
+# daqp_update_ldp's mask (constants.h): Rinv | M | v | d | sense.
+UPDATE_ALL = 1 | 2 | 4 | 8 | 16
+
+
+class LayoutError(RuntimeError):
+    """The installed DAQP's C structures do not match this mirror."""
+
+
+class Problem(ctypes.Structure):
+    """``DAQPProblem``: ``min 1/2 x'Hx + f'x`` s.t. ``blower <= [x_s; A x] <= bupper``."""
+
+    _fields_ = [("n", _I), ("m", _I), ("ms", _I), ("H", _P), ("f", _P), ("A", _P),
+                ("bupper", _P), ("blower", _P), ("sense", _P), ("break_points", _P),
+                ("nh", _I), ("problem_type", _I)]
+
+
+class Settings(ctypes.Structure):
+    """``DAQPSettings``."""
+
+    _fields_ = [("primal_tol", _D), ("dual_tol", _D), ("zero_tol", _D), ("pivot_tol", _D),
+                ("progress_tol", _D), ("cycle_tol", _I), ("iter_limit", _I),
+                ("fval_bound", _D), ("eps_prox", _D), ("eta_prox", _D), ("rho_soft", _D),
+                ("rel_subopt", _D), ("abs_subopt", _D), ("sing_tol", _D),
+                ("refactor_tol", _D), ("time_limit", _D), ("w_soft", _D),
+                ("eq_reduction", _I), ("presolve", _I)]
+
+
+class Result(ctypes.Structure):
+    """``DAQPResult``: ``x`` and ``lam`` point at caller-owned arrays."""
+
+    _fields_ = [("x", _P), ("lam", _P), ("fval", _D), ("soft_slack", _D), ("exitflag", _I),
+                ("iter", _I), ("nodes", _I), ("solve_time", _D), ("setup_time", _D)]
+
+
+class Workspace(ctypes.Structure):
+    """``DAQPWorkspace`` (allocated here, filled by DAQP)."""
+
+    _fields_ = [("qp", _P), ("n", _I), ("m", _I), ("ms", _I),
+                *[(f, _P) for f in ("M", "dupper", "dlower", "Rinv", "v", "sense", "scaling",
+                                    "RinvD", "x", "xold", "lam", "lam_star", "u")],
+                ("fval", _D), ("L", _P), ("D", _P), ("xldl", _P), ("zldl", _P),
+                ("reuse_ind", _I), ("WS", _P), ("n_active", _I), ("iterations", _I),
+                ("sing_ind", _I), ("prox_mask", _P), ("n_prox", _I), ("soft_slack", _D),
+                ("settings", _P), ("bnb", _P), ("outer_iter", _I), ("hierarchy", _P),
+                ("avi", _P), ("eq", _P), ("timer", _P), ("Mu", _P), ("rho_ls", _P),
+                ("rho_us", _P), ("w_ls", _P), ("w_us", _P), ("state", _I)]
+
+
+def _library() -> ctypes.CDLL:
+    import daqp
+
+    lib = ctypes.CDLL(daqp.__file__)  # already loaded by the import: same handle
+    lib.setup_daqp_main.argtypes = [_P, _P, _P, _I]
+    lib.allocate_daqp_settings.argtypes = [_P]
+    lib.free_daqp_workspace.argtypes = [_P]
+    lib.free_daqp_ldp.argtypes = [_P]
+    lib.daqp_solve.argtypes = [_P, _P]
+    lib.daqp_update_ldp.argtypes = [_I, _P, _P]
+    lib.daqp_dual_init_active.argtypes = [_P, _P]
+    lib.daqp_primal_init_active.argtypes = [_P, _P]
+    lib.daqp_set_primal_start.argtypes = [_P, _P]
+    return lib
+
+
+def check_version() -> None:
+    """Raise :class:`LayoutError` unless the installed DAQP has the mirrored layout."""
+    from importlib.metadata import version
+
+    v = version("daqp")
+    if not v.startswith(SUPPORTED_VERSIONS):
+        raise LayoutError(f"daqp {v}: the C-structure mirror is DAQP "
+                          f"{', '.join(s + 'x' for s in SUPPORTED_VERSIONS)}'s")
+
+
+class DAQPWorkspace:
+    """One DAQP workspace over caller-owned, persistent problem arrays.
+
+    Parameters
+    ----------
+    H : (n, n) array
+        Hessian, C order.
+    f : (n,) array
+    A : (m - ms, n) array
+        Constraint rows, C order.
+    bupper, blower : (m,) arrays
+        ``[bounds on x[:ms]; rows]``.
+    ms : int
+        Number of simple bounds (the first ``ms`` entries of ``bupper`` / ``blower``).
+    settings : dict
+        DAQP settings by name (:class:`Settings` fields).
+
+    The arrays must outlive the workspace and keep their addresses: DAQP reads them
+    at every update. Rewrite them in place between QPs.
+    """
+
+    def __init__(self, H: np.ndarray, f: np.ndarray, A: np.ndarray, bupper: np.ndarray,
+                 blower: np.ndarray, ms: int, settings: dict[str, Any]) -> None:
+        check_version()
+        for name, arr in (("H", H), ("f", f), ("A", A), ("bupper", bupper),
+                          ("blower", blower)):
+            if not (arr.dtype == np.float64 and arr.flags.c_contiguous):
+                raise ValueError(f"{name} must be a C-contiguous float64 array")
+        self._lib = _library()
+        self.n, self.m, self.ms = H.shape[0], bupper.shape[0], ms
+        self._arrays = (H, f, A, bupper, blower)  # keep alive: DAQP holds their addresses
+        self.sense = np.zeros(self.m, dtype=np.intc)
+        self.x = np.zeros(self.n)
+        self.lam = np.zeros(self.m)
+        self.problem = Problem(self.n, self.m, ms, H.ctypes.data, f.ctypes.data,
+                               A.ctypes.data if A.size else None, bupper.ctypes.data,
+                               blower.ctypes.data, self.sense.ctypes.data, None, 0, 0)
+        self.result = Result(self.x.ctypes.data, self.lam.ctypes.data)
+        self.settings = dict(settings)
+        self._work: Workspace | None = None
+
+    def setup(self, primal: np.ndarray | None = None, dual: np.ndarray | None = None) -> int:
+        """Set DAQP up for the data currently in the arrays; DAQP's exit flag (< 0: failed).
+
+        ``primal`` (n) / ``dual`` (m, DAQP's stacked multipliers) warm-start the active
+        set, as ``daqp.Model.setup(primal_start=, dual_start=)`` does.
+
+        Raises
+        ------
+        LayoutError
+            DAQP did not fill the workspace as the mirror expects.
+        """
+        self.free()
+        work = Workspace()
+        lib = self._lib
+        lib.allocate_daqp_settings(ctypes.byref(work))
+        if not work.settings:
+            raise LayoutError("allocate_daqp_settings left the settings pointer empty")
+        s = Settings.from_address(work.settings)
+        if not (s.primal_tol == 1e-6 and s.iter_limit == 10000):  # DAQP's defaults
+            raise LayoutError("DAQP's default settings do not read back through the mirror")
+        for key, value in self.settings.items():
+            setattr(s, key, value)
+        self.sense[:] = 0
+        self.problem.sense = self.sense.ctypes.data
+        if dual is not None:
+            dual = np.ascontiguousarray(dual, dtype=np.float64)
+            lib.daqp_dual_init_active(ctypes.byref(self.problem), dual.ctypes.data)
+        elif primal is not None:
+            primal = np.ascontiguousarray(primal, dtype=np.float64)
+            lib.daqp_primal_init_active(ctypes.byref(self.problem), primal.ctypes.data)
+        setup_time = _D()
+        flag = lib.setup_daqp_main(ctypes.byref(self.problem), ctypes.byref(work),
+                                   ctypes.byref(setup_time), 0)
+        if flag < 0:
+            return flag  # setup_daqp_main frees what it allocated
+        if (work.qp != ctypes.addressof(self.problem) or (work.n, work.m, work.ms)
+                != (self.n, self.m, self.ms) or not work.sense):
+            raise LayoutError("the workspace DAQP filled in does not read back through the "
+                              "mirror")
+        self._work = work
+        if primal is not None:
+            lib.daqp_set_primal_start(ctypes.byref(work), primal.ctypes.data)
+        # Every later update keeps the constraint states of the previous solve.
+        self.problem.sense = work.sense
+        return flag
+
+    @property
+    def ready(self) -> bool:
+        """Whether :meth:`setup` succeeded (and :meth:`free` was not called since)."""
+        return self._work is not None
+
+    def addresses(self) -> dict[str, int]:
+        """What a kernel needs: the workspace, problem and result structures, and the
+        two functions of a step (``daqp_update_ldp``, ``daqp_solve``)."""
+        from .._native import address
+
+        if self._work is None:
+            raise RuntimeError("setup() has not succeeded")
+        return {"work": ctypes.addressof(self._work),
+                "problem": ctypes.addressof(self.problem),
+                "result": ctypes.addressof(self.result),
+                "update": address(self._lib.daqp_update_ldp),
+                "solve": address(self._lib.daqp_solve)}
+
+    def update_and_solve(self) -> int:
+        """One update and solve from Python (what a kernel does; used by the tests)."""
+        lib = self._lib
+        flag = lib.daqp_update_ldp(UPDATE_ALL, ctypes.byref(self._work),
+                                   ctypes.byref(self.problem))
+        if flag < 0:
+            return flag
+        lib.daqp_solve(ctypes.byref(self.result), ctypes.byref(self._work))
+        return self.result.exitflag
+
+    def free(self) -> None:
+        """Release DAQP's memory (idempotent)."""
+        if self._work is not None:
+            self._lib.free_daqp_workspace(ctypes.byref(self._work))
+            self._lib.free_daqp_ldp(ctypes.byref(self._work))
+            self._work = None
+
+    def __del__(self) -> None:
+        try:
+            self.free()
+        except Exception:  # pragma: no cover - interpreter shutdown
+            pass

@@ -1,0 +1,228 @@
+"""The compiled control step computes what the Python step computes, step by step."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import nmpc_vpc as nv
+import nmpc_vpc.testing
+from nmpc_vpc import codegen, compiled_step
+from nmpc_vpc._kernels import HAVE_NUMBA
+from nmpc_vpc.solvers import daqp_capi
+
+pytestmark = pytest.mark.skipif(codegen.compiler() is None or not HAVE_NUMBA,
+                                reason="needs a C compiler and numba")
+
+
+@pytest.fixture(autouse=True)
+def _cache(tmp_path_factory, monkeypatch):
+    monkeypatch.setenv("NMPC_VPC_CACHE", str(tmp_path_factory.getbasetemp() / "cache"))
+
+
+def _pair(scenario, **kw):
+    """The same controller twice: compiled step, and the Python path."""
+    sc = scenario
+    opts = {**sc.controller, **kw}
+    a = nv.NMPC(sc.model, sc.reference, codegen="jit", compiled_step=True, **opts)
+    b = nv.NMPC(sc.model, sc.reference, codegen="jit", compiled_step=False, **opts)
+    assert a.compiled_step and a.compiled_step_reason is None
+    assert not b.compiled_step and b.compiled_step_reason == "compiled_step=False"
+    return a, b
+
+
+def _same_steps(a, b, sc, steps=40, x0=None, swap=None):
+    """Run both in the same closed loop (the plant driven by ``a``); compare every step."""
+    x = (sc.x0 if x0 is None else x0).copy()
+    infos = []
+    for k in range(steps):
+        if swap is not None and k in swap:
+            a.set_solver(swap[k])
+            b.set_solver(swap[k])
+        t = 0.1 * k
+        ua, ia = a.step(x, t)
+        ub, ib = b.step(x, t)
+        np.testing.assert_allclose(ua, ub, rtol=0, atol=1e-10, err_msg=f"step {k}")
+        assert ia.fallback == ib.fallback, k
+        ra, rb = ia.result, ib.result
+        assert ra.status == rb.status, (k, ra, rb)
+        assert ra.raw_status == rb.raw_status and ra.solver == rb.solver
+        assert ra.iterations == rb.iterations and ia.qp_iterations == ib.qp_iterations
+        assert ra.warm_started == rb.warm_started, k
+        assert ia.sqp_iterations == ib.sqp_iterations
+        for f in ("x", "z", "z_box"):
+            va, vb = getattr(ra, f), getattr(rb, f)
+            assert (va is None) == (vb is None), (k, f)
+            if va is not None:
+                np.testing.assert_allclose(va, vb, rtol=0, atol=1e-10)
+        np.testing.assert_allclose(ra.residuals, rb.residuals, rtol=1e-6, atol=1e-9)
+        np.testing.assert_allclose(ia.predicted_states, ib.predicted_states, atol=1e-10)
+        np.testing.assert_allclose(ia.predicted_inputs, ib.predicted_inputs, atol=1e-10)
+        np.testing.assert_allclose(ia.error, ib.error, atol=1e-12)
+        for name in ("build_time", "solve_time", "glue_time", "total_time"):
+            assert 0.0 <= getattr(ia, name) < 1.0, name
+        infos.append(ia)
+        x = sc.model.exact_step(x, ua, 0.1)
+    assert a.fallbacks == b.fallbacks
+    np.testing.assert_allclose(a.memory.array, b.memory.array, atol=1e-10)
+    return infos
+
+
+@pytest.mark.parametrize("solver", ["daqp", "vpcdnn"])
+@pytest.mark.parametrize("formulation", ["paper", "ltv", "rti"])
+def test_compiled_step_equals_python_step(solver, formulation):
+    sc = nv.scenarios.paper_figure8()
+    a, b = _pair(sc, formulation=formulation, solver=solver)
+    infos = _same_steps(a, b, sc)
+    assert all(i.result.success for i in infos)
+    # What a caller keeps of a step is never overwritten by the next one.
+    first = infos[0]
+    assert not np.shares_memory(first.u, infos[1].u)
+    assert not np.shares_memory(first.result.x, infos[1].result.x)
+
+
+def test_sqp_iterations_and_tuned_scenario():
+    sc = nv.scenarios.paper_figure8(tuning="tuned")
+    a, b = _pair(sc, formulation="rti", sqp_iters=3)
+    infos = _same_steps(a, b, sc, steps=25)
+    assert max(i.sqp_iterations for i in infos) == 3
+
+
+def test_reference_window_from_python():
+    """A reference that is not a CasADi curve (waypoints) is written by the controller."""
+    sc = nv.scenarios.paper_circle()
+    ref = nv.references.waypoints(sc.reference.sample(np.arange(0, 12, 0.5))[:, :2], speed=0.3)
+    a = nv.NMPC(sc.model, ref, codegen="jit", formulation="ltv")
+    b = nv.NMPC(sc.model, ref, codegen="jit", formulation="ltv", compiled_step=False)
+    assert a.compiled_step and not a.condensed.has_reference
+    x0 = np.r_[ref.window(0.0, 0.1, 0)[0, :2] + [0.05, -0.05], ref.window(0.0, 0.1, 0)[0, 2]]
+    _same_steps(a, b, sc, steps=30, x0=x0)
+
+
+def test_failures_take_the_same_fallbacks():
+    """DAQP capped at one iteration fails on some steps: both paths fall back alike."""
+    sc = nv.scenarios.paper_figure8()
+    a, b = _pair(sc, formulation="rti", solver_options={"max_iter": 1})
+    infos = _same_steps(a, b, sc, steps=40)
+    assert a.fallbacks["shifted_plan"] + a.fallbacks["reference_input"] > 0
+    failed = [i for i in infos if i.fallback]
+    assert failed and all(i.result.status is nv.Status.MAX_ITER for i in failed)
+    assert all(i.result.x is None for i in failed)
+
+
+def test_a_trivially_infeasible_qp_is_never_solved():
+    sc = nv.scenarios.paper_circle()
+    a, b = _pair(sc, formulation="ltv")
+    for c in (a, b):
+        c.condensed._lb[0] = np.inf  # no decision satisfies d[0] >= inf
+    infos = _same_steps(a, b, sc, steps=3)
+    r = infos[0].result
+    assert r.status is nv.Status.PRIMAL_INFEASIBLE and "QP.lb[0] = inf" in r.raw_status
+    assert infos[0].fallback == "reference_input"
+
+
+def test_swapping_solvers_keeps_both_paths_in_step():
+    sc = nv.scenarios.paper_figure8()
+    a, b = _pair(sc, formulation="ltv")
+    _same_steps(a, b, sc, steps=30, swap={10: "vpcdnn", 20: "daqp"})
+    with pytest.raises(nv.ModelError, match="compiled_step=True, but solver 'osqp'"):
+        a.set_solver("osqp")
+    c = nv.NMPC(sc.model, sc.reference, codegen="jit", formulation="ltv")
+    c.set_solver("osqp")
+    assert not c.compiled_step and "osqp" in c.compiled_step_reason
+    c.set_solver("daqp")
+    assert c.compiled_step
+
+
+def test_reset_starts_over():
+    sc = nv.scenarios.paper_circle()
+    a, b = _pair(sc, formulation="rti")
+    _same_steps(a, b, sc, steps=10)
+    a.reset()
+    b.reset()
+    _same_steps(a, b, sc, steps=10)
+    a.reset()  # as a new controller, iteration counts included
+    fresh = nv.NMPC(sc.model, sc.reference, codegen="jit", formulation="rti",
+                    compiled_step=False, **sc.controller)
+    _same_steps(a, fresh, sc, steps=10)
+
+
+def test_non_finite_state_is_refused():
+    sc = nv.scenarios.paper_circle()
+    a, _ = _pair(sc, formulation="ltv")
+    a.step(sc.x0, 0.0)
+    before = a.memory.array.copy()
+    with pytest.raises(nv.ModelError, match="finite"):
+        a.step(np.array([np.nan, 0.0, 0.0]), 0.1)
+    np.testing.assert_array_equal(a.memory.array, before)  # nothing was written
+    with pytest.raises(nv.ModelError, match="3 entries"):
+        a.step(np.zeros(4), 0.1)
+
+
+def test_quick_start_gets_the_compiled_step(monkeypatch):
+    monkeypatch.delenv("NMPC_VPC_CODEGEN", raising=False)
+    sc = nv.scenarios.paper_figure8()
+    ctrl = nv.NMPC(sc.model, sc.reference)  # the README's quick start
+    assert ctrl.compiled_step
+    _u, info = ctrl.step(sc.x0, 0.0)
+    assert info.result.success and info.result.info["workspace"] == "compiled step"
+    assert "StepInfo" in repr(info) and "solved" in repr(info)
+
+
+@pytest.mark.parametrize(("kw", "reason"), [
+    ({"solver": "osqp"}, "solver 'osqp' has no compiled step"),
+    ({"codegen": "buffer"}, "not compiled to C"),
+    ({"reuse_workspace": False}, "reuse_workspace=False"),
+    ({"solver": "vpcdnn", "solver_options": {"record": True}}, "record=True"),
+    ({"solver": "vpcdnn", "solver_options": {"time_limit": 1.0}}, "time_limit"),
+])
+def test_unsupported_configurations_say_why(kw, reason):
+    sc = nv.scenarios.paper_circle()
+    kw = {"codegen": "jit", **kw}
+    ctrl = nv.NMPC(sc.model, sc.reference, formulation="ltv", **kw)
+    assert not ctrl.compiled_step and reason in ctrl.compiled_step_reason
+    _u, info = ctrl.step(sc.x0, 0.0)  # the Python path
+    assert info.result.success
+    with pytest.raises(nv.ModelError, match="compiled_step=True, but"):
+        nv.NMPC(sc.model, sc.reference, formulation="ltv", compiled_step=True, **kw)
+    with pytest.raises(nv.ModelError, match="compiled_step"):
+        nv.NMPC(sc.model, sc.reference, compiled_step="yes")
+
+
+def test_unknown_daqp_layout_falls_back(monkeypatch):
+    monkeypatch.setattr(daqp_capi, "SUPPORTED_VERSIONS", ("9.9.",))
+    sc = nv.scenarios.paper_circle()
+    ctrl = nv.NMPC(sc.model, sc.reference, formulation="ltv", codegen="jit")
+    assert not ctrl.compiled_step and "C-structure mirror" in ctrl.compiled_step_reason
+    assert ctrl.step(sc.x0, 0.0)[1].result.success
+
+
+def test_daqp_c_api_matches_daqp_model():
+    import daqp
+
+    rng = np.random.default_rng(3)
+    for _ in range(20):
+        qp = nv.testing.random_qp(rng, n=6, m_ineq=9)
+        n, m = qp.n, qp.m_ineq
+        H, f, A = np.ascontiguousarray(qp.P), qp.q.copy(), np.ascontiguousarray(qp.G)
+        bu = np.concatenate([qp.ub, qp.h])
+        bl = np.concatenate([qp.lb, np.full(m, -np.inf)])
+        ws = daqp_capi.DAQPWorkspace(H, f, A, bu, bl, n, {"primal_tol": 1e-9})
+        assert ws.setup() >= 0 and ws.ready
+        flag = ws.update_and_solve()
+        model = daqp.Model()
+        model.settings = {"primal_tol": 1e-9}
+        model.setup(H, f, A, bu, bl, np.zeros(n + m, dtype=np.intc))
+        x, _, flag_ref, info = model.solve()
+        assert flag == flag_ref
+        if flag > 0:
+            np.testing.assert_allclose(ws.x, x, atol=1e-12)
+            np.testing.assert_allclose(ws.lam, info["lam"], atol=1e-12)
+        ws.free()
+        assert not ws.ready
+        ws.free()  # idempotent
+
+
+def test_kernels_load_from_cache():
+    kernel = compiled_step.warm_up("daqp")
+    assert kernel is compiled_step.warm_up("daqp") and kernel.signatures
