@@ -32,8 +32,11 @@ from nmpc_vpc.bench.baselines import BASELINES, run_closed_loop
 from nmpc_vpc.bench.machine import machine_info, machine_markdown
 from nmpc_vpc.bench.report import markdown_table, write_json
 
-OURS = [("nmpc-vpc rti + daqp", "rti", "daqp"), ("nmpc-vpc ltv + daqp", "ltv", "daqp"),
-        ("nmpc-vpc rti + vpcdnn", "rti", "vpcdnn")]
+#: (label, formulation, solver, compiled step): the compiled step is the default; the
+#: Python step (compiled_step=False) shows what it buys.
+OURS = [("nmpc-vpc rti + daqp", "rti", "daqp", None), ("nmpc-vpc ltv + daqp", "ltv", "daqp", None),
+        ("nmpc-vpc rti + vpcdnn", "rti", "vpcdnn", None),
+        ("nmpc-vpc rti + daqp, Python step", "rti", "daqp", False)]
 REFERENCE = "nmpc-vpc rti + daqp"
 MARK_BEGIN, MARK_END = "<!-- step-time:begin -->", "<!-- step-time:end -->"
 
@@ -43,10 +46,12 @@ def _controllers(N: int, with_baselines: bool):
     opts = {**sc.controller, "horizon": N, "control_horizon": 2}
     made = {}
     t0 = time.perf_counter()
-    for label, form, solver in OURS:
+    for label, form, solver, compiled in OURS:
         if solver in nv.available_solvers():
             made[label] = nv.NMPC(sc.model, sc.reference, formulation=form, solver=solver,
-                                  **opts)
+                                  compiled_step=compiled, **opts)
+            if compiled is None and not made[label].compiled_step:
+                print(f"  {label}: Python step ({made[label].compiled_step_reason})")
     startup = {"nmpc-vpc (build, compile or load)": time.perf_counter() - t0}
     if with_baselines:
         ref_ctrl = made[REFERENCE]

@@ -203,7 +203,7 @@ def _resolve_bench(args: argparse.Namespace) -> dict[str, Any]:
     out = dict(DEFAULTS)
     out.update(suite)
     for key in ("solvers", "scenarios", "formulations", "horizons", "control_horizon", "tol",
-                "repeat", "seed", "duration", "warm"):
+                "repeat", "seed", "duration", "warm", "python_step"):
         value = getattr(args, key, None)
         if value is not None:
             out[key] = value
@@ -225,8 +225,10 @@ def cmd_bench(args: argparse.Namespace) -> int:
     formulations = _check_formulations(_split(cfg["formulations"]))
     horizons = _check_horizons(str(cfg["horizons"]), int(cfg["control_horizon"]))
     repeat = int(cfg["repeat"])
+    options = {"compiled_step": False} if cfg.get("python_step") else {}
     configs = [RunConfig(sc, s, f, n, int(cfg["control_horizon"]), float(cfg["tol"]),
-                         bool(cfg["warm"]), r, int(cfg["seed"]), cfg.get("duration"))
+                         bool(cfg["warm"]), r, int(cfg["seed"]), cfg.get("duration"),
+                         dict(options))
                for sc in scenarios for f in formulations for n in horizons
                for s in solvers for r in range(repeat)]
     return _bench_closed_loop(args, configs, out)
@@ -329,11 +331,15 @@ def _print_profile(rows: list[dict[str, Any]]) -> None:
         if r["error"]:
             continue
         total = r["step_time_median"]
-        parts = [r["build_time_median"], r["solve_time_median"], r["glue_time_median"]]
-        table.append([r["run_id"], us(total), *(f"{us(p)} ({p / total:.0%})" for p in parts)])
-    print("\nWhere the time goes (medians per step):")
-    print(text_table(table, ["run", "step [us]", "build [us]", "solve+check [us]",
-                             "glue [us]"]))
+        check = r["check_time_median"]
+        parts = [r["build_time_median"], r["solve_time_median"] - check, check,
+                 r["glue_time_median"]]
+        table.append([r["run_id"], "compiled" if r["compiled_step"] else "Python", us(total),
+                      *(f"{us(p)} ({p / total:.0%})" for p in parts)])
+    print("\nWhere the time goes (medians per step; solver: the back-end's update and solve, "
+          "check: our KKT residuals, glue: the rest of the step):")
+    print(text_table(table, ["run", "step", "step [us]", "build [us]", "solver [us]",
+                             "check [us]", "glue [us]"]))
 
 
 def _bench_qp_set(args: argparse.Namespace, cfg: dict[str, Any], solvers: list[str],
@@ -479,6 +485,10 @@ def build_parser() -> argparse.ArgumentParser:
                       help="warm starts and workspace reuse (default)")
     warm.add_argument("--cold", dest="warm", action="store_false", default=None,
                       help="every QP solved from scratch")
+    p.add_argument("--python-step", action="store_true", default=None,
+                   help="every controller steps through Python (compiled_step=False), so "
+                        "that all solvers run the same glue; by default DAQP and vpcdnn "
+                        "run the compiled step")
     p.add_argument("--repeat", type=_positive(int, "--repeat"), help="runs per configuration")
     p.add_argument("--seed", type=int, help="noise seed (recorded)")
     p.add_argument("--duration", type=_positive(float, "--duration"),

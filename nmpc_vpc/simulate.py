@@ -29,7 +29,8 @@ from .scenarios import Scenario, get_scenario
 PLANTS = ("auto", "exact", "rk4", "cvodes")
 _ARRAYS = ("time", "state", "input", "reference", "reference_input", "error", "w", "w_prev",
            "success", "qp_iterations", "sqp_iterations", "residual", "build_time",
-           "solve_time", "glue_time", "step_time", "fallback", "status")
+           "solve_time", "glue_time", "step_time", "fallback", "status", "check_time")
+_OPTIONAL = ("check_time",)  # absent from files written before it existed
 
 
 @dataclass(eq=False)
@@ -63,6 +64,8 @@ class SimResult:
         Largest KKT residual of each step's QP solution.
     build_time, solve_time, glue_time, step_time : (K,) arrays
         Seconds per step (see :class:`nmpc_vpc.controller.StepInfo`).
+    check_time : (K,) array
+        The part of ``solve_time`` spent in our KKT check (of the step's last QP).
     meta : dict
         Scenario, solver, formulation, horizons, options, seed, package versions.
     limits : dict
@@ -89,6 +92,7 @@ class SimResult:
     step_time: np.ndarray
     fallback: np.ndarray
     status: np.ndarray
+    check_time: np.ndarray | None = None
     meta: dict[str, Any] = field(default_factory=dict)
     limits: dict[str, Any] = field(default_factory=dict)
     qps: list[QP] = field(default_factory=list)
@@ -121,7 +125,8 @@ class SimResult:
         path = Path(path)
         if path.suffix != ".npz":
             path = path.with_name(path.name + ".npz")
-        arrays = {k: np.asarray(getattr(self, k)) for k in _ARRAYS}
+        arrays = {k: np.asarray(getattr(self, k)) for k in _ARRAYS
+                  if getattr(self, k) is not None}
         arrays["fallback"] = arrays["fallback"].astype(str)
         arrays["status"] = arrays["status"].astype(str)
         limits = {k: (None if v is None else [np.asarray(a).tolist() for a in v]
@@ -136,7 +141,7 @@ class SimResult:
     def load(cls, path: str | Path) -> SimResult:
         """Read a result written by :meth:`save` (``allow_pickle=False``)."""
         with np.load(Path(path), allow_pickle=False) as data:
-            arrays = {k: data[k] for k in _ARRAYS}
+            arrays = {k: data[k] for k in _ARRAYS if k in data or k not in _OPTIONAL}
             extra = json.loads(str(data["meta_json"]))
         limits = {}
         for k, v in extra["limits"].items():
@@ -275,7 +280,7 @@ def simulate(
     inputs, ws, wps = (np.empty((K, nu)) for _ in range(3))
     success = np.zeros(K, bool)
     iters, sqp, resid = np.zeros(K, int), np.zeros(K, int), np.full(K, np.nan)
-    times = {k: np.zeros(K) for k in ("build", "solve", "glue", "step")}
+    times = {k: np.zeros(K) for k in ("build", "solve", "glue", "step", "check")}
     fallback = np.empty(K, dtype=object)
     status = np.empty(K, dtype=object)
     qps: list[QP] = []
@@ -302,6 +307,7 @@ def simulate(
         iters[k], sqp[k] = info.qp_iterations, info.sqp_iterations
         times["build"][k], times["solve"][k] = info.build_time, info.solve_time
         times["glue"][k], times["step"][k] = info.glue_time, info.total_time
+        times["check"][k] = r.check_time if r is not None else 0.0
         if record_qps:
             qps.append(ctrl.last_qp)
         u_apply = u if noise is None else u + noise * rng.standard_normal(nu)
@@ -332,10 +338,12 @@ def simulate(
         "state_names": list(model.state_names), "input_names": list(model.input_names),
         "input_units": list(model.input_units),
         "nmpc_vpc": __version__,
+        "compiled_step": ctrl.compiled_step,
     }
     return SimResult(time, states, inputs, refs, u_ref, error, ws, wps, success, iters, sqp,
                      resid, times["build"], times["solve"], times["glue"], times["step"],
-                     fallback.astype(str), status.astype(str), meta, ctrl.input_limits, qps)
+                     fallback.astype(str), status.astype(str), check_time=times["check"],
+                     meta=meta, limits=ctrl.input_limits, qps=qps)
 
 
 def _describe(terminal: Any) -> Any:

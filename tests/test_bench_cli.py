@@ -76,6 +76,23 @@ def test_bench_profile_prints_the_split(tmp_path, capsys):
                  str(tmp_path)]) == 0
     out = capsys.readouterr().out
     assert "Where the time goes" in out and "build" in out and "glue" in out
+    assert "check [us]" in out and "solver [us]" in out
+
+
+@pytest.mark.skipif(__import__("nmpc_vpc.codegen").codegen.compiler() is None,
+                    reason="the compiled step needs a C compiler")
+def test_bench_reports_compiled_or_python_step(tmp_path, monkeypatch, capsys):
+    monkeypatch.setenv("NMPC_VPC_CODEGEN", "auto")
+    monkeypatch.setenv("NMPC_VPC_CACHE", str(tmp_path / "cache"))
+    for flag, expected in (([], "True"), (["--python-step"], "False")):
+        out = tmp_path / ("py" if flag else "compiled")
+        assert main(["bench", "--solvers", "daqp", *QUICK, *flag, "--profile", "--out",
+                     str(out)]) == 0
+        _, rows = read_csv(out / "results.csv")
+        assert rows[0]["compiled_step"] == expected
+        assert float(rows[0]["check_time_median"]) > 0
+        text = capsys.readouterr().out
+        assert ("compiled" if expected == "True" else "Python") in text
 
 
 def test_bench_horizon_sweep_plots_growth(tmp_path):

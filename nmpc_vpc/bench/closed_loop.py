@@ -22,7 +22,8 @@ COLUMNS = (
     "warm", "repeat", "seed", "duration", "steps", "error",
     "step_time_median", "step_time_p95", "step_time_max",
     "build_time_median", "build_time_p95", "solve_time_median", "solve_time_p95",
-    "glue_time_median", "glue_time_p95", "qp_iterations_median", "qp_iterations_max",
+    "glue_time_median", "glue_time_p95", "check_time_median", "compiled_step",
+    "qp_iterations_median", "qp_iterations_max",
     "residual_median", "residual_max", "solve_success_rate", "fallbacks",
     "rmse_position", "rmse_heading", "rmse_position_after", "time_to_tube", "time_in_tube",
     "max_position_error_after", "max_violation", "worker",
@@ -101,6 +102,8 @@ def run_config(config: RunConfig, worker: str | None = None) -> tuple[dict[str, 
     row["build_time_median"], row["build_time_p95"] = _stats(res.build_time)
     row["solve_time_median"], row["solve_time_p95"] = _stats(res.solve_time)
     row["glue_time_median"], row["glue_time_p95"] = _stats(res.glue_time)
+    row["check_time_median"] = float(np.median(res.check_time))
+    row["compiled_step"] = bool(res.meta["compiled_step"])
     row["qp_iterations_median"] = float(np.median(res.qp_iterations))
     row["qp_iterations_max"] = int(res.qp_iterations.max())
     finite = res.residual[np.isfinite(res.residual)]

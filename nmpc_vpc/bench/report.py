@@ -77,7 +77,12 @@ def write_json(obj: Any, path: Path) -> Path:
     return path
 
 
-CLOSED_LOOP_HEADER = ["scenario", "formulation", "N", "solver", "mode", "step med [us]",
+def _step_kind(r: Mapping[str, Any]) -> str:
+    """How the controller ran its steps: one compiled kernel call, or the Python path."""
+    return "compiled" if r.get("compiled_step") is True else "Python"
+
+
+CLOSED_LOOP_HEADER = ["scenario", "formulation", "N", "solver", "mode", "step", "step med [us]",
                       "step p95 [us]", "build", "solve", "glue", "iters", "success",
                       "fallbacks", "RMSE pos [m]", "in 1 cm from [s]", "max viol."]
 
@@ -88,11 +93,11 @@ def closed_loop_table(rows: Sequence[Mapping[str, Any]]) -> list[list[str]]:
     for r in rows:
         if r.get("error"):
             out.append([r["scenario"], r["formulation"], r["horizon"], r["solver"],
-                        "warm" if r["warm"] else "cold", "error: " + r["error"][:60]]
-                       + [""] * (len(CLOSED_LOOP_HEADER) - 6))
+                        "warm" if r["warm"] else "cold", "", "error: " + r["error"][:60]]
+                       + [""] * (len(CLOSED_LOOP_HEADER) - 7))
             continue
         out.append([r["scenario"], r["formulation"], r["horizon"], r["solver"],
-                    "warm" if r["warm"] else "cold", us(r["step_time_median"]),
+                    "warm" if r["warm"] else "cold", _step_kind(r), us(r["step_time_median"]),
                     us(r["step_time_p95"]), us(r["build_time_median"]),
                     us(r["solve_time_median"]), us(r["glue_time_median"]),
                     num(r["qp_iterations_median"], ".0f"), f"{r['solve_success_rate']:.1%}",
@@ -107,7 +112,9 @@ def closed_loop_markdown(rows: Sequence[Mapping[str, Any]], machine: Mapping[str
     parts = ["# nmpc-vpc closed-loop benchmark", "", f"Command: `{command}`", "",
              "Per-step times are medians and 95th percentiles over the control steps of "
              "one run (build: QP construction; solve: the solver call with our residual "
-             "check; glue: the rest). Success: QPs our KKT check accepted at the tolerance.",
+             "check; glue: the rest). Step: one compiled kernel call per step (DAQP, "
+             "vpcdnn) or the Python path (see docs/nmpc.md). Success: QPs our KKT check "
+             "accepted at the tolerance.",
              "", markdown_table(closed_loop_table(rows), CLOSED_LOOP_HEADER), ""]
     parts += [f"![{p}]({p})" for p in plots]
     parts += ["", "## Machine", "", machine_markdown(machine), ""]
@@ -117,12 +124,13 @@ def closed_loop_markdown(rows: Sequence[Mapping[str, Any]], machine: Mapping[str
 def head_to_head_markdown(rows: Sequence[Mapping[str, Any]], machine: Mapping[str, Any],
                           command: str) -> str:
     """The compact head-to-head table of the benchmark README."""
-    table = [[r["scenario"], r["formulation"], r["horizon"], r["solver"],
+    table = [[r["scenario"], r["formulation"], r["horizon"], r["solver"], _step_kind(r),
               us(r["step_time_median"]), us(r["step_time_p95"]), us(r["solve_time_median"]),
               f"{r['solve_success_rate']:.1%}", r["fallbacks"], num(r["rmse_position"]),
               num(r["time_in_tube"], ".1f")] for r in rows if not r.get("error")]
-    header = ["scenario", "formulation", "N", "solver", "step median [us]", "step p95 [us]",
-              "solve median [us]", "QPs solved", "fallbacks", "RMSE [m]", "in 1 cm from [s]"]
+    header = ["scenario", "formulation", "N", "solver", "step", "step median [us]",
+              "step p95 [us]", "solve median [us]", "QPs solved", "fallbacks", "RMSE [m]",
+              "in 1 cm from [s]"]
     return "\n".join([f"Command: `{command}` ({machine['date']}, {machine['cpu']}, "
                       f"{machine['cores']} cores).", "", markdown_table(table, header)])
 

@@ -11,6 +11,7 @@ A suite file holds one ``[bench]`` table with any of the ``nmpc-vpc bench`` opti
     tol = 1e-6
     repeat = 1
     warm = true
+    python_step = false  # true: every solver through the Python step (same glue)
 
 Options given on the command line override the file.
 """
@@ -27,7 +28,7 @@ else:  # pragma: no cover
     import tomli as tomllib
 
 KEYS = {"scenarios", "formulations", "horizons", "control_horizon", "solvers", "tol",
-        "repeat", "seed", "duration", "warm", "description"}
+        "repeat", "seed", "duration", "warm", "python_step", "description"}
 LISTS = ("scenarios", "formulations", "horizons", "solvers")
 
 
