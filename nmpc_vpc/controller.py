@@ -388,9 +388,9 @@ class NMPC:
         )
         self.model, self.reference = model, reference
         self.formulation, self.N, self.Nu, self.dt = formulation, int(N), int(Nu), float(dt)
-        self.sqp_iters = sqp_iters
-        self.warm_start = warm_start
-        self.reuse_workspace = reuse_workspace
+        self._sqp_iters = sqp_iters
+        self._warm_start_on = bool(warm_start)
+        self._reuse_workspace = bool(reuse_workspace)
         self._nx, self._nu = model.nx, model.nu
         self._x_shape = (model.nx,)
         self._rti = formulation == "rti"
@@ -428,6 +428,31 @@ class NMPC:
         self.compiled_step_reason: str | None = reason
         if reason is None:
             warm_up(self.solver.name)  # compile (or load) the kernel now, not in a step
+
+    @property
+    def sqp_iters(self) -> int:
+        """QPs per step (``"rti"``); fixed at construction."""
+        return self._sqp_iters
+
+    @property
+    def warm_start(self) -> bool:
+        """Start each solve from the shifted previous plan and multipliers."""
+        return self._warm_start_on
+
+    @warm_start.setter
+    def warm_start(self, value: bool) -> None:
+        self._warm_start_on = bool(value)
+        self._configure_compiled_step()  # the compiled step reads it when it is made
+
+    @property
+    def reuse_workspace(self) -> bool:
+        """Keep the solver's workspace between steps (False: set up at every step)."""
+        return self._reuse_workspace
+
+    @reuse_workspace.setter
+    def reuse_workspace(self, value: bool) -> None:
+        self._reuse_workspace = bool(value)
+        self._configure_compiled_step()
 
     @property
     def compiled_step(self) -> bool:

@@ -226,3 +226,18 @@ def test_daqp_c_api_matches_daqp_model():
 def test_kernels_load_from_cache():
     kernel = compiled_step.warm_up("daqp")
     assert kernel is compiled_step.warm_up("daqp") and kernel.signatures
+
+
+def test_changing_warm_start_or_workspace_reuse_reconfigures():
+    sc = nv.scenarios.paper_figure8()
+    a, b = _pair(sc, formulation="ltv", solver="vpcdnn")
+    _same_steps(a, b, sc, steps=5)
+    a.warm_start = b.warm_start = False
+    assert a.compiled_step
+    infos = _same_steps(a, b, sc, steps=5)
+    assert not any(i.result.warm_started for i in infos)
+    c = nv.NMPC(sc.model, sc.reference, codegen="jit", formulation="ltv")
+    c.reuse_workspace = False
+    assert not c.compiled_step and "reuse_workspace" in c.compiled_step_reason
+    c.reuse_workspace = True
+    assert c.compiled_step
