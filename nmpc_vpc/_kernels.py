@@ -31,6 +31,44 @@ except ImportError:  # pragma: no cover - exercised with NMPC_VPC_NO_JIT=1
         return wrap if not (args and callable(args[0])) else args[0]
 
 
+def refresh_stale_caches(namespace: dict, sources: list[str], tag: str) -> bool:
+    """Flush the disk caches of the cached kernels in ``namespace`` if ``sources`` changed.
+
+    Numba discards a cached kernel when the kernel's own file changes, not when a
+    kernel it calls from another file does (its code is compiled into the caller's), so
+    after an edit or an upgrade of, e.g., :func:`dense_kkt`, a caller in another module
+    would keep running the old code. The hash of ``sources`` (file paths) is kept next
+    to the cache, as ``<tag>.deps``; when it differs, every cached kernel of the module
+    is flushed and compiles afresh. Returns whether it flushed. A cache directory that
+    cannot be written is left alone (numba then cannot cache there either).
+    """
+    if not HAVE_NUMBA:
+        return False
+    import hashlib
+    from pathlib import Path
+
+    from numba.core.dispatcher import Dispatcher
+
+    module = namespace["__name__"]
+    kernels = [v for v in namespace.values()
+               if isinstance(v, Dispatcher) and v.py_func.__module__ == module
+               and hasattr(getattr(v, "_cache", None), "flush")]
+    if not kernels:
+        return False
+    digest = hashlib.sha256(b"".join(Path(f).read_bytes() for f in sources)).hexdigest()
+    try:
+        stamp = Path(kernels[0]._cache.cache_path) / f"{tag}.deps"
+        if stamp.exists() and stamp.read_text() == digest:
+            return False
+        for kernel in kernels:
+            kernel._cache.flush()
+        stamp.parent.mkdir(parents=True, exist_ok=True)
+        stamp.write_text(digest)
+    except OSError:  # pragma: no cover - read-only cache location
+        return False
+    return True
+
+
 @njit(cache=True, nogil=True)
 def dense_kkt(P, q, G, h, A, b, lb, ub, x, y, z, zb):  # pragma: no cover - compiled
     """Residuals and objective of a dense QP at ``(x, y, z, zb)``.

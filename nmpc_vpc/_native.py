@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import ctypes
 import ctypes.util
+import functools
 import time
 
 from ._kernels import HAVE_NUMBA
@@ -125,6 +126,7 @@ def address(fn: ctypes._CFuncPtr) -> int:
 CLOCK_MONOTONIC = getattr(time, "CLOCK_MONOTONIC", 0)
 
 
+@functools.cache
 def clock_gettime_address() -> int:
     """Address of the C library's ``clock_gettime`` (0 if there is none).
 

@@ -40,15 +40,24 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from . import _native
-from ._kernels import HAVE_NUMBA, all_finite, dense_kkt, first_impossible, njit
+from . import _kernels, _native
+from ._kernels import (
+    HAVE_NUMBA,
+    all_finite,
+    dense_kkt,
+    first_impossible,
+    njit,
+    refresh_stale_caches,
+)
 from .qp import Residuals
 from .solvers import QPResult, Status, daqp_capi
 from .solvers.daqp_backend import daqp_settings, exitflag_claim
 from .solvers.result import classify
 
 if TYPE_CHECKING:  # pragma: no cover
+    from .condensing import Condensed
     from .controller import NMPC
+    from .solvers import Solver
 
 if HAVE_NUMBA:
     from numba import carray
@@ -97,10 +106,10 @@ N_SLOTS = X_NN_MAXITER + 1
 F_PLAN, F_AGE, F_WARM, F_DUALS = range(4)
 N_FLAGS = 4
 PLAN_NONE, PLAN_SHIFT, PLAN_AS_IS = 0, 1, 2
-# Scalars of the record, after R_SC (read together by StepInfo: keep these first four).
+# Scalars of the record, after R_SC.
 (S_T_BUILD, S_T_SOLVE, S_ITER, S_SQP, S_RAW, S_QP_ITER, S_FOUND, S_PRI, S_DUAL, S_GAP,
- S_SIGN, S_OBJ, S_T_SETUP, S_T_QP, S_T_CHECK, S_WARM) = range(16)
-N_SCALARS = 16
+ S_SIGN, S_OBJ, S_T_SETUP, S_T_QP, S_T_CHECK, S_WARM, S_UPDATE_FAILED) = range(17)
+N_SCALARS = 17
 # Parameters (float64, at ctx[X_PARAMS]).
 PAR_TOL = 0
 
@@ -206,7 +215,9 @@ def _daqp(ctx, rec):  # pragma: no cover - compiled
                             ctx[X_DAQP_PROBLEM])
     t1 = _now(ctx)
     if flag < 0:  # DAQP keeps the failed parts pending: the next update redoes them
-        return flag, 0, False, t1 - t0
+        ctx[X_DAQP_FRESH] = 0
+        rec[ctx[R_SC] + S_UPDATE_FAILED] = 1
+        return flag, -1, False, t1 - t0
     call_void_ptr_ptr(ctx[X_DAQP_SOLVE], ctx[X_DAQP_RESULT], ctx[X_DAQP_WORK])
     # The workspace keeps its active set from solve to solve (the setup's warm start
     # before the first).
@@ -412,6 +423,10 @@ def step_vpcdnn(ctx, x, t, rec):  # pragma: no cover - compiled
 STEP_KERNELS = {"daqp": step_daqp, "vpcdnn": step_vpcdnn}
 STEP_SIGNATURE = "int64(int64[::1], float64[::1], float64, float64[::1])"
 
+if HAVE_NUMBA:  # these kernels compile code and constants of these files into theirs
+    refresh_stale_caches(globals(), [__file__, _kernels.__file__, _native.__file__,
+                                     NK.__file__, daqp_capi.__file__], "compiled_step")
+
 
 # ---------------------------------------------------------------- Python side
 class StepMemory:
@@ -463,18 +478,20 @@ class StepMemory:
     del _flag
 
 
-def unsupported_reason(ctrl: NMPC) -> str | None:
-    """Why ``ctrl`` cannot run the compiled step (None: it can)."""
+def unsupported_reason(condensed: Condensed, solver: Solver, reuse_workspace: bool
+                       ) -> str | None:
+    """Why a controller with this build function and solver cannot run the compiled step
+    (None: it can)."""
     if not HAVE_NUMBA:
         return "numba is unavailable (not installed, or NMPC_VPC_NO_JIT is set)"
     if _native.CLOCK_MONOTONIC == 0 or not _native.clock_gettime_address():
         return "this platform has no clock_gettime(CLOCK_MONOTONIC)"
-    if ctrl.condensed.library is None:
+    if condensed.library is None:
         return (f"the build function is not compiled to C (codegen="
-                f"{ctrl.condensed.codegen!r}; 'auto' compiles it when a C compiler exists)")
-    if not ctrl.reuse_workspace:
+                f"{condensed.codegen!r}; 'auto' compiles it when a C compiler exists)")
+    if not reuse_workspace:
         return "reuse_workspace=False sets the solver up at every step"
-    name, options = ctrl.solver.name, ctrl.solver.options
+    name, options = solver.name, solver.options
     if name == "daqp":
         try:
             daqp_capi.check_version()
@@ -498,6 +515,9 @@ def warm_up(solver: str):
     kernel = STEP_KERNELS[solver]
     if not kernel.signatures:
         kernel.compile(STEP_SIGNATURE)
+        # Any other argument types are a bug of the caller: fail, never recompile inside
+        # a control loop (the controller passes exactly these types).
+        kernel.disable_compile()
     return kernel
 
 
@@ -558,7 +578,8 @@ class CompiledStep:
             offsets[key] = o
             o += size
         self.offsets, self.rec_len = offsets, o
-        self.scalars = offsets["scalars"]  # S_T_BUILD, S_T_SOLVE, S_ITER, S_SQP first
+        self.scalars = offsets["scalars"]
+        assert offsets["u"] == 0  # the controller returns rec[:nu]
         self.sizes = (nu, nz, N, nd, m)
         mo = ctrl.memory.offsets
         ctx = np.zeros(N_SLOTS, dtype=np.int64)
@@ -642,16 +663,12 @@ class CompiledStep:
             _addr(backend._data), backend._data.size, _addr(pk.ints), pk.ints.size,
             _addr(self._nn_buf), self._nn_buf.size, _addr(self._nn_wbuf), backend.max_iter]
 
-    # ------------------------------------------------------------------ the step
-    def run(self, x: np.ndarray, t: float) -> tuple[int, np.ndarray]:
-        """One compiled step on the controller's memory: ``(kernel code, record)``.
+    def set_warm_start(self, on: bool) -> None:
+        """Whether vpcdnn starts from the memory's shifted solution (DAQP's workspace
+        keeps its active set either way, as in the Python step)."""
+        self.ctx[X_WARM] = on
 
-        ``x`` must be a C-contiguous float64 vector of the model's size (the
-        controller checks); it is checked to be finite (code BAD_STATE).
-        """
-        rec = np.zeros(self.rec_len)
-        return self.kernel(self.ctx, x, t, rec), rec
-
+    # ------------------------------------------------------------------ records
     def predictions(self, rec: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """``(predicted_states, predicted_inputs)`` of a record (views)."""
         nu, nz, N, _, _ = self.sizes
@@ -663,9 +680,9 @@ class CompiledStep:
         """The tracking error of a record (a view)."""
         return rec[self.offsets["error"]:self.offsets["error"] + 3]
 
-    def scalars_of(self, rec: np.ndarray) -> list[float]:
-        """The record's scalars (indices ``S_*``)."""
-        return rec[self.scalars:].tolist()
+    def scalar(self, rec: np.ndarray, index: int) -> float:
+        """The record's scalar ``index`` (``S_*``)."""
+        return float(rec[self.scalars + index])
 
     def result(self, rec: np.ndarray) -> QPResult:
         """The :class:`~nmpc_vpc.QPResult` of a record (its arrays are views)."""
@@ -676,6 +693,8 @@ class CompiledStep:
         residuals = Residuals(s[S_PRI], s[S_DUAL], s[S_GAP], s[S_SIGN])
         if self.solver_code == 0:
             claim, text = exitflag_claim(raw)
+            if s[S_UPDATE_FAILED]:
+                text = f"update {text}"
         else:
             claim, text = self.backend.claim(raw, iterations, False)
         found = s[S_FOUND] != 0.0

@@ -140,7 +140,7 @@ def _from_record(name: str, index: int | None = None, cast: type = float) -> pro
         cache = self._cache
         if name not in cache:
             if index is not None:
-                cache[name] = cast(self._step.scalars_of(self._rec)[index])
+                cache[name] = cast(self._step.scalar(self._rec, index))
             elif name == "result":
                 cache[name] = self._step.result(self._rec)
             elif name == "error":
@@ -178,6 +178,15 @@ class _RecordStepInfo(StepInfo):
     def glue_time(self) -> float:
         """See :class:`StepInfo`."""
         return self.total_time - self.build_time - self.solve_time
+
+    def __reduce__(self) -> tuple:
+        """Pickled as the plain :class:`StepInfo` it describes (the record's arrays are
+        copied, the compiled step is not kept)."""
+        return (StepInfo, (self.t, self.u.copy(), self.result, self.fallback, self.build_time,
+                           self.solve_time, self.glue_time, self.total_time,
+                           self.qp_iterations, self.sqp_iterations,
+                           self.predicted_states.copy(), self.predicted_inputs.copy(),
+                           self.error.copy()))
 
 
 def _matrix(value: Any, size: int, what: str, default: Any) -> np.ndarray:
@@ -407,24 +416,34 @@ class NMPC:
             raise ModelError(f"compiled_step = {compiled_step!r}: use None (when possible), "
                              "True (required) or False (the Python path).")
         self._compiled_request = compiled_step
+        self._compiled = None
         self.set_solver(solver, **(solver_options or {}))
         self.reset()
 
     # ------------------------------------------------------------------ configuration
     def set_solver(self, solver: str, **options: Any) -> None:
-        """Swap the QP solver (any registered name) in place; keeps the plan."""
-        self.solver = make_solver(solver, **options)
-        self.solver_name = solver
-        self.solver_options = options
-        self._configure_compiled_step()
+        """Swap the QP solver (any registered name) in place; keeps the plan.
 
-    def _configure_compiled_step(self) -> None:
-        self._compiled: CompiledStep | None = None
-        reason = None if self._compiled_request is False else unsupported_reason(self)
+        Raises (and keeps the current solver) for an unknown solver or option, or when
+        ``compiled_step=True`` and the new solver has no compiled step.
+        """
+        new = make_solver(solver, **options)
+        reason = self._compiled_step_check(new, self._reuse_workspace)
+        self.solver, self.solver_name, self.solver_options = new, solver, options
+        self._use_compiled_step(reason)
+
+    def _compiled_step_check(self, solver: Any, reuse_workspace: bool) -> str | None:
+        """Why a configuration would not run the compiled step (None: it would); raises
+        ModelError if ``compiled_step=True`` was asked for and it cannot."""
         if self._compiled_request is False:
-            reason = "compiled_step=False"
-        elif reason is not None and self._compiled_request:
+            return "compiled_step=False"
+        reason = unsupported_reason(self.condensed, solver, reuse_workspace)
+        if reason is not None and self._compiled_request:
             raise ModelError(f"compiled_step=True, but {reason}.")
+        return reason
+
+    def _use_compiled_step(self, reason: str | None) -> None:
+        self._compiled: CompiledStep | None = None
         self.compiled_step_reason: str | None = reason
         if reason is None:
             warm_up(self.solver.name)  # compile (or load) the kernel now, not in a step
@@ -442,7 +461,8 @@ class NMPC:
     @warm_start.setter
     def warm_start(self, value: bool) -> None:
         self._warm_start_on = bool(value)
-        self._configure_compiled_step()  # the compiled step reads it when it is made
+        if self._compiled is not None:  # the kernel reads it from its context
+            self._compiled.set_warm_start(self._warm_start_on)
 
     @property
     def reuse_workspace(self) -> bool:
@@ -451,8 +471,10 @@ class NMPC:
 
     @reuse_workspace.setter
     def reuse_workspace(self, value: bool) -> None:
+        reason = self._compiled_step_check(self.solver, bool(value))
         self._reuse_workspace = bool(value)
-        self._configure_compiled_step()
+        if reason != self.compiled_step_reason:
+            self._use_compiled_step(reason)
 
     @property
     def compiled_step(self) -> bool:
@@ -511,7 +533,9 @@ class NMPC:
                 raise ModelError(f"state {x!r} must be finite.")
             self._first_step_state(x, t, ref)
         if self.compiled_step_reason is None:
-            done = self._step_compiled(x, t, t0, ref)
+            # The kernel takes exactly (C-contiguous, writeable) float64 x and float t.
+            done = self._step_compiled(x if x.flags.writeable else x.copy(), float(t), t0,
+                                       ref)
             if done is not None:
                 return done
         elif not math.isfinite(x.sum()):  # x.sum() is NaN/inf whenever an entry is

@@ -113,9 +113,14 @@ def test_failures_take_the_same_fallbacks():
 def test_a_trivially_infeasible_qp_is_never_solved():
     sc = nv.scenarios.paper_circle()
     a, b = _pair(sc, formulation="ltv")
-    for c in (a, b):
-        c.condensed._lb[0] = np.inf  # no decision satisfies d[0] >= inf
-    infos = _same_steps(a, b, sc, steps=3)
+    lb = a.condensed._lb  # shared by every controller of these settings: restored below
+    assert lb is b.condensed._lb
+    saved = lb.copy()
+    lb[0] = np.inf  # no decision satisfies d[0] >= inf
+    try:
+        infos = _same_steps(a, b, sc, steps=3)
+    finally:
+        lb[:] = saved
     r = infos[0].result
     assert r.status is nv.Status.PRIMAL_INFEASIBLE and "QP.lb[0] = inf" in r.raw_status
     assert infos[0].fallback == "reference_input"
@@ -241,3 +246,72 @@ def test_changing_warm_start_or_workspace_reuse_reconfigures():
     assert not c.compiled_step and "reuse_workspace" in c.compiled_step_reason
     c.reuse_workspace = True
     assert c.compiled_step
+
+
+def test_no_constraint_rows():
+    """Without input limits (m = 0) both steps solve every QP alike (DAQP with no rows)."""
+    sc = nv.scenarios.paper_circle()
+    a, b = _pair(sc, formulation="ltv", input_bounds=np.inf)
+    assert a.condensed.n_rows == 0
+    infos = _same_steps(a, b, sc, steps=20)
+    assert all(i.result.success for i in infos)
+
+
+def test_failed_reconfiguration_keeps_the_controller_usable():
+    sc = nv.scenarios.paper_circle()
+    a, _ = _pair(sc, formulation="ltv")
+    with pytest.raises(nv.ModelError, match="compiled_step=True, but"):
+        a.set_solver("osqp")
+    with pytest.raises(nv.ModelError, match="compiled_step=True, but"):
+        a.reuse_workspace = False
+    assert a.solver.name == "daqp" and a.reuse_workspace and a.compiled_step
+    assert a.step(sc.x0, 0.0)[1].result.success
+
+
+def test_argument_types_never_recompile_the_kernel():
+    sc = nv.scenarios.paper_circle()
+    a, b = _pair(sc, formulation="ltv")
+    x = sc.x0.astype(np.float32)  # converted
+    ro = sc.x0.copy()
+    ro.setflags(write=False)
+    for k, state in enumerate((x, ro, list(sc.x0))):
+        ua, _ = a.step(state, k)  # integer time
+        ub, _ = b.step(state, k)
+        np.testing.assert_allclose(ua, ub, atol=1e-10)
+    assert len(compiled_step.STEP_KERNELS["daqp"].signatures) == 1
+
+
+def test_step_info_pickles_as_a_plain_step_info():
+    import pickle
+
+    sc = nv.scenarios.paper_circle()
+    a, _ = _pair(sc, formulation="ltv")
+    _, info = a.step(sc.x0, 0.0)
+    back = pickle.loads(pickle.dumps(info))
+    assert type(back) is nv.StepInfo and back.result.status is nv.Status.SOLVED
+    np.testing.assert_array_equal(back.predicted_states, info.predicted_states)
+    assert back.build_time == info.build_time and back.qp_iterations == info.qp_iterations
+
+
+def test_dependency_changes_flush_the_kernel_caches(tmp_path, monkeypatch):
+    """A kernel's cache is flushed when a file whose code it compiles in changes."""
+    from nmpc_vpc import _kernels
+
+    src = tmp_path / "dep.py"
+    src.write_text("A = 1\n")
+    flushed = []
+
+    class Cache:
+        cache_path = str(tmp_path / "cache")
+
+        def flush(self):
+            flushed.append(1)
+
+    kernel = compiled_step.step_daqp
+    monkeypatch.setattr(kernel, "_cache", Cache())
+    ns = {"__name__": compiled_step.__name__, "kernel": kernel,
+          "imported": nv.qp._kernels.dense_kkt}  # another module's kernel: not flushed
+    assert _kernels.refresh_stale_caches(ns, [str(src)], "test") and flushed == [1]
+    assert not _kernels.refresh_stale_caches(ns, [str(src)], "test")  # unchanged
+    src.write_text("A = 2\n")
+    assert _kernels.refresh_stale_caches(ns, [str(src)], "test") and flushed == [1, 1]

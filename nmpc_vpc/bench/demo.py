@@ -100,10 +100,14 @@ def run_demo(out: Path, quick: bool = False, command: str = "nmpc-vpc demo",
              f"({perf_counter() - t0:.1f} s)")
         return res
 
-    echo("Paper formulation (eqs. 18-26 as printed), every solver:")
+    echo("Paper formulation (eqs. 18-26 as printed), every solver (through the same Python "
+         "step, so that the solvers are compared alone):")
     for sc in (circle, fig8):
         for s in solvers:
-            run(sc, s, "paper")
+            run(sc, s, "paper", compiled_step=False)
+    echo("The compiled step (one kernel call per control step):")
+    for s in ("daqp", neural):
+        run(fig8, s, "paper", "compiled")
     echo("Corrected formulations (exact condensing) and terminal ingredients:")
     for sc in (circle, fig8):
         for form in ("ltv", "rti"):
@@ -199,10 +203,14 @@ def _claims(runs, circle: str, fig8: str, tuned: str, neural: str) -> list[dict[
     exact = {s: m(fig8, "paper", s) for s in ("daqp", "osqp", "clarabel", "proxsuite")}
     if v and all(exact.values()):
         times = ", ".join(f"{s} {us(e.solve_time_median)}" for s, e in exact.items())
+        cv, cd = m(fig8, "paper", neural, "compiled"), m(fig8, "paper", "daqp", "compiled")
+        steps = (f"; whole control step in the compiled step: {neural} "
+                 f"{us(cv.step_time_median)} us, daqp {us(cd.step_time_median)} us"
+                 if cv and cd else "")
         claims.append({
             "claim": "VPCDNN is more efficient than traditional numerical methods",
-            "measured": f"median solve (ours, incl. KKT check) vpcdnn {us(v.solve_time_median)}"
-                        f" us; {times} us",
+            "measured": f"median solve through the same Python step (incl. our KKT check): "
+                        f"vpcdnn {us(v.solve_time_median)} us; {times} us{steps}",
             "alternative": "see benchmarks/README.md for the side-by-side timing runs"})
     return claims
 

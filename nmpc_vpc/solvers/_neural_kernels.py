@@ -69,7 +69,8 @@ import time
 
 import numpy as np
 
-from .._kernels import HAVE_NUMBA, dense_kkt, njit
+from .. import _kernels
+from .._kernels import HAVE_NUMBA, dense_kkt, njit, refresh_stale_caches
 
 # Return codes.
 RUNNING, CONVERGED, STALLED, DIVERGED = 0, 1, 2, 3
@@ -1018,3 +1019,7 @@ def warm_up() -> dict[str, float]:
         kernel(d, ints, buf, buf[:0], rec, ctl)
         COMPILE_SECONDS[name] = time.perf_counter() - t0
     return COMPILE_SECONDS
+
+
+# The kernels above compile _kernels.dense_kkt into their own code.
+refresh_stale_caches(globals(), [__file__, _kernels.__file__], "neural_kernels")

@@ -129,7 +129,9 @@ class DAQPBackend(Backend):
         if self._model is None:
             return False
         self._fill(qp)
-        self._update_flag = self._model.update(H=self._H, f=self._f, A=self._A,
+        # A = None without rows: daqp.Model.update indexes A[0, 0] when it is given.
+        self._update_flag = self._model.update(H=self._H, f=self._f,
+                                               A=self._A if self._A.shape[0] else None,
                                                bupper=self._bu, blower=self._bl)
         self._fresh = False
         return True

@@ -165,7 +165,11 @@ class DAQPWorkspace:
         s = Settings.from_address(work.settings)
         if not (s.primal_tol == 1e-6 and s.iter_limit == 10000):  # DAQP's defaults
             raise LayoutError("DAQP's default settings do not read back through the mirror")
+        fields = {name for name, _ in Settings._fields_}
         for key, value in self.settings.items():
+            if key not in fields:
+                raise ValueError(f"DAQP has no setting {key!r} (settings: "
+                                 f"{', '.join(sorted(fields))})")
             setattr(s, key, value)
         self.sense[:] = 0
         self.problem.sense = self.sense.ctypes.data
@@ -182,6 +186,8 @@ class DAQPWorkspace:
             return flag  # setup_daqp_main frees what it allocated
         if (work.qp != ctypes.addressof(self.problem) or (work.n, work.m, work.ms)
                 != (self.n, self.m, self.ms) or not work.sense):
+            lib.free_daqp_workspace(ctypes.byref(work))
+            lib.free_daqp_ldp(ctypes.byref(work))
             raise LayoutError("the workspace DAQP filled in does not read back through the "
                               "mirror")
         self._work = work
