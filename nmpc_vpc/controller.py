@@ -302,6 +302,21 @@ class NMPC:
         ``"daqp"`` or ``"vpcdnn"``, a kept workspace); True: require it (ModelError
         with the reason otherwise); False: always the Python path.
         :attr:`compiled_step_reason` says why a controller does not use it.
+
+    Attributes
+    ----------
+    solver : Solver
+        The configured back-end (:meth:`set_solver` swaps it).
+    condensed : Condensed
+        The compiled build function and its buffers.
+    memory : StepMemory
+        The state carried from step to step (previous inputs, the last successful plan
+        and its multipliers), read and written by both step paths.
+    compiled_step : bool
+        Whether steps run as one compiled kernel call; ``compiled_step_reason`` says why
+        not.
+    fallbacks : dict
+        Fallbacks taken since the last :meth:`reset`, by policy.
     """
 
     def __init__(
@@ -472,8 +487,9 @@ class NMPC:
     @reuse_workspace.setter
     def reuse_workspace(self, value: bool) -> None:
         reason = self._compiled_step_check(self.solver, bool(value))
-        self._reuse_workspace = bool(value)
-        if reason != self.compiled_step_reason:
+        if bool(value) != self._reuse_workspace:
+            self._reuse_workspace = bool(value)
+            self.solver.reset()  # both step paths start from a fresh workspace
             self._use_compiled_step(reason)
 
     @property

@@ -315,3 +315,17 @@ def test_dependency_changes_flush_the_kernel_caches(tmp_path, monkeypatch):
     assert not _kernels.refresh_stale_caches(ns, [str(src)], "test")  # unchanged
     src.write_text("A = 2\n")
     assert _kernels.refresh_stale_caches(ns, [str(src)], "test") and flushed == [1, 1]
+
+
+def test_toggling_workspace_reuse_keeps_both_paths_in_step():
+    sc = nv.scenarios.paper_figure8()
+    opts = {**sc.controller, "formulation": "rti", "codegen": "jit"}
+    a = nv.NMPC(sc.model, sc.reference, **opts)
+    b = nv.NMPC(sc.model, sc.reference, compiled_step=False, **opts)
+    _same_steps(a, b, sc, steps=5)
+    a.reuse_workspace = b.reuse_workspace = False  # a: the Python step, cold solves
+    assert not a.compiled_step
+    _same_steps(a, b, sc, steps=5)
+    a.reuse_workspace = b.reuse_workspace = True
+    assert a.compiled_step
+    _same_steps(a, b, sc, steps=5)
