@@ -170,7 +170,8 @@ def _linearization_plan(ctx, mem):  # pragma: no cover - compiled
 
 @njit(cache=True, nogil=True)
 def _build(ctx, x, mem, t):  # pragma: no cover - compiled
-    """Write the step's inputs and evaluate the CasADi build function."""
+    """Write the step's inputs and evaluate the CasADi build function (its status is 0:
+    generated SX code has no failing operation)."""
     _copy(_f64(ctx, X_IN_X, ctx[X_NX]), x)
     _copy(_f64(ctx, X_IN_W, ctx[X_NU]), mem[ctx[M_W]:ctx[M_W] + ctx[X_NU]])
     if ctx[X_EMBEDDED]:
@@ -376,9 +377,12 @@ def _end(ctx, rec, mem, x, code, it):  # pragma: no cover - compiled
 
 
 # The step kernels, one per solver (so that a controller compiles, or loads, only its
-# own solver's code). Contract: ``rec`` is zeros on entry; nothing is written to the
-# memory unless the QP is solved (the controller's fallback updates it otherwise); a
-# non-finite ``x`` returns BAD_STATE before anything is written.
+# own solver's code). Their loops are spelled out twice on purpose: numba does not cache
+# a shared loop that takes the solver stage as a function argument (measured: 12 s of
+# compilation in every process), and kernels made by one factory function would share
+# one cache index (same qualified name and line). Contract: ``rec`` is zeros on entry;
+# nothing is written to the memory unless the QP is solved (the controller's fallback
+# updates it otherwise); a non-finite ``x`` returns BAD_STATE before anything is written.
 @njit(cache=True, nogil=True)
 def step_daqp(ctx, x, t, rec):  # pragma: no cover - compiled
     """One control step with DAQP; returns a kernel code."""
