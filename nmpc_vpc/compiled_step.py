@@ -612,11 +612,7 @@ class CompiledStep:
         self.ctx = ctx
         self._memory = mem  # ctx points at its array
         # The first QP (the solver is set up on it): the kernel's inputs, from Python.
-        plan = (None, None)
-        if ctrl.formulation == "rti":
-            shift = 1 if mem.plan_state == PLAN_SHIFT else 0
-            plan = (np.vstack([mem.plan_x[shift:], mem.plan_x[-1:]])[:N + 1],
-                    np.vstack([mem.plan_u[shift:], mem.plan_u[-1:]])[:N])
+        plan = ctrl._linearization_plan()
         c.evaluate(x, mem.w_prev, t if embedded else ins[2].copy(), *plan)
         warm = ctrl._warm() if ctrl.warm_start else None
         if self.solver_code == 0:

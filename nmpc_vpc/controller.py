@@ -575,7 +575,7 @@ class NMPC:
                      ) -> tuple[np.ndarray, StepInfo]:
         """:meth:`step` with the configured :class:`~nmpc_vpc.Solver`, in Python."""
         N, nu, mem = self.N, self._nu, self.memory
-        embedded = self.condensed.has_reference
+        embedded = self._embedded
         plan_x, plan_u = self._linearization_plan()
         build_time = solve_time = 0.0
         qp_iters = it = 0
@@ -618,13 +618,11 @@ class NMPC:
                 if mem.last_z.size:
                     mem.last_z[:] = result.z
             mem.has_warm, mem.has_duals = 1, int(duals)
+            mem.w_prev[:] = self.formulation_input(u, x, ref[0])
+            mem.u_prev[:] = u
         else:
             z_plan, u_plan = out.z_free.copy(), out.u_free.copy()
-            u, fallback = self._fallback(x, ref)
-            self.fallbacks[fallback] += 1
-            mem.has_warm = 0
-        mem.w_prev[:] = self.formulation_input(u, x, ref[0])
-        mem.u_prev[:] = u
+            u, fallback = self._fall_back(x, ref)
         total = perf_counter() - t0
         info = StepInfo(t, u, result, fallback, build_time, solve_time,
                         total - build_time - solve_time, total, qp_iters,
@@ -648,7 +646,7 @@ class NMPC:
                 self.compiled_step_reason = str(exc)
                 return None
             self._last_out = self.condensed._output
-        rec = np.zeros(cs.rec_len)  # inlined CompiledStep.run: this is the hot path
+        rec = np.zeros(cs.rec_len)  # the hot path: one kernel call
         code = cs.kernel(cs.ctx, x, t, rec)
         if code == SOLVED:
             u = rec[:self._nu]  # the record starts with u
@@ -658,16 +656,10 @@ class NMPC:
         if code == RESTRUCTURED:
             self._compiled = None  # set up again on a later step
             return None
-        out, mem = self.condensed._output, self.memory
-        if ref is None:
-            ref = out.ref
+        out = self.condensed._output
         result = (cs.infeasible_result(out.qp.trivially_infeasible()) if code == IMPOSSIBLE
                   else None)
-        u, fallback = self._fallback(x, ref)
-        self.fallbacks[fallback] += 1
-        mem.has_warm = 0
-        mem.w_prev[:] = self.formulation_input(u, x, ref[0])
-        mem.u_prev[:] = u
+        u, fallback = self._fall_back(x, out.ref if ref is None else ref)
         return u, _RecordStepInfo(t, u, fallback, perf_counter() - t0, cs, rec, result)
 
     @property
@@ -746,13 +738,22 @@ class NMPC:
                 u = u * float(np.min(d[over] / load[over]))
         return np.where(np.isfinite(u), u, 0.0)
 
-    def _fallback(self, x: np.ndarray, ref: np.ndarray) -> tuple[np.ndarray, str]:
+    def _fall_back(self, x: np.ndarray, ref: np.ndarray) -> tuple[np.ndarray, str]:
+        """The failure policy (module docstring) for a step whose QP was not solved:
+        the input and its policy; counted, and written to the memory (no warm start
+        from this step)."""
         mem = self.memory
         mem.plan_age += 1
         if mem.plan_state == PLAN_SHIFT and mem.plan_age < self.N:
-            return self._saturate(mem.plan_u[mem.plan_age], x, ref[0]), "shifted_plan"
-        u_r = np.asarray(self._flat(ref[0, 3], ref[0, 4])).ravel()
-        return self._saturate(u_r, x, ref[0]), "reference_input"
+            u, fallback = self._saturate(mem.plan_u[mem.plan_age], x, ref[0]), "shifted_plan"
+        else:
+            u_r = np.asarray(self._flat(ref[0, 3], ref[0, 4])).ravel()
+            u, fallback = self._saturate(u_r, x, ref[0]), "reference_input"
+        self.fallbacks[fallback] += 1
+        mem.has_warm = 0
+        mem.w_prev[:] = self.formulation_input(u, x, ref[0])
+        mem.u_prev[:] = u
+        return u, fallback
 
     def __repr__(self) -> str:
         return (f"NMPC({self.model.name}, formulation={self.formulation!r}, N={self.N}, "
