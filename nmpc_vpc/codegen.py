@@ -3,9 +3,10 @@
 CasADi's SX virtual machine costs about 3 ns per instruction; the build function of a
 condensed MPC problem with a Riccati terminal cost has ~10^4 of them (37 us per step
 for N = 3). Generated C compiled with the system compiler runs the same arithmetic an
-order of magnitude faster. :func:`compile_function` generates the C code, compiles it
-once into a shared library under the cache directory, and loads it with
-``casadi.external``; later processes reuse the library.
+order of magnitude faster. :func:`compile_library` generates the C code and compiles it
+once into a shared library under the cache directory; later processes reuse the
+library. :class:`nmpc_vpc.condensing.Condensed` loads it with ``casadi.external`` and
+the compiled control step calls it directly (:mod:`nmpc_vpc.compiled_step`).
 
 Settings (environment):
 
@@ -40,20 +41,6 @@ def compiler() -> str | None:
         if cc and shutil.which(cc):
             return cc
     return None
-
-
-def compile_function(fn: ca.Function) -> ca.Function:
-    """``fn`` compiled to a shared library (cached by a hash of its serialization).
-
-    Returns the library's function loaded by ``casadi.external``; the library's path
-    is :func:`compile_library`'s.
-
-    Raises
-    ------
-    ModelError
-        No C compiler, or compilation failed (the message has the compiler's output).
-    """
-    return ca.external(fn.name(), str(compile_library(fn)))
 
 
 def compile_library(fn: ca.Function) -> Path:
