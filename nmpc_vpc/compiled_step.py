@@ -50,8 +50,8 @@ from ._kernels import (
     refresh_stale_caches,
 )
 from .qp import Residuals
-from .solvers import QPResult, Status, daqp_capi
-from .solvers.daqp_backend import daqp_settings, exitflag_claim
+from .solvers import QPResult, Status, WarmStart, daqp_capi
+from .solvers.daqp_backend import DAQPBackend, daqp_settings, exitflag_claim
 from .solvers.result import classify
 
 if TYPE_CHECKING:  # pragma: no cover
@@ -621,21 +621,18 @@ class CompiledStep:
             self._setup_vpcdnn(ctrl)
 
     # ------------------------------------------------------------------ solvers
-    def _setup_daqp(self, ctrl: NMPC, warm) -> None:
-        c, ctx = self._condensed, self.ctx
-        nd, m = c.n_dec, c.n_rows
-        qp = c._output.qp
-        ms = nd  # every decision has bounds (increments; slacks >= 0)
-        self._bu = np.concatenate([c._ub, qp.h if m else []])
-        self._bl = np.concatenate([c._lb, np.full(m, -np.inf)])
-        self._G = qp.G if m else np.zeros((0, nd))
-        self.daqp = daqp_capi.DAQPWorkspace(qp.P, qp.q, self._G, self._bu, self._bl, ms,
+    def _setup_daqp(self, ctrl: NMPC, warm: WarmStart | None) -> None:
+        ctx, qp = self.ctx, self._condensed._output.qp
+        stack = DAQPBackend(ctrl.solver.options)  # DAQP's layout of the built QP
+        stack.setup(qp)
+        H, f, A, bu, bl, _, ms = stack.stacked()
+        if not (H is qp.P and f is qp.q and (A is qp.G or not A.size)):
+            raise SetupFailed("DAQP would read copies of the built QP")  # pragma: no cover
+        self._stack = stack  # keeps bu, bl alive: the kernel refreshes bu's rows
+        self.daqp = daqp_capi.DAQPWorkspace(H, f, A, bu, bl, ms,
                                             daqp_settings(ctrl.solver.options))
-        primal = dual = None
-        if warm is not None:
-            primal = warm.x
-            if warm.z_box is not None and (warm.z is not None or not m):
-                dual = np.concatenate([warm.z_box, warm.z if m else []])
+        primal = None if warm is None else warm.x
+        dual = None if warm is None else stack.dual_start(warm)
         flag = self.daqp.setup(primal, dual)
         if flag < 0:
             raise SetupFailed(f"DAQP setup failed on the first QP (exit flag {flag})")
@@ -645,7 +642,7 @@ class CompiledStep:
              X_DAQP_EXITFLAG, X_DAQP_ITER, X_DAQP_BU, X_DAQP_X, X_DAQP_LAM, X_DAQP_MS]] = [
             a["update"], a["solve"], a["work"], a["problem"], a["result"],
             a["result"] + res.exitflag.offset, a["result"] + res.iter.offset,
-            _addr(self._bu), _addr(self.daqp.x), _addr(self.daqp.lam), ms]
+            _addr(bu), _addr(self.daqp.x), _addr(self.daqp.lam), ms]
         ctx[X_DAQP_SETUP_WARM], ctx[X_DAQP_FRESH] = primal is not None, 1
 
     def _setup_vpcdnn(self, ctrl: NMPC) -> None:

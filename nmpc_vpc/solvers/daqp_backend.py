@@ -124,6 +124,19 @@ class DAQPBackend(Backend):
         self._fresh = True
         self._update_flag = 0
 
+    def stacked(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray,
+                               np.ndarray, int]:
+        """The problem as DAQP reads it, after :meth:`setup`: ``(H, f, A, bupper, blower,
+        sense, ms)``. ``H``, ``f`` and ``A`` are the QP's own arrays when they are dense
+        C-order float64 without equality rows (else stacked copies); ``bupper`` /
+        ``blower`` are ``[bounds; rows]``, refreshed in place by :meth:`update`."""
+        return self._H, self._f, self._A, self._bu, self._bl, self._sense, self._sizes[0]
+
+    def dual_start(self, warm: WarmStart) -> np.ndarray | None:
+        """A warm start's multipliers in DAQP's order (None without any)."""
+        ms, mi, me = self._sizes
+        return stack_multipliers([(warm.z_box, ms), (warm.z, mi), (warm.y, me)])
+
     def update(self, qp: QP) -> bool:
         # The Solver only calls update for an unchanged structure (sizes, bounds).
         if self._model is None:
@@ -138,8 +151,7 @@ class DAQPBackend(Backend):
 
     def solve(self, warm: WarmStart | None) -> RawSolution:
         if self._model is None:
-            primal, dual = (None, None) if warm is None else (warm.x, stack_multipliers(
-                [(warm.z_box, self._sizes[0]), (warm.z, self._sizes[1]), (warm.y, self._sizes[2])]))
+            primal, dual = (None, None) if warm is None else (warm.x, self.dual_start(warm))
             self._model = daqp.Model()
             self._model.settings = daqp_settings(self.options)
             exitflag, _ = self._model.setup(self._H, self._f, self._A, self._bu, self._bl,
