@@ -433,6 +433,15 @@ if HAVE_NUMBA:  # these kernels compile code and constants of these files into t
 
 
 # ---------------------------------------------------------------- Python side
+def _layout(sizes: dict[str, int]) -> tuple[dict[str, int], int]:
+    """Consecutive blocks of one flat array: ``(offset of each block, total length)``."""
+    offsets, o = {}, 0
+    for key, size in sizes.items():
+        offsets[key] = o
+        o += size
+    return offsets, o
+
+
 class StepMemory:
     """The controller's state between steps, in one array shared by both step paths.
 
@@ -449,11 +458,8 @@ class StepMemory:
     def __init__(self, nu: int, nz: int, N: int, nd: int, m: int) -> None:
         sizes = {"w": nu, "u": nu, "px": (N + 1) * nz, "pu": N * nu, "d": nd, "z": m,
                  "zb": nd, "flags": N_FLAGS}
-        self.offsets, o = {}, 0
-        for key, size in sizes.items():
-            self.offsets[key] = o
-            o += size
-        self.array = a = np.zeros(o)
+        self.offsets, length = _layout(sizes)
+        self.array = a = np.zeros(length)
         v = {k: a[self.offsets[k]:self.offsets[k] + s] for k, s in sizes.items()}
         self.w_prev, self.u_prev, self.last_d, self.last_z, self.last_zb = (
             v["w"], v["u"], v["d"], v["z"], v["zb"])
@@ -514,7 +520,7 @@ def unsupported_reason(condensed: Condensed, solver: Solver, reuse_workspace: bo
 
 def warm_up(solver: str):
     """The step kernel of ``solver``, compiled (or loaded from numba's disk cache) now,
-    so that no step pays for it. About 15 s on the first use on a machine, 0.2-0.5 s
+    so that no step pays for it. About 5-10 s on the first use on a machine, 0.2-0.5 s
     from the cache."""
     kernel = STEP_KERNELS[solver]
     if not kernel.signatures:
@@ -575,13 +581,10 @@ class CompiledStep:
         self._timespec = np.zeros(2, dtype=np.int64)
         self._params = np.array([self.tol])
         # Record: u, z_plan, u_plan, decision, z, z_box, error, scalars.
-        offsets, o = {}, 0
-        for key, size in (("u", nu), ("z_plan", (N + 1) * nz), ("u_plan", N * nu),
-                          ("x", nd), ("z", m), ("z_box", nd), ("error", 3),
-                          ("scalars", N_SCALARS)):
-            offsets[key] = o
-            o += size
-        self.offsets, self.rec_len = offsets, o
+        offsets, self.rec_len = _layout({"u": nu, "z_plan": (N + 1) * nz, "u_plan": N * nu,
+                                         "x": nd, "z": m, "z_box": nd, "error": 3,
+                                         "scalars": N_SCALARS})
+        self.offsets = offsets
         self.scalars = offsets["scalars"]
         assert offsets["u"] == 0  # the controller returns rec[:nu]
         self.sizes = (nu, nz, N, nd, m)
