@@ -46,7 +46,7 @@ import json, time
 t0 = time.perf_counter()
 from nmpc_vpc.solvers import _neural_kernels as K
 t1 = time.perf_counter()
-seconds = dict(K.warm_up())
+seconds = dict(K.compile_kernels())
 print(json.dumps({"import": t1 - t0, "kernels": seconds}))
 """
 

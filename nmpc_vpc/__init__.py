@@ -7,7 +7,7 @@ Mobile Robot Using Varying-Parameter Convergent Differential Neural Network".
 __version__ = "0.1.0"
 
 from . import models, references, scenarios
-from .controller import NMPC, Bounds, StepInfo
+from .controller import NMPC
 from .errors import (
     BoundsOrderError,
     ModelError,
@@ -21,6 +21,7 @@ from .errors import (
 )
 from .metrics import Metrics
 from .qp import QP, Residuals
+from .settings import Bounds, ControllerOptions
 from .simulate import SimResult, simulate
 from .solvers import (
     DEFAULT_SOLVER,
@@ -38,6 +39,7 @@ from .solvers import (
     solve,
     solver_info,
 )
+from .step import StepInfo
 
 __all__ = [
     "DEFAULT_SOLVER",
@@ -46,6 +48,7 @@ __all__ = [
     "Backend",
     "Bounds",
     "BoundsOrderError",
+    "ControllerOptions",
     "Metrics",
     "ModelError",
     "NonFiniteError",

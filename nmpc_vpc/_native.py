@@ -1,14 +1,17 @@
-"""Calling C from compiled kernels: function pointers and raw memory (numba intrinsics).
+"""Calling C from compiled kernels: function pointers and raw memory.
 
-The compiled control step (:mod:`nmpc_vpc.compiled_step`) calls three C libraries
-without going back to Python: the CasADi-generated build function, DAQP, and the C
-library's clock. Each is reached through a function pointer held as an integer in the
-step's context, so one cached kernel serves every problem (a pointer baked into the
-code at compile time would change with every process and every build function).
+The compiled control step (:mod:`nmpc_vpc.step.compiled`) calls C without going back
+to Python: the CasADi-generated build function, the solver stages (numba C callbacks,
+:mod:`nmpc_vpc.step.stage`), DAQP, and the C library's clock. Each is reached through
+a function pointer held as an integer in the step's context, so one cached kernel
+serves every problem (a pointer baked into the code at compile time would change with
+every process and every build function).
 
-Every intrinsic here is a single LLVM ``inttoptr`` plus a call or a load: no checks.
-The callers own the invariants (pointer validity, buffer sizes), established once in
-Python when the context is built.
+With numba, every call here is a single LLVM ``inttoptr`` plus a call or a load: no
+checks; the callers own the invariants (pointer validity, buffer sizes), established
+once in Python. Without numba, the functions that code shared with the Python path
+uses (:func:`call_int_ptr_ptr`, :func:`call_void_ptr_ptr`, :func:`load_int32`) are
+ctypes calls with the same meaning.
 """
 
 from __future__ import annotations
@@ -18,15 +21,16 @@ import ctypes.util
 import functools
 import time
 
-from ._kernels import HAVE_NUMBA
+from .jit import HAVE_NUMBA
 
 if HAVE_NUMBA:
     from llvmlite import ir
-    from numba import types
+    from numba import carray, njit, types
     from numba.extending import intrinsic
 
     _I8P = ir.IntType(8).as_pointer()
     _I32 = ir.IntType(32)
+    _I64 = ir.IntType(64)
 
     def _call(builder, address, restype, argtypes, args):
         fnty = ir.FunctionType(restype, argtypes)
@@ -80,6 +84,32 @@ if HAVE_NUMBA:
 
         return sig, codegen
 
+    @intrinsic
+    def call_i64_ptr_ptr(typingctx, fn, a, b):  # pragma: no cover - compiled
+        """``int64 fn(void* a, void* b)`` (a stage's update)."""
+        sig = types.int64(types.intp, types.intp, types.intp)
+
+        def codegen(context, builder, signature, args):
+            return _call(builder, args[0], _I64, [_I8P, _I8P],
+                         [builder.inttoptr(a, _I8P) for a in args[1:]])
+
+        return sig, codegen
+
+    @intrinsic
+    def call_i64_ptr_ptr_i64_ptr_ptr(typingctx, fn, a, b, c, d, e):
+        # pragma: no cover - compiled
+        """``int64 fn(void* a, void* b, int64 c, void* d, void* e)`` (a stage's solve)."""
+        sig = types.int64(types.intp, types.intp, types.intp, types.int64, types.intp,
+                          types.intp)
+
+        def codegen(context, builder, signature, args):
+            a, b, c, d, e = args[1:]
+            return _call(builder, args[0], _I64, [_I8P, _I8P, _I64, _I8P, _I8P],
+                         [builder.inttoptr(a, _I8P), builder.inttoptr(b, _I8P), c,
+                          builder.inttoptr(d, _I8P), builder.inttoptr(e, _I8P)])
+
+        return sig, codegen
+
     def _pointer_intrinsic(dtype, llvm_type):
         @intrinsic
         def cast(typingctx, address):  # pragma: no cover - compiled
@@ -92,9 +122,18 @@ if HAVE_NUMBA:
 
         return cast
 
-    #: ``double*`` / ``int64*`` at an address, for ``numba.carray(pointer, shape)``.
-    f64_pointer = _pointer_intrinsic(types.float64, ir.DoubleType())
-    i64_pointer = _pointer_intrinsic(types.int64, ir.IntType(64))
+    _f64_pointer = _pointer_intrinsic(types.float64, ir.DoubleType())
+    _i64_pointer = _pointer_intrinsic(types.int64, ir.IntType(64))
+
+    @njit(cache=True, nogil=True)
+    def f64_array(address, n):  # pragma: no cover - compiled
+        """The ``n`` doubles at ``address``, as an array (no copy)."""
+        return carray(_f64_pointer(address), (n,))
+
+    @njit(cache=True, nogil=True)
+    def i64_array(address, n):  # pragma: no cover - compiled
+        """The ``n`` int64 at ``address``, as an array (no copy)."""
+        return carray(_i64_pointer(address), (n,))
 
     @intrinsic
     def load_int32(typingctx, address):  # pragma: no cover - compiled
@@ -106,15 +145,24 @@ if HAVE_NUMBA:
 
         return sig, codegen
 
-    @intrinsic
-    def load_double(typingctx, address):  # pragma: no cover - compiled
-        """The ``double`` at ``address``."""
-        sig = types.float64(types.intp)
+else:  # pragma: no cover - exercised with NMPC_VPC_NO_JIT=1
+    _VOIDP, _INT = ctypes.c_void_p, ctypes.c_int
 
-        def codegen(context, builder, signature, args):
-            return builder.load(builder.inttoptr(args[0], ir.DoubleType().as_pointer()))
+    @functools.cache
+    def _c_function(address: int, restype: object, *argtypes: object) -> object:
+        return ctypes.CFUNCTYPE(restype, *argtypes)(address)
 
-        return sig, codegen
+    def call_int_ptr_ptr(fn: int, flag: int, a: int, b: int) -> int:
+        """``int fn(int flag, void* a, void* b)`` (``daqp_update_ldp``)."""
+        return _c_function(int(fn), _INT, _INT, _VOIDP, _VOIDP)(int(flag), int(a), int(b))
+
+    def call_void_ptr_ptr(fn: int, a: int, b: int) -> None:
+        """``void fn(void* a, void* b)`` (``daqp_solve``)."""
+        _c_function(int(fn), None, _VOIDP, _VOIDP)(int(a), int(b))
+
+    def load_int32(address: int) -> int:
+        """The ``int`` at ``address``."""
+        return ctypes.c_int.from_address(int(address)).value
 
 
 def address(fn: ctypes._CFuncPtr) -> int:

@@ -58,6 +58,16 @@ FORMULATIONS = ("paper", "ltv", "rti")
 REF_COLUMNS = 5  # x_r, y_r, theta_r, v_r, omega_r (see nmpc_vpc.references)
 SDA_ITERATIONS = 12
 
+#: The build function's inputs, in order (``IN_REF`` is the time ``t`` when the
+#: reference is embedded), and its outputs (``OUT_REF``: the reference window, only
+#: when embedded). Matrices are transposed: CasADi's column-major buffer is then
+#: numpy's C order.
+BUILD_INPUTS = ("x", "w_prev", "ref", "plan_x", "plan_u")
+IN_X, IN_W_PREV, IN_REF, IN_PLAN_X, IN_PLAN_U = range(5)
+BUILD_OUTPUTS = ("P", "q", "Gt", "h", "z_free", "z_jac_t", "u_free", "u_jac_t", "error", "ref")
+(OUT_P, OUT_Q, OUT_G, OUT_H, OUT_Z_FREE, OUT_Z_JAC, OUT_U_FREE, OUT_U_JAC, OUT_ERROR,
+ OUT_REF) = range(10)
+
 
 @dataclass(frozen=True, eq=False)
 class MPCSettings:
@@ -174,8 +184,15 @@ class Condensed:
         Decision size (increments + slacks), number of slacks, number of rows of ``G``.
     row_names : list of str
         What each row of ``G`` constrains.
+    lb, ub : ndarray
+        Bounds of the decision (the same for every step).
     function : casadi.Function
         The build function.
+    inputs, outputs : list of ndarray
+        The buffers bound to its inputs and outputs (``BUILD_INPUTS``, ``BUILD_OUTPUTS``),
+        for a caller that evaluates the function itself (the compiled step).
+    output : BuildOutput
+        The views of the outputs that :meth:`evaluate` returns.
     """
 
     def __init__(self, settings: MPCSettings, codegen: str = "buffer",
@@ -270,19 +287,18 @@ class Condensed:
         ub = np.concatenate([np.tile(s.du_ub, Nu), np.full(ns, np.inf)])
         self.n_dec, self.n_slack, self.n_rows = int(dec.shape[0]), ns, int(g.shape[0])
         self.row_names = names
-        self._lb, self._ub = lb, ub
+        self.lb, self.ub = lb, ub
         # Transposed matrix outputs: CasADi's column-major buffer is then numpy's C order.
         outputs = [P, q, G.T, h, ca.substitute(Zv, dec, zero), ca.jacobian(Zv, dec).T,
                    ca.substitute(Uv, dec, zero), ca.jacobian(Uv, dec).T, error0]
         for i, o in enumerate(outputs):  # affine in dec, so nothing may remain of it
             if ca.depends_on(o, dec):  # pragma: no cover - a formulation bug
                 raise AssertionError(f"build output {i} is not affine in the decision")
-        names_out = ["P", "q", "Gt", "h", "z_free", "z_jac_t", "u_free", "u_jac_t", "error"]
+        names_out = list(BUILD_OUTPUTS[:OUT_REF])
         if reference is None:
             self.function = ca.Function(
                 f"build_{s.formulation}", [x, w_prev, ref, plan_x, plan_u],
-                [ca.densify(o) for o in outputs], ["x", "w_prev", "ref", "plan_x", "plan_u"],
-                names_out, {"cse": True})
+                [ca.densify(o) for o in outputs], list(BUILD_INPUTS), names_out, {"cse": True})
         else:
             t = ca.SX.sym("t")
             window = ca.vertcat(*[reference(t + k * s.dt) for k in range(N + 1)])
@@ -290,7 +306,7 @@ class Condensed:
             self.function = ca.Function(
                 f"build_{s.formulation}_t", [x, w_prev, t, plan_x, plan_u],
                 [ca.densify(o) for o in outputs], ["x", "w_prev", "t", "plan_x", "plan_u"],
-                [*names_out, "ref"], {"cse": True})
+                list(BUILD_OUTPUTS), {"cse": True})
         self.has_reference = reference is not None
         if codegen == "auto":
             codegen = "jit" if compiler() is not None else "buffer"
@@ -432,31 +448,32 @@ class Condensed:
         """
         s, f = self.settings, self.function
         nd, m, N, nu, nz = self.n_dec, self.n_rows, s.N, self.nu, self.nz
-        self._in = [np.zeros(f.nnz_in(i)) for i in range(f.n_in())]
-        self._out = [np.zeros(f.nnz_out(i)) for i in range(f.n_out())]
+        self.inputs = [np.zeros(f.nnz_in(i)) for i in range(f.n_in())]
+        self.outputs = [np.zeros(f.nnz_out(i)) for i in range(f.n_out())]
         self._buffer, self._trigger = f.buffer()
-        for i, a in enumerate(self._in):
+        for i, a in enumerate(self.inputs):
             self._buffer.set_arg(i, memoryview(a))
-        for i, a in enumerate(self._out):
+        for i, a in enumerate(self.outputs):
             self._buffer.set_res(i, memoryview(a))
-        o = self._out
-        qp = QP(o[0].reshape(nd, nd), o[1], o[2].reshape(m, nd) if m else None,
-                o[3] if m else None, None, None, self._lb, self._ub, validate=False)
-        self._output = BuildOutput(qp, o[4].reshape(N + 1, nz), o[5].reshape((N + 1) * nz, nd),
-                                   o[6].reshape(N, nu), o[7].reshape(N * nu, nd), o[8],
-                                   o[9].reshape(N + 1, REF_COLUMNS) if self.has_reference
-                                   else None)
+        o = self.outputs
+        qp = QP(o[OUT_P].reshape(nd, nd), o[OUT_Q], o[OUT_G].reshape(m, nd) if m else None,
+                o[OUT_H] if m else None, None, None, self.lb, self.ub, validate=False)
+        self.output = BuildOutput(
+            qp, o[OUT_Z_FREE].reshape(N + 1, nz), o[OUT_Z_JAC].reshape((N + 1) * nz, nd),
+            o[OUT_U_FREE].reshape(N, nu), o[OUT_U_JAC].reshape(N * nu, nd), o[OUT_ERROR],
+            o[OUT_REF].reshape(N + 1, REF_COLUMNS) if self.has_reference else None)
 
     def clone(self) -> Condensed:
-        """The same compiled function with fresh evaluation buffers."""
+        """The same compiled function with buffers of its own (bounds included)."""
         other = copy.copy(self)
+        other.lb, other.ub = self.lb.copy(), self.ub.copy()
         other._setup_buffer()
         return other
 
     def set_reference(self, ref: np.ndarray) -> None:
         """Write the reference window (``(N + 1, 5)``) into the build function's input,
         for a caller that evaluates the function itself (the compiled step)."""
-        self._in[2][:] = np.ravel(ref)
+        self.inputs[IN_REF][:] = np.ravel(ref)
 
     def evaluate(self, x: np.ndarray, w_prev: np.ndarray, ref: Any,
                  plan_x: np.ndarray | None = None, plan_u: np.ndarray | None = None
@@ -479,15 +496,15 @@ class Condensed:
         plan_x, plan_u : arrays, optional
             Linearization plan ``(N + 1, nx)`` and ``(N, nu)`` (``"rti"`` only).
         """
-        a = self._in
-        a[0][:] = x
-        a[1][:] = w_prev
+        a = self.inputs
+        a[IN_X][:] = x
+        a[IN_W_PREV][:] = w_prev
         if self.has_reference:
-            a[2][0] = ref
+            a[IN_REF][0] = ref
         else:
-            a[2][:] = np.ravel(ref)
+            a[IN_REF][:] = np.ravel(ref)
         if plan_x is not None:
-            a[3][:] = plan_x.ravel()
-            a[4][:] = plan_u.ravel()
+            a[IN_PLAN_X][:] = plan_x.ravel()
+            a[IN_PLAN_U][:] = plan_u.ravel()
         self._trigger()
-        return self._output
+        return self.output

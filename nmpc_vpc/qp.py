@@ -35,7 +35,7 @@ from typing import TYPE_CHECKING, Any, NamedTuple
 import numpy as np
 import scipy.sparse as sp
 
-from . import _kernels
+from . import kkt
 from .errors import (
     BoundsOrderError,
     NonFiniteError,
@@ -43,6 +43,7 @@ from .errors import (
     NotSymmetricError,
     ShapeError,
 )
+from .jit import HAVE_NUMBA
 
 if TYPE_CHECKING:  # pragma: no cover
     import qpsolvers
@@ -364,7 +365,7 @@ class QP:
         like), or return None. Such rows are legal data but no back-end should see them."""
         args = self._dense_kernel_args()
         if args is not None:
-            field, i = _kernels.first_impossible(args[3], args[6], args[7])
+            field, i = kkt.first_impossible(args[3], args[6], args[7])
             if field < 0:
                 return None
             return f"QP.{('h', 'lb', 'ub')[field]}[{i}] = {('-inf', 'inf', '-inf')[field]}"
@@ -380,7 +381,7 @@ class QP:
         """(P, q, G, h, A, b, lb, ub) with empty blocks and full bounds, for the compiled
         kernels; None for sparse QPs or without numba. Computed once per QP."""
         if self._kernel_args is None:
-            if not _kernels.HAVE_NUMBA or self.is_sparse:
+            if not HAVE_NUMBA or self.is_sparse:
                 return None
             n = self.n
             empty_rows, empty = np.zeros((0, n)), np.zeros(0)
@@ -444,7 +445,7 @@ class QP:
     ) -> tuple[Residuals, float]:
         """:meth:`residuals` and :meth:`objective` in one pass.
 
-        Dense QPs use a compiled kernel (:mod:`nmpc_vpc._kernels`) that performs the
+        Dense QPs use a compiled kernel (:mod:`nmpc_vpc.kkt`) that performs the
         same arithmetic as the numpy reference in well under a microsecond.
         Returns ``(residuals, objective)``; the objective is NaN without a valid ``x``.
         """
@@ -466,12 +467,12 @@ class QP:
         z_box = _multipliers(z_box, self.n if has_bounds else 0)
         missing = ((self.m_eq and y is None) or (self.m_ineq and z is None)
                    or (has_bounds and z_box is None))
-        primal, dual, gap, sign, obj = _kernels.dense_kkt(
+        primal, dual, gap, sign, obj = kkt.dense_kkt(
             *args, x,
             np.zeros(self.m_eq) if y is None else y,
             np.zeros(self.m_ineq) if z is None else z,
             np.zeros(self.n) if z_box is None else z_box)
-        if missing or not (dual < math.inf and gap < math.inf):  # also catches NaN
+        if missing:  # without them optimality cannot be certified
             return Residuals(primal, math.inf, math.inf, math.inf), obj
         return Residuals(primal, dual, gap, sign), obj
 

@@ -1,23 +1,45 @@
-"""The compiled control step computes what the Python step computes, step by step."""
+"""The compiled control step computes what the Python step computes, step by step.
+
+These tests are skipped only where the compiled step cannot exist: without a C compiler,
+or with numba missing or switched off (``NMPC_VPC_NO_JIT``). Where both are present, as
+in CI, :func:`test_the_compiled_step_is_available` fails if a solver with a stage cannot
+run it, so the comparison cannot vanish quietly.
+"""
 
 from __future__ import annotations
+
+import importlib.util
+import os
 
 import numpy as np
 import pytest
 
 import nmpc_vpc as nv
 import nmpc_vpc.testing
-from nmpc_vpc import codegen, compiled_step
-from nmpc_vpc._kernels import HAVE_NUMBA
+from nmpc_vpc import codegen, jit
 from nmpc_vpc.solvers import daqp_capi
+from nmpc_vpc.step import STAGES, compiled
 
-pytestmark = pytest.mark.skipif(codegen.compiler() is None or not HAVE_NUMBA,
-                                reason="needs a C compiler and numba")
+NUMBA_INSTALLED = importlib.util.find_spec("numba") is not None
+NUMBA_WANTED = NUMBA_INSTALLED and not os.environ.get("NMPC_VPC_NO_JIT")
+pytestmark = pytest.mark.skipif(codegen.compiler() is None or not NUMBA_WANTED,
+                                reason="needs a C compiler and numba (not disabled)")
 
 
 @pytest.fixture(autouse=True)
 def _cache(tmp_path_factory, monkeypatch):
     monkeypatch.setenv("NMPC_VPC_CACHE", str(tmp_path_factory.getbasetemp() / "cache"))
+
+
+def test_the_compiled_step_is_available():
+    """With numba and a C compiler present, every solver with a stage runs in it."""
+    assert jit.HAVE_NUMBA, "numba is installed but does not import"
+    sc = nv.scenarios.paper_circle()
+    for solver in STAGES:
+        ctrl = nv.NMPC(sc.model, sc.reference, formulation="ltv", solver=solver,
+                       codegen="jit")
+        assert ctrl.compiled_step, f"{solver}: {ctrl.compiled_step_reason}"
+        assert ctrl.step(sc.x0, 0.0)[1].result.info["workspace"] == "compiled step"
 
 
 def _pair(scenario, **kw):
@@ -113,14 +135,10 @@ def test_failures_take_the_same_fallbacks():
 def test_a_trivially_infeasible_qp_is_never_solved():
     sc = nv.scenarios.paper_circle()
     a, b = _pair(sc, formulation="ltv")
-    lb = a.condensed._lb  # shared by every controller of these settings: restored below
-    assert lb is b.condensed._lb
-    saved = lb.copy()
-    lb[0] = np.inf  # no decision satisfies d[0] >= inf
-    try:
-        infos = _same_steps(a, b, sc, steps=3)
-    finally:
-        lb[:] = saved
+    assert a.condensed.lb is not b.condensed.lb  # each controller owns its bounds
+    for c in (a, b):
+        c.condensed.lb[0] = np.inf  # no decision satisfies d[0] >= inf
+    infos = _same_steps(a, b, sc, steps=3)
     r = infos[0].result
     assert r.status is nv.Status.PRIMAL_INFEASIBLE and "QP.lb[0] = inf" in r.raw_status
     assert infos[0].fallback == "reference_input"
@@ -194,12 +212,15 @@ def test_unsupported_configurations_say_why(kw, reason):
         nv.NMPC(sc.model, sc.reference, compiled_step="yes")
 
 
-def test_unknown_daqp_layout_falls_back(monkeypatch):
+def test_an_unknown_daqp_layout_is_a_clear_error(monkeypatch):
     monkeypatch.setattr(daqp_capi, "SUPPORTED_VERSIONS", ("9.9.",))
     sc = nv.scenarios.paper_circle()
-    ctrl = nv.NMPC(sc.model, sc.reference, formulation="ltv", codegen="jit")
-    assert not ctrl.compiled_step and "C-structure mirror" in ctrl.compiled_step_reason
-    assert ctrl.step(sc.x0, 0.0)[1].result.success
+    with pytest.raises(nv.UnknownSolverError, match=r"C-structure mirror.*pip install"):
+        nv.NMPC(sc.model, sc.reference, formulation="ltv", codegen="jit")
+    ctrl = nv.NMPC(sc.model, sc.reference, formulation="ltv", codegen="jit", solver="vpcdnn")
+    with pytest.raises(nv.UnknownSolverError, match="daqp"):
+        ctrl.set_solver("daqp")
+    assert ctrl.solver.name == "vpcdnn" and ctrl.step(sc.x0, 0.0)[1].result.success
 
 
 def test_daqp_c_api_matches_daqp_model():
@@ -229,8 +250,8 @@ def test_daqp_c_api_matches_daqp_model():
 
 
 def test_kernels_load_from_cache():
-    kernel = compiled_step.warm_up("daqp")
-    assert kernel is compiled_step.warm_up("daqp") and kernel.signatures
+    kernel = compiled.load_step_kernel()
+    assert kernel is compiled.load_step_kernel() and kernel.signatures
 
 
 def test_changing_warm_start_or_workspace_reuse_reconfigures():
@@ -278,7 +299,7 @@ def test_argument_types_never_recompile_the_kernel():
         ua, _ = a.step(state, k)  # integer time
         ub, _ = b.step(state, k)
         np.testing.assert_allclose(ua, ub, atol=1e-10)
-    assert len(compiled_step.STEP_KERNELS["daqp"].signatures) == 1
+    assert len(compiled.step_kernel.signatures) == 1
 
 
 def test_step_info_pickles_as_a_plain_step_info():
@@ -295,8 +316,6 @@ def test_step_info_pickles_as_a_plain_step_info():
 
 def test_dependency_changes_flush_the_kernel_caches(tmp_path, monkeypatch):
     """A kernel's cache is flushed when a file whose code it compiles in changes."""
-    from nmpc_vpc import _kernels
-
     src = tmp_path / "dep.py"
     src.write_text("A = 1\n")
     flushed = []
@@ -307,14 +326,14 @@ def test_dependency_changes_flush_the_kernel_caches(tmp_path, monkeypatch):
         def flush(self):
             flushed.append(1)
 
-    kernel = compiled_step.step_daqp
+    kernel = compiled.step_kernel
     monkeypatch.setattr(kernel, "_cache", Cache())
-    ns = {"__name__": compiled_step.__name__, "kernel": kernel,
-          "imported": nv.qp._kernels.dense_kkt}  # another module's kernel: not flushed
-    assert _kernels.refresh_stale_caches(ns, [str(src)], "test") and flushed == [1]
-    assert not _kernels.refresh_stale_caches(ns, [str(src)], "test")  # unchanged
+    ns = {"__name__": compiled.__name__, "kernel": kernel,
+          "imported": nv.kkt.dense_kkt}  # another module's kernel: not flushed
+    assert jit.refresh_stale_caches(ns, [str(src)], "test") and flushed == [1]
+    assert not jit.refresh_stale_caches(ns, [str(src)], "test")  # unchanged
     src.write_text("A = 2\n")
-    assert _kernels.refresh_stale_caches(ns, [str(src)], "test") and flushed == [1, 1]
+    assert jit.refresh_stale_caches(ns, [str(src)], "test") and flushed == [1, 1]
 
 
 def test_toggling_workspace_reuse_keeps_both_paths_in_step():

@@ -6,10 +6,10 @@ import numpy as np
 import pytest
 
 import nmpc_vpc as nv
-from nmpc_vpc import _kernels
+from nmpc_vpc import jit
 from nmpc_vpc.testing import paper_qp, random_qp
 
-pytestmark = pytest.mark.skipif(not _kernels.HAVE_NUMBA, reason="numba unavailable")
+pytestmark = pytest.mark.skipif(not jit.HAVE_NUMBA, reason="numba unavailable")
 
 
 def random_point(rng, qp):

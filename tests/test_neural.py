@@ -323,7 +323,7 @@ def test_jit_compile_time_is_recorded_and_kept_out_of_solves():
     nv.solve(paper_qp(), "vpcdnn")  # the first setup warms every kernel
     assert set(K.COMPILE_SECONDS) == {"vpcdnn_run", "grnn_run", "wnet_run"}
     assert all(t >= 0 for t in K.COMPILE_SECONDS.values())
-    assert K.warm_up() is K.COMPILE_SECONDS  # once per process
+    assert K.compile_kernels() is K.COMPILE_SECONDS  # once per process
 
 
 def test_fischer_burmeister_has_no_cancellation():

@@ -5,7 +5,7 @@
 True
 """
 
-from .base import COMMON_OPTIONS, Backend, RawSolution, SolverInfo, SolverOptions
+from .base import COMMON_OPTIONS, Backend, SolverInfo, SolverOptions
 from .registry import (
     ENTRY_POINT_GROUP,
     available_solvers,
@@ -15,7 +15,7 @@ from .registry import (
     solver_info,
     unregister_solver,
 )
-from .result import QPResult, Status, WarmStart
+from .result import QPResult, RawSolution, Status, WarmStart
 from .solver import DEFAULT_SOLVER, Solver, make_solver, solve
 
 __all__ = [

@@ -24,7 +24,6 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from .._kernels import same_finite_pattern
 from ..errors import SolverOptionError
 from ..qp import QP
 from . import _neural_kernels as K
@@ -176,9 +175,10 @@ class Packed:
     """A dense QP packed for the kernels (layouts in :mod:`._neural_kernels`).
 
     ``G`` rows with ``h = +inf`` and infinite bounds are dropped from the network's rows
-    (SPEC 6: "finite entries only") but stay in ``data``, which is what our residual
-    check reads. :meth:`refill` copies a QP of the same structure into the same buffer,
-    block by block: the in-place update of a stateful solver.
+    (docs/formulation.md §7.1: finite entries only) but stay in ``data``, which is what
+    our residual check reads. :meth:`refill` copies a QP of the same structure into the
+    same buffer (:func:`._neural_kernels.refill`): the in-place update of a stateful
+    solver.
     """
 
     def __init__(self, qp: QP) -> None:
@@ -186,8 +186,10 @@ class Packed:
         n, m, pe = qp.n, qp.m_ineq, qp.m_eq
         self.n, self.m, self.pe = n, m, pe
         self.has_bounds = qp.lb is not None or qp.ub is not None
-        self.masks = self._masks(qp)
-        self.gidx, self.uidx, self.lidx = (np.flatnonzero(v) for v in self.masks)
+        finite = (np.isfinite(qp.h) if qp.h is not None else np.zeros(0, dtype=bool),
+                  np.isfinite(qp.ub) if qp.ub is not None else np.zeros(n, dtype=bool),
+                  np.isfinite(qp.lb) if qp.lb is not None else np.zeros(n, dtype=bool))
+        self.gidx, self.uidx, self.lidx = (np.flatnonzero(v) for v in finite)
         mg = self.gidx.size
         self.all_rows = mg == m
         self.ints = np.concatenate([
@@ -203,39 +205,20 @@ class Packed:
             k = int(np.prod(shape))
             self.views[name] = self.data[o:o + k].reshape(shape)
             o += k
-        self.views["lb"][:] = -np.inf
-        self.views["ub"][:] = np.inf
-        self._fill(qp)
+        if not self._refill(qp):  # pragma: no cover - the pattern is qp's own
+            raise AssertionError("a QP does not fit its own packing")
 
-    @staticmethod
-    def _masks(qp: QP) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Finite entries of ``h``, ``ub``, ``lb``: the rows of ``Gt`` (SPEC 6)."""
-        n = qp.n
-        return (np.isfinite(qp.h) if qp.h is not None else np.zeros(0, dtype=bool),
-                np.isfinite(qp.ub) if qp.ub is not None else np.zeros(n, dtype=bool),
-                np.isfinite(qp.lb) if qp.lb is not None else np.zeros(n, dtype=bool))
-
-    def _fill(self, qp: QP) -> None:
-        v = self.views
-        v["P"][:] = qp.P
-        v["q"][:] = qp.q
-        if qp.G is not None:
-            v["G"][:] = qp.G
-            v["h"][:] = qp.h
-            if self.all_rows:  # no fancy indexing when every row is kept (the usual case)
-                v["GT"][:] = qp.G.T
-                v["hk"][:] = qp.h
-            else:
-                v["GT"][:] = qp.G[self.gidx].T  # the kept rows, transposed
-                v["hk"][:] = qp.h[self.gidx]
-        if qp.A is not None:
-            v["A"][:] = qp.A
-            v["b"][:] = qp.b
-        if qp.lb is not None:
-            v["lb"][:] = qp.lb
-        if qp.ub is not None:
-            v["ub"][:] = qp.ub
+    def _refill(self, qp: QP) -> bool:
+        empty_rows = np.zeros((0, self.n))
+        if not K.refill(self.data, self.ints, qp.P, qp.q,
+                        empty_rows if qp.G is None else qp.G,
+                        _EMPTY if qp.h is None else qp.h,
+                        empty_rows if qp.A is None else qp.A,
+                        _EMPTY if qp.b is None else qp.b,
+                        qp.lower_bounds(), qp.upper_bounds()):
+            return False
         self.qp = qp
+        return True
 
     def refill(self, qp: QP) -> bool:
         """Copy a QP of the same structure in place; False if its pattern of finite
@@ -244,15 +227,7 @@ class Packed:
         if (qp.n, qp.m_ineq, qp.m_eq) != (self.n, self.m, self.pe) or \
                 (qp.lb is not None or qp.ub is not None) != self.has_bounds:
             return False
-        mh, mu, ml = self.masks
-        for v, mask in ((qp.h, mh), (qp.ub, mu), (qp.lb, ml)):
-            if v is None:
-                if mask.any():
-                    return False
-            elif not same_finite_pattern(v, mask):  # compiled: this runs every step
-                return False
-        self._fill(qp)
-        return True
+        return self._refill(qp)
 
     def blocks(self) -> dict[str, np.ndarray]:
         """``P, q, G, h, A, b, lb, ub`` as views of ``data``."""
@@ -277,7 +252,7 @@ class NeuralBackend(Backend):
     """Setup, update and the chunked solve driver shared by the four networks.
 
     Subclasses declare ``OPTIONS``, ``PRESETS``, ``DEFAULT_MAX_ITER`` and
-    ``KEEPS_BEST`` and implement :meth:`_build` (kernel, numpy twin, ``par``) and
+    ``KEEPS_BEST`` and implement :meth:`_make_network` (kernel, numpy twin, ``par``) and
     :meth:`_claim`.
     """
 
@@ -314,10 +289,10 @@ class NeuralBackend(Backend):
     # ------------------------------------------------------------------ workspace
     def setup(self, qp: QP) -> None:
         if self.settings["jit"]:
-            K.warm_up()  # compile / load the kernels now, never inside a timed solve
+            K.compile_kernels()  # compile / load the kernels now, never inside a timed solve
         self.packed = Packed(qp)
         self._last_buf: np.ndarray | None = None  # the buf of the previous solve
-        self._build()
+        self._make_network()
 
     def update(self, qp: QP) -> bool:
         if not self.packed.refill(qp):
@@ -325,10 +300,10 @@ class NeuralBackend(Backend):
         if self.settings["jit"]:
             self._refresh()
         else:
-            self._build()  # the numpy twins hold the QP itself
+            self._make_network()  # the numpy twins hold the QP itself
         return True
 
-    def _build(self) -> None:
+    def _make_network(self) -> None:
         """Fill ``self.par`` and bind the network (:meth:`_bind`)."""
         raise NotImplementedError
 
@@ -345,7 +320,7 @@ class NeuralBackend(Backend):
         pk = self.packed
         data = pk.data if extra is None else np.concatenate([pk.data, extra])
         data[:K.N_PAR] = self.par
-        self._data = data
+        self.data = data
         if self.settings["jit"]:
             self._run = functools.partial(kernel, data, pk.ints)
         else:

@@ -13,7 +13,7 @@ them in chunks (time limits, traces) or in a single call (the fast path):
 
 Every kernel has a numpy twin in :mod:`nmpc_vpc.solvers._neural_numpy` with the same
 semantics. Stopping decisions use the compiled KKT check
-:func:`nmpc_vpc._kernels.dense_kkt`, the arithmetic :meth:`nmpc_vpc.QP.check` performs
+:func:`nmpc_vpc.kkt.dense_kkt`, the arithmetic :meth:`nmpc_vpc.QP.check` performs
 on the result, so the residuals a kernel stops on are the residuals the
 :class:`~nmpc_vpc.solvers.Solver` reports (cheaper in-loop estimates only screen).
 
@@ -69,8 +69,9 @@ import time
 
 import numpy as np
 
-from .. import _kernels
-from .._kernels import HAVE_NUMBA, dense_kkt, njit, refresh_stale_caches
+from .. import kkt
+from ..jit import HAVE_NUMBA, njit, refresh_stale_caches
+from ..kkt import dense_kkt
 
 # Return codes.
 RUNNING, CONVERGED, STALLED, DIVERGED = 0, 1, 2, 3
@@ -138,6 +139,48 @@ def _views(data, n, m, p, mg):  # pragma: no cover - compiled
     hk = data[o:o + mg]
     o += mg
     return par, P, q, G, h, A, b, lb, ub, GT, hk, data[o:]
+
+
+@njit(**_OPT)
+def _kept_at(v, idx):  # pragma: no cover - compiled
+    """Whether the finite entries of ``v`` are exactly ``v[idx]`` (``idx`` ascending)."""
+    k = 0
+    for i in range(v.shape[0]):
+        if math.isfinite(v[i]):
+            if k == idx.shape[0] or idx[k] != i:
+                return False
+            k += 1
+    return k == idx.shape[0]
+
+
+@njit(**_OPT)
+def refill(data, ints, P, q, G, h, A, b, lb, ub):  # pragma: no cover - compiled
+    """Copy a dense QP of the packed structure into ``data``, in place.
+
+    The blocks are those of the ``data`` layout (``lb``, ``ub`` full length with
+    ``+-inf``). Returns False, copying nothing, if the QP's finite entries of ``h``,
+    ``ub`` and ``lb`` (the rows of ``Gt``, docs/formulation.md §7.1) differ from those
+    ``ints`` was packed with: the network's rows would change. The in-place update of
+    the back-end and of the compiled step's vpcdnn stage alike.
+    """
+    n, m, pe, mg, nu, nl = ints[0], ints[1], ints[2], ints[3], ints[4], ints[5]
+    gidx = ints[I_HEAD:I_HEAD + mg]
+    if not (_kept_at(h, gidx) and _kept_at(ub, ints[I_HEAD + mg:I_HEAD + mg + nu])
+            and _kept_at(lb, ints[I_HEAD + mg + nu:I_HEAD + mg + nu + nl])):
+        return False
+    _, Pd, qd, Gd, hd, Ad, bd, lbd, ubd, GT, hk, _ = _views(data, n, m, pe, mg)
+    Pd[:, :] = P
+    qd[:] = q
+    Gd[:, :] = G
+    hd[:] = h
+    Ad[:, :] = A
+    bd[:] = b
+    lbd[:] = lb
+    ubd[:] = ub
+    for r in range(mg):  # the kept rows, transposed (the loops over rows run contiguous)
+        hk[r] = h[gidx[r]]
+        GT[:, r] = G[gidx[r], :]
+    return True
 
 
 @njit(**_OPT)
@@ -985,11 +1028,11 @@ def wnet_run(data, ints, buf, warm, rec, ctl):
 
 # --------------------------------------------------------------------------- warm-up
 #: Seconds spent compiling (or loading from numba's on-disk cache) each kernel in this
-#: process, filled by :func:`warm_up`.
+#: process, filled by :func:`compile_kernels`.
 COMPILE_SECONDS: dict[str, float] = {}
 
 
-def warm_up() -> dict[str, float]:
+def compile_kernels() -> dict[str, float]:
     """Compile every kernel (or load it from the cache) once, on a tiny problem.
 
     Called by the first ``setup`` of a neural back-end so that JIT cost never lands in
@@ -1021,5 +1064,5 @@ def warm_up() -> dict[str, float]:
     return COMPILE_SECONDS
 
 
-# The kernels above compile _kernels.dense_kkt into their own code.
-refresh_stale_caches(globals(), [__file__, _kernels.__file__], "neural_kernels")
+# The kernels above compile kkt.dense_kkt into their own code.
+refresh_stale_caches(globals(), [__file__, kkt.__file__], "neural_kernels")

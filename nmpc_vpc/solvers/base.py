@@ -19,7 +19,7 @@ import numpy as np
 
 from ..errors import SolverOptionError
 from ..qp import QP
-from .result import Status, WarmStart
+from .result import RawSolution, WarmStart
 
 
 @dataclass(frozen=True)
@@ -141,26 +141,6 @@ class SolverOptions:
 
 
 COMMON_OPTIONS = ("tol", "max_iter", "time_limit", "warm_start", "verbose")
-
-
-@dataclass(slots=True)
-class RawSolution:
-    """What a back-end hands back, before our residual check.
-
-    Multipliers follow qpsolvers' convention: ``z >= 0`` for ``G x <= h``; ``z_box``
-    negative where a lower bound is active, positive where an upper one is.
-    """
-
-    x: np.ndarray | None
-    y: np.ndarray | None
-    z: np.ndarray | None
-    z_box: np.ndarray | None
-    claim: Status
-    raw_status: str
-    iterations: int = -1
-    warm_started: bool = False
-    trace: Any = None
-    info: dict[str, Any] = field(default_factory=dict)
 
 
 class Backend(abc.ABC):

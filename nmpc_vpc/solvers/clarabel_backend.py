@@ -15,7 +15,7 @@ import clarabel
 import numpy as np
 import scipy.sparse as sp
 
-from .._kernels import same_finite_pattern
+from ..kkt import same_finite_pattern
 from ..qp import QP
 from ._convert import as_csc, same_pattern, upper_triangle_index
 from .base import Backend, RawSolution, SolverInfo

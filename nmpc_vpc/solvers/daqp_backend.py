@@ -1,27 +1,36 @@
-"""DAQP (dual active-set, dense) through its own ``daqp.Model`` workspace.
+"""DAQP (dual active-set, dense) through its C API (:mod:`.daqp_capi`).
 
 DAQP stores simple bounds as the first ``n`` constraints, then the rows of ``G`` and
-``A`` (equalities flagged with ``sense = 5``). Its multipliers come back in one vector
+``A`` (equalities flagged ``EQUALITY``). Its multipliers come back in one vector
 ``lam`` with qpsolvers' signs (positive where an upper bound is active).
 
-Warm starts: an explicit ``warm_start`` is passed as ``primal_start`` / ``dual_start``
-when the workspace is set up. A stateful DAQP (``make_solver``) updated in place keeps
-the active set of its previous solve instead, which is what a warm start from the
-previous (shifted) plan gives in an MPC loop, without paying for a new setup.
+The workspace is DAQP's own, reached through ``ctypes``; each QP is one
+:func:`.daqp_capi.update` and one :func:`.daqp_capi.solve`, the same compiled functions
+the compiled control step calls (:mod:`nmpc_vpc.step.stages.daqp`), so that both step
+paths run the same code. DAQP reads ``H``, ``f`` and ``A`` where they are (dense,
+float64, C order: no copy) or from copies of this back-end's.
+
+Warm starts: an explicit ``warm_start`` is passed as the primal / dual start when the
+workspace is set up (at the first solve). A stateful DAQP (``make_solver``) updated in
+place keeps the active set of its previous solve instead, which is what a warm start
+from the previous (shifted) plan gives in an MPC loop, without paying for a new setup.
 """
 
 from __future__ import annotations
 
 from typing import Any
 
-import daqp
 import numpy as np
 
+from ..errors import UnknownSolverError
 from ..qp import QP
+from . import daqp_capi
 from ._convert import dense, stack_multipliers
 from .base import Backend, RawSolution, SolverInfo, SolverOptions
 from .registry import solver_info
 from .result import Status, WarmStart
+
+_EMPTY = np.zeros(0)
 
 _EXITFLAGS = {
     flag: (status, f"exitflag {flag}: {text}") for flag, (status, text) in {
@@ -47,7 +56,7 @@ def exitflag_claim(flag: int) -> tuple[Status, str]:
     return _EXITFLAGS.get(flag) or (Status.NUMERICAL_ERROR, f"exitflag {flag}: unknown")
 
 
-def _direct(M) -> bool:
+def _direct(M: Any) -> bool:
     """Whether DAQP can read ``M`` as it is (dense, float64, C order)."""
     return isinstance(M, np.ndarray) and M.dtype == np.float64 and M.flags.c_contiguous
 
@@ -70,34 +79,50 @@ def daqp_settings(options: SolverOptions) -> dict[str, Any]:
 
 
 class DAQPBackend(Backend):
-    """DAQP back-end (see the module docstring)."""
+    """DAQP back-end (see the module docstring).
+
+    Attributes
+    ----------
+    workspace : daqp_capi.DAQPWorkspace or None
+        DAQP's workspace, set up at the first solve.
+    bupper, blower : ndarray
+        ``[bounds; G rows; A rows]`` as DAQP reads them (refreshed by each update).
+    """
 
     info: SolverInfo = solver_info("daqp")
+
+    def __init__(self, options: SolverOptions) -> None:
+        super().__init__(options)
+        try:
+            daqp_capi.check_version()
+        except daqp_capi.LayoutError as exc:
+            raise UnknownSolverError(
+                f"solver 'daqp' cannot run: {exc}. nmpc-vpc calls DAQP's C API; install "
+                "the release it mirrors: pip install 'daqp>=0.11,<0.12'.") from exc
 
     @classmethod
     def native_options(cls) -> dict[str, str]:
         return {k: "DAQP setting" for k in _SETTINGS}
 
-    def _allocate(self, qp: QP) -> None:
+    def setup(self, qp: QP) -> None:
         n, mi, me = qp.n, qp.m_ineq, qp.m_eq
         ms = n if (qp.lb is not None or qp.ub is not None) else 0
         self._sizes = (ms, mi, me)
         self._A_buffer: np.ndarray | None = None
-        self._bu = np.empty(ms + mi + me)
-        self._bl = np.full(ms + mi + me, -np.inf)
+        self.bupper = np.empty(ms + mi + me)
+        self.blower = np.full(ms + mi + me, -np.inf)
         self._sense = np.zeros(ms + mi + me, dtype=np.intc)
-        self._sense[ms + mi:] = 5  # equality rows
+        self._sense[ms + mi:] = daqp_capi.EQUALITY
+        self.workspace: daqp_capi.DAQPWorkspace | None = None
+        self._update_flag = 0
+        self._fill(qp)
 
     def _fill(self, qp: QP) -> None:
-        """Point DAQP at the QP's data, copying only what must be stacked.
-
-        DAQP copies what it is given into its own workspace, so dense C-contiguous
-        ``P`` and ``G`` (without equality rows) are handed over as they are.
-        """
+        """Point DAQP at the QP's data, copying only what must be stacked or converted."""
         ms, mi, me = self._sizes
         P, G = qp.P, qp.G
         self._H = P if _direct(P) else dense(P)
-        self._f = qp.q
+        self._f = qp.q if _direct(qp.q) else np.ascontiguousarray(qp.q, dtype=np.float64)
         if mi and not me and _direct(G):
             self._A = G
         else:
@@ -108,74 +133,62 @@ class DAQPBackend(Backend):
             if me:
                 self._A_buffer[mi:] = dense(qp.A)
             self._A = self._A_buffer
-        if mi:
-            self._bu[ms:ms + mi] = qp.h
-        if me:
-            self._bu[ms + mi:] = qp.b
-            self._bl[ms + mi:] = qp.b
-        if ms:
-            self._bu[:ms] = np.inf if qp.ub is None else qp.ub
-            self._bl[:ms] = -np.inf if qp.lb is None else qp.lb
+        daqp_capi.stack_bounds(self.bupper, self.blower,
+                               qp.lower_bounds() if ms else _EMPTY,
+                               qp.upper_bounds() if ms else _EMPTY,
+                               qp.h if mi else _EMPTY, qp.b if me else _EMPTY)
+        if self.workspace is not None:
+            self.workspace.point_at(self._H, self._f, self._A)
 
-    def setup(self, qp: QP) -> None:
-        self._allocate(qp)
-        self._fill(qp)
-        self._model: daqp.Model | None = None
-        self._fresh = True
-        self._update_flag = 0
-
-    def stacked(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray,
-                               np.ndarray, int]:
-        """The problem as DAQP reads it, after :meth:`setup`: ``(H, f, A, bupper, blower,
-        sense, ms)``. ``H``, ``f`` and ``A`` are the QP's own arrays when they are dense
-        C-order float64 without equality rows (else stacked copies); ``bupper`` /
-        ``blower`` are ``[bounds; rows]``, refreshed in place by :meth:`update`."""
-        return self._H, self._f, self._A, self._bu, self._bl, self._sense, self._sizes[0]
+    def reads_in_place(self, qp: QP) -> bool:
+        """Whether DAQP reads ``qp``'s ``P``, ``q`` and ``G`` where they are (no copies),
+        so that an update sees what is written into those arrays."""
+        return (self._H is qp.P and self._f is qp.q
+                and (self._A is qp.G or not self._A.shape[0]))
 
     def dual_start(self, warm: WarmStart) -> np.ndarray | None:
         """A warm start's multipliers in DAQP's order (None without any)."""
         ms, mi, me = self._sizes
         return stack_multipliers([(warm.z_box, ms), (warm.z, mi), (warm.y, me)])
 
+    def start(self, warm: WarmStart | None) -> int:
+        """Set DAQP's workspace up on the data given last, from ``warm``'s active set;
+        DAQP's exit flag (< 0: failed, and no workspace is kept)."""
+        ws = daqp_capi.DAQPWorkspace(self._H, self._f, self._A, self.bupper, self.blower,
+                                     self._sizes[0], daqp_settings(self.options), self._sense)
+        primal, dual = (None, None) if warm is None else (warm.x, self.dual_start(warm))
+        flag = ws.setup(primal, dual)
+        if flag >= 0:
+            self.workspace = ws
+        return flag
+
     def update(self, qp: QP) -> bool:
         # The Solver only calls update for an unchanged structure (sizes, bounds).
-        if self._model is None:
+        if self.workspace is None:
             return False
         self._fill(qp)
-        # A = None without rows: daqp.Model.update indexes A[0, 0] when it is given.
-        self._update_flag = self._model.update(H=self._H, f=self._f,
-                                               A=self._A if self._A.shape[0] else None,
-                                               bupper=self._bu, blower=self._bl)
-        self._fresh = False
+        self._update_flag = daqp_capi.update(self.workspace.handle)
         return True
 
     def solve(self, warm: WarmStart | None) -> RawSolution:
-        if self._model is None:
-            primal, dual = (None, None) if warm is None else (warm.x, self.dual_start(warm))
-            self._model = daqp.Model()
-            self._model.settings = daqp_settings(self.options)
-            exitflag, _ = self._model.setup(self._H, self._f, self._A, self._bu, self._bl,
-                                            self._sense, primal_start=primal,
-                                            dual_start=dual)
-            if exitflag < 0:
-                claim, text = exitflag_claim(exitflag)
-                self._model = None
+        if self.workspace is None:
+            flag = self.start(warm)
+            if flag < 0:
+                claim, text = exitflag_claim(flag)
                 return RawSolution(None, None, None, None, claim, f"setup {text}")
-        if self._update_flag < 0:  # DAQP keeps the failed parts pending for the next update
+        elif self._update_flag < 0:
             claim, text = exitflag_claim(self._update_flag)
             return RawSolution(None, None, None, None, claim, f"update {text}")
-        x, _fval, exitflag, info = self._model.solve()
+        ws = self.workspace
+        ms, mi, me = self._sizes
+        n = ws.n
+        out = np.empty(n + me + mi + ms)  # a fresh answer: results outlive the next solve
+        x, y, z, z_box = out[:n], out[n:n + me], out[n + me:n + me + mi], out[n + me + mi:]
+        exitflag, iterations, warm_started = daqp_capi.solve(ws.handle, ws.x, ws.lam,
+                                                             x, y, z, z_box)
         claim, text = exitflag_claim(exitflag)
-        ms, mi, _me = self._sizes
-        lam = np.asarray(info["lam"])
         found = exitflag > 0
-        z_box = lam[:ms] if ms else None
         return RawSolution(
-            np.asarray(x) if found else None,
-            lam[ms + mi:] if found and self._sizes[2] else None,
-            lam[ms:ms + mi] if found and mi else None,
-            z_box if found else None,
-            claim, text, int(info["iterations"]),
-            warm_started=warm is not None or not self._fresh,
-            info={"daqp_solve_time": info["solve_time"]},
-        )
+            x if found else None, y if found and me else None,
+            z if found and mi else None, z_box if found and ms else None,
+            claim, text, int(iterations), warm_started=bool(warm_started))

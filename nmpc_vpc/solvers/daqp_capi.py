@@ -1,14 +1,17 @@
-"""DAQP's C API, for compiled callers (the compiled control step).
+"""DAQP's C API: one workspace, and the update and solve every caller shares.
 
 The ``daqp`` Python package is a Cython extension that also exports DAQP's C
 functions. This module mirrors the C structures of DAQP 0.11 with ``ctypes`` (as the
-Julia interface, DAQP.jl, mirrors them in Julia), owns one DAQP workspace, and hands
-its addresses to a numba kernel, which then updates and solves without a Python call.
+Julia interface, DAQP.jl, mirrors them in Julia) and owns one DAQP workspace. The two
+things done to it per QP, :func:`update` and :func:`solve`, are compiled functions over
+the workspace's :attr:`DAQPWorkspace.handle` (an int64 array of addresses and flags):
+the back-end (:mod:`.daqp_backend`) calls them from Python, the compiled control
+step's DAQP stage (:mod:`nmpc_vpc.step.stages.daqp`) from its kernel, so both run the
+same code. Without numba they run as Python over ctypes.
 
 The mirror is only trusted after a check of the workspace DAQP filled in (its sizes,
 its problem pointer and the settings read back); a ``daqp`` whose layout differs is
-refused with :class:`LayoutError`, and callers fall back to the ``daqp.Model`` path
-(:mod:`.daqp_backend`), which needs no mirror.
+refused with :class:`LayoutError` (the project pins the DAQP release it mirrors).
 
 Sequence (as ``daqp.Model`` does it): :meth:`DAQPWorkspace.setup` once, then per QP
 ``daqp_update_ldp(UPDATE_ALL, work, problem)`` and ``daqp_solve(result, work)``, with
@@ -23,6 +26,9 @@ from typing import Any
 
 import numpy as np
 
+from .._native import address, call_int_ptr_ptr, call_void_ptr_ptr, load_int32
+from ..jit import njit
+
 _D = ctypes.c_double
 _I = ctypes.c_int
 _P = ctypes.c_void_p
@@ -32,6 +38,15 @@ SUPPORTED_VERSIONS = ("0.11.",)
 
 # daqp_update_ldp's mask (constants.h): Rinv | M | v | d | sense.
 UPDATE_ALL = 1 | 2 | 4 | 8 | 16
+#: DAQP's sense flag of an equality row (constants.h).
+EQUALITY = 5
+
+# Slots of DAQPWorkspace.handle: the two functions, the three structures, where the
+# result's exit flag and iteration count are, the result arrays and sizes; whether
+# the setup was warm-started, whether no solve followed it yet.
+(DAQP_UPDATE, DAQP_SOLVE, DAQP_WORK, DAQP_PROBLEM, DAQP_RESULT, DAQP_EXITFLAG, DAQP_ITER,
+ DAQP_X, DAQP_LAM, DAQP_N, DAQP_M, DAQP_MS, DAQP_SETUP_WARM, DAQP_FRESH) = range(14)
+DAQP_HANDLE_LEN = 14
 
 
 class LayoutError(RuntimeError):
@@ -120,13 +135,17 @@ class DAQPWorkspace:
         Number of simple bounds (the first ``ms`` entries of ``bupper`` / ``blower``).
     settings : dict
         DAQP settings by name (:class:`Settings` fields).
+    sense : (m,) int array, optional
+        Initial constraint flags (``EQUALITY`` for equality rows; zeros by default).
 
     The arrays must outlive the workspace and keep their addresses: DAQP reads them
-    at every update. Rewrite them in place between QPs.
+    at every update. Rewrite them in place between QPs, or re-point the workspace at
+    other matrices with :meth:`point_at`.
     """
 
     def __init__(self, H: np.ndarray, f: np.ndarray, A: np.ndarray, bupper: np.ndarray,
-                 blower: np.ndarray, ms: int, settings: dict[str, Any]) -> None:
+                 blower: np.ndarray, ms: int, settings: dict[str, Any],
+                 sense: np.ndarray | None = None) -> None:
         check_version()
         for name, arr in (("H", H), ("f", f), ("A", A), ("bupper", bupper),
                           ("blower", blower)):
@@ -135,7 +154,9 @@ class DAQPWorkspace:
         self._lib = _library()
         self.n, self.m, self.ms = H.shape[0], bupper.shape[0], ms
         self._arrays = (H, f, A, bupper, blower)  # keep alive: DAQP holds their addresses
-        self.sense = np.zeros(self.m, dtype=np.intc)
+        self._initial_sense = (np.zeros(self.m, dtype=np.intc) if sense is None
+                               else np.asarray(sense, dtype=np.intc).copy())
+        self.sense = self._initial_sense.copy()
         self.x = np.zeros(self.n)
         self.lam = np.zeros(self.m)
         self.problem = Problem(self.n, self.m, ms, H.ctypes.data, f.ctypes.data,
@@ -144,6 +165,21 @@ class DAQPWorkspace:
         self.result = Result(self.x.ctypes.data, self.lam.ctypes.data)
         self.settings = dict(settings)
         self._work: Workspace | None = None
+        #: What :func:`update` and :func:`solve` work on (``DAQP_*`` slots), filled by
+        #: :meth:`setup`.
+        self.handle = np.zeros(DAQP_HANDLE_LEN, dtype=np.int64)
+
+    def point_at(self, H: np.ndarray, f: np.ndarray, A: np.ndarray) -> None:
+        """Read the next update's ``H``, ``f``, ``A`` from these arrays (same shapes,
+        C-contiguous float64), e.g. those of another QP of the same structure."""
+        H0, f0, A0, bu, bl = self._arrays
+        if H is not H0:
+            self.problem.H = H.ctypes.data
+        if f is not f0:
+            self.problem.f = f.ctypes.data
+        if A is not A0 and A.size:
+            self.problem.A = A.ctypes.data
+        self._arrays = (H, f, A, bu, bl)
 
     def setup(self, primal: np.ndarray | None = None, dual: np.ndarray | None = None) -> int:
         """Set DAQP up for the data currently in the arrays; DAQP's exit flag (< 0: failed).
@@ -171,7 +207,7 @@ class DAQPWorkspace:
                 raise ValueError(f"DAQP has no setting {key!r} (settings: "
                                  f"{', '.join(sorted(fields))})")
             setattr(s, key, value)
-        self.sense[:] = 0
+        self.sense[:] = self._initial_sense
         self.problem.sense = self.sense.ctypes.data
         if dual is not None:
             dual = np.ascontiguousarray(dual, dtype=np.float64)
@@ -195,6 +231,13 @@ class DAQPWorkspace:
             lib.daqp_set_primal_start(ctypes.byref(work), primal.ctypes.data)
         # Every later update keeps the constraint states of the previous solve.
         self.problem.sense = work.sense
+        h = self.handle
+        h[:] = [address(lib.daqp_update_ldp), address(lib.daqp_solve), ctypes.addressof(work),
+                ctypes.addressof(self.problem), ctypes.addressof(self.result),
+                ctypes.addressof(self.result) + Result.exitflag.offset,
+                ctypes.addressof(self.result) + Result.iter.offset, self.x.ctypes.data,
+                self.lam.ctypes.data, self.n, self.m, self.ms,
+                primal is not None or dual is not None, 1]
         return flag
 
     @property
@@ -202,28 +245,14 @@ class DAQPWorkspace:
         """Whether :meth:`setup` succeeded (and :meth:`free` was not called since)."""
         return self._work is not None
 
-    def addresses(self) -> dict[str, int]:
-        """What a kernel needs: the workspace, problem and result structures, and the
-        two functions of a step (``daqp_update_ldp``, ``daqp_solve``)."""
-        from .._native import address
-
-        if self._work is None:
-            raise RuntimeError("setup() has not succeeded")
-        return {"work": ctypes.addressof(self._work),
-                "problem": ctypes.addressof(self.problem),
-                "result": ctypes.addressof(self.result),
-                "update": address(self._lib.daqp_update_ldp),
-                "solve": address(self._lib.daqp_solve)}
-
     def update_and_solve(self) -> int:
-        """One update and solve from Python (what a kernel does; used by the tests)."""
-        lib = self._lib
-        flag = lib.daqp_update_ldp(UPDATE_ALL, ctypes.byref(self._work),
-                                   ctypes.byref(self.problem))
+        """One :func:`update` and :func:`solve` (into this workspace's own arrays);
+        DAQP's exit flag."""
+        flag = update(self.handle)
         if flag < 0:
             return flag
-        lib.daqp_solve(ctypes.byref(self.result), ctypes.byref(self._work))
-        return self.result.exitflag
+        return solve(self.handle, self.x, self.lam, self.x, self.x[:0], self.lam[self.ms:],
+                     self.lam[:self.ms])[0]
 
     def free(self) -> None:
         """Release DAQP's memory (idempotent)."""
@@ -231,9 +260,61 @@ class DAQPWorkspace:
             self._lib.free_daqp_workspace(ctypes.byref(self._work))
             self._lib.free_daqp_ldp(ctypes.byref(self._work))
             self._work = None
+            self.handle[:] = 0
 
     def __del__(self) -> None:
         try:
             self.free()
         except Exception:  # pragma: no cover - interpreter shutdown
             pass
+
+
+# ---------------------------------------------------------------- shared per-QP calls
+@njit(cache=True, nogil=True)
+def stack_bounds(bupper, blower, lb, ub, h, b):  # pragma: no cover - compiled
+    """DAQP's constraint bounds ``[bounds; G rows; A rows]`` from qpsolvers' blocks.
+
+    ``lb`` / ``ub`` are full length (``+-inf`` where absent) or empty when the QP has no
+    bounds; ``blower`` of the ``G`` rows stays ``-inf`` (set once, when allocated).
+    """
+    ms, mi, me = ub.shape[0], h.shape[0], b.shape[0]
+    bupper[:ms] = ub
+    blower[:ms] = lb
+    bupper[ms:ms + mi] = h
+    bupper[ms + mi:ms + mi + me] = b
+    blower[ms + mi:ms + mi + me] = b
+
+
+@njit(cache=True, nogil=True)
+def update(handle):  # pragma: no cover - compiled
+    """Refactor the workspace for the data its problem points at (``daqp_update_ldp``);
+    DAQP's flag, < 0 on failure (DAQP keeps the failed parts pending: the next update
+    redoes them). The active set of the last solve is kept: the warm start."""
+    flag = call_int_ptr_ptr(handle[DAQP_UPDATE], UPDATE_ALL, handle[DAQP_WORK],
+                            handle[DAQP_PROBLEM])
+    if flag < 0:
+        handle[DAQP_FRESH] = 0
+    return flag
+
+
+@njit(cache=True, nogil=True)
+def solve(handle, x_work, lam_work, x, y, z, z_box):  # pragma: no cover - compiled
+    """Solve (``daqp_solve``) and copy the answer out in qpsolvers' blocks.
+
+    ``x_work`` / ``lam_work`` are the workspace's result arrays (:attr:`DAQPWorkspace.x`,
+    ``.lam``); ``lam = [bounds; G rows; A rows]`` with qpsolvers' signs goes to
+    ``z_box``, ``z``, ``y`` (each as long as its block, empty when absent). Returns
+    ``(exitflag, iterations, warm_started)``: the first solve after a setup is warm if
+    the setup was, every later one keeps the previous active set.
+    """
+    call_void_ptr_ptr(handle[DAQP_SOLVE], handle[DAQP_RESULT], handle[DAQP_WORK])
+    warm = handle[DAQP_SETUP_WARM] if handle[DAQP_FRESH] else 1
+    handle[DAQP_FRESH] = 0
+    exitflag = load_int32(handle[DAQP_EXITFLAG])
+    if exitflag > 0:
+        ms, mi, me = z_box.shape[0], z.shape[0], y.shape[0]
+        x[:] = x_work
+        z_box[:] = lam_work[:ms]
+        z[:] = lam_work[ms:ms + mi]
+        y[:] = lam_work[ms + mi:ms + mi + me]
+    return exitflag, load_int32(handle[DAQP_ITER]), warm != 0

@@ -68,9 +68,9 @@ class GRNNBackend(NeuralBackend):
     DEFAULT_MAX_ITER: ClassVar[int] = GRNN_MAX_ITER
 
     def _refresh(self) -> None:
-        self._build()  # the gain follows ||Ht||_2
+        self._make_network()  # the gain follows ||Ht||_2
 
-    def _build(self) -> None:
+    def _make_network(self) -> None:
         pk = self.packed
         blocks = pk.blocks()
         n, mg, pe = pk.n, pk.gidx.size, pk.pe
@@ -106,7 +106,7 @@ class GRNNPaperBackend(WNetBackend):
     }
     DEFAULT_MAX_ITER: ClassVar[int] = GRNN_PAPER_MAX_ITER
 
-    def _build(self) -> None:
+    def _make_network(self) -> None:
         W, rhs = self._w_system()
         norm = float(np.linalg.norm(W, 2)) if W.size else 0.0
         h = self.settings["h"]

@@ -1,4 +1,10 @@
-"""What a solve returns: :class:`Status`, :class:`QPResult`, and warm starts."""
+"""What a solve returns: :class:`Status`, :class:`RawSolution`, :class:`QPResult`, warm starts.
+
+Every result, whichever path solved it (:class:`~nmpc_vpc.solvers.Solver` or the
+compiled control step), is assembled by :func:`assemble_result` from a back-end's
+:class:`RawSolution` and our residuals, and its status decided by :func:`classify`
+(docs/formulation.md §4.4).
+"""
 
 from __future__ import annotations
 
@@ -9,7 +15,7 @@ from typing import Any
 
 import numpy as np
 
-from .._kernels import all_finite
+from ..kkt import all_finite
 from ..qp import Residuals
 
 
@@ -35,12 +41,32 @@ class Status(str, enum.Enum):
 
 
 def classify(claim: Status, residuals: Residuals, tol: float) -> Status:
-    """Final status from the back-end's claim and our residuals (SPEC section 4)."""
+    """Final status from the back-end's claim and our residuals (§4.4)."""
     if max(residuals) <= tol:  # Residuals.meets, inlined: this runs every solve
         return Status.SOLVED
     if claim in (Status.SOLVED, Status.SOLVED_INACCURATE):
         return Status.SOLVED_INACCURATE
     return claim
+
+
+@dataclass(slots=True)
+class RawSolution:
+    """What a back-end hands back, before our residual check.
+
+    Multipliers follow qpsolvers' convention: ``z >= 0`` for ``G x <= h``; ``z_box``
+    negative where a lower bound is active, positive where an upper one is.
+    """
+
+    x: np.ndarray | None
+    y: np.ndarray | None
+    z: np.ndarray | None
+    z_box: np.ndarray | None
+    claim: Status
+    raw_status: str
+    iterations: int = -1
+    warm_started: bool = False
+    trace: Any = None
+    info: dict[str, Any] = field(default_factory=dict)
 
 
 @dataclass(slots=True)
@@ -168,3 +194,25 @@ class QPResult:
                 f"raw_status={self.raw_status!r}, iterations={self.iterations}, "
                 f"objective={self.objective:.6g}, primal={r.primal:.1e}, dual={r.dual:.1e}, "
                 f"gap={r.gap:.1e}, solve_time={self.solve_time * 1e6:.1f}us)")
+
+
+def assemble_result(raw: RawSolution, solver: str, tol: float, residuals: Residuals,
+                    objective: float, setup_time: float, solve_time: float,
+                    check_time: float, status: Status | None = None) -> QPResult:
+    """The :class:`QPResult` of a back-end's answer and our residuals of it.
+
+    ``status`` (default: :func:`classify` of the claim and the residuals) lets a caller
+    overrule the verdict with what it measured itself (a time limit checked after the
+    fact).
+    """
+    return QPResult(raw.x, raw.y, raw.z, raw.z_box,
+                    classify(raw.claim, residuals, tol) if status is None else status,
+                    raw.raw_status, solver, tol, raw.iterations, setup_time, solve_time,
+                    check_time, objective, residuals, raw.warm_started, raw.trace, raw.info)
+
+
+def infeasible_result(reason: str, solver: str, tol: float) -> QPResult:
+    """The result of a QP with a row that no point satisfies (``h[i] = -inf`` and the
+    like, §4.5): primal infeasible, and no back-end was asked."""
+    return QPResult(None, None, None, None, Status.PRIMAL_INFEASIBLE,
+                    f"trivially infeasible: {reason}", solver, tol)

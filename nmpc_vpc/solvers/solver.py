@@ -10,7 +10,7 @@ from ..errors import SolverOptionError
 from ..qp import QP
 from .base import COMMON_OPTIONS, Backend, SolverInfo, SolverOptions
 from .registry import backend_class, solver_info
-from .result import QPResult, Status, WarmStart, classify
+from .result import QPResult, Status, WarmStart, assemble_result, infeasible_result
 
 #: Default back-end of :func:`solve`. Chosen by measurement (``benchmarks/solver_micro.py``):
 #: on the paper's 4-variable, 26-row QP DAQP is the fastest exact solver cold and
@@ -74,8 +74,7 @@ class Solver:
         warm = WarmStart.coerce(warm_start, qp.n)
         reason = qp.trivially_infeasible()
         if reason is not None:
-            return QPResult(None, None, None, None, Status.PRIMAL_INFEASIBLE,
-                            f"trivially infeasible: {reason}", self.name, self._tol)
+            return infeasible_result(reason, self.name, self._tol)
         structure = qp.structure()
         t0 = perf_counter()
         try:
@@ -98,16 +97,14 @@ class Solver:
                                                       "traceback": traceback.format_exc()})
         t2 = perf_counter()
         residuals, objective = qp.check(raw.x, raw.y, raw.z, raw.z_box)
-        status = classify(raw.claim, residuals, self._tol)
+        status = None
         if (self._time_limit is not None and not self.info.time_limit
                 and t2 - t1 > self._time_limit):
             status = Status.TIME_LIMIT  # checked after the fact; see SolverInfo.time_limit
         t3 = perf_counter()
-        info = raw.info
-        info["workspace"] = "updated" if reused else "setup"
-        return QPResult(raw.x, raw.y, raw.z, raw.z_box, status, raw.raw_status, self.name,
-                        self._tol, raw.iterations, t1 - t0, t2 - t1, t3 - t2, objective,
-                        residuals, raw.warm_started, raw.trace, info)
+        raw.info["workspace"] = "updated" if reused else "setup"
+        return assemble_result(raw, self.name, self._tol, residuals, objective, t1 - t0,
+                               t2 - t1, t3 - t2, status)
 
     def __repr__(self) -> str:
         return f"Solver({self.name!r}, tol={self._tol:g})"

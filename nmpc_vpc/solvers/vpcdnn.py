@@ -109,7 +109,7 @@ class VPCDNNBackend(NeuralBackend):
                                                     "paper": PAPER_GAIN}
     DEFAULT_MAX_ITER: ClassVar[int] = 50  # SPEC 6; measured worst case 25 (docs/neural.md)
 
-    def _build(self) -> None:
+    def _make_network(self) -> None:
         s, pk = self.settings, self.packed
         par = self.base_par()
         par[K.P_H], par[K.P_LAMBDA0], par[K.P_KAPPA] = s["h"], s["lambda0"], s["kappa"]
@@ -139,7 +139,7 @@ class WNetBackend(NeuralBackend):
     KEEPS_BEST: ClassVar[bool] = False
 
     def _refresh(self) -> None:
-        self._build()  # W and its pseudo-inverse follow the data
+        self._make_network()  # W and its pseudo-inverse follow the data
 
     def _w_system(self) -> tuple[np.ndarray, np.ndarray]:
         """``W = [[M, E'], [E, 0]]`` and ``l = (-c, r)`` (eq. 32) with ``E = [G_kept; A]``:
@@ -184,7 +184,7 @@ class VPCDNNPaperBackend(WNetBackend):
     PRESETS: ClassVar[dict[str, dict[str, Any]]] = {"paper": PAPER_GAIN}
     DEFAULT_MAX_ITER: ClassVar[int] = 50
 
-    def _build(self) -> None:
+    def _make_network(self) -> None:
         s = self.settings
         W, rhs = self._w_system()
         par = self.base_par()

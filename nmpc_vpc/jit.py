@@ -1,0 +1,98 @@
+"""numba, optional: the ``njit`` shim, compiled C callbacks, and disk-cache upkeep.
+
+Every compiled kernel of nmpc-vpc is written in the subset of Python that numba
+compiles and that also runs, unchanged, as plain Python: with numba missing or
+disabled (``NMPC_VPC_NO_JIT=1``) :func:`njit` returns the function itself, so the
+same code serves both. Kernels are cached on disk (numba's ``cache=True``); the two
+helpers at the end keep those caches honest when a kernel's dependencies change.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any
+
+try:  # numba is a dependency, but a broken install must not break the toolkit
+    if os.environ.get("NMPC_VPC_NO_JIT"):
+        raise ImportError("disabled by NMPC_VPC_NO_JIT")
+    from numba import njit
+
+    HAVE_NUMBA = True
+except ImportError:  # pragma: no cover - exercised with NMPC_VPC_NO_JIT=1
+    HAVE_NUMBA = False
+
+    def njit(*args: Any, **kwargs: Any) -> Any:  # type: ignore[no-redef]
+        """numba's ``njit`` without numba: the function itself."""
+        def wrap(f: Callable) -> Callable:
+            return f
+
+        return wrap if not (args and callable(args[0])) else args[0]
+
+
+def _digest(sources: Sequence[str]) -> str:
+    return hashlib.sha256(b"".join(Path(f).read_bytes() for f in sources)).hexdigest()
+
+
+def _flush_if_stale(caches: Sequence[Any], sources: Sequence[str], tag: str) -> bool:
+    """Flush ``caches`` (numba cache objects) unless ``sources`` hash as last time."""
+    digest = _digest(sources)
+    try:
+        stamp = Path(caches[0].cache_path) / f"{tag}.deps"
+        if stamp.exists() and stamp.read_text() == digest:
+            return False
+        for cache in caches:
+            cache.flush()
+        stamp.parent.mkdir(parents=True, exist_ok=True)
+        tmp = stamp.with_name(f"{stamp.name}.{os.getpid()}.tmp")
+        tmp.write_text(digest)
+        os.replace(tmp, stamp)  # atomic: a concurrent process reads the old or the new
+    except OSError:  # pragma: no cover - read-only cache location
+        return False
+    return True
+
+
+def refresh_stale_caches(namespace: dict, sources: Sequence[str], tag: str) -> bool:
+    """Flush the disk caches of the cached kernels in ``namespace`` if ``sources`` changed.
+
+    Numba discards a cached kernel when the kernel's own file changes, not when a
+    kernel it calls from another file does (its code is compiled into the caller's), so
+    after an edit or an upgrade of, e.g., :func:`nmpc_vpc.kkt.dense_kkt`, a caller in
+    another module would keep running the old code. The hash of ``sources`` (file paths)
+    is kept next to the cache, as ``<tag>.deps``; when it differs, every cached kernel of
+    the module is flushed and compiles afresh. Returns whether it flushed. A cache
+    directory that cannot be written is left alone (numba then cannot cache there).
+    """
+    if not HAVE_NUMBA:
+        return False
+    from numba.core.dispatcher import Dispatcher
+
+    module = namespace["__name__"]
+    caches = [v._cache for v in namespace.values()
+              if isinstance(v, Dispatcher) and v.py_func.__module__ == module
+              and hasattr(getattr(v, "_cache", None), "flush")]
+    return bool(caches) and _flush_if_stale(caches, sources, tag)
+
+
+def cached_cfunc(signature: Any, sources: Sequence[str], tag: str, **options: Any) -> Callable:
+    """``numba.cfunc(signature, cache=True)`` whose cache is flushed when ``sources``
+    change (see :func:`refresh_stale_caches`): a C callback that compiled kernels call
+    through its address (the stages of the compiled control step).
+
+    A cfunc compiles when it is defined, so the check runs before: each decorated
+    function keeps its own stamp, ``<tag>.deps``. ``options`` go to numba (e.g.
+    ``error_model``).
+    """
+    def wrap(func: Callable) -> Any:
+        from numba.core import sigutils
+        from numba.core.ccallback import CFunc
+
+        cf = CFunc(func, sigutils.normalize_signature(signature), locals={}, options=options)
+        cf.enable_caching()
+        _flush_if_stale([cf._cache], [*sources, func.__code__.co_filename], tag)
+        cf.compile()
+        return cf
+
+    return wrap

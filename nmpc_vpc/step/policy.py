@@ -1,0 +1,91 @@
+"""The failure policy: what the plant gets when a step's QP is not solved (§5.4).
+
+Never garbage to the plant: when our residual check does not accept a step's QP, the
+input is, in order of preference,
+
+1. ``"shifted_plan"``: the input the last successful plan scheduled for this step;
+2. ``"reference_input"``: the reference's own input ``u_r(t)`` (when the plan is used
+   up or there is none),
+
+saturated to the formulation's input limits and to its increment limits relative to
+the last applied input, then to the model's input limits, then scaled towards zero
+until the input rows ``C u <= d`` hold. Both step paths call :meth:`FallbackPolicy.apply`.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import numpy as np
+
+from ..condensing import MPCSettings
+from .core import formulation_input
+from .layout import PLAN_SHIFT
+from .memory import StepMemory
+
+POLICIES = ("shifted_plan", "reference_input")
+
+
+class FallbackPolicy:
+    """The failure policy of one controller (see the module docstring).
+
+    Parameters
+    ----------
+    problem : MPCSettings
+        The controller's problem (limits, horizon, formulation).
+    reference_input : callable
+        ``(v_r, omega_r) -> u_r`` as an array: the model's flat input map.
+    heading : int or None
+        Index of the heading in the state for the ``"paper"`` formulation, whose input
+        is the error input (see :func:`nmpc_vpc.step.core.formulation_input`).
+
+    Attributes
+    ----------
+    counts : dict
+        Fallbacks taken since the last :meth:`reset`, by policy.
+    """
+
+    def __init__(self, problem: MPCSettings,
+                 reference_input: Callable[[float, float], np.ndarray],
+                 heading: int | None) -> None:
+        self.problem = problem
+        self.reference_input = reference_input
+        self.heading = heading
+        self.reset()
+
+    def reset(self) -> None:
+        """Zero the counts."""
+        self.counts = dict.fromkeys(POLICIES, 0)
+
+    def saturate(self, u: np.ndarray, x: np.ndarray, ref0: np.ndarray,
+                 w_prev: np.ndarray) -> np.ndarray:
+        """Clip an input to the controller's limits, then to the model's (see the module
+        docstring): safety last."""
+        s, m = self.problem, self.problem.model
+        w = formulation_input(u, x, ref0, self.heading)
+        w = np.clip(w, w_prev + s.du_lb, w_prev + s.du_ub)
+        w = np.clip(w, s.input_lb, s.input_ub)
+        u = np.clip(formulation_input(w, x, ref0, self.heading), m.input_lb, m.input_ub)
+        if m.input_rows is not None:
+            C, d = m.input_rows
+            load = C @ u
+            over = load > d
+            if over.any():
+                u = u * float(np.min(d[over] / load[over]))
+        return np.where(np.isfinite(u), u, 0.0)
+
+    def apply(self, memory: StepMemory, x: np.ndarray, ref0: np.ndarray
+              ) -> tuple[np.ndarray, str]:
+        """The input for a step whose QP was not solved, and its policy; counted and
+        written to ``memory`` (the previous inputs; no warm start from this step)."""
+        memory.plan_age += 1
+        if memory.plan_state == PLAN_SHIFT and memory.plan_age < self.problem.N:
+            u, policy = memory.plan_u[memory.plan_age], "shifted_plan"
+        else:
+            u, policy = self.reference_input(ref0[3], ref0[4]), "reference_input"
+        u = self.saturate(np.asarray(u, dtype=float), x, ref0, memory.w_prev)
+        self.counts[policy] += 1
+        memory.has_warm = 0
+        memory.w_prev[:] = formulation_input(u, x, ref0, self.heading)
+        memory.u_prev[:] = u
+        return u, policy
