@@ -1,15 +1,70 @@
-"""QP generators for tests, benchmarks and examples.
+"""QP generators for tests, benchmarks and examples, and a temporary solver registration.
 
 Everything here is seeded and deterministic. :func:`paper_qp` builds the paper's
 condensed QP (SPEC section 2, eqs. 18-26) directly with numpy, independently of the
 CasADi condensing in :mod:`nmpc_vpc.condensing`, so that each can check the other.
+:func:`registered_solver` registers a test double for the length of a ``with`` block.
 """
 
 from __future__ import annotations
 
+from collections.abc import Iterator
+from contextlib import contextmanager
+
 import numpy as np
 
 from .qp import QP
+from .solvers.base import Backend, SolverInfo
+from .solvers.registry import register_solver, restore_solver, unregister_solver
+
+
+@contextmanager
+def registered_solver(backend_cls: type[Backend], replace: bool = False) -> Iterator[SolverInfo]:
+    """Register a back-end for the length of a ``with`` block, then unregister it.
+
+    Parameters
+    ----------
+    backend_cls : Backend subclass
+        The back-end, registered under ``backend_cls.info.name`` (see
+        :func:`nmpc_vpc.register_solver`).
+    replace : bool, default False
+        Allow replacing an entry of the same name (a built-in, a plug-in, ...). The
+        replaced entry is restored on exit. Without it, an existing name raises
+        ``ValueError`` and the registry is left as it was.
+
+    Yields
+    ------
+    SolverInfo
+        The registered capabilities.
+
+    Examples
+    --------
+    >>> import nmpc_vpc as nv
+    >>> class Echo(nv.Backend):
+    ...     info = nv.SolverInfo("echo", "test double", None, None, False, True, False,
+    ...                          False, False, True)
+    ...     def setup(self, qp): ...
+    ...     def solve(self, warm): ...
+    >>> with registered_solver(Echo):
+    ...     "echo" in nv.available_solvers()
+    True
+    >>> "echo" in nv.available_solvers()
+    False
+    """
+    name = getattr(getattr(backend_cls, "info", None), "name", None)
+    replaced = unregister_solver(name) if replace and isinstance(name, str) else None
+    try:
+        info = register_solver(backend_cls)
+    except BaseException:
+        if replaced is not None:
+            restore_solver(replaced)
+        raise
+    try:
+        yield info
+    finally:
+        unregister_solver(info.name)
+        if replaced is not None:
+            restore_solver(replaced)
 
 
 def _spd(rng: np.random.Generator, n: int, cond: float) -> np.ndarray:

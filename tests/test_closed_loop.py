@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 
 import nmpc_vpc as nv
-from nmpc_vpc.solvers import RawSolution, unregister_solver
+from nmpc_vpc.solvers import RawSolution
+from nmpc_vpc.testing import registered_solver
 
 EXACT = ["daqp", "osqp", "clarabel", "proxsuite"]
 CIRCLE_SOLVERS = EXACT + [s for s in ("vpcdnn",) if s in nv.available_solvers()]
@@ -122,12 +123,9 @@ class _Flaky(nv.Backend):
 
 @pytest.mark.parametrize("formulation", ["ltv", "rti", "paper"])
 def test_failing_solver_triggers_the_fallback_and_no_nan_reaches_the_plant(formulation):
-    nv.register_solver(_Flaky, replace=True)
-    try:
+    with registered_solver(_Flaky, replace=True):
         res = nv.simulate(nv.scenarios.paper_circle(), solver="flaky", formulation=formulation,
                           duration=10.0)
-    finally:
-        unregister_solver("flaky")
     m = res.metrics
     assert m.fallbacks > 0 and m.solve_success_rate < 1.0
     assert set(res.fallback) <= {"", "shifted_plan", "reference_input"}
@@ -151,12 +149,9 @@ class _Never(nv.Backend):
 
 
 def test_reference_input_fallback_when_no_plan():
-    nv.register_solver(_Never, replace=True)
-    try:
+    with registered_solver(_Never, replace=True):
         res = nv.simulate(nv.scenarios.paper_circle(), solver="never", formulation="ltv",
                           duration=2.0)
-    finally:
-        unregister_solver("never")
     assert set(res.fallback) == {"reference_input"}
     # Saturated: the robot starts at rest and may change v by 0.05 per step only.
     steps = np.abs(np.diff(np.vstack([[0, 0], res.input]), axis=0))
@@ -244,11 +239,8 @@ def test_wheel_speed_limits_hold():
 
 
 def test_paper_fallbacks_respect_the_error_input_limits():
-    nv.register_solver(_Never, replace=True)
-    try:
+    with registered_solver(_Never, replace=True):
         res = nv.simulate(nv.scenarios.paper_figure8(), solver="never", formulation="paper",
                           duration=5.0)
-    finally:
-        unregister_solver("never")
     assert res.metrics.fallbacks == res.input.shape[0]
     assert res.metrics.max_violation <= 1e-12  # u_e and Du_e bounds of SPEC 2 hold

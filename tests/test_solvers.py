@@ -14,8 +14,15 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 import nmpc_vpc as nv
-from nmpc_vpc.solvers import RawSolution, unregister_solver
-from nmpc_vpc.testing import infeasible_qp, paper_qp, paper_qp_sequence, random_qp, unbounded_qp
+from nmpc_vpc.solvers import RawSolution, backend_class, unregister_solver
+from nmpc_vpc.testing import (
+    infeasible_qp,
+    paper_qp,
+    paper_qp_sequence,
+    random_qp,
+    registered_solver,
+    unbounded_qp,
+)
 
 SOLVERS = [*nv.available_solvers(), "qpsolvers:clarabel"]
 REFERENCE = "clarabel"
@@ -187,13 +194,10 @@ class _Liar(nv.Backend):
 
 
 def test_a_wrong_answer_claimed_solved_is_reported_inaccurate():
-    nv.register_solver(_Liar)
-    try:
+    with registered_solver(_Liar):
         res = nv.solve(paper_qp(), "liar")
         assert res.status is nv.Status.SOLVED_INACCURATE and not res.success
         assert res.raw_status == "OPTIMAL (trust me)"
-    finally:
-        unregister_solver("liar")
 
 
 class _Crasher(_Liar):
@@ -205,13 +209,10 @@ class _Crasher(_Liar):
 
 
 def test_a_crashing_backend_is_a_status_not_an_exception():
-    nv.register_solver(_Crasher)
-    try:
+    with registered_solver(_Crasher):
         res = nv.solve(paper_qp(), "crasher")
         assert res.status is nv.Status.NUMERICAL_ERROR and "segfault-ish" in res.raw_status
         assert res.x is None and "Traceback" in res.info["traceback"]
-    finally:
-        unregister_solver("crasher")
 
 
 class _Slow(_Liar):
@@ -227,13 +228,10 @@ class _Slow(_Liar):
 
 
 def test_time_limit_is_checked_after_the_fact_when_not_native():
-    nv.register_solver(_Slow)
-    try:
+    with registered_solver(_Slow):
         assert nv.solve(paper_qp(), "slow").success
         res = nv.solve(paper_qp(), "slow", time_limit=1e-3)
         assert res.status is nv.Status.TIME_LIMIT and res.x is not None
-    finally:
-        unregister_solver("slow")
 
 
 # --------------------------------------------------------------------------- errors
@@ -332,6 +330,24 @@ def test_register_rejects_duplicates_and_non_backends():
         nv.register_solver(type("D", (_Liar,), {"info": nv.solver_info("daqp")}))
     with pytest.raises(TypeError):
         nv.register_solver(object)  # type: ignore[arg-type]
+
+
+def test_registered_solver_unregisters_and_restores_what_it_replaced():
+    builtin = nv.solver_info("daqp")
+    impostor = type("D", (_Liar,), {"info": builtin})
+    with pytest.raises(ValueError, match="already registered"):
+        with registered_solver(impostor):
+            pass
+    assert backend_class("daqp") is not impostor
+    with pytest.raises(RuntimeError, match="inside"):
+        with registered_solver(impostor, replace=True) as info:
+            assert info is builtin and backend_class("daqp") is impostor
+            raise RuntimeError("inside")
+    assert backend_class("daqp") is not impostor and nv.solver_info("daqp") is builtin
+    assert nv.solve(paper_qp(), "daqp").success
+    with registered_solver(_Liar) as info:
+        assert info.name == "liar" and "liar" in nv.available_solvers()
+    assert "liar" not in nv.available_solvers()
 
 
 def test_quiet_without_active_constraints(capfd, exact):

@@ -12,6 +12,7 @@ from .registry import (
     backend_class,
     register_solver,
     registered_solvers,
+    restore_solver,
     solver_info,
     unregister_solver,
 )
@@ -35,6 +36,7 @@ __all__ = [
     "make_solver",
     "register_solver",
     "registered_solvers",
+    "restore_solver",
     "solve",
     "solver_info",
     "unregister_solver",

@@ -129,9 +129,22 @@ def register_solver(backend: type[Backend], *, replace: bool = False) -> SolverI
     return info
 
 
-def unregister_solver(name: str) -> None:
-    """Remove a registered back-end (mainly for tests and plug-in development)."""
-    _registry.pop(name, None)
+def unregister_solver(name: str) -> _Entry | None:
+    """Remove a registered back-end (mainly for tests and plug-in development).
+
+    Returns the removed entry (None if ``name`` was not registered), which
+    :func:`restore_solver` puts back as it was.
+    """
+    return _registry.pop(name, None)
+
+
+def restore_solver(entry: _Entry) -> None:
+    """Put back an entry :func:`unregister_solver` removed, replacing any of its name.
+
+    The entry keeps what it had: a built-in stays declared by the registry and imported
+    on first use.
+    """
+    _registry[entry.info.name] = entry
 
 
 @functools.cache
