@@ -260,6 +260,99 @@ def test_native_options_pass_when_legal():
     assert nv.solve(paper_qp(), "clarabel", equilibrate_enable=False).success
 
 
+# What the back-ends' hand-written mappings passed to their solvers before
+# native_settings replaced them, for tol=1e-8, max_iter=50, time_limit=2, verbose=True
+# (first) and for the defaults with one native setting overriding ours (second).
+OLD_SETTINGS = {
+    "osqp": ({"eps_abs": 1e-8, "eps_rel": 0.0, "polishing": True, "verbose": True,
+              "max_iter": 50, "time_limit": 2.0},
+             {"eps_rel": 1e-3}, {"eps_abs": 1e-6, "eps_rel": 1e-3, "polishing": True,
+                                 "verbose": False}),
+    "clarabel": ({"tol_feas": 1e-8, "tol_gap_abs": 1e-8, "tol_gap_rel": 0.0, "verbose": True,
+                  "presolve_enable": False, "max_iter": 50, "time_limit": 2.0},
+                 {"tol_gap_rel": 1e-3}, {"tol_feas": 1e-6, "tol_gap_abs": 1e-6,
+                                         "tol_gap_rel": 1e-3, "verbose": False,
+                                         "presolve_enable": False}),
+    "proxsuite": ({"eps_abs": 1e-8, "eps_rel": 0.0, "check_duality_gap": True,
+                   "eps_duality_gap_abs": 1e-8, "eps_duality_gap_rel": 0.0, "verbose": True,
+                   "max_iter": 50},
+                  {"eps_rel": 1e-3}, {"eps_abs": 1e-6, "eps_rel": 1e-3, "check_duality_gap": True,
+                                      "eps_duality_gap_abs": 1e-6, "eps_duality_gap_rel": 0.0,
+                                      "verbose": False}),
+    "daqp": ({"primal_tol": 1e-8, "dual_tol": 1e-8, "iter_limit": 50, "time_limit": 2.0},
+             {"dual_tol": 1e-3}, {"primal_tol": 1e-6, "dual_tol": 1e-3}),
+    # qpsolvers:<name> (verbose is solve_problem's own argument, not in these).
+    "clarabel*": ({"tol_feas": 1e-8, "tol_gap_abs": 1e-8, "tol_gap_rel": 0.0, "max_iter": 50,
+                   "time_limit": 2.0},),
+    "cvxopt": ({"feastol": 1e-8, "maxiters": 50},),
+    "daqp*": ({"dual_tol": 1e-8, "primal_tol": 1e-8, "iter_limit": 50},),
+    "ecos": ({"feastol": 1e-8, "max_iters": 50},),
+    "highs": ({"dual_feasibility_tolerance": 1e-8, "primal_feasibility_tolerance": 1e-8,
+               "time_limit": 2.0},),
+    "hpipm": ({"tol_dual_gap": 1e-8, "tol_eq": 1e-8, "tol_ineq": 1e-8, "tol_stat": 1e-8},),
+    "osqp*": ({"eps_abs": 1e-8, "eps_rel": 0.0, "polishing": True, "max_iter": 50,
+               "time_limit": 2.0},
+              {"eps_abs": 1e-3}, {"eps_abs": 1e-3, "eps_rel": 0.0, "polishing": True}),
+    "piqp": ({"eps_abs": 1e-8, "eps_duality_gap_abs": 1e-8, "eps_rel": 0.0,
+              "eps_duality_gap_rel": 0.0, "max_iter": 50},),
+    "proxqp": ({"eps_abs": 1e-8, "eps_duality_gap_abs": 1e-8, "eps_rel": 0.0,
+                "eps_duality_gap_rel": 0.0, "check_duality_gap": True, "max_iter": 50},),
+    "qpalm": ({"eps_abs": 1e-8, "eps_rel": 0.0, "max_iter": 50, "time_limit": 2.0},),
+    "qpoases": ({"time_limit": 2.0},),
+    "quadprog": ({}, {"eps_abs": 1e-3}, {"eps_abs": 1e-3}),
+    "scs": ({"eps_abs": 1e-8, "eps_rel": 0.0, "max_iters": 50, "time_limit_secs": 2.0},),
+    "sip": ({"eps_abs": 1e-8, "eps_rel": 0.0, "time_limit": 2.0},),
+}
+NATIVE_BACKENDS = ("osqp", "clarabel", "proxsuite", "daqp")
+
+
+def _mapped(key: str, options: nv.SolverOptions) -> dict:
+    from nmpc_vpc.solvers import native_settings
+    from nmpc_vpc.solvers.daqp_backend import daqp_settings
+    from nmpc_vpc.solvers.qpsolvers_backend import qpsolvers_entry
+
+    if key == "daqp":
+        return daqp_settings(options)
+    if key in NATIVE_BACKENDS:
+        cls = backend_class(key)
+    else:
+        cls = qpsolvers_entry(key.rstrip("*"))[1]
+    return native_settings(options, cls.COMMON, cls.FIXED)
+
+
+@pytest.mark.parametrize("key", list(OLD_SETTINGS))
+def test_common_options_map_onto_the_same_native_settings_as_before(key):
+    full, *override = OLD_SETTINGS[key]
+    got = _mapped(key, nv.SolverOptions(tol=1e-8, max_iter=50, time_limit=2, verbose=True))
+    assert got == full
+    assert all(type(got[k]) is type(v) for k, v in full.items())  # int 2 became 2.0
+    if override:
+        native, expected = override
+        assert _mapped(key, nv.SolverOptions(native=native)) == expected
+
+
+def test_qpsolvers_settings_reach_solve_problem(monkeypatch):
+    import qpsolvers
+
+    seen = {}
+
+    def solve_problem(problem, solver, initvals=None, verbose=False, **kwargs):
+        seen.update(kwargs, solver=solver, verbose=verbose)
+        return qpsolvers.Solution(problem)
+
+    monkeypatch.setattr(qpsolvers, "solve_problem", solve_problem)
+    nv.solve(paper_qp(), "qpsolvers:clarabel", tol=1e-8, max_iter=50, time_limit=2,
+             verbose=True)
+    assert seen == {**OLD_SETTINGS["clarabel*"][0], "solver": "clarabel", "verbose": True}
+
+
+def test_native_settings_rejects_an_unknown_common_option():
+    from nmpc_vpc.solvers import native_settings
+
+    with pytest.raises(ValueError, match="max_iters"):
+        native_settings(nv.SolverOptions(), {"max_iters": "max_iter"})
+
+
 @pytest.mark.parametrize(("kwargs", "fragment"), [
     ({"tol": -1.0}, "tol"), ({"tol": float("nan")}, "tol"), ({"max_iter": 0}, "max_iter"),
     ({"max_iter": 2.5}, "max_iter"), ({"time_limit": -1}, "time_limit"),

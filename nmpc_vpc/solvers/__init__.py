@@ -5,7 +5,7 @@
 True
 """
 
-from .base import COMMON_OPTIONS, Backend, RawSolution, SolverInfo, SolverOptions
+from .base import COMMON_OPTIONS, Backend, RawSolution, SolverInfo, SolverOptions, native_settings
 from .registry import (
     ENTRY_POINT_GROUP,
     available_solvers,
@@ -34,6 +34,7 @@ __all__ = [
     "available_solvers",
     "backend_class",
     "make_solver",
+    "native_settings",
     "register_solver",
     "registered_solvers",
     "restore_solver",

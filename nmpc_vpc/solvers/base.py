@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import abc
 import math
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from typing import Any, ClassVar
 
@@ -141,6 +141,55 @@ class SolverOptions:
 
 
 COMMON_OPTIONS = ("tol", "max_iter", "time_limit", "warm_start", "verbose")
+
+# The common options native_settings maps, and how their values are converted.
+_CONVERT: dict[str, Callable[[Any], Any]] = {
+    "tol": lambda v: v, "verbose": bool, "max_iter": int, "time_limit": float,
+}
+
+
+def native_settings(options: SolverOptions, table: Mapping[str, str | tuple[str, ...]],
+                    fixed: Mapping[str, Any] | None = None) -> dict[str, Any]:
+    """A back-end's own settings for ``options``, built from its table of names.
+
+    Parameters
+    ----------
+    options : SolverOptions
+        The options of the solve.
+    table : mapping
+        The back-end's setting name, or tuple of names (each gets the same value), for
+        each common option it maps: keys among ``"tol"``, ``"verbose"``, ``"max_iter"``
+        and ``"time_limit"``. A common option missing from the table is not passed on.
+    fixed : mapping, optional
+        Settings that do not depend on ``options`` (relative tolerances set to 0, ...).
+
+    Returns
+    -------
+    dict
+        ``fixed``, then the settings of ``tol``, ``verbose`` (as bool), ``max_iter`` (as
+        int) and ``time_limit`` (as float; these two only when not None), then
+        ``options.native``, which overrides all of them.
+
+    Examples
+    --------
+    >>> native_settings(SolverOptions(tol=1e-8, max_iter=100),
+    ...                 {"tol": ("eps_abs",), "max_iter": "max_iter"}, {"eps_rel": 0.0})
+    {'eps_rel': 0.0, 'eps_abs': 1e-08, 'max_iter': 100}
+    """
+    unknown = set(table) - set(_CONVERT)
+    if unknown:
+        raise ValueError(f"native_settings maps {', '.join(_CONVERT)}, not "
+                         f"{', '.join(sorted(unknown))}.")
+    settings: dict[str, Any] = dict(fixed or {})
+    for option, convert in _CONVERT.items():
+        value = getattr(options, option)
+        if value is None:
+            continue
+        names = table.get(option, ())
+        for name in (names,) if isinstance(names, str) else names:
+            settings[name] = convert(value)
+    settings.update(options.native)
+    return settings
 
 
 @dataclass(slots=True)

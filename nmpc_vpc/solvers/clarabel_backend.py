@@ -9,7 +9,7 @@ which entries are infinite is a change of structure (fresh setup).
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, ClassVar
 
 import clarabel
 import numpy as np
@@ -18,7 +18,7 @@ import scipy.sparse as sp
 from .._kernels import same_finite_pattern
 from ..qp import QP
 from ._convert import as_csc, same_pattern, upper_triangle_index
-from .base import Backend, RawSolution, SolverInfo
+from .base import Backend, RawSolution, SolverInfo, native_settings
 from .registry import solver_info
 from .result import Status, WarmStart
 
@@ -39,6 +39,10 @@ class ClarabelBackend(Backend):
     """Clarabel back-end (see the module docstring)."""
 
     info: SolverInfo = solver_info("clarabel")
+    # Its names for the common options (native_settings), and the settings we fix.
+    COMMON: ClassVar[dict[str, Any]] = {"tol": ("tol_feas", "tol_gap_abs"), "verbose": "verbose",
+                                        "max_iter": "max_iter", "time_limit": "time_limit"}
+    FIXED: ClassVar[dict[str, Any]] = {"tol_gap_rel": 0.0, "presolve_enable": False}
 
     @classmethod
     def native_options(cls) -> dict[str, str]:
@@ -48,16 +52,8 @@ class ClarabelBackend(Backend):
                 if not k.startswith("_") and not callable(getattr(s, k)) and k not in common}
 
     def _settings(self) -> clarabel.DefaultSettings:
-        o = self.options
         s = clarabel.DefaultSettings()
-        values: dict[str, Any] = {"tol_feas": o.tol, "tol_gap_abs": o.tol, "tol_gap_rel": 0.0,
-                                  "verbose": bool(o.verbose), "presolve_enable": False}
-        if o.max_iter is not None:
-            values["max_iter"] = int(o.max_iter)
-        if o.time_limit is not None:
-            values["time_limit"] = float(o.time_limit)
-        values.update(o.native)
-        for k, v in values.items():
+        for k, v in native_settings(self.options, self.COMMON, self.FIXED).items():
             setattr(s, k, v)
         return s
 

@@ -19,7 +19,7 @@ import numpy as np
 
 from ..qp import QP
 from ._convert import dense, stack_multipliers
-from .base import Backend, RawSolution, SolverInfo, SolverOptions
+from .base import Backend, RawSolution, SolverInfo, SolverOptions, native_settings
 from .registry import solver_info
 from .result import Status, WarmStart
 
@@ -57,16 +57,15 @@ _SETTINGS = ("primal_tol", "dual_tol", "zero_tol", "pivot_tol", "progress_tol", 
              "abs_subopt", "sing_tol", "refactor_tol", "time_limit", "eq_reduction")
 
 
+# DAQP's names for the common options (it has no verbose setting).
+COMMON = {"tol": ("primal_tol", "dual_tol"), "max_iter": "iter_limit",
+          "time_limit": "time_limit"}
+
+
 def daqp_settings(options: SolverOptions) -> dict[str, Any]:
     """DAQP settings for our options: ``tol`` is its primal and dual tolerance (as
     qpbenchmark maps it), ``max_iter`` its ``iter_limit``, then the native settings."""
-    s: dict[str, Any] = {"primal_tol": options.tol, "dual_tol": options.tol}
-    if options.max_iter is not None:
-        s["iter_limit"] = int(options.max_iter)
-    if options.time_limit is not None:
-        s["time_limit"] = float(options.time_limit)
-    s.update(options.native)
-    return s
+    return native_settings(options, COMMON)
 
 
 class DAQPBackend(Backend):

@@ -16,7 +16,7 @@ verbose, the solve runs with ``sys.stdout`` swapped for a sink (``_convert.silen
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 import osqp
@@ -30,7 +30,7 @@ from ._convert import (
     stack_multipliers,
     upper_triangle_index,
 )
-from .base import Backend, RawSolution, SolverInfo
+from .base import Backend, RawSolution, SolverInfo, native_settings
 from .registry import solver_info
 from .result import Status, WarmStart
 
@@ -57,6 +57,10 @@ class OSQPBackend(Backend):
     """OSQP back-end (see the module docstring)."""
 
     info: SolverInfo = solver_info("osqp")
+    # Its names for the common options (native_settings), and the settings we fix.
+    COMMON: ClassVar[dict[str, Any]] = {"tol": ("eps_abs",), "verbose": "verbose",
+                                        "max_iter": "max_iter", "time_limit": "time_limit"}
+    FIXED: ClassVar[dict[str, Any]] = {"eps_rel": 0.0, "polishing": True}
 
     @classmethod
     def native_options(cls) -> dict[str, str]:
@@ -64,15 +68,7 @@ class OSQPBackend(Backend):
         return {k: "OSQP setting" for k in _osqp_setting_names() if k not in common}
 
     def _settings(self) -> dict[str, Any]:
-        o = self.options
-        s: dict[str, Any] = {"eps_abs": o.tol, "eps_rel": 0.0, "polishing": True,
-                             "verbose": bool(o.verbose)}
-        if o.max_iter is not None:
-            s["max_iter"] = int(o.max_iter)
-        if o.time_limit is not None:
-            s["time_limit"] = float(o.time_limit)
-        s.update(o.native)
-        return s
+        return native_settings(self.options, self.COMMON, self.FIXED)
 
     def _stack(self, qp: QP) -> tuple[sp.csc_matrix, sp.csc_matrix, np.ndarray, np.ndarray]:
         blocks, lower, upper = [], [], []

@@ -14,14 +14,14 @@ no time limit; ours is checked after the solve.
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 import proxsuite
 
 from ..qp import QP
 from ._convert import dense, stack_multipliers
-from .base import Backend, RawSolution, SolverInfo
+from .base import Backend, RawSolution, SolverInfo, native_settings
 from .registry import solver_info
 from .result import Status, WarmStart
 
@@ -44,6 +44,12 @@ class ProxSuiteBackend(Backend):
     """ProxSuite dense back-end (see the module docstring)."""
 
     info: SolverInfo = solver_info("proxsuite")
+    # Its names for the common options (native_settings; it has no time limit), and the
+    # settings we fix.
+    COMMON: ClassVar[dict[str, Any]] = {"tol": ("eps_abs", "eps_duality_gap_abs"),
+                                        "verbose": "verbose", "max_iter": "max_iter"}
+    FIXED: ClassVar[dict[str, Any]] = {"eps_rel": 0.0, "check_duality_gap": True,
+                                       "eps_duality_gap_rel": 0.0}
 
     @classmethod
     def native_options(cls) -> dict[str, str]:
@@ -51,14 +57,7 @@ class ProxSuiteBackend(Backend):
         return {k: "ProxQP setting" for k in _setting_names() if k not in common}
 
     def _configure(self, settings: Any) -> None:
-        o = self.options
-        values: dict[str, Any] = {"eps_abs": o.tol, "eps_rel": 0.0, "check_duality_gap": True,
-                                  "eps_duality_gap_abs": o.tol, "eps_duality_gap_rel": 0.0,
-                                  "verbose": bool(o.verbose)}
-        if o.max_iter is not None:
-            values["max_iter"] = int(o.max_iter)
-        values.update(o.native)
-        for k, v in values.items():
+        for k, v in native_settings(self.options, self.COMMON, self.FIXED).items():
             setattr(settings, k, v)
 
     def _arrays(self, qp: QP) -> dict[str, Any]:

@@ -21,7 +21,7 @@ import numpy as np
 
 from ..qp import QP
 from ._convert import silenced_stdout
-from .base import Backend, RawSolution, SolverInfo
+from .base import Backend, RawSolution, SolverInfo, native_settings
 from .result import Status, WarmStart
 
 # qpbenchmark's set_eps_abs / set_eps_rel, restated.
@@ -49,6 +49,18 @@ _TIME_LIMIT = {"osqp": "time_limit", "highs": "time_limit", "qpalm": "time_limit
                "clarabel": "time_limit"}
 
 
+def _common_table(name: str) -> tuple[dict[str, Any], dict[str, Any]]:
+    """The :func:`native_settings` table of solver ``name`` and the settings fixed for it
+    (from the three tables above)."""
+    tol = _TOL_SETTINGS.get(name, {})
+    table: dict[str, Any] = {"tol": tuple(k for k, v in tol.items() if v is None)}
+    if name in _MAX_ITER:
+        table["max_iter"] = _MAX_ITER[name]
+    if name in _TIME_LIMIT:
+        table["time_limit"] = _TIME_LIMIT[name]
+    return table, {k: v for k, v in tol.items() if v is not None}
+
+
 # qpsolvers name -> PyPI distribution, where they differ (for versions in reports).
 _DISTRIBUTIONS = {"proxqp": "proxsuite", "highs": "highspy", "hpipm": "hpipm_python",
                   "qpoases": "qpoases", "qpswift": "qpSWIFT", "sip": "sip_python"}
@@ -72,6 +84,8 @@ def qpsolvers_entry(name: str) -> tuple[SolverInfo, type[Backend]]:
     class QpsolversBackend(Backend):
         """One qpsolvers solver, called through ``qpsolvers.solve_problem``."""
 
+        COMMON, FIXED = _common_table(name)  # verbose is an argument of solve_problem
+
         @classmethod
         def native_options(cls) -> None:  # type: ignore[override]
             return None  # passed through to qpsolvers
@@ -81,14 +95,7 @@ def qpsolvers_entry(name: str) -> tuple[SolverInfo, type[Backend]]:
 
         def solve(self, warm: WarmStart | None) -> RawSolution:
             o = self.options
-            kwargs: dict[str, Any] = {}
-            for key, value in _TOL_SETTINGS.get(name, {}).items():
-                kwargs[key] = o.tol if value is None else value
-            if o.max_iter is not None and name in _MAX_ITER:
-                kwargs[_MAX_ITER[name]] = int(o.max_iter)
-            if o.time_limit is not None and name in _TIME_LIMIT:
-                kwargs[_TIME_LIMIT[name]] = float(o.time_limit)
-            kwargs.update(o.native)
+            kwargs = native_settings(o, self.COMMON, self.FIXED)
             quiet = nullcontext() if o.verbose else silenced_stdout()
             with warnings.catch_warnings(), quiet:
                 warnings.simplefilter("ignore")  # qpsolvers warns on every non-solved exit
