@@ -62,7 +62,7 @@ def _row(res: SimResult, tuning: str) -> dict[str, Any]:
     return row
 
 
-def _w_rank() -> tuple[int, int]:
+def w_rank() -> tuple[int, int]:
     """Rank and size of eq. (35)'s W = [[M, E'], [E, 0]] on the paper QP (SPEC 5)."""
     from ..testing import paper_qp
 
@@ -181,7 +181,7 @@ def _claims(runs, circle: str, fig8: str, tuned: str, neural: str) -> list[dict[
         "alternative": (f"Riccati terminal cost: 1 cm from {sec(fr.time_in_tube)}; with our "
                         f"tuning (Q = diag(10, 100, 1), terminal x3): {sec(ft.time_in_tube)}")
         if fr and ft else "-"})
-    rank, size = _w_rank()
+    rank, size = w_rank()
     vp = m(fig8, "paper", "vpcdnn-paper")
     claims.append({
         "claim": "W of eq. (32) is square and invertible; the network (35) solves the QP",
