@@ -14,16 +14,12 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
-from .errors import NmpcVpcError
+from .errors import NmpcVpcError, UsageError  # UsageError stays importable from here
 
 DEFAULTS: dict[str, Any] = {
     "scenarios": "paper-circle,paper-figure8", "formulations": "ltv", "horizons": "3,20",
     "control_horizon": 2, "tol": 1e-6, "repeat": 1, "seed": 0, "warm": True,
 }
-
-
-class UsageError(Exception):
-    """A command-line mistake: reported in one line, exit status 2."""
 
 
 class _Parser(argparse.ArgumentParser):
@@ -39,11 +35,11 @@ def _split(text: str | None) -> list[str]:
 
 
 def _check_solvers(names: Sequence[str]) -> list[str]:
-    from .solvers import available_solvers
-    from .solvers.registry import QPSOLVERS_PREFIX, _qpsolvers_available
+    from .solvers import available_solvers, qpsolvers_solvers
+    from .solvers.registry import QPSOLVERS_PREFIX
 
     legal = available_solvers()
-    via = [QPSOLVERS_PREFIX + s for s in _qpsolvers_available()]
+    via = [QPSOLVERS_PREFIX + s for s in qpsolvers_solvers()]
     for n in names:
         if n not in legal and n not in via:
             raise UsageError(f"unknown solver {n!r}; legal: {', '.join(legal + via)}")

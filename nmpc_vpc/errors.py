@@ -58,3 +58,7 @@ class SolverOptionError(NmpcVpcError, ValueError):
 
 class ModelError(NmpcVpcError, ValueError):
     """A dynamic model, reference or controller setting is malformed."""
+
+
+class UsageError(Exception):
+    """A command-line mistake: reported in one line, exit status 2."""

@@ -25,3 +25,9 @@ def test_console_script_is_installed():
 def test_no_command_prints_help_and_exits_2(capsys):
     assert main([]) == 2
     assert "solvers" in capsys.readouterr().out
+
+
+def test_usage_error_is_still_importable_from_the_cli():
+    from nmpc_vpc import cli, errors
+
+    assert cli.UsageError is errors.UsageError

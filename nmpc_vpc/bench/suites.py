@@ -22,6 +22,8 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from ..errors import UsageError
+
 if sys.version_info >= (3, 11):
     import tomllib
 else:  # pragma: no cover
@@ -34,8 +36,6 @@ LISTS = ("scenarios", "formulations", "horizons", "solvers")
 
 def load_suite(path: str | Path) -> dict[str, Any]:
     """Read a suite file into ``nmpc-vpc bench`` option values."""
-    from ..cli import UsageError
-
     path = Path(path)
     try:
         data = tomllib.loads(path.read_text())

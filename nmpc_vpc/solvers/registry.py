@@ -168,7 +168,7 @@ def available_solvers(include_qpsolvers: bool = False) -> list[str]:
     _load_plugins()
     names = [name for name, entry in _registry.items() if _is_available(entry.info)]
     if include_qpsolvers:
-        names += [QPSOLVERS_PREFIX + s for s in _qpsolvers_available()]
+        names += [QPSOLVERS_PREFIX + s for s in qpsolvers_solvers()]
     return names
 
 
@@ -178,7 +178,8 @@ def registered_solvers() -> list[str]:
     return list(_registry)
 
 
-def _qpsolvers_available() -> list[str]:
+def qpsolvers_solvers() -> list[str]:
+    """Names of the solvers qpsolvers finds installed (usable as ``qpsolvers:<name>``)."""
     try:
         import qpsolvers
     except ImportError:  # pragma: no cover - a declared dependency
@@ -187,7 +188,7 @@ def _qpsolvers_available() -> list[str]:
 
 
 def _unknown(name: str) -> UnknownSolverError:
-    via = ", ".join(QPSOLVERS_PREFIX + s for s in _qpsolvers_available()) or "none"
+    via = ", ".join(QPSOLVERS_PREFIX + s for s in qpsolvers_solvers()) or "none"
     return UnknownSolverError(
         f"unknown solver {name!r}. Available: {', '.join(available_solvers())}. Through "
         f"qpsolvers: {via}. To add one: install its package (e.g. pip install piqp, then "
@@ -202,10 +203,10 @@ def _entry(name: str) -> _Entry:
         from .qpsolvers_backend import qpsolvers_entry
 
         inner = name[len(QPSOLVERS_PREFIX):]
-        if inner not in _qpsolvers_available():
+        if inner not in qpsolvers_solvers():
             raise UnknownSolverError(
                 f"qpsolvers cannot reach solver {inner!r} here. qpsolvers finds: "
-                f"{', '.join(_qpsolvers_available())}. Install it (pip install {inner}) or "
+                f"{', '.join(qpsolvers_solvers())}. Install it (pip install {inner}) or "
                 "pick one of those."
             )
         info, backend = qpsolvers_entry(inner)
