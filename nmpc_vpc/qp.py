@@ -475,6 +475,28 @@ class QP:
             return Residuals(primal, math.inf, math.inf, math.inf), obj
         return Residuals(primal, dual, gap, sign), obj
 
+    def residuals_reference(
+        self,
+        x: Any,
+        y: Any = None,
+        z: Any = None,
+        z_box: Any = None,
+    ) -> Residuals:
+        """The numpy reference implementation of :meth:`residuals`.
+
+        The formulas of the module docstring in plain numpy, for any matrix type: what
+        :meth:`residuals` computes for sparse QPs (or without numba), and what the
+        compiled kernel it uses for dense ones must agree with. Takes the same arguments
+        as :meth:`residuals`; a missing, misshapen or non-finite ``x`` gives
+        :meth:`Residuals.unavailable`.
+        """
+        if x is None:
+            return Residuals.unavailable()
+        x = np.asarray(x, dtype=np.float64)
+        if x.shape != (self.n,) or not np.isfinite(x).all():
+            return Residuals.unavailable()
+        return self._residuals_numpy(x, y, z, z_box)
+
     def _residuals_numpy(self, x: np.ndarray, y: Any, z: Any, z_box: Any) -> Residuals:
         """The reference implementation of :meth:`residuals` (numpy, any matrix type)."""
         y = _multipliers(y, self.m_eq)

@@ -32,7 +32,7 @@ def test_kernel_matches_numpy_reference(seed):
                    infinite_fraction=0.3)
     x, y, z, zb = random_point(rng, qp)
     fast, obj = qp.check(x, y, z, zb)
-    ref = qp._residuals_numpy(x, y, z, zb)
+    ref = qp.residuals_reference(x, y, z, zb)
     for a, b in zip((fast.primal, fast.dual, fast.gap, fast.dual_sign),
                     (ref.primal, ref.dual, ref.gap, ref.dual_sign), strict=True):
         assert a == pytest.approx(b, rel=1e-12, abs=1e-12)
@@ -44,9 +44,18 @@ def test_missing_or_misshapen_multipliers_give_inf_on_both_paths():
     x = np.zeros(4)
     for z, zb in [(None, np.zeros(4)), (np.zeros(25), np.zeros(4)), (np.zeros(26), None)]:
         fast = qp.check(x, None, z, zb)[0]
-        ref = qp._residuals_numpy(x, None, z, zb)
+        ref = qp.residuals_reference(x, None, z, zb)
         assert np.isinf(fast.dual) and np.isinf(ref.dual)
         assert fast.primal == ref.primal
+
+
+def test_reference_residuals_take_what_residuals_takes():
+    qp = paper_qp()
+    for x in (None, np.zeros(3), [np.nan, 0.0, 0.0, 0.0]):
+        assert qp.residuals_reference(x) == nv.Residuals.unavailable() == qp.residuals(x)
+    x = [0.01, -0.02, 0.0, 0.0]  # a list, no multipliers: primal only
+    ref = qp.residuals_reference(x)
+    assert ref == qp.residuals(x) and np.isfinite(ref.primal) and np.isinf(ref.dual)
 
 
 def test_trivially_infeasible_same_on_both_paths():

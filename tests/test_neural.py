@@ -222,15 +222,15 @@ def test_vpcdnn_options_still_solve_the_paper_qp(options):
 
 
 def test_preset_and_explicit_options():
-    b = nv.make_solver("vpcdnn", preset="paper")._new_backend()
+    b = nv.make_solver("vpcdnn", preset="paper").new_backend()
     assert (b.settings["lambda0"], b.settings["kappa"]) == (0.1, 1e-4)
-    b = nv.make_solver("vpcdnn", preset="paper", lambda0=7.0)._new_backend()
+    b = nv.make_solver("vpcdnn", preset="paper", lambda0=7.0).new_backend()
     assert (b.settings["lambda0"], b.settings["kappa"]) == (7.0, 1e-4)
-    b = nv.make_solver("vpcdnn")._new_backend()
+    b = nv.make_solver("vpcdnn").new_backend()
     assert (b.settings["lambda0"], b.settings["kappa"], b.settings["h"], b.settings["mu"]) == \
         (500.0, 300.0, 1e-3, 1e-12)
     assert b.max_iter == 50
-    p = nv.make_solver("vpcdnn-paper")._new_backend()
+    p = nv.make_solver("vpcdnn-paper").new_backend()
     assert (p.settings["lambda0"], p.settings["kappa"]) == (0.1, 1e-4)
 
 

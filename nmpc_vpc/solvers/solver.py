@@ -53,7 +53,12 @@ class Solver:
         self._backend = None
         self._structure = None
 
-    def _new_backend(self) -> Backend:
+    def new_backend(self) -> Backend:
+        """A fresh back-end configured with :attr:`options`, not set up for any QP.
+
+        Its option values are checked here (:meth:`Backend.validate_native`); the solver's
+        own workspace is not touched.
+        """
         return self._backend_cls(self.options)
 
     def solve(self, qp: QP, warm_start: Any = None) -> QPResult:
@@ -82,7 +87,7 @@ class Solver:
             reused = (self._backend is not None and structure == self._structure
                       and self._backend.update(qp))
             if not reused:
-                self._backend = self._new_backend()
+                self._backend = self.new_backend()
                 self._backend.setup(qp)
                 self._structure = structure
             t1 = perf_counter()
@@ -163,7 +168,7 @@ def make_solver(
     options = SolverOptions(tol=tol, max_iter=max_iter, time_limit=time_limit,
                             verbose=verbose, native=solver_options)
     solver = Solver(name, backend_cls, options)
-    solver._new_backend()  # validate option values now, not at the first solve
+    solver.new_backend()  # validate option values now, not at the first solve
     return solver
 
 
