@@ -5,13 +5,15 @@
 True
 """
 
-from .base import COMMON_OPTIONS, Backend, SolverInfo, SolverOptions
+from .base import COMMON_OPTIONS, Backend, SolverInfo, SolverOptions, native_settings
 from .registry import (
     ENTRY_POINT_GROUP,
     available_solvers,
     backend_class,
+    qpsolvers_solvers,
     register_solver,
     registered_solvers,
+    restore_solver,
     solver_info,
     unregister_solver,
 )
@@ -33,8 +35,11 @@ __all__ = [
     "available_solvers",
     "backend_class",
     "make_solver",
+    "native_settings",
+    "qpsolvers_solvers",
     "register_solver",
     "registered_solvers",
+    "restore_solver",
     "solve",
     "solver_info",
     "unregister_solver",
