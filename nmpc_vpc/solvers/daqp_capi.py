@@ -278,11 +278,13 @@ def stack_bounds(bupper, blower, lb, ub, h, b):  # pragma: no cover - compiled
     bounds; ``blower`` of the ``G`` rows stays ``-inf`` (set once, when allocated).
     """
     ms, mi, me = ub.shape[0], h.shape[0], b.shape[0]
-    bupper[:ms] = ub
-    blower[:ms] = lb
-    bupper[ms:ms + mi] = h
-    bupper[ms + mi:ms + mi + me] = b
-    blower[ms + mi:ms + mi + me] = b
+    for i in range(ms):  # loops: cheaper than compiled slices on a few entries
+        bupper[i] = ub[i]
+        blower[i] = lb[i]
+    for i in range(mi):
+        bupper[ms + i] = h[i]
+    for i in range(me):
+        bupper[ms + mi + i] = blower[ms + mi + i] = b[i]
 
 
 @njit(cache=True, nogil=True)
@@ -313,8 +315,12 @@ def solve(handle, x_work, lam_work, x, y, z, z_box):  # pragma: no cover - compi
     exitflag = load_int32(handle[DAQP_EXITFLAG])
     if exitflag > 0:
         ms, mi, me = z_box.shape[0], z.shape[0], y.shape[0]
-        x[:] = x_work
-        z_box[:] = lam_work[:ms]
-        z[:] = lam_work[ms:ms + mi]
-        y[:] = lam_work[ms + mi:ms + mi + me]
+        for i in range(x.shape[0]):
+            x[i] = x_work[i]
+        for i in range(ms):
+            z_box[i] = lam_work[i]
+        for i in range(mi):
+            z[i] = lam_work[ms + i]
+        for i in range(me):
+            y[i] = lam_work[ms + mi + i]
     return exitflag, load_int32(handle[DAQP_ITER]), warm != 0

@@ -60,7 +60,14 @@ from ..qp import Residuals
 from ..solvers import QPResult, RawSolution, SolverOptions, WarmStart
 from ..solvers.result import assemble_result, infeasible_result
 from . import core, layout
-from .core import commit, error_input, linearization_plan, predict, shifted_warm_start
+from .core import (
+    commit,
+    copy_into,
+    error_input,
+    linearization_plan,
+    predict,
+    shifted_warm_start,
+)
 from .info import RecordStepInfo, StepInfo
 from .layout import (
     FLAG_WARM,
@@ -201,8 +208,8 @@ def step_kernel(ctx, x, t, rec):  # pragma: no cover - compiled
             else:
                 predict(z_free, z_jac, d, plan_x)
                 predict(u_free, u_jac, d, plan_u)
-        in_x[:] = x
-        in_w[:] = block(mem, mb, MEM_W_PREV)
+        copy_into(in_x, 0, x)
+        copy_into(in_w, 0, block(mem, mb, MEM_W_PREV))
         if ctx[CTX_EMBEDDED]:
             f64_array(args[IN_REF], 1)[0] = t
         # The generated SX code has no failing operation: its status is always 0.
@@ -244,16 +251,16 @@ def step_kernel(ctx, x, t, rec):  # pragma: no cover - compiled
         predict(z_free, z_jac, d, z_plan)
         predict(u_free, u_jac, d, u_plan)
         u, w = block(rec, rb, REC_U), block(rec, rb, REC_W)
-        u[:] = u_plan[:nu]
+        copy_into(u, 0, u_plan[:nu])
         if ctx[CTX_HEADING] >= 0:
             error_input(u, x[ctx[CTX_HEADING]], f64_array(ctx[CTX_REF0], 5), w)
         else:
-            w[:] = u
+            copy_into(w, 0, u)
         commit(mem, mb, z_plan, u_plan, d, z, z_box, True, w)
     else:  # the predictions at a zero decision, as the Python step reports
-        z_plan[:] = z_free
-        u_plan[:] = u_free
-    block(rec, rb, REC_ERROR)[:] = f64_array(res[OUT_ERROR], 3)
+        copy_into(z_plan, 0, z_free)
+        copy_into(u_plan, 0, u_free)
+    copy_into(block(rec, rb, REC_ERROR), 0, f64_array(res[OUT_ERROR], 3))
     sc[RS_SQP] = it + 1
     return code
 

@@ -28,8 +28,15 @@ from .layout import (
     MEM_U_PREV,
     MEM_W_PREV,
     PLAN_SHIFT,
-    block,
 )
+
+
+@njit(cache=True, nogil=True)
+def copy_into(dst, start, src):  # pragma: no cover - compiled
+    """``dst[start:start + len(src)] = src`` as a loop: on the few entries of a step's
+    blocks, a compiled slice assignment costs more than the copy itself."""
+    for i in range(src.shape[0]):
+        dst[start + i] = src[i]
 
 
 @njit(cache=True, nogil=True)
@@ -38,15 +45,18 @@ def linearization_plan(mem, bounds, N, out_x, out_u):  # pragma: no cover - comp
     (``(N + 1) nx``) and ``out_u`` (``N nu``): the memory's plan shifted by one stage,
     the last stage repeated, if it is the last successful plan; as it is otherwise
     (the reference's plan before a first step)."""
-    s = 1 if block(mem, bounds, MEM_FLAGS)[FLAG_PLAN] == PLAN_SHIFT else 0
-    px, pu = block(mem, bounds, MEM_PLAN_X), block(mem, bounds, MEM_PLAN_U)
+    # Spelled out as loops: slices of tiny arrays cost more than the copy here.
+    s = 1 if mem[bounds[MEM_FLAGS] + FLAG_PLAN] == PLAN_SHIFT else 0
+    ox, ou = bounds[MEM_PLAN_X], bounds[MEM_PLAN_U]
     nx, nu = out_x.shape[0] // (N + 1), out_u.shape[0] // N
     for k in range(N + 1):
-        src = min(k + s, N)
-        out_x[k * nx:(k + 1) * nx] = px[src * nx:(src + 1) * nx]
+        src = ox + min(k + s, N) * nx
+        for i in range(nx):
+            out_x[k * nx + i] = mem[src + i]
     for k in range(N):
-        src = min(k + s, N - 1)
-        out_u[k * nu:(k + 1) * nu] = pu[src * nu:(src + 1) * nu]
+        src = ou + min(k + s, N - 1) * nu
+        for i in range(nu):
+            out_u[k * nu + i] = mem[src + i]
 
 
 @njit(cache=True, nogil=True)
@@ -55,18 +65,16 @@ def shifted_warm_start(mem, bounds, n_held, nu, x, z, z_box):  # pragma: no cove
     input increments moved up one stage (the last one zero, the slacks kept) into
     ``x``, and its multipliers into ``z``, ``z_box`` (zeros when it had none).
     Returns whether it had multipliers."""
-    d = block(mem, bounds, MEM_LAST_D)
+    od = bounds[MEM_LAST_D]
     k = n_held * nu
-    x[:k - nu] = d[nu:k]
-    x[k - nu:k] = 0.0
-    x[k:] = d[k:]
-    duals = block(mem, bounds, MEM_FLAGS)[FLAG_DUALS] == 1.0
-    if duals:
-        z[:] = block(mem, bounds, MEM_LAST_Z)
-        z_box[:] = block(mem, bounds, MEM_LAST_ZB)
-    else:
-        z[:] = 0.0
-        z_box[:] = 0.0
+    for i in range(x.shape[0]):
+        x[i] = mem[od + i + nu] if i < k - nu else (0.0 if i < k else mem[od + i])
+    duals = mem[bounds[MEM_FLAGS] + FLAG_DUALS] == 1.0
+    oz, ozb = bounds[MEM_LAST_Z], bounds[MEM_LAST_ZB]
+    for i in range(z.shape[0]):
+        z[i] = mem[oz + i] if duals else 0.0
+    for i in range(z_box.shape[0]):
+        z_box[i] = mem[ozb + i] if duals else 0.0
     return duals
 
 
@@ -102,20 +110,19 @@ def commit(mem, bounds, z_plan, u_plan, d, z, z_box, has_duals, w):  # pragma: n
     """Write a solved step into the memory (§5.1): its plan, its decision and
     multipliers (the next warm start), the input applied (``u_plan``'s first stage) and
     its formulation input ``w``."""
-    nu = w.shape[0]
-    block(mem, bounds, MEM_PLAN_X)[:] = z_plan
-    block(mem, bounds, MEM_PLAN_U)[:] = u_plan
-    block(mem, bounds, MEM_LAST_D)[:] = d
+    copy_into(mem, bounds[MEM_PLAN_X], z_plan)
+    copy_into(mem, bounds[MEM_PLAN_U], u_plan)
+    copy_into(mem, bounds[MEM_LAST_D], d)
     if has_duals:
-        block(mem, bounds, MEM_LAST_Z)[:] = z
-        block(mem, bounds, MEM_LAST_ZB)[:] = z_box
-    block(mem, bounds, MEM_U_PREV)[:] = u_plan[:nu]
-    block(mem, bounds, MEM_W_PREV)[:] = w
-    flags = block(mem, bounds, MEM_FLAGS)
-    flags[FLAG_PLAN] = PLAN_SHIFT
-    flags[FLAG_AGE] = 0.0
-    flags[FLAG_WARM] = 1.0
-    flags[FLAG_DUALS] = 1.0 if has_duals else 0.0
+        copy_into(mem, bounds[MEM_LAST_Z], z)
+        copy_into(mem, bounds[MEM_LAST_ZB], z_box)
+    copy_into(mem, bounds[MEM_U_PREV], u_plan[:w.shape[0]])
+    copy_into(mem, bounds[MEM_W_PREV], w)
+    flags = bounds[MEM_FLAGS]
+    mem[flags + FLAG_PLAN] = PLAN_SHIFT
+    mem[flags + FLAG_AGE] = 0.0
+    mem[flags + FLAG_WARM] = 1.0
+    mem[flags + FLAG_DUALS] = 1.0 if has_duals else 0.0
 
 
 def formulation_input(u: np.ndarray, x: np.ndarray, ref0: np.ndarray, heading: int | None
