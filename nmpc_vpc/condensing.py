@@ -1,4 +1,4 @@
-"""Condensed MPC problems, derived symbolically by CasADi (SPEC sections 2-3).
+"""Condensed MPC problems, derived symbolically by CasADi (docs/formulation.md §3).
 
 Each formulation writes the predicted trajectory, the cost and the constraints as CasADi
 expressions of the decision vector ``dec = (d, s)``: ``d`` stacks the input increments
@@ -325,18 +325,18 @@ class Condensed:
         s = self.settings
         if s.terminal is None:
             return None
-        if isinstance(s.terminal, str):  # "riccati": SPEC 3
+        if isinstance(s.terminal, str):  # "riccati": §3.6
             lin = pose_error_linearization(s.model)
             Ac, Bc = lin(ref_pose, v_r, w_r)
             Ad, Bd = discretize_linear(Ac, Bc, s.dt, s.discretization)
             P = sda_riccati(Ad, Bd, ca.DM(Qe), s.R)
-            # No stabilizing solution when the reference stops: fall back to Q (SPEC 3).
+            # No stabilizing solution when the reference stops: fall back to Q (§3.6).
             P = ca.if_else(ca.fabs(v_r) > 1e-3, P, ca.DM(Qe))
             return s.terminal_scale * P
         return s.terminal_scale * ca.DM(s.terminal)
 
     def _paper(self, x, w_prev, W, error0, ref_pose, v_r, w_r, plan_x, plan_u):
-        """Eqs. (13)-(26) as printed (SPEC 2)."""
+        """Eqs. (13)-(26) as printed (§3.2)."""
         s = self.settings
         N, Nu, T = s.N, s.Nu, s.dt
         psi2 = T * ca.DM([[1, 0], [0, 0], [0, 1]])  # eq. (14)
@@ -363,7 +363,7 @@ class Condensed:
         return Z, U, J, Z
 
     def _ltv(self, x, w_prev, W, error0, ref_pose, v_r, w_r, plan_x, plan_u):
-        """Error model linearized along the reference, exact condensing (SPEC 3)."""
+        """Error model linearized along the reference, exact condensing (§3.4)."""
         s = self.settings
         lin = pose_error_linearization(s.model)
         Z, J = [error0], 0
@@ -382,7 +382,7 @@ class Condensed:
         return Z, U, J, Z
 
     def _rti(self, x, w_prev, W, error0, ref_pose, v_r, w_r, plan_x, plan_u):
-        """Nonlinear model linearized along the shifted previous plan (SPEC 3)."""
+        """Nonlinear model linearized along the shifted previous plan (§3.3)."""
         s = self.settings
         model = s.model
         nx, N = model.nx, s.N

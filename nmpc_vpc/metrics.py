@@ -11,7 +11,7 @@ from typing import Any
 
 import numpy as np
 
-#: Radius of the "tube" around the reference (SPEC / issue: 1 cm).
+#: Radius of the "tube" around the reference (1 cm, docs/formulation.md §9.5).
 TUBE = 0.01
 
 

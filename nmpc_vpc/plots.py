@@ -10,13 +10,23 @@ from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import Any, Protocol
 
 import numpy as np
 from matplotlib.figure import Figure
 
-if TYPE_CHECKING:  # pragma: no cover
-    from .simulate import SimResult
+
+class SimResult(Protocol):
+    """What the figures read of a closed-loop run: the arrays and metadata of
+    :class:`nmpc_vpc.SimResult` (which the simulator returns)."""
+
+    time: np.ndarray
+    state: np.ndarray
+    input: np.ndarray
+    reference: np.ndarray
+    reference_input: np.ndarray
+    error: np.ndarray
+    meta: dict[str, Any]
 
 DPI = 100
 SIZE = (6.0, 4.0)

@@ -5,7 +5,7 @@ A :class:`QP` is ::
     minimize    1/2 x' P x + q' x
     subject to  G x <= h,   A x = b,   lb <= x <= ub
 
-with qpsolvers' names and meaning (SPEC section 4). The paper's condensed problem
+with qpsolvers' names and meaning (docs/formulation.md §4.1). The paper's condensed problem
 (eqs. 24-26) maps onto it as ``P = M``, ``q = c``, ``G = E``, ``h = r`` and
 ``lb, ub = Du-, Du+``.
 

@@ -1,7 +1,7 @@
 """Reference trajectories ``t -> (x_r, y_r, theta_r, v_r, omega_r)``.
 
 A reference is a planar curve in time. Heading, speed and turn rate follow from the
-curve by differentiation (SPEC 8)::
+curve by differentiation (docs/formulation.md §1.7)::
 
     theta_r = atan2(y', x'),  v_r = sqrt(x'^2 + y'^2),
     omega_r = (x' y'' - y' x'') / (x'^2 + y'^2)
@@ -142,7 +142,7 @@ def circle(radius: float = 1.0, speed: float = 0.2, start: Sequence[float] = (1.
            heading: float = 0.0, clockwise: bool = False) -> CurveReference:
     """A circle traversed at constant speed, starting at ``start`` with ``heading``.
 
-    The paper's circle (SPEC 8) is ``radius = 1``, ``speed = 0.2`` (so ``omega_r = 0.2``)
+    The paper's circle (§9.2) is ``radius = 1``, ``speed = 0.2`` (so ``omega_r = 0.2``)
     from ``X_r(0) = (1, 0, 0)``.
     """
     if radius <= 0 or speed <= 0:

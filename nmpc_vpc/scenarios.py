@@ -1,4 +1,6 @@
-"""Ready-made closed-loop scenarios: the paper's two (SPEC 8) and a car on a sinusoid.
+"""Ready-made closed-loop scenarios: the paper's two and a car on a sinusoid.
+
+The paper's experiments and what we changed of them: docs/formulation.md §9.
 
 A :class:`Scenario` bundles a model, a reference, an initial state, a duration and the
 controller settings of the experiment; :func:`nmpc_vpc.simulate` runs it with any
@@ -20,7 +22,7 @@ from .errors import ModelError
 from .models import Model, differential_drive, kinematic_bicycle
 from .references import Reference, circle, figure8, sinusoid
 
-#: Physical limits of the paper presets (SPEC 8): |Dv| <= 0.05 m/s, |Domega| <= 0.2 rad/s
+#: Physical limits of the paper presets (§9.1): |Dv| <= 0.05 m/s, |Domega| <= 0.2 rad/s
 #: per step; |v| <= 0.5 m/s and |omega| <= 1 rad/s are the model's input limits.
 PAPER_INCREMENTS = (0.05, 0.2)
 
@@ -86,7 +88,7 @@ TUNINGS = ("paper", "tuned")
 
 
 def _paper_controller(tuning: str) -> dict[str, Any]:
-    # SPEC 8: N = 3, Nu = 2, eta1 = 3 I, eta2 = I, T = 0.1 s.
+    # §9.1: N = 3, Nu = 2, eta1 = 3 I, eta2 = I, T = 0.1 s.
     if tuning not in TUNINGS:
         raise ModelError(f"tuning {tuning!r} is unknown; use one of {', '.join(TUNINGS)}.")
     base = {"horizon": 3, "control_horizon": 2, "Q": 3.0, "R": 1.0, "dt": 0.1,
@@ -101,7 +103,7 @@ def paper_circle(start: str = "ahead", duration: float = 10 * np.pi, tuning: str
     Parameters
     ----------
     start : {"ahead", "behind"}
-        The paper's sentence contradicts itself (SPEC 8). ``"ahead"`` follows its symbols:
+        The paper's sentence contradicts itself (§9.2). ``"ahead"`` follows its symbols:
         reference from ``X_r(0) = (1, 0, 0)``, robot at ``X(0) = (1.2, 0, 0)``, 0.2 m ahead
         on the track. ``"behind"`` follows its words: the reference starts at 1.2, the
         robot at 1.0.
@@ -131,7 +133,7 @@ def paper_circle(start: str = "ahead", duration: float = 10 * np.pi, tuning: str
 def paper_figure8(duration: float = 40 * np.pi, tuning: str = "paper") -> Scenario:
     """The paper's figure 8 (Section 5.2): ``x_r = sin(0.1 t)``, ``y_r = 2 sin(0.05 t)``.
 
-    Reference from ``(0, 0, 0.7854)``, robot from ``(0.3, 0, 0.7)`` (SPEC 8); one period
+    Reference from ``(0, 0, 0.7854)``, robot from ``(0.3, 0, 0.7)`` (§9.3); one period
     is 40 pi s. With the paper's weights at N = 3 the lateral error stays at 0.16-0.2 m
     for the whole period; ``tuning="tuned"`` (:data:`TUNED`) reaches 1 cm within 6 s.
     """
@@ -149,7 +151,7 @@ def sinusoid_bicycle(duration: float = 16.0) -> Scenario:
     """A kinematic bicycle (car, L = 2.7 m) on a sinusoid at 5 m/s, starting 1 m off.
 
     Stands in for the paper's CarSim experiment (Fig. 19), which needs proprietary
-    software (SPEC 8).
+    software (§9.4).
     """
     model = kinematic_bicycle(wheelbase=2.7, v_min=0.0, v_max=10.0, steer_max=0.5)
     ref = sinusoid(amplitude=2.0, wavelength=40.0, speed=5.0)

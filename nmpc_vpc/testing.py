@@ -1,7 +1,7 @@
 """QP generators for tests, benchmarks and examples, and a temporary solver registration.
 
 Everything here is seeded and deterministic. :func:`paper_qp` builds the paper's
-condensed QP (SPEC section 2, eqs. 18-26) directly with numpy, independently of the
+condensed QP (§3.2) directly with numpy, independently of the
 CasADi condensing in :mod:`nmpc_vpc.condensing`, so that each can check the other.
 :func:`registered_solver` registers a test double for the length of a ``with`` block.
 """
@@ -161,7 +161,7 @@ def paper_qp(
     du_max: tuple[float, float] = (0.03, 0.06),
     x_max: float = 1.0,
 ) -> QP:
-    """The paper's condensed QP, eqs. (18)-(26), as SPEC section 2 reconstructs it.
+    """The paper's condensed QP, eqs. (18)-(26), as §3.2 reconstructs it.
 
     Parameters
     ----------
@@ -179,7 +179,8 @@ def paper_qp(
     eta1, eta2 : float
         Weights ``Q = eta1 I``, ``R = eta2 I``.
     u_max, du_max, x_max : bounds
-        ``|u_e| <= u_max``, ``|Du_e| <= du_max``, ``|X_e| <= x_max`` (SPEC defaults).
+        ``|u_e| <= u_max``, ``|Du_e| <= du_max``, ``|X_e| <= x_max`` (the defaults of
+        docs/formulation.md §3.2).
     """
     x_e = np.array([0.05, -0.03, 0.02]) if x_e is None else np.asarray(x_e, dtype=float)
     u_prev = np.array([0.01, -0.02]) if u_e_prev is None else np.asarray(u_e_prev, float)

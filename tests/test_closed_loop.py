@@ -36,7 +36,7 @@ def test_quick_start_as_written():
 def test_circle_reaches_the_1cm_tube(circle_runs, solver):
     m = circle_runs[solver].metrics
     assert m.solve_success_rate == 1.0 and m.fallbacks == 0
-    assert m.time_to_tube < 2.5  # SPEC 8: exact solvers reach 1 cm at about 1.8 s
+    assert m.time_to_tube < 2.5  # §9.2: exact solvers reach 1 cm at about 1.8 s
     assert np.isfinite(m.time_in_tube)
     assert m.max_violation <= 1e-6
 
@@ -59,7 +59,7 @@ def test_every_formulation_runs_on_both_presets(scenario, formulation):
     if scenario == "paper-circle":
         assert m.time_to_tube < 2.5
     else:
-        # The paper's weights leave the lateral offset of SPEC 8 (0.16-0.2 m) at N = 3.
+        # The paper's weights leave the lateral offset of §9.3 (0.16-0.2 m) at N = 3.
         assert 0.15 < m.rmse_position_after < 0.22
 
 
@@ -78,7 +78,7 @@ def test_riccati_terminal_cost_closes_the_figure8_gap():
 
 def test_circle_started_behind_ends_a_few_cm_off():
     m = nv.simulate("paper-circle-behind", solver="daqp", formulation="ltv").metrics
-    assert 0.02 < m.final_position_error < 0.04  # SPEC 8: about 2.8 cm after 31 s
+    assert 0.02 < m.final_position_error < 0.04  # §9.2: about 2.8 cm after 31 s
 
 
 def test_bicycle_tracks_a_sinusoid():
@@ -243,4 +243,4 @@ def test_paper_fallbacks_respect_the_error_input_limits():
         res = nv.simulate(nv.scenarios.paper_figure8(), solver="never", formulation="paper",
                           duration=5.0)
     assert res.metrics.fallbacks == res.input.shape[0]
-    assert res.metrics.max_violation <= 1e-12  # u_e and Du_e bounds of SPEC 2 hold
+    assert res.metrics.max_violation <= 1e-12  # u_e and Du_e bounds of §3.2 hold

@@ -114,7 +114,7 @@ def test_figure8_derivatives_match_the_paper_curve():
     np.testing.assert_allclose(s[:, 2], np.arctan2(dy, dx), atol=1e-12)
     np.testing.assert_allclose(s[:, 3], np.hypot(dx, dy), atol=1e-12)
     np.testing.assert_allclose(s[:, 4], (dx * ddy - dy * ddx) / (dx**2 + dy**2), atol=1e-12)
-    assert s[0, 2] == pytest.approx(0.7854, abs=1e-4)  # SPEC 8: X_r(0) = (0, 0, 0.7854)
+    assert s[0, 2] == pytest.approx(0.7854, abs=1e-4)  # §9.3: X_r(0) = (0, 0, 0.7854)
     assert ref.period == pytest.approx(40 * np.pi)
 
 
@@ -185,7 +185,7 @@ def test_casadi_paper_formulation_equals_the_numpy_reconstruction(seed):
     np.testing.assert_allclose(sorted_rows(out.qp.G, out.qp.h),
                                sorted_rows(expect.G, expect.h), atol=1e-14)
     np.testing.assert_allclose(out.qp.lb, expect.lb)
-    # The lateral rows of H vanish (SPEC 2): y_e is not steerable inside the horizon.
+    # The lateral rows of H vanish (§3.2): y_e is not steerable inside the horizon.
     assert np.all(out.z_jac.reshape(4, 3, -1)[:, 1, :] == 0)
 
 

@@ -109,7 +109,7 @@ def test_mpc_sequence_agrees_stateful(name):
 
 
 def test_vpcdnn_steps_on_the_paper_sequence():
-    """SPEC 6's measurement: median 6 steps cold to 1e-6 (worst 18). Fewer warm."""
+    """Measured (docs/formulation.md §7.8): median 6 steps cold to 1e-6 (worst 18). Fewer warm."""
     qps = paper_qp_sequence(50, seed=0)
     cold = [nv.solve(qp, "vpcdnn").iterations for qp in qps]
     s, prev, warm = nv.make_solver("vpcdnn"), None, []
@@ -201,7 +201,7 @@ def test_vpcdnn_paper_diverges_honestly_with_too_large_a_step():
 
 
 def test_paper_gain_is_constant_in_practice():
-    """SPEC 5, error 4: lambda = 0.1, kappa = 1e-4 with h = 1e-3 shrink the error by a
+    """§6.2: lambda = 0.1, kappa = 1e-4 with h = 1e-3 shrink the error by a
     factor 1 - 1e-4 per step: the corrected network with the paper's gain crawls."""
     res = nv.solve(paper_qp(), "vpcdnn", preset="paper", smoothing="fixed", max_iter=20,
                    record=True)

@@ -209,5 +209,5 @@ def test_load_validates(tmp_path):
 
 def test_paper_qp_dimensions_match_spec():
     qp = paper_qp()
-    assert (qp.n, qp.m_ineq) == (4, 26)  # SPEC 2: 4 variables, 26 rows, 8 bounds
+    assert (qp.n, qp.m_ineq) == (4, 26)  # §3.2: 4 variables, 26 rows, 8 bounds
     assert qp.lb.shape == qp.ub.shape == (4,)

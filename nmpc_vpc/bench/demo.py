@@ -63,7 +63,8 @@ def _row(res: SimResult, tuning: str) -> dict[str, Any]:
 
 
 def w_rank() -> tuple[int, int]:
-    """Rank and size of eq. (35)'s W = [[M, E'], [E, 0]] on the paper QP (SPEC 5)."""
+    """Rank and size of eq. (35)'s W = [[M, E'], [E, 0]] on the paper QP
+    (docs/formulation.md §6.2)."""
     from ..testing import paper_qp
 
     qp = paper_qp()
@@ -171,7 +172,7 @@ def _claims(runs, circle: str, fig8: str, tuned: str, neural: str) -> list[dict[
         "claim": "Circle: tracking errors converge quickly to zero (Figs. 8-9)",
         "measured": f"1 cm reached at {sec(c.time_to_tube)}, held from {sec(c.time_in_tube)}; "
                     f"RMSE after 5 s {num(c.rmse_position_after)} m" if c else "-",
-        "alternative": "holds as claimed (the robot starts 0.2 m ahead, SPEC 8)"})
+        "alternative": "holds as claimed (the robot starts 0.2 m ahead, §9.2)"})
     claims.append({
         "claim": "Figure 8: tracking errors converge quickly to zero (Figs. 14-15)",
         "measured": (f"with the paper's QP and weights at N = 3 the position error stays at "
@@ -188,7 +189,7 @@ def _claims(runs, circle: str, fig8: str, tuned: str, neural: str) -> list[dict[
         "measured": f"W has rank {rank} of {size}; eq. (35) as printed solved "
                     f"{vp.solve_success_rate:.0%} of the figure-8 QPs" if vp else
                     f"W has rank {rank} of {size}",
-        "alternative": "corrected VPCDNN (smoothed Fischer-Burmeister KKT map, SPEC 6): "
+        "alternative": "corrected VPCDNN (smoothed Fischer-Burmeister KKT map, §7): "
                        f"{m(fig8, 'paper', 'vpcdnn').solve_success_rate:.0%} solved"
         if m(fig8, "paper", "vpcdnn") else "-"})
     v, g = m(fig8, "paper", "vpcdnn"), m(fig8, "paper", "grnn")

@@ -71,8 +71,8 @@ class Model:
         States that are angles: differences of them are wrapped to (-pi, pi].
     pose : (int, int, int) or None
         Indices of the position and heading for planar vehicles; enables tracking of
-        curve references, the tracking error of SPEC eq. (3), and the ``"ltv"``
-        formulation and Riccati terminal cost.
+        curve references, the tracking error of eq. (3) (docs/formulation.md §2.1), and
+        the ``"ltv"`` formulation and Riccati terminal cost.
     flat_input : callable, optional
         ``(v_r, omega_r) -> u_r`` as CasADi expressions: the input that makes the model
         follow a curve with speed ``v_r`` and turn rate ``omega_r``.

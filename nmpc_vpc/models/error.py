@@ -1,4 +1,4 @@
-"""Tracking error of a planar vehicle and its dynamics (SPEC 1, paper eqs. 3-7).
+"""Tracking error of a planar vehicle and its dynamics (docs/formulation.md §2).
 
 The error of a pose ``X = (x, y, theta)`` against a reference pose ``X_r`` is expressed
 in the robot frame, eq. (3)::

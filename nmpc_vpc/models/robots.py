@@ -31,7 +31,7 @@ def differential_drive(
     omega_max: float = 1.0,
     wheel_speed_max: float | None = None,
 ) -> Model:
-    """The paper's two-wheel differential-drive robot (SPEC 1, eq. 1).
+    """The paper's two-wheel differential-drive robot (§1.2).
 
     Inputs ``(v [m/s], omega [rad/s])`` with ``v = (v_R + v_L)/2`` and
     ``omega = (v_R - v_L)/l_f``, the standard right-hand convention (the paper prints
@@ -43,7 +43,7 @@ def differential_drive(
     track : float
         Wheel track ``l_f`` in metres (the paper gives none; 0.3 m is ours).
     v_max, omega_max : float
-        Symmetric limits on ``|v|`` and ``|omega|`` (SPEC 8 preset values).
+        Symmetric limits on ``|v|`` and ``|omega|`` (§9.1 preset values).
     wheel_speed_max : float, optional
         Limit on ``|v_L|`` and ``|v_R|`` in m/s (None: no wheel-speed rows).
     """
@@ -78,7 +78,8 @@ def kinematic_bicycle(
     v_max: float = 10.0,
     steer_max: float = 0.5,
 ) -> Model:
-    """Kinematic bicycle, rear-axle reference: a car-like model (SPEC 8, instead of CarSim).
+    """Kinematic bicycle, rear-axle reference: a car-like model (docs/formulation.md §1.3;
+    it stands in for CarSim, §9.4).
 
     ``x' = v cos(theta)``, ``y' = v sin(theta)``, ``theta' = v tan(delta) / L``, inputs
     ``(v [m/s], delta [rad])``. The flat input of a curve with speed ``v_r`` and turn

@@ -70,9 +70,9 @@ class NeuralTrace:
     state : ndarray, shape (K, nv)
         Network state, laid out as ``blocks``.
     error_norm : ndarray, shape (K,)
-        ``||e||_2`` of the network's own error function (SPEC 5-7).
+        ``||e||_2`` of the network's own error function (§6.1).
     primal, dual, gap, dual_sign : ndarray, shape (K,)
-        Our residuals (SPEC 4) at each state.
+        Our residuals (§4.3) at each state.
     blocks : tuple of (str, int)
         Names and lengths of the consecutive blocks of ``state``, first ``("d", n)``.
     """

@@ -4,11 +4,11 @@ One kernel per network family, each running the network's explicit Euler steps f
 step ``k0`` to at most ``k1`` on a packed problem, so that a Python driver can run
 them in chunks (time limits, traces) or in a single call (the fast path):
 
-- :func:`vpcdnn_run`: the corrected VPCDNN (SPEC 6), zeroing dynamics on the smoothed
+- :func:`vpcdnn_run`: the corrected VPCDNN (§7), zeroing dynamics on the smoothed
   Fischer-Burmeister KKT map, one reduced ``(n + p)``-square solve per step;
-- :func:`grnn_run`: the projected primal-dual gradient network (SPEC 7), extragradient
+- :func:`grnn_run`: the projected primal-dual gradient network (§8.1), extragradient
   form, no factorization;
-- :func:`wnet_run`: the paper's networks on ``W p = l`` (SPEC 5 and 7): ``dp = -g(tau) S
+- :func:`wnet_run`: the paper's networks on ``W p = l`` (§6.3): ``dp = -g(tau) S
   P_Omega(W p - l)`` with ``S = pinv(W)`` ("vpcdnn-paper") or ``S = W'`` ("grnn-paper").
 
 Every kernel has a numpy twin in :mod:`nmpc_vpc.solvers._neural_numpy` with the same
@@ -30,7 +30,7 @@ Packed arguments (built by :mod:`nmpc_vpc.solvers._neural`):
 ``ints``
     ``[n, m, p, mg, nu, nl, gidx (mg), uidx (nu), lidx (nl)]``: sizes, then the rows of
     ``G`` with finite ``h`` and the variables with a finite upper / lower bound, i.e.
-    the rows of ``Gt = [G; I; -I]`` kept by SPEC 6.
+    the rows of ``Gt = [G; I; -I]`` kept by §7.1.
 ``buf``
     ``[x (n) | y (p) | z (m) | z_box (n) | p (nv) | best p (nv) | scalars]``: the
     returned point in qpsolvers' signs, then the network state carried from one chunk
@@ -75,7 +75,7 @@ from ..kkt import dense_kkt
 
 # Return codes.
 RUNNING, CONVERGED, STALLED, DIVERGED = 0, 1, 2, 3
-# Gain types, lambda(tau) (SPEC 6): lambda0 exp(kappa tau), lambda0 (tau^q + q), lambda0.
+# Gain types, lambda(tau) (§7.2): lambda0 exp(kappa tau), lambda0 (tau^q + q), lambda0.
 GAIN_EXP, GAIN_POWER, GAIN_CONSTANT = 0, 1, 2
 # Activation F of the error dynamics e' = -lambda F(e).
 ACT_LINEAR, ACT_POWER_SIGMOID = 0, 1
@@ -185,7 +185,7 @@ def refill(data, ints, P, q, G, h, A, b, lb, ub):  # pragma: no cover - compiled
 
 @njit(**_OPT)
 def gain(code, lambda0, kappa, exponent, tau):  # pragma: no cover - compiled
-    """The varying gain lambda(tau) of SPEC 6."""
+    """The varying gain lambda(tau) of §7.2."""
     if code == GAIN_EXP:
         return lambda0 * math.exp(kappa * tau)
     if code == GAIN_POWER:
@@ -384,7 +384,7 @@ def _state(buf, n, m, pe, nv):  # pragma: no cover - compiled
 # --------------------------------------------------------------------------- vpcdnn
 @njit(fastmath=_FM, **_OPT)
 def _fb_rows(a, b, mu, phi, ida, db):  # pragma: no cover - compiled
-    """``phi_mu(a_i, b_i)``, ``1 / D_a`` and ``D_b`` (SPEC 6) for every row, each
+    """``phi_mu(a_i, b_i)``, ``1 / D_a`` and ``D_b`` (§7.4) for every row, each
     without cancellation; see :func:`fischer_burmeister`. Branch-free, so it vectorizes.
     """
     for r in range(a.shape[0]):
@@ -402,7 +402,7 @@ def _fb_rows(a, b, mu, phi, ida, db):  # pragma: no cover - compiled
 
 @njit(**_OPT)
 def fischer_burmeister(a, b, mu):  # pragma: no cover - compiled
-    """``(phi_mu(a, b), 1 / D_a, D_b)`` of SPEC 6, each without cancellation.
+    """``(phi_mu(a, b), 1 / D_a, D_b)`` of §7.4, each without cancellation.
 
     ``rho = sqrt(a^2 + b^2 + 2 mu)``; ``phi = a + b - rho`` is evaluated as
     ``2 (ab - mu) / (a + b + rho)`` when ``a + b > 0``; ``D_a = 1 - a/rho`` as
@@ -420,7 +420,7 @@ def fischer_burmeister(a, b, mu):  # pragma: no cover - compiled
 @njit(fastmath=_FM, **_OPT)
 def _vp_eval(P, q, GT, hk, A, b, lb, ub, uidx, lidx, p, mu, e, s, iDa, Db, Pd):
     # pragma: no cover - compiled
-    """Error ``e = Phi_mu(p)`` (SPEC 6), slacks ``s = ht - Gt d``, ``1/D_a``, ``D_b``
+    """Error ``e = Phi_mu(p)`` (§7.1), slacks ``s = ht - Gt d``, ``1/D_a``, ``D_b``
     and ``P d``.
 
     ``p = [d | y_G | y_ub | y_lb | w]``, ``e`` in the same layout: the Lagrangian
@@ -466,7 +466,7 @@ def _vp_eval(P, q, GT, hk, A, b, lb, ub, uidx, lidx, p, mu, e, s, iDa, Db, Pd):
 
 @njit(**_OPT)
 def _vp_inline(q, hk, b, lb, ub, uidx, lidx, p, e, s, Pd, zb):  # pragma: no cover - compiled
-    """Our residuals (SPEC 4) at ``p`` from the quantities the error evaluation has
+    """Our residuals (§4.3) at ``p`` from the quantities the error evaluation has
     already computed: the formulas of ``dense_kkt`` in ``O(n + m)``, equal to its result
     up to rounding. A screen: convergence is confirmed by ``dense_kkt`` itself."""
     n = q.shape[0]
@@ -552,7 +552,7 @@ def _vp_unpack(p, n, m, pe, gidx, uidx, lidx, out):  # pragma: no cover - compil
 @njit(fastmath=_FM, **_OPT)
 def _vp_direction(P, GT, A, uidx, lidx, F, iDa, Db, scale, M, rhs, dp, wv, ry, tmp):
     # pragma: no cover - compiled
-    """Solve ``J dp = -scale F`` (SPEC 6) through the reduced system.
+    """Solve ``J dp = -scale F`` (§7.4) through the reduced system.
 
     Eliminating the row multipliers, ``dy = (-r_y + D_b Gt dd) / D_a``, leaves
     ``[[P + Gt' diag(D_b/D_a) Gt, A'], [A, 0]] [dd; dw] = [-r_d + Gt'(r_y / D_a); -r_eq]``
@@ -619,7 +619,7 @@ def _vp_direction(P, GT, A, uidx, lidx, F, iDa, Db, scale, M, rhs, dp, wv, ry, t
 @njit(**_OPT)
 def vpcdnn_run(data, ints, buf, warm, rec, ctl):
     # pragma: no cover - compiled
-    """Corrected VPCDNN (SPEC 6) from step ``k0`` to at most ``k1`` (module docstring).
+    """Corrected VPCDNN (§7) from step ``k0`` to at most ``k1`` (module docstring).
 
     Per step: ``alpha_k = min(h lambda(tau_k), 1 / max_i F(e_i)/e_i)`` (``min(1, h
     lambda)`` for the linear activation), ``dp`` from ``J dp = -alpha_k F(e)``, optional
@@ -657,7 +657,7 @@ def vpcdnn_run(data, ints, buf, warm, rec, ctl):
     M = work[o + nk:o + nk * (nk + 1)].reshape((nk, nk))
 
     k = k0
-    if k0 == 0:  # start at zero or at the warm start (SPEC 6)
+    if k0 == 0:  # start at zero or at the warm start (§7.7)
         if warm.shape[0] == 0:
             for i in range(nv):
                 p[i] = 0.0
@@ -739,7 +739,7 @@ def vpcdnn_run(data, ints, buf, warm, rec, ctl):
                 break
         if k >= k1:
             break
-        # Euler step in tau with the capped gain (SPEC 6): J dp = -alpha_k F(e).
+        # Euler step in tau with the capped gain (§7.3): J dp = -alpha_k F(e).
         if act == ACT_LINEAR:
             Fe, ratio, slope = e, 1.0, err * err
         else:
@@ -765,7 +765,7 @@ def vpcdnn_run(data, ints, buf, warm, rec, ctl):
 # --------------------------------------------------------------------------- grnn
 @njit(fastmath=_FM, **_OPT)
 def _gr_F(P, q, GT, hk, A, b, z, F, Pd):  # pragma: no cover - compiled
-    """``F(z) = Ht z + qt`` (SPEC 7) for ``z = [d | y_G | w]``:
+    """``F(z) = Ht z + qt`` (§8.1) for ``z = [d | y_G | w]``:
     ``(P d + q + G' y + A' w, h - G d, b - A d)``; also ``P d``."""
     n = q.shape[0]
     mg = hk.shape[0]
@@ -871,7 +871,7 @@ def _gr_unpack(z, F, n, m, pe, lb, ub, gidx, out):  # pragma: no cover - compile
 @njit(**_OPT)
 def grnn_run(data, ints, buf, warm, rec, ctl):
     # pragma: no cover - compiled
-    """Projected primal-dual gradient network (SPEC 7) from step ``k0`` to ``k1``.
+    """Projected primal-dual gradient network (§8.1) from step ``k0`` to ``k1``.
 
     Extragradient form with the constant gain ``beta = 0.9/||Ht||_2``:
     ``zbar = P_Omega(z - beta F(z))``, ``z+ = P_Omega(z - beta F(zbar))`` (an Euler step

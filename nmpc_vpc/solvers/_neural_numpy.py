@@ -3,7 +3,7 @@
 Same algorithms, same state layout, same stopping rules; vectorized numpy (and
 ``scipy.linalg`` triangular solves) instead of compiled loops, so answers agree with
 the compiled kernels up to rounding. The bounds are materialized as the rows
-``Gt = [G; I; -I]`` of SPEC 6 here, where the kernels address them by index. Our
+``Gt = [G; I; -I]`` of docs/formulation.md §7.1 here, where the kernels address them by index. Our
 residuals come from :meth:`nmpc_vpc.QP.check`, as they do in the
 :class:`~nmpc_vpc.solvers.Solver`. These run at Python speed (tens of microseconds per
 step): they are the readable reference, and the fallback when numba is unavailable.
@@ -55,7 +55,7 @@ class Problem:
         return self.b.shape[0]
 
     def rows(self) -> tuple[np.ndarray, np.ndarray]:
-        """``Gt = [G_kept; I_ub; -I_lb]`` and ``ht = [h_kept; ub; -lb]`` (SPEC 6)."""
+        """``Gt = [G_kept; I_ub; -I_lb]`` and ``ht = [h_kept; ub; -lb]`` (§7.1)."""
         eye = np.eye(self.n)
         Gt = np.vstack([self.G[self.gidx], eye[self.uidx], -eye[self.lidx]])
         ht = np.concatenate([self.h[self.gidx], self.ub[self.uidx], -self.lb[self.lidx]])
@@ -142,7 +142,7 @@ def activate(act: int, e: np.ndarray) -> tuple[np.ndarray, float, float]:
 
 
 def fischer_burmeister(a: np.ndarray, b: np.ndarray, mu: float):
-    """``(phi_mu(a, b), 1 / D_a, D_b)`` elementwise, without cancellation (SPEC 6), as
+    """``(phi_mu(a, b), 1 / D_a, D_b)`` elementwise, without cancellation (§7.4), as
     :func:`nmpc_vpc.solvers._neural_kernels.fischer_burmeister`."""
     rho = np.sqrt(a * a + b * b + 2.0 * mu)
     s = a + b
@@ -182,7 +182,7 @@ class VPCDNN:
         self.eps = 1e-30 * max(1.0, float(np.max(np.abs(prob.P), initial=0.0)))
 
     def _eval(self, p: np.ndarray, mu: float):
-        """``(e, s, 1/D_a, D_b, P d)`` at ``p`` (SPEC 6)."""
+        """``(e, s, 1/D_a, D_b, P d)`` at ``p`` (§7.1)."""
         pr, Gt, ht = self.prob, self.Gt, self.ht
         n, mt = pr.n, Gt.shape[0]
         d, y, w = p[:n], p[n:n + mt], p[n + mt:]
@@ -348,7 +348,7 @@ class GRNN:
         self.hi = np.concatenate([pr.ub, np.full(mg + pe, np.inf)])
 
     def _F(self, z: np.ndarray) -> np.ndarray:
-        """``F(z) = Ht z + qt`` (SPEC 7)."""
+        """``F(z) = Ht z + qt`` (§8.1)."""
         pr = self.prob
         n, mg = pr.n, self.hk.size
         d, y, w = z[:n], z[n:n + mg], z[n + mg:]

@@ -1,27 +1,26 @@
 """Gradient recurrent networks: "grnn" (correct baseline) and "grnn-paper" (on ``W p = l``).
 
-"grnn" (SPEC 7) is the projected primal-dual gradient network, the paper's
+"grnn" (§8.1) is the projected primal-dual gradient network, the paper's
 time-invariant baseline (its ref. [31]) done correctly: state ``z = (d, y_G, w)``,
 ``F(z) = Ht z + qt`` with ``Ht = [[P, G', A'], [-G, 0, 0], [-A, 0, 0]]``,
 ``qt = (q, h, b)``, ``Omega = [lb, ub] x R+ x R^p``; its equilibria are exactly the
 KKT points. No factorization, a constant gain, many cheap steps.
 
-Discretization. SPEC 7 writes ``z' = gamma (P_Omega(z - F(z)) - z)`` with explicit
-Euler at ``h gamma = 1/||Ht||_2``. That Euler map is ``I - Ht/||Ht||`` near the
-optimum, whose eigenvalues leave the unit disc whenever an active row couples
-strongly to a weakly curved direction of ``P`` (``Ht`` has eigenvalues ``~ eps/2 +- i
-g``): measured, it converges on the paper QP (33 median steps) but diverges or stalls on
-23 of 30 random QPs of ``tests/test_solvers.py``. We keep the network and its constant
-gain and use the extragradient (predictor-corrector) form of the same projection
-dynamics, ``z' = gamma (P_Omega(z - beta F(zbar)) - z)``, ``zbar = P_Omega(z - beta
-F(z))``, ``beta = 0.9/||Ht||_2``, Euler with ``h gamma = 1``: Korpelevich's method,
-which converges for every monotone affine ``F`` (ours: ``Ht + Ht'`` is PSD) when
-``beta < 1/||Ht||_2``. Stop when the projection residual
-``||z - P_Omega(z - F(z))||_inf`` and our residuals (SPEC 4) are both within ``tol``.
-The bound multipliers are implied by the projection, ``z_box = w - P_box(w)`` with
-``w = d - F_d(z)``.
+Discretization (docs/formulation.md §8.1). The plain network is ``z' = gamma (P_Omega(z
+- F(z)) - z)`` with explicit Euler at ``h gamma = 1/||Ht||_2``. That Euler map is ``I -
+Ht/||Ht||`` near the optimum, whose eigenvalues leave the unit disc whenever an active
+row couples strongly to a weakly curved direction of ``P`` (``Ht`` has eigenvalues ``~
+eps/2 +- i g``): measured, it converges on the paper QP (33 median steps) but diverges
+or stalls on 23 of 30 random QPs of ``tests/test_solvers.py``. We keep the network and
+its constant gain and use the extragradient (predictor-corrector) form of the same
+projection dynamics, ``z' = gamma (P_Omega(z - beta F(zbar)) - z)``, ``zbar = P_Omega(z
+- beta F(z))``, ``beta = 0.9/||Ht||_2``, Euler with ``h gamma = 1``: Korpelevich's
+method, which converges for every monotone affine ``F`` (ours: ``Ht + Ht'`` is PSD) when
+``beta < 1/||Ht||_2``. Stop when the projection residual ``||z - P_Omega(z -
+F(z))||_inf`` and our residuals (§4.3) are both within ``tol``. The bound multipliers
+are implied by the projection, ``z_box = w - P_box(w)`` with ``w = d - F_d(z)``.
 
-"grnn-paper" (SPEC 7) is the gradient network on the paper's ``W p = l``,
+"grnn-paper" (§8.2) is the gradient network on the paper's ``W p = l``,
 ``p' = -gamma W' P_Omega(W p - l)`` with ``h gamma = 1/||W||_2^2`` (gradient descent on
 ``1/2 ||W p - l||^2``), for reproducing the paper's comparison (Figs. 16-18). Like
 eq. (35) it reads every inequality as an equality and ignores the bounds.
@@ -60,7 +59,7 @@ _H_OPTION = Option(1e-3, positive, "a positive finite number",
 
 
 class GRNNBackend(NeuralBackend):
-    """Projected primal-dual gradient network (SPEC 7); see the module docstring."""
+    """Projected primal-dual gradient network (§8.1); see the module docstring."""
 
     info: ClassVar[SolverInfo] = solver_info("grnn")
     OPTIONS: ClassVar[dict[str, Option]] = {"h": _H_OPTION, "record": RECORD_OPTION,
@@ -94,7 +93,7 @@ class GRNNBackend(NeuralBackend):
 
 
 class GRNNPaperBackend(WNetBackend):
-    """Gradient network on the paper's ``W p = l`` (SPEC 7); see the module docstring."""
+    """Gradient network on the paper's ``W p = l`` (§8.2); see the module docstring."""
 
     info: ClassVar[SolverInfo] = solver_info("grnn-paper")
     OPTIONS: ClassVar[dict[str, Option]] = {

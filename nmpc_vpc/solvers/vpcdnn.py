@@ -1,30 +1,30 @@
 """VPCDNN back-ends: the corrected network "vpcdnn" and eq. (35) as printed, "vpcdnn-paper".
 
-"vpcdnn" (SPEC 6) drives the smoothed Fischer-Burmeister KKT error to zero,
+"vpcdnn" (§7) drives the smoothed Fischer-Burmeister KKT error to zero,
 ``e' = -lambda(tau) F(e)`` with ``e = Phi_mu(d, y) = [P d + q + Gt' y + A' w ;
 phi_mu(y_i, s_i) ; A d - b]``, bounds as rows ``Gt = [G; I; -I]``, ``s = ht - Gt d``.
 Explicit Euler in network time ``tau`` with the capped step ``alpha_k = min(1, h
 lambda(tau_k))`` gives ``J dp = -alpha_k F(e)``, solved through the reduced system
 ``P + Gt' diag(D_b/D_a) Gt`` (plus the equality rows): damped Newton on ``Phi_mu``
-with a schedule set by the varying gain. Three choices beyond SPEC 6, the first two measured
-necessary on random QPs (n <= 30, m <= 60, cond <= 1e3) and both switchable:
+with a schedule set by the varying gain (docs/formulation.md §7). Three choices beyond
+the capped Newton step of §7.3, the first two measured necessary on random QPs
+(n <= 30, m <= 60, cond <= 1e3) and both switchable:
 
-- ``backtrack`` (default on): Armijo backtracking on ``||Phi||``, which SPEC 6 lists as
-  optional;
+- ``backtrack`` (default on): Armijo backtracking on ``||Phi||`` (§7.5);
 - ``resume`` (default on): a warm-started solve starts its network time where the
   capped step is full, ``h lambda(tau) = 1``, instead of at ``tau = 0``: the previous
   solution is close, so the damped start only spends steps (4 -> 2 per QP along the
   closed loop); backtracking keeps the full steps safe;
 - ``smoothing="adaptive"`` (default): ``mu_k = max(mu, min(mu_{k-1}, 0.1
-  ||e_k||_inf^2))``, a continuation that ends at SPEC 6's ``mu``. With a fixed
+  ||e_k||_inf^2))``, a continuation that ends at §7.6's ``mu``. With a fixed
   ``mu = 1e-12`` the merit function has kinks of curvature ``~1/sqrt(mu)`` at every
   degenerate row, and Newton with backtracking stalls there on about 1% of such QPs
   (measured: 3 of 300; 0 with both safeguards).
 
-It stops on our residuals (SPEC 4) at ``tol``; when it does not converge it returns
+It stops on our residuals (§4.3) at ``tol``; when it does not converge it returns
 the state with the smallest residual, so a warm start is never made worse.
 
-"vpcdnn-paper" (SPEC 5) is eq. (35) as printed: ``W p' = -lambda exp(kappa tau)
+"vpcdnn-paper" (§6.3) is eq. (35) as printed: ``W p' = -lambda exp(kappa tau)
 P_Omega(W p - l)`` with ``W = [[M, E'], [E, 0]]``, solved for ``p'`` by the
 pseudo-inverse, explicit Euler in ``tau``, stop on a stalled step. It treats every row
 of ``G`` (and of ``A``) as an equality and ignores the bounds, so it solves the QP only
@@ -60,7 +60,7 @@ from .result import Status
 
 #: The paper's constants (Section 5): lambda = 0.1, kappa = 1e-4.
 PAPER_GAIN = {"lambda0": 0.1, "kappa": 1e-4}
-#: SPEC 6 defaults.
+#: The default gains (§7.3).
 DEFAULT_GAIN = {"lambda0": 500.0, "kappa": 300.0}
 
 
@@ -83,7 +83,7 @@ def _gain_options(lambda0: float, kappa: float, presets: tuple[str, ...], preset
 
 
 class VPCDNNBackend(NeuralBackend):
-    """Corrected VPCDNN (SPEC 6); see the module docstring."""
+    """Corrected VPCDNN (§7); see the module docstring."""
 
     info: ClassVar[SolverInfo] = solver_info("vpcdnn")
     OPTIONS: ClassVar[dict[str, Option]] = {
@@ -96,7 +96,7 @@ class VPCDNNBackend(NeuralBackend):
                      "smoothing='adaptive'); keep it well below tol / rows"),
         "smoothing": choice("adaptive", ("adaptive", "fixed"),
                             "mu continuation max(mu, min(mu_prev, 0.1 ||e||_inf^2)), or "
-                            "mu fixed as in SPEC 6"),
+                            "mu fixed (§7.6)"),
         "activation": choice("linear", tuple(ACTIVATIONS),
                              "F of e' = -lambda F(e); power-sigmoid: e^3 outside [-1, 1]"),
         "backtrack": Option(True, boolean, "True or False",
@@ -107,7 +107,7 @@ class VPCDNNBackend(NeuralBackend):
     }
     PRESETS: ClassVar[dict[str, dict[str, Any]]] = {"default": DEFAULT_GAIN,
                                                     "paper": PAPER_GAIN}
-    DEFAULT_MAX_ITER: ClassVar[int] = 50  # SPEC 6; measured worst case 25 (docs/neural.md)
+    DEFAULT_MAX_ITER: ClassVar[int] = 50  # §7.8; measured worst case 25 (docs/neural.md)
 
     def _make_network(self) -> None:
         s, pk = self.settings, self.packed
@@ -143,7 +143,7 @@ class WNetBackend(NeuralBackend):
 
     def _w_system(self) -> tuple[np.ndarray, np.ndarray]:
         """``W = [[M, E'], [E, 0]]`` and ``l = (-c, r)`` (eq. 32) with ``E = [G_kept; A]``:
-        every row an equality, the bounds absent (SPEC 5, errors 2 and 3)."""
+        every row an equality, the bounds absent (§6.2)."""
         pk = self.packed
         blocks = pk.blocks()
         E = np.vstack([blocks["G"][pk.gidx], blocks["A"]])
@@ -170,7 +170,7 @@ class WNetBackend(NeuralBackend):
 
 
 class VPCDNNPaperBackend(WNetBackend):
-    """Eq. (35) as printed (SPEC 5); see the module docstring."""
+    """Eq. (35) as printed (§6.3); see the module docstring."""
 
     info: ClassVar[SolverInfo] = solver_info("vpcdnn-paper")
     OPTIONS: ClassVar[dict[str, Option]] = {
@@ -193,6 +193,6 @@ class VPCDNNPaperBackend(WNetBackend):
         par[K.P_EXPONENT], par[K.P_GAIN] = s["exponent"], GAINS[s["gain"]]
         par[K.P_STALL], par[K.P_CLIP] = STALL_FACTOR * self.options.tol, s["clip"]
         self.par = par
-        # W is singular on the MPC QP (SPEC 5, error 1): solve (35) for p' in the
+        # W is singular on the MPC QP (§6.2): solve (35) for p' in the
         # least-squares sense, p' = -lambda exp(kappa tau) pinv(W) P_Omega(W p - l).
         self._bind_w(W, rhs, np.linalg.pinv(W))

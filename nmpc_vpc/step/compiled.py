@@ -1,4 +1,6 @@
-"""The compiled control step: build, solve, check and plan in one kernel call (§5.5).
+"""The compiled control step: build, solve, check and plan in one kernel call.
+
+What it computes is docs/formulation.md §5 (§5.5 for this path).
 
 On the paper's problem a control step is a few microseconds of arithmetic: the
 CasADi-generated build (~2 us), a DAQP update and solve (~1-2 us), our KKT check
@@ -124,7 +126,7 @@ if HAVE_NUMBA:
     # the build function, its argument and result pointer arrays, its work vectors
     CTX_BUILD, CTX_BUILD_ARGS, CTX_BUILD_RESULTS, CTX_BUILD_IW, CTX_BUILD_W,
     # the clock and its timespec; float parameters (CTX_PARAMS: PAR_*)
-    CTX_CLOCK, CTX_TIMESPEC, CTX_PARAMS,
+    CTX_CLOCK, CTX_CLOCK_BUF, CTX_PARAMS,
     # the decision's bounds; the reference's row 0 (x_r, y_r, theta_r, v_r, omega_r)
     CTX_LB, CTX_UB, CTX_REF0,
     # sizes: state, input, formulation state, horizon, held inputs (Nu), decision, rows
@@ -156,8 +158,8 @@ STEP_SIGNATURE = "int64(int64[::1], float64[::1], float64, float64[::1])"
 @njit(cache=True, nogil=True)
 def _now(ctx):  # pragma: no cover - compiled
     """Nanoseconds of the monotonic clock (``time.perf_counter``'s)."""
-    call_int_int_ptr(ctx[CTX_CLOCK], _native.CLOCK_MONOTONIC, ctx[CTX_TIMESPEC])
-    ts = i64_array(ctx[CTX_TIMESPEC], 2)
+    call_int_int_ptr(ctx[CTX_CLOCK], _native.CLOCK_MONOTONIC, ctx[CTX_CLOCK_BUF])
+    ts = i64_array(ctx[CTX_CLOCK_BUF], 2)
     return ts[0] * 1_000_000_000 + ts[1]
 
 

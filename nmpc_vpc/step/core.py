@@ -107,7 +107,7 @@ def error_input(u, heading, ref0, out):  # pragma: no cover - compiled
 
 @njit(cache=True, nogil=True)
 def commit(mem, bounds, z_plan, u_plan, d, z, z_box, has_duals, w):  # pragma: no cover
-    """Write a solved step into the memory (§5.1): its plan, its decision and
+    """Write a solved step into the memory (§5.3): its plan, its decision and
     multipliers (the next warm start), the input applied (``u_plan``'s first stage) and
     its formulation input ``w``."""
     copy_into(mem, bounds[MEM_PLAN_X], z_plan)

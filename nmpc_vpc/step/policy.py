@@ -1,4 +1,6 @@
-"""The failure policy: what the plant gets when a step's QP is not solved (§5.4).
+"""The failure policy: what the plant gets when a step's QP is not solved.
+
+The policy is docs/formulation.md §5.4.
 
 Never garbage to the plant: when our residual check does not accept a step's QP, the
 input is, in order of preference,

@@ -1,4 +1,4 @@
-"""The control step in Python: the readable reference of what a step does (§5).
+"""The control step in Python: the readable reference of what a step does (docs/formulation.md §5).
 
 One function of :mod:`.core` at a time, the QP built by the build function and solved by
 the configured :class:`~nmpc_vpc.Solver` (any registered back-end), the answer checked by
