@@ -32,7 +32,7 @@ import numpy as np
 
 from .condensing import Condensed, MPCSettings
 from .errors import ModelError
-from .models import Model
+from .models import Model, wrap_angle
 from .qp import QP
 from .references import Reference
 from .settings import ControllerOptions
@@ -195,9 +195,14 @@ class NMPC:
         """Start over as a new controller: forget the plan, the previous input (``u0``:
         the input applied before t = 0, default zeros) and the solver's workspace."""
         nu = self.model.nu
-        u0 = np.zeros(nu) if u0 is None else np.asarray(u0, dtype=float)
-        if u0.shape != (nu,) or not np.isfinite(u0).all():
-            raise ModelError(f"u0 = {u0!r}: the previous input must be {nu} finite numbers.")
+        given = np.zeros(nu) if u0 is None else u0
+        try:
+            u0 = np.asarray(given, dtype=float) if not np.iscomplexobj(given) else None
+        except (TypeError, ValueError):
+            u0 = None
+        if u0 is None or u0.shape != (nu,) or not np.isfinite(u0).all():
+            raise ModelError(f"u0 = {given!r}: the previous input must be {nu} finite real "
+                             "numbers.")
         self.memory.clear(u0)
         self._fresh = True  # no step since the reset: w_prev is not set
         self._has_qp = False
@@ -234,6 +239,9 @@ class NMPC:
             ``x`` is not ``nx`` finite numbers, or ``t`` not a finite time.
         """
         t0 = perf_counter()
+        if np.iscomplexobj(x):
+            raise ModelError(f"state {x!r} is complex: a state is {self.model.nx} real "
+                             "numbers.")
         x = np.ascontiguousarray(x, dtype=float)  # the compiled step reads C order
         if x.shape != self._x_shape:
             raise ModelError(f"state {x!r} must be a vector of {self.model.nx} entries.")
@@ -263,9 +271,16 @@ class NMPC:
             self._fresh = False
         if self.formulation == "rti" and mem.plan_state != PLAN_SHIFT:
             m = self.model
-            mem.plan_x[:] = 0.0
-            mem.plan_x[:, list(m.pose)] = window[:, :3]
-            mem.plan_x[0] = x
+            plan = np.zeros((self.N + 1, m.nx))
+            plan[:, list(m.pose)] = window[:, :3]
+            # One continuous plan (§1.6): the reference's heading unwrapped along the
+            # window, each angle of the measured state taken nearest the plan's start.
+            plan[:, m.pose[2]] = np.unwrap(window[:, 2])
+            angles = list(m.angle_states)
+            start = x.copy()
+            start[angles] = plan[0, angles] + wrap_angle(x[angles] - plan[0, angles])
+            plan[0] = start
+            mem.plan_x[:] = plan
             mem.plan_u[:] = [self.policy.reference_input(r[3], r[4]) for r in window[:-1]]
             mem.plan_state = PLAN_AS_IS
 
@@ -311,14 +326,12 @@ NMPC.__init__.__signature__ = inspect.Signature(  # type: ignore[attr-defined]
 
 
 def _time(t: Any) -> float:
-    """The step's time as a float; a ModelError unless it is a finite number."""
-    try:
-        value = float(t)
-    except (TypeError, ValueError):
-        value = math.nan
-    if not math.isfinite(value) or isinstance(t, (bool, np.bool_, complex)):
+    """The step's time as a float; a ModelError unless it is a finite real number."""
+    real = isinstance(t, (int, float, np.integer, np.floating)) and not isinstance(
+        t, (bool, np.bool_))
+    if not (real and math.isfinite(t)):
         raise ModelError(f"t = {t!r}: the time of a step must be a finite number of seconds.")
-    return value
+    return float(t)
 
 
 def _check_state(x: np.ndarray) -> None:

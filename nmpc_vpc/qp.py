@@ -34,6 +34,7 @@ from typing import TYPE_CHECKING, Any, NamedTuple
 
 import numpy as np
 import scipy.sparse as sp
+import scipy.sparse.linalg as spla
 
 from . import kkt
 from .errors import (
@@ -41,6 +42,7 @@ from .errors import (
     NonFiniteError,
     NotConvexError,
     NotSymmetricError,
+    QPValidationError,
     ShapeError,
 )
 from .jit import HAVE_NUMBA
@@ -51,6 +53,9 @@ if TYPE_CHECKING:  # pragma: no cover
 Matrix = np.ndarray | sp.spmatrix | sp.sparray
 
 _FIELDS = ("P", "q", "G", "h", "A", "b", "lb", "ub")
+#: Sparse QPs with more variables are checked for convexity by a sparse factorization
+#: (:meth:`QP._check_psd_sparse`), smaller ones densely.
+DENSE_CONVEXITY_LIMIT = 2000
 
 
 class Residuals(NamedTuple):
@@ -96,15 +101,35 @@ def _idx(index: tuple[int, ...]) -> str:
     return "[" + ", ".join(str(int(i)) for i in index) + "]"
 
 
+def _real_array(value: Any, field: str) -> np.ndarray:
+    """``value`` as a float64 array; a QPValidationError naming ``field`` for anything
+    that is not an array of real numbers (complex, strings, dicts, objects)."""
+    if isinstance(value, (str, bytes, dict, set)):
+        _fail(ShapeError, f"QP.{field} is a {type(value).__name__}: give an array of real "
+              "numbers.", field)
+    if np.iscomplexobj(value):
+        _fail(QPValidationError, f"QP.{field} holds complex numbers: a QP's data are real. "
+              f"Pass the real part if that is what you mean (np.real({field})).", field)
+    try:
+        arr = np.asarray(value)
+        if arr.dtype.kind not in "biuf":
+            raise TypeError(f"dtype {arr.dtype}")
+        return arr.astype(np.float64, copy=False)
+    except (TypeError, ValueError) as exc:
+        _fail(ShapeError, f"QP.{field} cannot be read as an array of real numbers ({exc}).",
+              field)
+    raise AssertionError  # pragma: no cover - _fail raises
+
+
 def _as_matrix(value: Any, field: str, n: int | None) -> Matrix:
     """Normalize a matrix field to float64 dense or CSC; check its column count."""
     if sp.issparse(value):
+        if np.iscomplexobj(value.data):
+            _fail(QPValidationError, f"QP.{field} holds complex numbers: a QP's data are "
+                  "real.", field)
         mat = sp.csc_matrix(value, dtype=np.float64)
     else:
-        try:
-            mat = np.asarray(value, dtype=np.float64)
-        except (TypeError, ValueError) as exc:
-            _fail(ShapeError, f"QP.{field} cannot be read as a float array ({exc}).", field)
+        mat = _real_array(value, field)
         if mat.ndim == 1 and field in ("G", "A"):
             mat = mat.reshape(1, -1)  # a single constraint row, as qpsolvers allows
         elif mat.ndim == 0 and field == "P":
@@ -119,10 +144,10 @@ def _as_matrix(value: Any, field: str, n: int | None) -> Matrix:
 
 
 def _as_vector(value: Any, field: str, size: int, what: str) -> np.ndarray:
-    try:
-        vec = np.asarray(value, dtype=np.float64)
-    except (TypeError, ValueError) as exc:
-        _fail(ShapeError, f"QP.{field} cannot be read as a float array ({exc}).", field)
+    if sp.issparse(value):
+        _fail(ShapeError, f"QP.{field} is a sparse matrix: give a dense 1-D vector "
+              f"({field}.toarray().ravel()).", field)
+    vec = _real_array(value, field)
     if vec.ndim == 0 and size == 1:
         vec = vec.reshape(1)
     if vec.ndim != 1 or vec.shape[0] != size:
@@ -172,8 +197,10 @@ class QP:
         Check shapes, finiteness, bound order, symmetry and convexity. Code that
         generates QPs of known structure (the NMPC condensing) may turn it off.
     check_convexity : bool, default True
-        Check that ``P`` is positive semidefinite (a Cholesky factorization with a
-        tiny shift; dense problems and sparse ones up to 2000 variables).
+        Check that ``P`` is positive semidefinite: a Cholesky factorization with a tiny
+        shift (an eigenvalue decomposition when it fails) for dense problems and sparse
+        ones up to ``DENSE_CONVEXITY_LIMIT`` variables, the inertia of a sparse
+        factorization above.
     sym_tol : float, default 1e-9
         Relative tolerance of the symmetry check, ``|P - P'| <= sym_tol max(1, |P|)``.
 
@@ -216,13 +243,18 @@ class QP:
             self.P, self.q, self.G, self.h = P, q, G, h
             self.A, self.b, self.lb, self.ub = A, b, lb, ub
             return
-        q = np.asarray(q, dtype=np.float64)
+        if sp.issparse(q):
+            _fail(ShapeError, "QP.q is a sparse matrix: give a dense 1-D vector "
+                  "(q.toarray().ravel()).", "q")
+        q = _real_array(q, "q")
         if q.ndim == 0:
             q = q.reshape(1)
         if q.ndim != 1:
             _fail(ShapeError, f"QP.q has shape {q.shape}; it must be a 1-D vector "
                   "(one entry per decision variable). Use .ravel() on a column vector.", "q")
         n = q.shape[0]
+        if n == 0:
+            _fail(ShapeError, "QP.q is empty: a QP needs at least one variable.", "q")
         P = _as_matrix(P, "P", n)
         if P.shape[0] != n:
             _fail(ShapeError, f"QP.P has shape {P.shape} but q has {n} entries: P must be "
@@ -292,7 +324,8 @@ class QP:
 
     def _check_psd(self) -> None:
         n = self.n
-        if n == 0 or (sp.issparse(self.P) and n > 2000):
+        if sp.issparse(self.P) and n > DENSE_CONVEXITY_LIMIT:
+            self._check_psd_sparse()
             return
         P = self.P.toarray() if sp.issparse(self.P) else self.P
         scale = max(1.0, float(np.abs(P).max()))
@@ -309,6 +342,68 @@ class QP:
               f"is {eigval[0]:.3g}, with the eigenvector largest at x[{i}], so the QP is not "
               "convex. Fix the cost (e.g. add weight on that variable), or pass "
               "check_convexity=False if you know better.", "P", (i,))
+
+    def _check_psd_sparse(self) -> None:
+        """The convexity test of a large sparse ``P``: the inertia of ``P + eps I`` from a
+        sparse symmetric factorization (Sylvester's law: with diagonal pivots only,
+        ``P + eps I = L D L'`` up to a symmetric permutation, and the signs of ``D`` are
+        the signs of its eigenvalues)."""
+        P = sp.csc_matrix(self.P)
+        scale = max(1.0, float(abs(P).max()))
+        shifted = (P + (1e-10 * scale) * sp.identity(self.n, format="csc")).tocsc()
+        try:
+            lu = spla.splu(shifted, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
+                           options={"SymmetricMode": True})
+            symmetric = np.array_equal(lu.perm_r, lu.perm_c)
+            pivots = lu.U.diagonal()
+        except RuntimeError:  # exactly singular: P has an eigenvalue -1e-10 scale
+            symmetric, pivots = True, np.array([-1.0])
+        if symmetric and (pivots > 0).all():
+            return
+        if not symmetric:  # an off-diagonal pivot: the signs say nothing; ask Lanczos
+            lam = float(spla.eigsh(P, k=1, which="SA", return_eigenvectors=False,
+                                   tol=1e-8, maxiter=20 * self.n)[0])
+            if lam >= -1e-9 * scale:
+                return
+        _fail(NotConvexError, "QP.P is not positive semidefinite (a sparse factorization of "
+              "P + 1e-10 max|P| I has a negative pivot), so the QP is not convex. Fix the "
+              "cost, or pass check_convexity=False if you know better.", "P")
+
+    def _check_shapes(self) -> None:
+        """Every field has the shape the others imply, and is a float64 array (checked
+        even when the values are not, ``validate=False``: compiled kernels read exactly
+        these lengths)."""
+        def bad(field: str, what: str) -> None:
+            _fail(ShapeError, f"QP.{field} {what} (a QP made with validate=False must "
+                  "still have consistent float64 arrays).", field)
+
+        q = self.q
+        if not (isinstance(q, np.ndarray) and q.ndim == 1 and q.dtype == np.float64):
+            bad("q", "must be a 1-D float64 array")
+        n = q.shape[0]
+        if n == 0:
+            bad("q", "is empty: a QP needs at least one variable")
+        if self.P is None or self.P.shape != (n, n):
+            bad("P", f"must have shape ({n}, {n})")
+        for M, v, mn, vn in ((self.G, self.h, "G", "h"), (self.A, self.b, "A", "b")):
+            if (M is None) != (v is None):
+                bad(vn if v is None else mn, f"is missing while QP.{mn if v is None else vn} "
+                    "is given")
+            if M is not None:
+                if M.ndim != 2 or M.shape[1] != n:
+                    bad(mn, f"must have {n} columns")
+                if not (isinstance(v, np.ndarray) and v.shape == (M.shape[0],)
+                        and v.dtype == np.float64):
+                    bad(vn, f"must be a float64 vector of length {M.shape[0]}")
+        for name in ("lb", "ub"):
+            v = getattr(self, name)
+            if v is not None and not (isinstance(v, np.ndarray) and v.shape == (n,)
+                                      and v.dtype == np.float64):
+                bad(name, f"must be a float64 vector of length {n}")
+        for name in ("P", "G", "A"):
+            M = getattr(self, name)
+            if isinstance(M, np.ndarray) and M.dtype != np.float64:
+                bad(name, "must be a float64 array")
 
     # ------------------------------------------------------------------ properties
     @property
@@ -334,6 +429,7 @@ class QP:
     def structure(self) -> tuple:
         """What a solver workspace depends on: sizes, which blocks exist, sparsity."""
         if self._structure is None:
+            self._check_shapes()
             sparse = any(sp.issparse(M) for M in (self.P, self.G, self.A) if M is not None)
             self._structure = (self.n, self.m_ineq, self.m_eq, self.lb is not None,
                                self.ub is not None, sparse)
@@ -381,7 +477,7 @@ class QP:
         """(P, q, G, h, A, b, lb, ub) with empty blocks and full bounds, for the compiled
         kernels; None for sparse QPs or without numba. Computed once per QP."""
         if self._kernel_args is None:
-            if not HAVE_NUMBA or self.is_sparse:
+            if not HAVE_NUMBA or self.is_sparse:  # is_sparse checks the shapes first
                 return None
             n = self.n
             empty_rows, empty = np.zeros((0, n)), np.zeros(0)
@@ -416,8 +512,10 @@ class QP:
     ) -> Residuals:
         """KKT residuals of ``(x, y, z, z_box)`` (see the module docstring).
 
-        Missing multipliers for constraints that exist make the dual residual and the
-        gap infinite: without them optimality cannot be certified.
+        Missing, misshapen, complex or non-finite multipliers for constraints that exist
+        make the dual residual, the gap and the sign measure infinite; a missing,
+        complex or non-finite ``x`` makes all four infinite: such a point certifies
+        nothing (docs/formulation.md §4.3).
 
         Parameters
         ----------
@@ -449,7 +547,7 @@ class QP:
         same arithmetic as the numpy reference in well under a microsecond.
         Returns ``(residuals, objective)``; the objective is NaN without a valid ``x``.
         """
-        if x is None:
+        if x is None or np.iscomplexobj(x):  # a complex point certifies nothing
             return Residuals.unavailable(), math.nan
         x = np.asarray(x, dtype=np.float64)
         if x.shape != (self.n,):
@@ -491,7 +589,7 @@ class QP:
         as :meth:`residuals`; a missing, misshapen or non-finite ``x`` gives
         :meth:`Residuals.unavailable`.
         """
-        if x is None:
+        if x is None or np.iscomplexobj(x):
             return Residuals.unavailable()
         x = np.asarray(x, dtype=np.float64)
         if x.shape != (self.n,) or not np.isfinite(x).all():
@@ -597,8 +695,9 @@ class QP:
 
 
 def _multipliers(v: Any, size: int) -> np.ndarray | None:
-    """``v`` as a float vector of length ``size``, or None if absent or misshapen."""
-    if v is None or size == 0:
+    """``v`` as a float vector of length ``size``, or None if absent, misshapen or complex
+    (none of which certifies anything)."""
+    if v is None or size == 0 or np.iscomplexobj(v):
         return None
     v = np.asarray(v, dtype=np.float64)
     return v if v.shape == (size,) else None

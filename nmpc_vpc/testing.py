@@ -1,13 +1,15 @@
-"""QP generators for tests, benchmarks and examples, and a temporary solver registration.
+"""QP generators for tests, benchmarks and examples; test doubles of solvers.
 
 Everything here is seeded and deterministic. :func:`paper_qp` builds the paper's
-condensed QP (§3.2) directly with numpy, independently of the
+condensed QP (docs/formulation.md §3.2) directly with numpy, independently of the
 CasADi condensing in :mod:`nmpc_vpc.condensing`, so that each can check the other.
-:func:`registered_solver` registers a test double for the length of a ``with`` block.
+:func:`registered_solver` registers a test double for the length of a ``with`` block;
+:func:`hostile_backend` makes one that misbehaves (fault injection).
 """
 
 from __future__ import annotations
 
+import time
 from collections.abc import Iterator
 from contextlib import contextmanager
 
@@ -16,6 +18,8 @@ import numpy as np
 from .qp import QP
 from .solvers.base import Backend, SolverInfo
 from .solvers.registry import register_solver, restore_solver, unregister_solver
+from .solvers.result import RawSolution, Status, WarmStart
+from .solvers.solver import DEFAULT_SOLVER, solve
 
 
 @contextmanager
@@ -221,3 +225,72 @@ def paper_qp_sequence(count: int, seed: int = 0, **kwargs) -> list[QP]:
         x_e = 0.97 * x_e + 0.01 * rng.standard_normal(3)
         u = np.clip(u + 0.01 * rng.standard_normal(2), -0.2, 0.2)
     return out
+
+
+#: The ways :func:`hostile_backend` can misbehave.
+HOSTILE_BEHAVIOURS = ("raises", "returns_none", "nan_x", "wrong_x", "nan_duals",
+                      "nan_bound_duals", "complex_x", "slow")
+
+
+def hostile_backend(behaviour: str, *, delay: float = 0.05) -> type[Backend]:
+    """A back-end that misbehaves in one way, for fault-injection tests.
+
+    Each claims success (except ``"raises"`` and ``"returns_none"``), so that only our
+    own check stands between it and the plant: a closed loop driven by any of them must
+    fall back on every step and never send a non-finite, complex or out-of-bounds input.
+
+    Parameters
+    ----------
+    behaviour : str
+        One of :data:`HOSTILE_BEHAVIOURS`: raise in ``solve``; return None; return NaN
+        in ``x``; return a wrong ``x`` (zeros, with zero multipliers); return NaN
+        multipliers of the rows / of the bounds at the true solution; return a complex
+        ``x``; return the true solution after sleeping ``delay`` seconds (with
+        ``time_limit < delay`` it is late).
+    delay : float
+        Seconds ``"slow"`` sleeps.
+
+    Returns
+    -------
+    type
+        A :class:`~nmpc_vpc.Backend` subclass registered nowhere, named
+        ``hostile-<behaviour>`` (register it with :func:`registered_solver`).
+    """
+    if behaviour not in HOSTILE_BEHAVIOURS:
+        raise ValueError(f"behaviour {behaviour!r}: use one of {', '.join(HOSTILE_BEHAVIOURS)}")
+
+    class Hostile(Backend):
+        info = SolverInfo(f"hostile-{behaviour}", "test double", None, None, False, True,
+                          False, False, True, True, description=f"misbehaves: {behaviour}")
+
+        def setup(self, qp: QP) -> None:
+            self.qp = qp
+
+        def solve(self, warm: WarmStart | None) -> RawSolution:
+            qp = self.qp
+            if behaviour == "raises":
+                raise RuntimeError("hostile back-end")
+            if behaviour == "returns_none":
+                return None  # type: ignore[return-value]
+            true = solve(qp.copy(), DEFAULT_SOLVER)
+            x, z, zb = true.x, true.z, true.z_box
+            if true.x is None:
+                x, z, zb = np.zeros(qp.n), np.zeros(qp.m_ineq), np.zeros(qp.n)
+            if behaviour == "nan_x":
+                x = np.full(qp.n, np.nan)
+            elif behaviour == "wrong_x":
+                x, z, zb = np.zeros(qp.n), np.zeros(qp.m_ineq), np.zeros(qp.n)
+            elif behaviour == "nan_duals":
+                z = np.full(qp.m_ineq, np.nan)
+            elif behaviour == "nan_bound_duals":
+                zb = np.full(qp.n, np.nan)
+            elif behaviour == "complex_x":
+                x = x + 1j
+            elif behaviour == "slow":
+                time.sleep(delay)
+            return RawSolution(x, None, z if qp.m_ineq else None,
+                               zb if qp.lb is not None or qp.ub is not None else None,
+                               Status.SOLVED, "hostile: claims success")
+
+    Hostile.__name__ = Hostile.__qualname__ = f"Hostile_{behaviour}"
+    return Hostile

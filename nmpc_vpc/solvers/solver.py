@@ -10,7 +10,14 @@ from ..errors import SolverOptionError
 from ..qp import QP
 from .base import COMMON_OPTIONS, Backend, SolverInfo, SolverOptions
 from .registry import backend_class, solver_info
-from .result import QPResult, Status, WarmStart, assemble_result, infeasible_result
+from .result import (
+    QPResult,
+    RawSolution,
+    Status,
+    WarmStart,
+    assemble_result,
+    infeasible_result,
+)
 
 #: Default back-end of :func:`solve`. Chosen by measurement (``benchmarks/solver_micro.py``):
 #: on the paper's 4-variable, 26-row QP DAQP is the fastest exact solver cold and
@@ -91,6 +98,9 @@ class Solver:
                 self._structure = structure
             t1 = perf_counter()
             raw = self._backend.solve(warm)
+            if not isinstance(raw, RawSolution):
+                raise TypeError(f"{type(self._backend).__name__}.solve returned "
+                                f"{type(raw).__name__}, not a RawSolution")
         except SolverOptionError:
             raise
         except Exception as exc:  # a back-end crash is a status, not a crash of the loop

@@ -10,8 +10,10 @@ input is, in order of preference,
    up or there is none),
 
 saturated to the formulation's input limits and to its increment limits relative to
-the last applied input, then to the model's input limits, then scaled towards zero
-until the input rows ``C u <= d`` hold. Both step paths call :meth:`FallbackPolicy.apply`.
+the last applied input, then to the model's input limits, then moved towards the safe
+input (the one nearest zero within the limits) until the input rows ``C u <= d`` hold.
+An entry that is not a number keeps the last applied input's. The result is finite and
+within every input bound. Both step paths call :meth:`FallbackPolicy.apply`.
 """
 
 from __future__ import annotations
@@ -60,21 +62,35 @@ class FallbackPolicy:
         self.counts = dict.fromkeys(POLICIES, 0)
 
     def saturate(self, u: np.ndarray, x: np.ndarray, ref0: np.ndarray,
-                 w_prev: np.ndarray) -> np.ndarray:
+                 memory: StepMemory) -> np.ndarray:
         """Clip an input to the controller's limits, then to the model's (see the module
-        docstring): safety last."""
+        docstring): safety last. The result is finite and within every input bound."""
         s, m = self.problem, self.problem.model
+        u = np.where(np.isfinite(u), u, memory.u_prev)  # no number: keep the last input
         w = formulation_input(u, x, ref0, self.heading)
-        w = np.clip(w, w_prev + s.du_lb, w_prev + s.du_ub)
+        w = np.clip(w, memory.w_prev + s.du_lb, memory.w_prev + s.du_ub)
         w = np.clip(w, s.input_lb, s.input_ub)
         u = np.clip(formulation_input(w, x, ref0, self.heading), m.input_lb, m.input_ub)
         if m.input_rows is not None:
             C, d = m.input_rows
-            load = C @ u
+            safe = self.safe_input
+            load, base = C @ u, C @ safe
             over = load > d
-            if over.any():
-                u = u * float(np.min(d[over] / load[over]))
-        return np.where(np.isfinite(u), u, 0.0)
+            if over.any():  # move towards the safe input, which meets the rows
+                step = np.where(over, (d - base) / np.where(over, load - base, 1.0), 1.0)
+                u = safe + float(np.clip(np.min(step), 0.0, 1.0)) * (u - safe)
+        return u if np.isfinite(u).all() else self.safe_input.copy()
+
+    @property
+    def safe_input(self) -> np.ndarray:
+        """The input closest to zero within the model's input limits (and, outside the
+        ``"paper"`` formulation, the controller's): what the policy falls back on when
+        nothing else is finite, and what it scales towards to meet the input rows."""
+        s, m = self.problem, self.problem.model
+        lo, hi = m.input_lb, m.input_ub
+        if self.heading is None:  # the controller's bounds are on u itself
+            lo, hi = np.maximum(lo, s.input_lb), np.minimum(hi, s.input_ub)
+        return np.clip(np.zeros(m.nu), lo, np.maximum(lo, hi))
 
     def apply(self, memory: StepMemory, x: np.ndarray, ref0: np.ndarray
               ) -> tuple[np.ndarray, str]:
@@ -85,7 +101,7 @@ class FallbackPolicy:
             u, policy = memory.plan_u[memory.plan_age], "shifted_plan"
         else:
             u, policy = self.reference_input(ref0[3], ref0[4]), "reference_input"
-        u = self.saturate(np.asarray(u, dtype=float), x, ref0, memory.w_prev)
+        u = self.saturate(np.asarray(u, dtype=float), x, ref0, memory)
         self.counts[policy] += 1
         memory.has_warm = 0
         memory.w_prev[:] = formulation_input(u, x, ref0, self.heading)
