@@ -21,7 +21,7 @@ import ctypes.util
 import functools
 import time
 
-from .jit import HAVE_NUMBA
+from .jit import HAVE_NUMBA, guard_caches
 
 if HAVE_NUMBA:
     from llvmlite import ir
@@ -134,6 +134,8 @@ if HAVE_NUMBA:
     def i64_array(address, n):  # pragma: no cover - compiled
         """The ``n`` int64 at ``address``, as an array (no copy)."""
         return carray(_i64_pointer(address), (n,))
+
+    guard_caches(globals())
 
     @intrinsic
     def load_int32(typingctx, address):  # pragma: no cover - compiled

@@ -22,6 +22,7 @@ import os
 import shutil
 import subprocess
 import tempfile
+import warnings
 from pathlib import Path
 
 import casadi as ca
@@ -47,7 +48,11 @@ def compile_library(fn: ca.Function) -> Path:
     """The shared library holding ``fn``'s generated C (compiled on a cache miss).
 
     The library exports CasADi's C API for ``fn``: ``<name>`` and ``<name>_work``
-    (see CasADi's code-generation documentation).
+    (see CasADi's code-generation documentation). A cache entry is the library and,
+    beside it, ``<library>.sha256`` with its size and hash; both are written to a
+    temporary file and renamed into place (atomic), and the library is used only if it
+    matches its record. A damaged or incomplete entry (truncated, replaced, a folder,
+    no record) is rebuilt, with a one-line warning.
 
     Raises
     ------
@@ -63,17 +68,60 @@ def compile_library(fn: ca.Function) -> Path:
     name = f"{fn.name()}_{key}"
     directory = cache_dir()
     lib = directory / f"{name}.so"
-    if not lib.exists():
-        directory.mkdir(parents=True, exist_ok=True)
-        with tempfile.TemporaryDirectory(dir=directory) as tmp:
-            gen = ca.CodeGenerator(f"{name}.c", {"with_header": False})
-            gen.add(fn)
-            gen.generate(tmp + os.sep)
-            out = Path(tmp) / f"{name}.so"
-            proc = subprocess.run([cc, *flags, "-shared", "-fPIC", str(Path(tmp) / f"{name}.c"),
-                                   "-o", str(out), "-lm"], capture_output=True, text=True)
-            if proc.returncode != 0:
-                raise ModelError(f"compiling {fn.name()} with {cc} failed: "
-                                 f"{proc.stderr.strip()[:500]}")
-            os.replace(out, lib)  # atomic: concurrent processes never load half a file
+    if lib.exists() or lib.is_symlink():
+        problem = verify_entry(lib)
+        if problem is None:
+            return lib
+        warnings.warn(f"nmpc-vpc: the cached build function {lib} is damaged or unverified "
+                      f"({problem}); rebuilding it.", RuntimeWarning, stacklevel=3)
+        remove_entry(lib)
+    directory.mkdir(parents=True, exist_ok=True)
+    with tempfile.TemporaryDirectory(dir=directory) as tmp:
+        gen = ca.CodeGenerator(f"{name}.c", {"with_header": False})
+        gen.add(fn)
+        gen.generate(tmp + os.sep)
+        out = Path(tmp) / f"{name}.so"
+        proc = subprocess.run([cc, *flags, "-shared", "-fPIC", str(Path(tmp) / f"{name}.c"),
+                               "-o", str(out), "-lm"], capture_output=True, text=True)
+        if proc.returncode != 0:
+            raise ModelError(f"compiling {fn.name()} with {cc} failed: "
+                             f"{proc.stderr.strip()[:500]}")
+        record = Path(tmp) / "record"
+        record.write_text(_fingerprint(out))
+        # The library first, its record last: a record always describes a whole file,
+        # and concurrent processes never load half a file.
+        os.replace(out, lib)
+        os.replace(record, _record_path(lib))
     return lib
+
+
+def _record_path(lib: Path) -> Path:
+    return lib.with_name(lib.name + ".sha256")
+
+
+def _fingerprint(path: Path) -> str:
+    data = path.read_bytes()
+    return f"{len(data)} {hashlib.sha256(data).hexdigest()}\n"
+
+
+def verify_entry(lib: Path) -> str | None:
+    """What is wrong with a cache entry (None: it is whole and may be loaded)."""
+    record = _record_path(lib)
+    try:
+        expected = record.read_text()
+    except (OSError, UnicodeDecodeError):
+        return "no size and hash recorded beside it"
+    try:
+        actual = _fingerprint(lib)
+    except OSError as exc:
+        return f"unreadable: {exc.strerror or exc}"
+    return None if actual == expected else "its size or hash differs from the record"
+
+
+def remove_entry(lib: Path) -> None:
+    """Delete a cache entry (the library and its record), whatever they have become."""
+    for path in (lib, _record_path(lib)):
+        if path.is_dir() and not path.is_symlink():
+            shutil.rmtree(path, ignore_errors=True)
+        else:
+            path.unlink(missing_ok=True)

@@ -35,6 +35,9 @@ from __future__ import annotations
 
 import copy
 import hashlib
+import os
+import warnings
+from collections import OrderedDict
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -42,7 +45,7 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
-from .codegen import compile_library, compiler
+from .codegen import compile_library, compiler, remove_entry
 from .errors import ModelError
 from .models import Model
 from .models.base import wrap_angle
@@ -312,12 +315,27 @@ class Condensed:
             codegen = "jit" if compiler() is not None else "buffer"
         self.library: Path | None = None  # the compiled shared library ("jit")
         if codegen == "jit":
-            self.library = compile_library(self.function)
-            self.function = ca.external(self.function.name(), str(self.library))
+            self.function = self._load_library(self.function)
         elif codegen != "buffer":
             raise ModelError(f"codegen {codegen!r} is unknown; use 'auto', 'jit' or 'buffer'.")
         self.codegen = codegen
         self._setup_buffer()
+
+    def _load_library(self, fn: ca.Function) -> ca.Function:
+        """``fn`` as machine code from the cache (compiled on a miss); a library that
+        verifies but does not load is rebuilt once (see :func:`compile_library`)."""
+        for attempt in (1, 2):
+            self.library = compile_library(fn)
+            try:
+                return ca.external(fn.name(), str(self.library))
+            except RuntimeError as exc:
+                if attempt == 2:
+                    raise ModelError(f"the compiled build function {self.library} does not "
+                                     f"load: {str(exc).splitlines()[0]}") from exc
+                warnings.warn(f"nmpc-vpc: the cached build function {self.library} does "
+                              "not load; rebuilding it.", RuntimeWarning, stacklevel=3)
+                remove_entry(self.library)
+        raise AssertionError  # pragma: no cover
 
     # ------------------------------------------------------------------ formulations
     def _terminal(self, Qe: Any, ref_pose: Any, v_r: Any, w_r: Any) -> Any:
@@ -508,3 +526,48 @@ class Condensed:
             a[IN_PLAN_U][:] = plan_u.ravel()
         self._trigger()
         return self.output
+
+
+class BuildCache:
+    """The build functions made in this process, by problem: a bounded LRU.
+
+    Deriving and compiling a build function is the expensive part of making a
+    controller, so controllers of the same settings (and the same embedded reference)
+    share one; each gets a :meth:`Condensed.clone` with buffers of its own, since
+    evaluation results are buffer views. Each entry holds about 1 MB and a loaded
+    library; at most ``maxsize`` are kept (``NMPC_VPC_BUILD_CACHE``, default 32), the
+    least recently used dropped first (controllers made from it keep working: they
+    hold their clone).
+    """
+
+    def __init__(self, maxsize: int | None = None) -> None:
+        if maxsize is None:
+            maxsize = int(os.environ.get("NMPC_VPC_BUILD_CACHE", "32"))
+        self.maxsize = max(1, maxsize)
+        self._entries: OrderedDict[tuple[str, str, str], Condensed] = OrderedDict()
+
+    def get(self, settings: MPCSettings, codegen: str, reference: Any) -> Condensed:
+        """A build function for ``settings`` (``reference``: a CasADi curve to embed,
+        when it has a ``function``), with buffers of its own."""
+        fn = getattr(reference, "function", None)
+        ref_key = "" if fn is None else hashlib.sha256(fn.serialize().encode()).hexdigest()
+        key = (settings.key(), codegen, ref_key)
+        entry = self._entries.get(key)
+        if entry is None:
+            entry = Condensed(settings, codegen, fn)
+            self._entries[key] = entry
+            while len(self._entries) > self.maxsize:
+                self._entries.popitem(last=False)
+        self._entries.move_to_end(key)
+        return entry.clone()
+
+    def __len__(self) -> int:
+        return len(self._entries)
+
+    def clear(self) -> None:
+        """Forget every build function (the next controllers build, or load, anew)."""
+        self._entries.clear()
+
+
+#: The process's build functions (see :class:`BuildCache`).
+BUILD_CACHE = BuildCache()

@@ -21,7 +21,6 @@ reported in :class:`~nmpc_vpc.StepInfo`.
 from __future__ import annotations
 
 import dataclasses
-import hashlib
 import inspect
 import math
 from time import perf_counter
@@ -30,7 +29,7 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
-from .condensing import Condensed, MPCSettings
+from .condensing import BUILD_CACHE
 from .errors import ModelError
 from .models import Model, wrap_angle
 from .qp import QP
@@ -99,7 +98,7 @@ class NMPC:
         s = self.settings = opts.resolve(model, reference)
         self.model, self.reference = model, reference
         self.formulation, self.N, self.Nu, self.dt = s.formulation, s.N, s.Nu, s.dt
-        self.condensed = _condensed(s, opts.codegen_mode, reference)
+        self.condensed = BUILD_CACHE.get(s, opts.codegen_mode, reference)
         c = self.condensed
         self.memory = StepMemory(model.nu, s.nz, s.N, c.n_dec, c.n_rows)
         flat = ca.Function("flat", [v := ca.SX.sym("v"), w := ca.SX.sym("w")],
@@ -337,22 +336,3 @@ def _time(t: Any) -> float:
 def _check_state(x: np.ndarray) -> None:
     if not math.isfinite(x.sum()):  # x.sum() is NaN/inf whenever an entry is
         raise ModelError(f"state {x!r} must be finite.")
-
-
-_CONDENSED_CACHE: dict[tuple[str, str, str], Condensed] = {}
-
-
-def _condensed(settings: MPCSettings, codegen: str, reference: Reference) -> Condensed:
-    """A build function for ``settings`` with buffers of its own.
-
-    Deriving and compiling the function is the expensive part, so it is cached by the
-    problem's settings (and the reference, when embedded); every controller gets a
-    clone with its own evaluation buffers, since evaluation results are buffer views.
-    """
-    fn = getattr(reference, "function", None)  # a CasADi curve: embed it in the build
-    ref_key = "" if fn is None else hashlib.sha256(fn.serialize().encode()).hexdigest()
-    key = (settings.key(), codegen, ref_key)
-    c = _CONDENSED_CACHE.get(key)
-    if c is None:
-        c = _CONDENSED_CACHE[key] = Condensed(settings, codegen, fn)
-    return c.clone()

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import hashlib
 import os
+import warnings
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
@@ -54,6 +55,27 @@ def _flush_if_stale(caches: Sequence[Any], sources: Sequence[str], tag: str) -> 
     return True
 
 
+def _guard(cache: Any, name: str) -> None:
+    """Make a damaged cache file of a kernel a recompilation, not a crash: numba reads
+    its index and data with pickle and lets any error out (a truncated index, garbage)."""
+    load = cache.load_overload
+
+    def guarded(sig: Any, target_context: Any) -> Any:
+        try:
+            return load(sig, target_context)
+        except Exception as exc:  # damaged, truncated, unreadable: compile afresh
+            warnings.warn(f"nmpc-vpc: numba's disk cache of {name} is damaged "
+                          f"({type(exc).__name__}); recompiling it.", RuntimeWarning,
+                          stacklevel=2)
+            try:
+                cache.flush()
+            except OSError:  # pragma: no cover - read-only cache location
+                pass
+            return None
+
+    cache.load_overload = guarded
+
+
 def refresh_stale_caches(namespace: dict, sources: Sequence[str], tag: str) -> bool:
     """Flush the disk caches of the cached kernels in ``namespace`` if ``sources`` changed.
 
@@ -63,17 +85,36 @@ def refresh_stale_caches(namespace: dict, sources: Sequence[str], tag: str) -> b
     another module would keep running the old code. The hash of ``sources`` (file paths)
     is kept next to the cache, as ``<tag>.deps``; when it differs, every cached kernel of
     the module is flushed and compiles afresh. Returns whether it flushed. A cache
-    directory that cannot be written is left alone (numba then cannot cache there).
+    directory that cannot be written is left alone (numba then cannot cache there). A
+    damaged cache file met later is recompiled with a warning (:func:`guard_caches`).
     """
     if not HAVE_NUMBA:
         return False
     from numba.core.dispatcher import Dispatcher
 
     module = namespace["__name__"]
+    guard_caches(namespace)
     caches = [v._cache for v in namespace.values()
               if isinstance(v, Dispatcher) and v.py_func.__module__ == module
               and hasattr(getattr(v, "_cache", None), "flush")]
     return bool(caches) and _flush_if_stale(caches, sources, tag)
+
+
+def guard_caches(namespace: dict) -> None:
+    """Make every cached kernel defined in ``namespace`` (a module's ``globals()``)
+    recompile, with a one-line warning, when its disk cache is damaged."""
+    if not HAVE_NUMBA:
+        return
+    from numba.core.dispatcher import Dispatcher
+
+    module = namespace["__name__"]
+    for v in list(namespace.values()):
+        cache = getattr(v, "_cache", None)
+        if (isinstance(v, Dispatcher) and v.py_func.__module__ == module
+                and hasattr(cache, "load_overload")
+                and not getattr(cache, "_nmpc_vpc_guard", False)):
+            _guard(cache, f"{module}.{v.py_func.__name__}")
+            cache._nmpc_vpc_guard = True
 
 
 def cached_cfunc(signature: Any, sources: Sequence[str], tag: str, **options: Any) -> Callable:
@@ -91,6 +132,7 @@ def cached_cfunc(signature: Any, sources: Sequence[str], tag: str, **options: An
 
         cf = CFunc(func, sigutils.normalize_signature(signature), locals={}, options=options)
         cf.enable_caching()
+        _guard(cf._cache, f"{func.__module__}.{func.__name__}")
         _flush_if_stale([cf._cache], [*sources, func.__code__.co_filename], tag)
         cf.compile()
         return cf

@@ -15,7 +15,7 @@ import math
 
 import numpy as np
 
-from .jit import njit
+from .jit import guard_caches, njit
 
 
 @njit(cache=True, nogil=True)
@@ -135,3 +135,6 @@ def same_finite_pattern(v, mask):  # pragma: no cover - compiled
         if math.isfinite(v[i]) != mask[i]:
             return False
     return True
+
+
+guard_caches(globals())

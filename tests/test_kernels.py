@@ -63,3 +63,29 @@ def test_trivially_infeasible_same_on_both_paths():
                ub=[1.0, np.inf])
     assert qp.trivially_infeasible() == "QP.lb[1] = inf"
     assert qp.dense().trivially_infeasible() == "QP.lb[1] = inf"
+
+
+def test_a_damaged_numba_cache_is_recompiled(tmp_path):
+    """Numba reads its cache with pickle: a truncated index or data file once crashed."""
+    import os
+    import subprocess
+    import sys
+
+    env = {**os.environ, "NUMBA_CACHE_DIR": str(tmp_path)}
+    script = ("import warnings, nmpc_vpc as nv, nmpc_vpc.testing as T\n"
+              "warnings.simplefilter('always')\n"
+              "print(nv.solve(T.paper_qp(), 'daqp').status.value)\n")
+
+    def run():
+        return subprocess.run([sys.executable, "-c", script], env=env, capture_output=True,
+                              text=True, timeout=600)
+
+    first = run()
+    assert first.returncode == 0 and first.stdout.strip() == "solved", first.stderr
+    damaged = [p for p in tmp_path.rglob("*kkt*") if p.suffix in (".nbi", ".nbc")]
+    assert damaged
+    for p in damaged:
+        p.write_bytes(p.read_bytes()[:20])
+    again = run()
+    assert again.returncode == 0 and again.stdout.strip() == "solved", again.stderr
+    assert "damaged" in again.stderr and "recompiling" in again.stderr

@@ -214,3 +214,28 @@ def test_rti_first_step_near_the_branch_cut():
     x0 = np.r_[ref.window(0.0, 0.1, 0)[0, :3]]
     u, info = ctrl.step(x0, 0.0)
     assert info.result.success and abs(u[1]) < 0.5  # no spurious full turn
+
+
+def test_osqp_stays_quiet_and_leaves_stdout_as_it_was(capsys):
+    """Two threads of OSQP controllers once left sys.stdout on the discard sink."""
+    import sys
+    import threading
+
+    before = sys.stdout
+    sc = nv.scenarios.paper_figure8()
+
+    def loop():
+        nv.simulate(sc, solver="osqp", formulation="ltv", duration=1.0)
+
+    threads = [threading.Thread(target=loop) for _ in range(3)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    assert sys.stdout is before
+    nonconvex = nv.QP(np.diag([1.0, -1.0]), [1.0, 1.0], lb=[-1, -1], ub=[1, 1],
+                      check_convexity=False)
+    assert not nv.solve(nonconvex, "osqp").success
+    print("still printing")
+    out = capsys.readouterr().out
+    assert "ERROR" not in out and "Polishing" not in out and "still printing" in out

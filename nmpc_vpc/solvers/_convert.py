@@ -3,8 +3,10 @@
 from __future__ import annotations
 
 import sys
+import threading
 from collections.abc import Iterator
 from contextlib import contextmanager
+from typing import Any
 
 import numpy as np
 import scipy.sparse as sp
@@ -76,29 +78,51 @@ def stack_multipliers(parts: list[tuple[np.ndarray | None, int]]) -> np.ndarray 
                            for v, size in parts])
 
 
-class _Discard:
-    """A write-only sink for text."""
+class _ThreadQuiet:
+    """A stand-in for ``sys.stdout`` that drops what the silenced threads write and
+    passes everything else on to the stream it replaced."""
+
+    def __init__(self, target: Any) -> None:
+        self.target = target
 
     def write(self, text: str) -> int:
-        return len(text)
+        if threading.get_ident() in _SILENCED:
+            return len(text)
+        return self.target.write(text)
 
     def flush(self) -> None:
-        pass
+        self.target.flush()
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self.target, name)
 
 
-_DISCARD = _Discard()
+_LOCK = threading.Lock()
+_SILENCED: dict[int, int] = {}  # thread id -> nesting depth
 
 
 @contextmanager
 def silenced_stdout() -> Iterator[None]:
-    """Swap ``sys.stdout`` for a sink while a back-end runs.
+    """Drop what this thread writes to ``sys.stdout`` while a back-end runs.
 
     OSQP's C code prints through Python's ``sys.stdout`` even when not verbose
-    (osqp/osqp#785). The swap is cheap; like any such swap it is process-wide.
+    (osqp/osqp#785), at setup ("ERROR in LDL_factor") and at solve ("Polishing not
+    needed"). A stand-in stream drops the silenced threads' writes only: other threads
+    print as usual, and the stream in place before is restored exactly once no thread is
+    silenced (a plain swap of ``sys.stdout`` from two threads at once could leave the
+    process silenced for good).
     """
-    saved = sys.stdout
-    sys.stdout = _DISCARD  # type: ignore[assignment]
+    me = threading.get_ident()
+    with _LOCK:
+        if not isinstance(sys.stdout, _ThreadQuiet):
+            sys.stdout = _ThreadQuiet(sys.stdout)  # type: ignore[assignment]
+        _SILENCED[me] = _SILENCED.get(me, 0) + 1
     try:
         yield
     finally:
-        sys.stdout = saved
+        with _LOCK:
+            _SILENCED[me] -= 1
+            if not _SILENCED[me]:
+                del _SILENCED[me]
+            if not _SILENCED and isinstance(sys.stdout, _ThreadQuiet):
+                sys.stdout = sys.stdout.target

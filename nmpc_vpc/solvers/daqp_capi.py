@@ -26,8 +26,9 @@ from typing import Any
 
 import numpy as np
 
+from .. import _native
 from .._native import address, call_int_ptr_ptr, call_void_ptr_ptr, load_int32
-from ..jit import njit
+from ..jit import njit, refresh_stale_caches
 
 _D = ctypes.c_double
 _I = ctypes.c_int
@@ -324,3 +325,7 @@ def solve(handle, x_work, lam_work, x, y, z, z_box):  # pragma: no cover - compi
         for i in range(me):
             y[i] = lam_work[ms + mi + i]
     return exitflag, load_int32(handle[DAQP_ITER]), warm != 0
+
+
+# The kernels compile the intrinsics of _native into their code.
+refresh_stale_caches(globals(), [__file__, _native.__file__], "daqp_capi")

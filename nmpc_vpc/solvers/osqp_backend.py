@@ -9,13 +9,15 @@ mapping) and ``polishing = True``. At its own defaults OSQP leaves constraint
 violations of ~5e-4 on the MPC QPs; polishing recovers the active set and an exact
 solution for a negligible cost at these sizes. Override with ``polishing=False``.
 
-OSQP 1.x prints "Polishing not needed - no active set detected" from C whatever
-``verbose`` says (osqp/osqp#785), through Python's ``sys.stdout``; while it is not
-verbose, the solve runs with ``sys.stdout`` swapped for a sink (``_convert.silenced_stdout``).
+OSQP 1.x prints "Polishing not needed - no active set detected" and its setup errors
+("ERROR in LDL_factor") from C whatever ``verbose`` says (osqp/osqp#785), through
+Python's ``sys.stdout``; while it is not verbose, setup and solve drop what they print
+(``_convert.silenced_stdout``, per thread).
 """
 
 from __future__ import annotations
 
+from contextlib import nullcontext
 from typing import Any, ClassVar
 
 import numpy as np
@@ -106,9 +108,10 @@ class OSQPBackend(Backend):
             self._C_dense = C.toarray()
             self._low, self._up = low.copy(), up.copy()
         settings = self._settings()
-        self._silence = bool(settings["polishing"]) and not settings["verbose"]
+        self._quiet = silenced_stdout if not settings["verbose"] else nullcontext
         self._solver = osqp.OSQP()
-        self._solver.setup(P, qp.q, C, low, up, **settings)
+        with self._quiet():
+            self._solver.setup(P, qp.q, C, low, up, **settings)
         self._fresh = True
 
     def update(self, qp: QP) -> bool:
@@ -121,7 +124,8 @@ class OSQPBackend(Backend):
         P, C, low, up = self._stack(qp)
         if not (same_pattern(P, self._P) and same_pattern(C, self._C)):
             return False
-        self._solver.update(q=qp.q, l=low, u=up, Px=P.data, Ax=C.data)
+        with self._quiet():
+            self._solver.update(q=qp.q, l=low, u=up, Px=P.data, Ax=C.data)
         self._P, self._C = P, C
         self._fresh = False
         return True
@@ -140,17 +144,16 @@ class OSQPBackend(Backend):
             low[mi + me:] = -np.inf if qp.lb is None else qp.lb
             up[mi + me:] = np.inf if qp.ub is None else qp.ub
         rows, cols = self._P_index
-        self._solver.update(q=qp.q, l=low, u=up, Px=qp.P[rows, cols], Ax=C.ravel(order="F"))
+        with self._quiet():
+            self._solver.update(q=qp.q, l=low, u=up, Px=qp.P[rows, cols],
+                                Ax=C.ravel(order="F"))
 
     def solve(self, warm: WarmStart | None) -> RawSolution:
-        if warm is not None:
-            mi, me, mb = self._sizes
-            y = stack_multipliers([(warm.z, mi), (warm.y, me), (warm.z_box, mb)])
-            self._solver.warm_start(x=warm.x, y=y)
-        if self._silence:
-            with silenced_stdout():
-                res = self._solver.solve(raise_error=False)
-        else:
+        with self._quiet():
+            if warm is not None:
+                mi, me, mb = self._sizes
+                y = stack_multipliers([(warm.z, mi), (warm.y, me), (warm.z_box, mb)])
+                self._solver.warm_start(x=warm.x, y=y)
             res = self._solver.solve(raise_error=False)
         info = res.info
         claim = _STATUS.get(info.status_val, Status.NUMERICAL_ERROR)

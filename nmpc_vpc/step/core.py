@@ -13,7 +13,8 @@ import math
 
 import numpy as np
 
-from ..jit import njit
+from ..jit import njit, refresh_stale_caches
+from . import layout
 from .layout import (
     FLAG_AGE,
     FLAG_DUALS,
@@ -135,3 +136,7 @@ def formulation_input(u: np.ndarray, x: np.ndarray, ref0: np.ndarray, heading: i
     out = np.empty(2)
     error_input(np.asarray(u, dtype=float), float(x[heading]), ref0, out)
     return out
+
+
+# The kernels compile the layout's constants into their code.
+refresh_stale_caches(globals(), [__file__, layout.__file__], "step_core")
