@@ -40,12 +40,36 @@ _PAPER_TITLES = {
 }
 
 
-def _figure(title: str) -> tuple[Figure, object]:
-    fig = Figure(figsize=SIZE, dpi=DPI, layout="constrained")
+class NotebookFigure(Figure):
+    """A matplotlib ``Figure`` that notebooks show as an image.
+
+    The figures here are made without pyplot (no backend, so they save headless), and
+    a bare ``Figure`` displays in Jupyter as the text ``<Figure size ...>``; this one
+    renders itself as PNG (``_repr_png_``), so ``display(fig)`` or a cell ending in the
+    figure shows the picture.
+    """
+
+    def _repr_png_(self) -> bytes:
+        import io
+
+        buf = io.BytesIO()
+        self.savefig(buf, format="png")
+        return buf.getvalue()
+
+
+def new_figure(title: str | None = None, size: tuple[float, float] = SIZE
+               ) -> tuple[NotebookFigure, object]:
+    """A figure with one grid axes (and a title): the house style of every plot here."""
+    fig = NotebookFigure(figsize=size, dpi=DPI, layout="constrained")
     ax = fig.add_subplot()
-    ax.set_title(title, fontsize=10)
+    if title is not None:
+        ax.set_title(title, fontsize=10)
     ax.grid(True, alpha=0.3)
     return fig, ax
+
+
+def _figure(title: str) -> tuple[Figure, object]:
+    return new_figure(title)
 
 
 def _title(result: SimResult, key: str) -> str:
@@ -168,11 +192,7 @@ def comparison_figures(results: Sequence[SimResult], out_dir: str | Path | None 
 def timing_figure(samples: Mapping[str, np.ndarray], title: str = "Per-step time") -> Figure:
     """Box plots of per-step times (seconds) per label, in microseconds on a log scale
     (box: quartiles, whiskers: 5th to 95th percentile)."""
-    fig = Figure(figsize=(max(6.0, 0.6 * len(samples) + 2), 4.2), dpi=DPI,
-                 layout="constrained")
-    ax = fig.add_subplot()
-    ax.set_title(title, fontsize=10)
-    ax.grid(True, alpha=0.3)
+    fig, ax = new_figure(title, (max(6.0, 0.6 * len(samples) + 2), 4.2))
     labels = list(samples)
     ax.boxplot([np.asarray(samples[k]) * 1e6 for k in labels], whis=(5, 95),
                showfliers=False)

@@ -13,6 +13,9 @@ import pytest
 from nbclient import NotebookClient
 
 NOTEBOOKS = sorted((Path(__file__).parent.parent / "notebooks").glob("*.ipynb"))
+#: How many figures each notebook shows (at least).
+FIGURES = {"01_reproducing_the_paper": 8, "02_swapping_solvers": 1,
+           "03_inside_the_networks": 3, "04_your_own_model": 1}
 
 
 def test_there_are_four_notebooks():
@@ -31,3 +34,12 @@ def test_notebook_runs(path, monkeypatch, tmp_path):
     errors = [o for c in nb.cells if c.cell_type == "code" for o in c.outputs
               if o.output_type == "error"]
     assert not errors
+    # A cell that shows a figure must show a picture, not "<Figure size 600x400 ...>".
+    for cell in nb.cells:
+        if cell.cell_type != "code":
+            continue
+        texts = [o.get("data", {}).get("text/plain", "") for o in cell.outputs]
+        assert not any(str(t).startswith("<Figure size") for t in texts), cell.source
+    pictures = sum("image/png" in o.get("data", {}) for c in nb.cells
+                   if c.cell_type == "code" for o in c.outputs)
+    assert pictures >= FIGURES[path.stem], (path.stem, pictures)
