@@ -340,6 +340,28 @@ def _keep_best(sc, pbest, p, k, tau, err, pri, du, gap, sg):  # pragma: no cover
 
 
 @njit(**_OPT)
+def _settle(rec, row, sc, pbest, p, k, tau, err, pri, du, gap, sg, gate, tol):
+    # pragma: no cover - compiled
+    """Record, keep the best and decide whether to stop, at an evaluated state ``p``.
+
+    ``pri, du, gap, sg`` are our residuals (§4.3) at ``p`` (step ``k``): those of
+    ``dense_kkt`` where the network's screen passed or the run records, the screen's
+    otherwise. Writes trace row ``row`` when recording and keeps the state with the
+    smallest largest residual (§7.8). Returns ``CONVERGED`` when ``gate`` (the network's
+    own criterion besides ours: grnn's projection residual, §8.1) holds and the residuals
+    meet ``tol``, ``DIVERGED`` when the error norm ``err`` is not finite, else ``RUNNING``.
+    """
+    if rec.shape[0] > 0:
+        _record(rec, row, tau, err, pri, du, gap, sg, p)
+    _keep_best(sc, pbest, p, k, tau, err, pri, du, gap, sg)
+    if gate and max(pri, du, gap, sg) <= tol:
+        return CONVERGED
+    if not math.isfinite(err):
+        return DIVERGED
+    return RUNNING
+
+
+@njit(**_OPT)
 def _init_scalars(sc, pbest, p):  # pragma: no cover - compiled
     """Start-of-solve scalars (``tau = 0``, no best yet) and ``best = p``: ``buf`` is
     allocated uninitialized, so everything a kernel reads later is written here."""
@@ -725,19 +747,11 @@ def vpcdnn_run(data, ints, buf, warm, rec, ctl):
                     _fb_rows(p[n:n + mt], s, mu_k, e[n:n + mt], iDa, Db)
                     err = _norms(e)[0]
             pri, du, gap, sg = _vp_inline(q, hk, b, lb, ub, uidx, lidx, p, e, s, Pd, zb)
-            if recording or max(pri, du, gap, sg) <= tol:
+            if recording or max(pri, du, gap, sg) <= tol:  # the screen passed: confirm
                 _vp_unpack(p, n, m, pe, gidx, uidx, lidx, out)
                 pri, du, gap, sg, _ = dense_kkt(P, q, G, h, A, b, lb, ub, xo, yo, zo, zbo)
-            if recording:
-                _record(rec, k - kbase, tau, err, pri, du, gap, sg, p)
-            _keep_best(sc, pbest, p, k, tau, err, pri, du, gap, sg)
-            if max(pri, du, gap, sg) <= tol:
-                code = CONVERGED
-                break
-            if not math.isfinite(err):
-                code = DIVERGED
-                break
-        if k >= k1:
+            code = _settle(rec, k - kbase, sc, pbest, p, k, tau, err, pri, du, gap, sg, True, tol)
+        if code != RUNNING or k >= k1:
             break
         # Euler step in tau with the capped gain (§7.3): J dp = -alpha_k F(e).
         if act == ACT_LINEAR:
@@ -904,19 +918,12 @@ def grnn_run(data, ints, buf, warm, rec, ctl):
         if evaluated_new:
             err, einf, pri, du, gap = _gr_measures(q, hk, b, lb, ub, z, F, Pd)
             sg = 0.0  # y >= 0 and z_box of the right sign by construction
-            if recording or (einf <= tol and max(pri, du, gap) <= tol):
+            rest = einf <= tol  # the network at rest, besides our residuals (§8.1)
+            if recording or (rest and max(pri, du, gap) <= tol):  # the screen passed
                 _gr_unpack(z, F, n, m, pe, lb, ub, gidx, out)
                 pri, du, gap, sg, _ = dense_kkt(P, q, G, h, A, b, lb, ub, xo, yo, zo, zbo)
-            if recording:
-                _record(rec, k - kbase, tau, err, pri, du, gap, sg, z)
-            _keep_best(sc, zbest, z, k, tau, err, pri, du, gap, sg)
-            if einf <= tol and max(pri, du, gap, sg) <= tol:
-                code = CONVERGED
-                break
-            if not math.isfinite(err):
-                code = DIVERGED
-                break
-        if k >= k1:
+            code = _settle(rec, k - kbase, sc, zbest, z, k, tau, err, pri, du, gap, sg, rest, tol)
+        if code != RUNNING or k >= k1:
             break
         _gr_project(z, F, beta, lb, ub, n, mg, zbar)
         _gr_F(P, q, GT, hk, A, b, zbar, F, Pd)

@@ -109,6 +109,23 @@ def _keep_best(sc, pbest, p, k, tau, err, res) -> None:
         pbest[:] = p
 
 
+def _settle(rec: np.ndarray, row: int, sc: np.ndarray, pbest: np.ndarray, p: np.ndarray,
+            k: int, tau: float, err: float, res: tuple, gate: bool, tol: float) -> int:
+    """Record, keep the best and decide whether to stop, at an evaluated state ``p``, as
+    the kernels' ``_settle``: ``res`` are our residuals (§4.3) at ``p``, from
+    :meth:`Problem.check` where the screen passed or the run records. ``CONVERGED`` when
+    ``gate`` (grnn's projection residual, §8.1) holds and ``res`` meet ``tol``,
+    ``DIVERGED`` when ``err`` is not finite, else ``RUNNING``."""
+    if rec.shape[0] > 0:
+        _record(rec, row, tau, err, res, p)
+    _keep_best(sc, pbest, p, k, tau, err, res)
+    if gate and max(res) <= tol:
+        return K.CONVERGED
+    if not math.isfinite(err):
+        return K.DIVERGED
+    return K.RUNNING
+
+
 def gain(code: int, lambda0: float, kappa: float, exponent: float, tau: float) -> float:
     """lambda(tau), as :func:`nmpc_vpc.solvers._neural_kernels.gain`."""
     if code == K.GAIN_EXP:
@@ -283,19 +300,11 @@ class VPCDNN:
                         e[n:n + mt] = phi
                 err = float(np.linalg.norm(e))
                 res = self._inline(p, e, s, Pd)
-                if recording or max(res) <= tol:
+                if recording or max(res) <= tol:  # the screen passed: confirm
                     self._unpack(p, out)
                     res = pr.check(out)
-                if recording:
-                    _record(rec, k - kbase, tau, err, res, p)
-                _keep_best(sc, pbest, p, k, tau, err, res)
-                if max(res) <= tol:
-                    code = K.CONVERGED
-                    break
-                if not math.isfinite(err):
-                    code = K.DIVERGED
-                    break
-            if k >= k1:
+                code = _settle(rec, k - kbase, sc, pbest, p, k, tau, err, res, True, tol)
+            if code != K.RUNNING or k >= k1:
                 break
             F, ratio, slope = activate(act, e)
             alpha = min(hstep * gain(gcode, par[K.P_LAMBDA0], par[K.P_KAPPA],
@@ -407,21 +416,14 @@ class GRNN:
         while True:
             if evaluated_new:
                 err, einf, res = self._measures(z, F)
-                if recording or (einf <= tol and max(res) <= tol):
+                rest = einf <= tol  # the network at rest, besides our residuals (§8.1)
+                if recording or (rest and max(res) <= tol):  # the screen passed
                     self._unpack(z, F, out)
                     res = pr.check(out)
                 else:
-                    res = (*res, 0.0)
-                if recording:
-                    _record(rec, k - kbase, tau, err, res, z)
-                _keep_best(sc, zbest, z, k, tau, err, res)
-                if einf <= tol and max(res) <= tol:
-                    code = K.CONVERGED
-                    break
-                if not math.isfinite(err):
-                    code = K.DIVERGED
-                    break
-            if k >= k1:
+                    res = (*res, 0.0)  # dual_sign: 0 by construction
+                code = _settle(rec, k - kbase, sc, zbest, z, k, tau, err, res, rest, tol)
+            if code != K.RUNNING or k >= k1:
                 break
             zbar = np.clip(z - beta * F, self.lo, self.hi)
             znew = np.clip(z - beta * self._F(zbar), self.lo, self.hi)
