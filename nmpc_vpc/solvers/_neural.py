@@ -172,12 +172,12 @@ ACTIVATIONS = {"linear": K.ACT_LINEAR, "power-sigmoid": K.ACT_POWER_SIGMOID}
 
 # --------------------------------------------------------------------------- packing
 class Packed:
-    """A dense QP packed for the kernels (layouts in :mod:`._neural_kernels`).
+    """A dense QP packed for the kernels (layouts in :mod:`._neural_kernels.core`).
 
     ``G`` rows with ``h = +inf`` and infinite bounds are dropped from the network's rows
     (docs/formulation.md §7.1: finite entries only) but stay in ``data``, which is what
     our residual check reads. :meth:`refill` copies a QP of the same structure into the
-    same buffer (:func:`._neural_kernels.refill`): the in-place update of a stateful
+    same buffer (:func:`._neural_kernels.core.refill`): the in-place update of a stateful
     solver.
     """
 

@@ -112,10 +112,10 @@ def _keep_best(sc, pbest, p, k, tau, err, res) -> None:
 def _settle(rec: np.ndarray, row: int, sc: np.ndarray, pbest: np.ndarray, p: np.ndarray,
             k: int, tau: float, err: float, res: tuple, gate: bool, tol: float) -> int:
     """Record, keep the best and decide whether to stop, at an evaluated state ``p``, as
-    the kernels' ``_settle``: ``res`` are our residuals (§4.3) at ``p``, from
-    :meth:`Problem.check` where the screen passed or the run records. ``CONVERGED`` when
-    ``gate`` (grnn's projection residual, §8.1) holds and ``res`` meet ``tol``,
-    ``DIVERGED`` when ``err`` is not finite, else ``RUNNING``."""
+    :func:`nmpc_vpc.solvers._neural_kernels.core.settle`: ``res`` are our residuals
+    (§4.3) at ``p``, from :meth:`Problem.check` where the screen passed or the run
+    records. ``CONVERGED`` when ``gate`` (grnn's projection residual, §8.1) holds and
+    ``res`` meet ``tol``, ``DIVERGED`` when ``err`` is not finite, else ``RUNNING``."""
     if rec.shape[0] > 0:
         _record(rec, row, tau, err, res, p)
     _keep_best(sc, pbest, p, k, tau, err, res)
@@ -127,7 +127,7 @@ def _settle(rec: np.ndarray, row: int, sc: np.ndarray, pbest: np.ndarray, p: np.
 
 
 def gain(code: int, lambda0: float, kappa: float, exponent: float, tau: float) -> float:
-    """lambda(tau), as :func:`nmpc_vpc.solvers._neural_kernels.gain`."""
+    """lambda(tau), as :func:`nmpc_vpc.solvers._neural_kernels.core.gain`."""
     if code == K.GAIN_EXP:
         try:
             return lambda0 * math.exp(kappa * tau)
@@ -148,7 +148,8 @@ def power_sigmoid(e: np.ndarray) -> np.ndarray:
 
 
 def activate(act: int, e: np.ndarray) -> tuple[np.ndarray, float, float]:
-    """``(F(e), max_i F_i/e_i, e'F)``, as the kernel's ``_activate``."""
+    """``(F(e), max_i F_i/e_i, e'F)``, as
+    :func:`nmpc_vpc.solvers._neural_kernels.core.activate`."""
     if act == K.ACT_LINEAR:
         return e.copy(), 1.0, float(e @ e)
     F = power_sigmoid(e)
@@ -160,7 +161,7 @@ def activate(act: int, e: np.ndarray) -> tuple[np.ndarray, float, float]:
 
 def fischer_burmeister(a: np.ndarray, b: np.ndarray, mu: float):
     """``(phi_mu(a, b), 1 / D_a, D_b)`` elementwise, without cancellation (§7.4), as
-    :func:`nmpc_vpc.solvers._neural_kernels.fischer_burmeister`."""
+    :func:`nmpc_vpc.solvers._neural_kernels.vpcdnn.fischer_burmeister`."""
     rho = np.sqrt(a * a + b * b + 2.0 * mu)
     s = a + b
     with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
@@ -172,7 +173,7 @@ def fischer_burmeister(a: np.ndarray, b: np.ndarray, mu: float):
 
 def lu_solve(M: np.ndarray, rhs: np.ndarray, eps: float) -> np.ndarray:
     """Gaussian elimination with partial pivoting and the pivot floor of
-    :func:`~nmpc_vpc.solvers._neural_kernels.lu_solve` (``M``, ``rhs`` are copied)."""
+    :func:`~nmpc_vpc.solvers._neural_kernels.core.lu_solve` (``M``, ``rhs`` are copied)."""
     M, u = M.copy(), rhs.copy()
     N = M.shape[0]
     for j in range(N):
@@ -191,7 +192,7 @@ def lu_solve(M: np.ndarray, rhs: np.ndarray, eps: float) -> np.ndarray:
 
 # --------------------------------------------------------------------------- vpcdnn
 class VPCDNN:
-    """Numpy twin of :func:`~nmpc_vpc.solvers._neural_kernels.vpcdnn_run`."""
+    """Numpy twin of :func:`~nmpc_vpc.solvers._neural_kernels.vpcdnn.vpcdnn_run`."""
 
     def __init__(self, prob: Problem) -> None:
         self.prob = prob
@@ -346,7 +347,7 @@ class VPCDNN:
 
 # --------------------------------------------------------------------------- grnn
 class GRNN:
-    """Numpy twin of :func:`~nmpc_vpc.solvers._neural_kernels.grnn_run`."""
+    """Numpy twin of :func:`~nmpc_vpc.solvers._neural_kernels.gradient.grnn_run`."""
 
     def __init__(self, prob: Problem) -> None:
         self.prob = prob
@@ -446,7 +447,7 @@ class GRNN:
 
 # --------------------------------------------------------------------------- W p = l
 class WNet:
-    """Numpy twin of :func:`~nmpc_vpc.solvers._neural_kernels.wnet_run`."""
+    """Numpy twin of :func:`~nmpc_vpc.solvers._neural_kernels.gradient.wnet_run`."""
 
     def __init__(self, prob: Problem, W: np.ndarray, rhs: np.ndarray, S: np.ndarray) -> None:
         self.prob, self.W, self.rhs, self.S = prob, W, rhs, S  # rhs: l of eq. (32)

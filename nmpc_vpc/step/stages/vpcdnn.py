@@ -1,6 +1,6 @@
 """The corrected VPCDNN in the compiled step: the back-end's packed problem, refilled
-by the same :func:`~nmpc_vpc.solvers._neural_kernels.refill` and run by the same
-:func:`~nmpc_vpc.solvers._neural_kernels.vpcdnn_run` that
+by the same :func:`~nmpc_vpc.solvers._neural_kernels.core.refill` and run by the same
+:func:`~nmpc_vpc.solvers._neural_kernels.vpcdnn.vpcdnn_run` that
 :class:`~nmpc_vpc.solvers.vpcdnn.VPCDNNBackend` calls (see :mod:`nmpc_vpc.step.stage`)."""
 
 from __future__ import annotations
@@ -15,7 +15,8 @@ from ..._native import f64_array, i64_array
 from ...jit import cached_cfunc
 from ...qp import QP
 from ...solvers import SolverOptions, Status, WarmStart
-from ...solvers import _neural_kernels as NK
+from ...solvers._neural_kernels import core as kernel_core
+from ...solvers._neural_kernels import vpcdnn as vpcdnn_kernel
 from ...solvers.vpcdnn import VPCDNNBackend
 from ..layout import RS_FOUND, RS_QP_ITER, RS_RAW, RS_WARM, STAGE_REPORT_LEN
 from ..stage import (
@@ -34,7 +35,9 @@ from ..stage import (
  NS_G, NS_H, NS_LB, NS_UB, NS_N, NS_M) = range(15)
 NS_LEN = 15
 
-_SOURCES = [__file__, NK.__file__, kkt.__file__, _native.__file__]
+# The files the callbacks compile in: refill (core), vpcdnn_run (its module, core, kkt).
+_SOURCES = [__file__, kernel_core.__file__, vpcdnn_kernel.__file__, kkt.__file__,
+            _native.__file__]
 
 
 @cached_cfunc(UPDATE_SIGNATURE, _SOURCES, "stage_vpcdnn_update", error_model="numpy")
@@ -47,9 +50,9 @@ def vpcdnn_update(context, report):  # pragma: no cover - compiled
     ints = i64_array(c[NS_INTS], c[NS_INTS_LEN])
     q = f64_array(c[NS_Q], n)
     G = f64_array(c[NS_G], m * n).reshape((m, n))
-    ok = NK.refill(data, ints, f64_array(c[NS_P], n * n).reshape((n, n)), q, G,
-                   f64_array(c[NS_H], m), G[:0], q[:0],  # no equality rows
-                   f64_array(c[NS_LB], n), f64_array(c[NS_UB], n))
+    ok = kernel_core.refill(data, ints, f64_array(c[NS_P], n * n).reshape((n, n)), q, G,
+                            f64_array(c[NS_H], m), G[:0], q[:0],  # no equality rows
+                            f64_array(c[NS_LB], n), f64_array(c[NS_UB], n))
     return STAGE_UPDATED if ok else STAGE_RESTRUCTURED
 
 
@@ -64,9 +67,9 @@ def vpcdnn_solve(context, warm, warm_given, out, report):  # pragma: no cover - 
     ctl[1], ctl[2] = c[NS_MAX_ITER], 1
     buf = f64_array(c[NS_BUF], c[NS_BUF_LEN])
     start = carray(warm, (2 * n + m,)) if warm_given else buf[:0]
-    steps, code = NK.vpcdnn_run(f64_array(c[NS_DATA], c[NS_DATA_LEN]),
-                                i64_array(c[NS_INTS], c[NS_INTS_LEN]), buf, start,
-                                np.zeros((0, 1)), ctl)
+    steps, code = vpcdnn_kernel.vpcdnn_run(f64_array(c[NS_DATA], c[NS_DATA_LEN]),
+                                           i64_array(c[NS_INTS], c[NS_INTS_LEN]), buf, start,
+                                           np.zeros((0, 1)), ctl)
     carray(out, (2 * n + m,))[:] = buf[:2 * n + m]  # buf = [x | z | z_box | state]
     rep[RS_RAW], rep[RS_QP_ITER], rep[RS_FOUND], rep[RS_WARM] = code, steps, 1, warm_given
     return 0

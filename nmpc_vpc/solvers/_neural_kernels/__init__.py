@@ -1,0 +1,188 @@
+"""Compiled inner loops of the neural-dynamic QP solvers (numba, cached on disk).
+
+One kernel per network family, each running the network's explicit Euler steps from
+step ``k0`` to at most ``k1`` on a packed problem, so that a Python driver can run
+them in chunks (time limits, traces) or in a single call (the fast path):
+
+- :func:`~.vpcdnn.vpcdnn_run`: the corrected VPCDNN (§7), zeroing dynamics on the
+  smoothed Fischer-Burmeister KKT map, one reduced ``(n + p)``-square solve per step;
+- :func:`~.gradient.grnn_run`: the projected primal-dual gradient network (§8.1),
+  extragradient form, no factorization;
+- :func:`~.gradient.wnet_run`: the paper's networks on ``W p = l`` (§6.3): ``dp = -g(tau)
+  S P_Omega(W p - l)`` with ``S = pinv(W)`` ("vpcdnn-paper") or ``S = W'`` ("grnn-paper").
+
+Every kernel has a numpy twin in :mod:`nmpc_vpc.solvers._neural_numpy` with the same
+semantics. Stopping decisions use the compiled KKT check
+:func:`nmpc_vpc.kkt.dense_kkt`, the arithmetic :meth:`nmpc_vpc.QP.check` performs
+on the result, so the residuals a kernel stops on are the residuals the
+:class:`~nmpc_vpc.solvers.Solver` reports (cheaper in-loop estimates only screen).
+
+The packed arguments, the return codes and what the kernels share are in :mod:`.core`.
+This module gathers what the back-ends, the compiled step and the tests use, and warms
+the kernels up (:func:`compile_kernels`).
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from ...jit import HAVE_NUMBA
+from .core import (
+    ACT_LINEAR,
+    ACT_POWER_SIGMOID,
+    ARMIJO,
+    BLOWUP,
+    CONVERGED,
+    DIVERGED,
+    GAIN_CONSTANT,
+    GAIN_EXP,
+    GAIN_POWER,
+    I_HEAD,
+    MAX_HALVINGS,
+    N_PAR,
+    N_SCALARS,
+    P_ACT,
+    P_ADAPTIVE,
+    P_BACKTRACK,
+    P_BEST,
+    P_BETA,
+    P_CLIP,
+    P_EXPONENT,
+    P_GAIN,
+    P_H,
+    P_KAPPA,
+    P_LAMBDA0,
+    P_MU,
+    P_RESUME,
+    P_STALL,
+    P_TOL,
+    PS_POWER,
+    PS_XI,
+    R_DUAL,
+    R_ERR,
+    R_GAP,
+    R_PRI,
+    R_SIGN,
+    R_STATE,
+    R_TAU,
+    RUNNING,
+    S_BEST,
+    S_BEST_DUAL,
+    S_BEST_ERR,
+    S_BEST_GAP,
+    S_BEST_K,
+    S_BEST_PRI,
+    S_BEST_SIGN,
+    S_BEST_TAU,
+    S_MU,
+    S_TAU,
+    STALLED,
+    THETA,
+    full_step_tau,
+    out_size,
+    refill,
+)
+from .gradient import grnn_run, wnet_run
+from .vpcdnn import fischer_burmeister, vpcdnn_run
+
+__all__ = [
+    "ACT_LINEAR",
+    "ACT_POWER_SIGMOID",
+    "ARMIJO",
+    "BLOWUP",
+    "COMPILE_SECONDS",
+    "CONVERGED",
+    "DIVERGED",
+    "GAIN_CONSTANT",
+    "GAIN_EXP",
+    "GAIN_POWER",
+    "HAVE_NUMBA",
+    "I_HEAD",
+    "MAX_HALVINGS",
+    "N_PAR",
+    "N_SCALARS",
+    "PS_POWER",
+    "PS_XI",
+    "P_ACT",
+    "P_ADAPTIVE",
+    "P_BACKTRACK",
+    "P_BEST",
+    "P_BETA",
+    "P_CLIP",
+    "P_EXPONENT",
+    "P_GAIN",
+    "P_H",
+    "P_KAPPA",
+    "P_LAMBDA0",
+    "P_MU",
+    "P_RESUME",
+    "P_STALL",
+    "P_TOL",
+    "RUNNING",
+    "R_DUAL",
+    "R_ERR",
+    "R_GAP",
+    "R_PRI",
+    "R_SIGN",
+    "R_STATE",
+    "R_TAU",
+    "STALLED",
+    "S_BEST",
+    "S_BEST_DUAL",
+    "S_BEST_ERR",
+    "S_BEST_GAP",
+    "S_BEST_K",
+    "S_BEST_PRI",
+    "S_BEST_SIGN",
+    "S_BEST_TAU",
+    "S_MU",
+    "S_TAU",
+    "THETA",
+    "compile_kernels",
+    "fischer_burmeister",
+    "full_step_tau",
+    "grnn_run",
+    "out_size",
+    "refill",
+    "vpcdnn_run",
+    "wnet_run",
+]
+
+#: Seconds spent compiling (or loading from numba's on-disk cache) each kernel in this
+#: process, filled by :func:`compile_kernels`.
+COMPILE_SECONDS: dict[str, float] = {}
+
+
+def compile_kernels() -> dict[str, float]:
+    """Compile every kernel (or load it from the cache) once, on a tiny problem.
+
+    Called by the first ``setup`` of a neural back-end so that JIT cost never lands in
+    a measured solve. Returns the seconds per kernel (also kept in
+    :data:`COMPILE_SECONDS`); later calls return the first call's figures.
+    """
+    if COMPILE_SECONDS or not HAVE_NUMBA:
+        return COMPILE_SECONDS
+    n, m, pe, mg = 2, 1, 1, 1
+    G = np.ones((m, n))
+    par = np.zeros(N_PAR)
+    par[P_TOL], par[P_H], par[P_LAMBDA0], par[P_MU], par[P_BETA] = 1e-6, 1e-3, 500.0, 1e-12, 0.5
+    par[P_BACKTRACK] = par[P_ADAPTIVE] = par[P_BEST] = 1.0
+    par[P_STALL], par[P_CLIP] = 1e-9, np.inf
+    data = np.concatenate([par, np.eye(n).ravel(), np.zeros(n), G.ravel(), [1.0], np.ones(n),
+                           [0.5], -np.ones(n), np.ones(n), G.T.ravel(), [1.0]])
+    ints = np.array([n, m, pe, mg, n, n, 0, 0, 1, 0, 1], dtype=np.int64)
+    N = n + mg + pe
+    wdata = np.concatenate([data, np.eye(N).ravel(), np.zeros(N), np.eye(N).ravel()])
+    ctl = np.array([0, 2, 1], dtype=np.int64)
+    kernels = {"vpcdnn_run": (vpcdnn_run, data, n + mg + 2 * n + pe),
+               "grnn_run": (grnn_run, data, N), "wnet_run": (wnet_run, wdata, N)}
+    for name, (kernel, d, nv) in kernels.items():
+        buf = np.zeros(out_size(n, m, pe) + 2 * nv + N_SCALARS)
+        rec = np.zeros((3, R_STATE + nv))
+        t0 = time.perf_counter()
+        kernel(d, ints, buf, buf[:0], rec, ctl)
+        COMPILE_SECONDS[name] = time.perf_counter() - t0
+    return COMPILE_SECONDS
+

@@ -1,0 +1,440 @@
+"""Shared machinery of the compiled neural-network kernels (numba, cached on disk).
+
+The kernels (:func:`~.vpcdnn.vpcdnn_run`, :func:`~.gradient.grnn_run`,
+:func:`~.gradient.wnet_run`) take the same packed arguments, built by
+:mod:`nmpc_vpc.solvers._neural`, in the layouts defined here:
+
+``data``
+    ``[par | P | q | G | h | A | b | lb | ub | GT | hk | extra]`` flattened (C order),
+    absent blocks empty, bounds full length with ``+-inf``. ``par`` holds the network's
+    parameters at the ``P_*`` indices below; the next eight blocks are the arguments of
+    ``dense_kkt``; ``GT = G[gidx]'`` (``n x mg``) and ``hk = h[gidx]`` are the kept rows,
+    transposed so that the loops over rows are contiguous (and vectorize); ``extra`` is
+    ``[W | l | S]`` for :func:`~.gradient.wnet_run`. One array, because every argument
+    costs dispatch time (~0.15 us each) on a solve that takes a few microseconds.
+``ints``
+    ``[n, m, p, mg, nu, nl, gidx (mg), uidx (nu), lidx (nl)]``: sizes, then the rows of
+    ``G`` with finite ``h`` and the variables with a finite upper / lower bound, i.e.
+    the rows of ``Gt = [G; I; -I]`` kept by §7.1.
+``buf``
+    ``[x (n) | y (p) | z (m) | z_box (n) | p (nv) | best p (nv) | scalars]``: the
+    returned point in qpsolvers' signs, then the network state carried from one chunk
+    to the next. One buffer, so that a solve allocates once (uninitialized: the kernels
+    write everything they read).
+``warm``
+    The warm start ``[x | y | z | z_box]`` in the layout of the head of ``buf`` (for
+    example the ``buf`` of the previous solve), read when ``k0 == 0``; non-finite
+    entries are read as zeros. Empty: start at zero.
+``rec``
+    ``(rows, R_STATE + nv)`` trace rows ``[tau, ||e||, primal, dual, gap, dual_sign,
+    state]``, or zero rows when not recording. Row ``k - k0`` holds step ``k`` when
+    ``k0 == 0``; later chunks start with the already recorded step ``k0`` and write step
+    ``k`` at row ``k - k0 - 1``.
+``ctl``
+    Integers ``[k0, k1, final]``: the first and last step of this call, and nonzero
+    ``final`` when no further chunk will run (the corrected networks then return their
+    best state rather than the last one).
+
+Each kernel returns ``(k, code)``: the last step evaluated and one of ``RUNNING``
+(reached ``k1``), ``CONVERGED`` (our residuals meet ``tol``), ``STALLED`` (the step
+vanished, or no step decreases ``||e||``), ``DIVERGED`` (the next state would be
+non-finite or beyond ``BLOWUP``; the state is left at the last good point).
+
+Besides the layouts (the constants, :func:`data_views`, :func:`state_views`,
+:func:`warm_views`, :func:`refill`), the pieces of a step: the gain schedule and where a
+warm start resumes it (§7.2, §7.7), the activation ``F`` (§7.2), :func:`lu_solve` (§7.4);
+and the bookkeeping the kernels share: finiteness and norms, :func:`settle` (trace row,
+best state, stop decision), the warm starts, and :func:`unpack_rows` (a state of the rows
+of ``Gt`` in qpsolvers' form).
+
+All kernels compile with :data:`OPTIONS`: ``error_model="numpy"`` (a division by zero
+gives inf, which the finiteness checks catch, instead of a per-division Python exception
+check that blocks vectorization); the numerical helpers add :data:`FASTMATH`,
+reassociation and contraction only: never ``nnan`` / ``ninf``, so NaN and inf tests stay
+valid.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from ...jit import njit
+
+# Return codes.
+RUNNING, CONVERGED, STALLED, DIVERGED = 0, 1, 2, 3
+# Gain types, lambda(tau) (§7.2): lambda0 exp(kappa tau), lambda0 (tau^q + q), lambda0.
+GAIN_EXP, GAIN_POWER, GAIN_CONSTANT = 0, 1, 2
+# Activation F of the error dynamics e' = -lambda F(e).
+ACT_LINEAR, ACT_POWER_SIGMOID = 0, 1
+# Indices into ``par``.
+(P_TOL, P_H, P_LAMBDA0, P_KAPPA, P_EXPONENT, P_MU, P_GAIN, P_ACT, P_BACKTRACK, P_ADAPTIVE,
+ P_BEST, P_STALL, P_CLIP, P_BETA, P_RESUME) = range(15)
+N_PAR = 15
+# Indices into the scalar tail of the state.
+(S_TAU, S_MU, S_BEST, S_BEST_K, S_BEST_TAU, S_BEST_ERR, S_BEST_PRI, S_BEST_DUAL, S_BEST_GAP,
+ S_BEST_SIGN) = range(10)
+N_SCALARS = 10
+# Columns of ``rec``.
+R_TAU, R_ERR, R_PRI, R_DUAL, R_GAP, R_SIGN = range(6)
+R_STATE = 6
+I_HEAD = 6  # ints[:6] are the sizes
+
+#: Smoothing continuation of vpcdnn: mu_k = max(mu, min(mu_{k-1}, THETA ||e_k||_inf^2)).
+THETA = 0.1
+#: Armijo constant and number of halvings of the optional backtracking on ||Phi||.
+ARMIJO = 1e-4
+MAX_HALVINGS = 30
+#: A state entry beyond this counts as divergence (keeps x'Px finite in the check).
+BLOWUP = 1e100
+#: Power-sigmoid activation (Zhang et al.): xi and the odd power p.
+PS_XI = 4.0
+PS_POWER = 3
+
+FASTMATH = {"reassoc", "contract", "nsz", "arcp"}  # no nnan / ninf: NaN and inf checks stay valid
+OPTIONS = {"cache": True, "nogil": True, "error_model": "numpy"}
+
+
+def out_size(n: int, m: int, p: int) -> int:
+    """Length of the ``[x | y | z | z_box]`` head of ``buf``."""
+    return 2 * n + m + p
+
+
+# --------------------------------------------------------------------------- layouts
+@njit(**OPTIONS)
+def data_views(data, n, m, p, mg):  # pragma: no cover - compiled
+    """``par, P, q, G, h, A, b, lb, ub, GT, hk, extra`` as views of the packed ``data``."""
+    par = data[:N_PAR]
+    o = N_PAR
+    P = data[o:o + n * n].reshape((n, n))
+    o += n * n
+    q = data[o:o + n]
+    o += n
+    G = data[o:o + m * n].reshape((m, n))
+    o += m * n
+    h = data[o:o + m]
+    o += m
+    A = data[o:o + p * n].reshape((p, n))
+    o += p * n
+    b = data[o:o + p]
+    o += p
+    lb = data[o:o + n]
+    o += n
+    ub = data[o:o + n]
+    o += n
+    GT = data[o:o + n * mg].reshape((n, mg))
+    o += n * mg
+    hk = data[o:o + mg]
+    o += mg
+    return par, P, q, G, h, A, b, lb, ub, GT, hk, data[o:]
+
+
+@njit(**OPTIONS)
+def _kept_at(v, idx):  # pragma: no cover - compiled
+    """Whether the finite entries of ``v`` are exactly ``v[idx]`` (``idx`` ascending)."""
+    k = 0
+    for i in range(v.shape[0]):
+        if math.isfinite(v[i]):
+            if k == idx.shape[0] or idx[k] != i:
+                return False
+            k += 1
+    return k == idx.shape[0]
+
+
+@njit(**OPTIONS)
+def refill(data, ints, P, q, G, h, A, b, lb, ub):  # pragma: no cover - compiled
+    """Copy a dense QP of the packed structure into ``data``, in place.
+
+    The blocks are those of the ``data`` layout (``lb``, ``ub`` full length with
+    ``+-inf``). Returns False, copying nothing, if the QP's finite entries of ``h``,
+    ``ub`` and ``lb`` (the rows of ``Gt``, docs/formulation.md §7.1) differ from those
+    ``ints`` was packed with: the network's rows would change. The in-place update of
+    the back-end and of the compiled step's vpcdnn stage alike.
+    """
+    n, m, pe, mg, nu, nl = ints[0], ints[1], ints[2], ints[3], ints[4], ints[5]
+    gidx = ints[I_HEAD:I_HEAD + mg]
+    if not (_kept_at(h, gidx) and _kept_at(ub, ints[I_HEAD + mg:I_HEAD + mg + nu])
+            and _kept_at(lb, ints[I_HEAD + mg + nu:I_HEAD + mg + nu + nl])):
+        return False
+    _, Pd, qd, Gd, hd, Ad, bd, lbd, ubd, GT, hk, _ = data_views(data, n, m, pe, mg)
+    Pd[:, :] = P
+    qd[:] = q
+    Gd[:, :] = G
+    hd[:] = h
+    Ad[:, :] = A
+    bd[:] = b
+    lbd[:] = lb
+    ubd[:] = ub
+    for r in range(mg):  # the kept rows, transposed (the loops over rows run contiguous)
+        hk[r] = h[gidx[r]]
+        GT[:, r] = G[gidx[r], :]
+    return True
+
+
+@njit(**OPTIONS)
+def state_views(buf, n, m, pe, nv):  # pragma: no cover - compiled
+    """``(out, p, best p, scalars)`` as views of ``buf``."""
+    no = 2 * n + m + pe
+    return (buf[:no], buf[no:no + nv], buf[no + nv:no + 2 * nv],
+            buf[no + 2 * nv:no + 2 * nv + N_SCALARS])
+
+
+@njit(**OPTIONS)
+def warm_views(warm, n, m, pe):  # pragma: no cover - compiled
+    """``(x, y, z, z_box)`` of a warm start in the layout of the head of ``buf``."""
+    return warm[:n], warm[n:n + pe], warm[n + pe:n + pe + m], warm[n + pe + m:2 * n + pe + m]
+
+
+# --------------------------------------------------------------------------- gain and step
+@njit(**OPTIONS)
+def gain(code, lambda0, kappa, exponent, tau):  # pragma: no cover - compiled
+    """The varying gain lambda(tau) of §7.2."""
+    if code == GAIN_EXP:
+        return lambda0 * math.exp(kappa * tau)
+    if code == GAIN_POWER:
+        return lambda0 * (tau ** exponent + exponent)
+    return lambda0
+
+
+@njit(**OPTIONS)
+def full_step_tau(code, lambda0, kappa, exponent, h):  # pragma: no cover - compiled
+    """The network time from which the capped Euler step is full, ``h lambda(tau) >= 1``.
+
+    A warm start from the previous solution resumes the gain schedule there (vpcdnn's
+    ``resume`` option): the network takes Newton steps at once instead of restarting
+    from its damped start. 0 when the step is full from the start or never is.
+    """
+    need = 1.0 / (h * lambda0)  # lambda(tau) / lambda0 at the full step
+    if need <= 1.0:
+        return 0.0
+    if code == GAIN_EXP:
+        return math.log(need) / kappa if kappa > 0.0 else 0.0
+    if code == GAIN_POWER:
+        rest = need - exponent
+        return rest ** (1.0 / exponent) if rest > 0.0 else 0.0
+    return 0.0
+
+
+@njit(**OPTIONS)
+def power_sigmoid(e):  # pragma: no cover - compiled
+    """Power-sigmoid activation: ``e^3`` for ``|e| >= 1``, a scaled sigmoid inside."""
+    if abs(e) >= 1.0:
+        return e ** PS_POWER
+    c = (1.0 + math.exp(-PS_XI)) / (1.0 - math.exp(-PS_XI))
+    t = math.exp(-PS_XI * e)
+    return c * (1.0 - t) / (1.0 + t)
+
+
+@njit(**OPTIONS)
+def activate(act, e, F):  # pragma: no cover - compiled
+    """``F = act(e)``; returns ``(max_i F_i / e_i, e'F)``, the gain ratio the step cap
+    divides by (1 for the linear activation) and the slope of ``1/2 ||e||^2``."""
+    ratio = 1.0
+    slope = 0.0
+    if act == ACT_LINEAR:
+        for i in range(e.shape[0]):
+            F[i] = e[i]
+            slope += e[i] * e[i]
+        return ratio, slope
+    c0 = (1.0 + math.exp(-PS_XI)) / (1.0 - math.exp(-PS_XI)) * PS_XI / 2.0  # F'(0)
+    for i in range(e.shape[0]):
+        F[i] = power_sigmoid(e[i])
+        slope += e[i] * F[i]
+        r = F[i] / e[i] if e[i] != 0.0 else c0
+        if r > ratio:
+            ratio = r
+    return ratio, slope
+
+
+@njit(fastmath=FASTMATH, **OPTIONS)
+def lu_solve(M, rhs, eps):  # pragma: no cover - compiled
+    """Solve ``M u = rhs`` in place (``u`` in ``rhs``) by Gaussian elimination with
+    partial pivoting; ``M`` is overwritten.
+
+    The reduced system of vpcdnn, ``[[K, A'], [A, 0]]``, is symmetric quasidefinite, but
+    ``K = P + Gt' diag(D_b/D_a) Gt`` carries weights up to ``~1/mu`` at active rows, and
+    an ``L D L'`` factorization without pivoting lost the last digits of the step near
+    convergence on equality-constrained QPs (the line search then stalls; measured on 3
+    of 300 random QPs). A pivot below ``eps`` (a singular direction: an unbounded QP) is
+    replaced by ``eps``: the step is then huge but finite, and the line search or the
+    divergence test takes over. ``eps`` must stay far below the legitimate pivots, which
+    reach ``~||a||^2 / max(D_b/D_a) ~ 1e-13`` in the equality block (a floor of ``1e-14
+    max|P|`` cost 2 of the 300).
+    """
+    N = M.shape[0]
+    for j in range(N):
+        piv = j
+        big = abs(M[j, j])
+        for i in range(j + 1, N):
+            if abs(M[i, j]) > big:
+                big = abs(M[i, j])
+                piv = i
+        if piv != j:
+            for k in range(N):
+                M[j, k], M[piv, k] = M[piv, k], M[j, k]
+            rhs[j], rhs[piv] = rhs[piv], rhs[j]
+        d = M[j, j]
+        if not abs(d) > eps:  # also catches NaN
+            d = eps if not d < 0.0 else -eps
+            M[j, j] = d
+        for i in range(j + 1, N):
+            f = M[i, j] / d
+            if f != 0.0:
+                for k in range(j + 1, N):
+                    M[i, k] -= f * M[j, k]
+                rhs[i] -= f * rhs[j]
+    for i in range(N - 1, -1, -1):
+        s = rhs[i]
+        for k in range(i + 1, N):
+            s -= M[i, k] * rhs[k]
+        rhs[i] = s / M[i, i]
+
+
+# --------------------------------------------------------------------------- bookkeeping
+@njit(**OPTIONS)
+def finite_and_bounded(v):  # pragma: no cover - compiled
+    """Whether every entry of ``v`` is within ``+-BLOWUP`` (False for NaN)."""
+    for i in range(v.shape[0]):
+        if not abs(v[i]) <= BLOWUP:  # also catches NaN
+            return False
+    return True
+
+
+@njit(**OPTIONS)
+def norms(v):  # pragma: no cover - compiled
+    """``(||v||_2, ||v||_inf)``."""
+    s = 0.0
+    mx = 0.0
+    for i in range(v.shape[0]):
+        s += v[i] * v[i]
+        mx = max(mx, abs(v[i]))
+    return math.sqrt(s), mx
+
+
+@njit(**OPTIONS)
+def copy_into(dst, src):  # pragma: no cover - compiled
+    """``dst[i] = src[i]`` for every entry of ``dst``."""
+    for i in range(dst.shape[0]):
+        dst[i] = src[i]
+
+
+@njit(**OPTIONS)
+def record(rec, row, tau, err, pri, du, gap, sg, p):  # pragma: no cover - compiled
+    """Trace row ``row`` of ``rec``: ``[tau, ||e||, primal, dual, gap, dual_sign, p]``."""
+    rec[row, R_TAU] = tau
+    rec[row, R_ERR] = err
+    rec[row, R_PRI] = pri
+    rec[row, R_DUAL] = du
+    rec[row, R_GAP] = gap
+    rec[row, R_SIGN] = sg
+    for i in range(p.shape[0]):
+        rec[row, R_STATE + i] = p[i]
+
+
+@njit(**OPTIONS)
+def _keep_best(sc, pbest, p, k, tau, err, pri, du, gap, sg):  # pragma: no cover - compiled
+    val = max(pri, du, gap, sg)
+    if val < sc[S_BEST]:  # NaN never wins
+        sc[S_BEST] = val
+        sc[S_BEST_K] = k
+        sc[S_BEST_TAU] = tau
+        sc[S_BEST_ERR] = err
+        sc[S_BEST_PRI] = pri
+        sc[S_BEST_DUAL] = du
+        sc[S_BEST_GAP] = gap
+        sc[S_BEST_SIGN] = sg
+        copy_into(pbest, p)
+
+
+@njit(**OPTIONS)
+def settle(rec, row, sc, pbest, p, k, tau, err, pri, du, gap, sg, gate, tol):
+    # pragma: no cover - compiled
+    """Record, keep the best and decide whether to stop, at an evaluated state ``p``.
+
+    ``pri, du, gap, sg`` are our residuals (§4.3) at ``p`` (step ``k``): those of
+    ``dense_kkt`` where the network's screen passed or the run records, the screen's
+    otherwise. Writes trace row ``row`` when recording and keeps the state with the
+    smallest largest residual (§7.8). Returns ``CONVERGED`` when ``gate`` (the network's
+    own criterion besides ours: grnn's projection residual, §8.1) holds and the residuals
+    meet ``tol``, ``DIVERGED`` when the error norm ``err`` is not finite, else ``RUNNING``.
+    """
+    if rec.shape[0] > 0:
+        record(rec, row, tau, err, pri, du, gap, sg, p)
+    _keep_best(sc, pbest, p, k, tau, err, pri, du, gap, sg)
+    if gate and max(pri, du, gap, sg) <= tol:
+        return CONVERGED
+    if not math.isfinite(err):
+        return DIVERGED
+    return RUNNING
+
+
+@njit(**OPTIONS)
+def init_scalars(sc, pbest, p):  # pragma: no cover - compiled
+    """Start-of-solve scalars (``tau = 0``, no best yet) and ``best = p``: ``buf`` is
+    allocated uninitialized, so everything a kernel reads later is written here."""
+    for i in range(sc.shape[0]):
+        sc[i] = 0.0
+    sc[S_BEST] = np.inf
+    copy_into(pbest, p)
+
+
+# --------------------------------------------------------------------------- warm start
+@njit(**OPTIONS)
+def warm_block(dst, src):  # pragma: no cover - compiled
+    """Copy a warm-start block, non-finite entries as zeros."""
+    for i in range(dst.shape[0]):
+        v = src[i]
+        dst[i] = v if math.isfinite(v) else 0.0
+
+
+@njit(**OPTIONS)
+def warm_rows(dst, src, gidx, positive):  # pragma: no cover - compiled
+    """``dst = src[gidx]`` (``max(., 0)`` if ``positive``), non-finite as zeros."""
+    for r in range(gidx.shape[0]):
+        v = src[gidx[r]]
+        if not math.isfinite(v) or (positive and v < 0.0):
+            v = 0.0
+        dst[r] = v
+
+
+@njit(**OPTIONS)
+def warm_plain(p, warm, n, m, pe, gidx, nonneg):  # pragma: no cover - compiled
+    """``p = [d | y_G | y_E]`` from a warm start, zeros without one (the networks
+    without bound rows: grnn and the W networks)."""
+    if warm.shape[0] == 0:
+        for i in range(p.shape[0]):
+            p[i] = 0.0
+        return
+    mg = gidx.shape[0]
+    wx, wy, wz, _ = warm_views(warm, n, m, pe)
+    warm_block(p[:n], wx)
+    warm_rows(p[n:n + mg], wz, gidx, nonneg)
+    warm_block(p[n + mg:], wy)
+
+
+#: No rows: the bound rows of :func:`unpack_rows` for the W networks.
+NO_ROWS = np.zeros(0, dtype=np.int64)
+
+
+@njit(**OPTIONS)
+def unpack_rows(p, n, m, pe, gidx, uidx, lidx, out):  # pragma: no cover - compiled
+    """Multipliers of the rows of ``Gt`` onto qpsolvers' ``(x, y, z, z_box)``."""
+    mg, nu, nl = gidx.shape[0], uidx.shape[0], lidx.shape[0]
+    mt = mg + nu + nl
+    zo = n + pe
+    zbo = n + pe + m
+    for i in range(n):
+        out[i] = p[i]
+        out[zbo + i] = 0.0
+    for r in range(pe):
+        out[n + r] = p[n + mt + r]
+    for i in range(m):
+        out[zo + i] = 0.0
+    for r in range(mg):
+        out[zo + gidx[r]] = p[n + r]
+    for r in range(nu):
+        out[zbo + uidx[r]] += p[n + mg + r]
+    for r in range(nl):
+        out[zbo + lidx[r]] -= p[n + mg + nu + r]
+

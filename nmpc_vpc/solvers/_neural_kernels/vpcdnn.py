@@ -1,0 +1,394 @@
+"""The corrected VPCDNN kernel (§7), :func:`vpcdnn_run`: zeroing dynamics on the smoothed
+Fischer-Burmeister KKT map, one reduced ``(n + p)``-square solve per step, with its error
+evaluation (§7.1), residual screen and reduced system (§7.4). Packed arguments and return
+codes: :mod:`.core`.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from ... import kkt
+from ...jit import njit, refresh_stale_caches
+from ...kkt import dense_kkt
+from . import core
+from .core import (
+    ACT_LINEAR,
+    ARMIJO,
+    DIVERGED,
+    FASTMATH,
+    I_HEAD,
+    MAX_HALVINGS,
+    OPTIONS,
+    P_ACT,
+    P_ADAPTIVE,
+    P_BACKTRACK,
+    P_BEST,
+    P_EXPONENT,
+    P_GAIN,
+    P_H,
+    P_KAPPA,
+    P_LAMBDA0,
+    P_MU,
+    P_RESUME,
+    P_TOL,
+    RUNNING,
+    S_BEST_K,
+    S_MU,
+    S_TAU,
+    STALLED,
+    THETA,
+    activate,
+    copy_into,
+    data_views,
+    finite_and_bounded,
+    full_step_tau,
+    gain,
+    init_scalars,
+    lu_solve,
+    norms,
+    settle,
+    state_views,
+    unpack_rows,
+    warm_block,
+    warm_rows,
+    warm_views,
+)
+
+
+@njit(fastmath=FASTMATH, **OPTIONS)
+def _fb_rows(a, b, mu, phi, ida, db):  # pragma: no cover - compiled
+    """``phi_mu(a_i, b_i)``, ``1 / D_a`` and ``D_b`` (§7.4) for every row, each
+    without cancellation; see :func:`fischer_burmeister`. Branch-free, so it vectorizes.
+    """
+    for r in range(a.shape[0]):
+        ar = a[r]
+        br = b[r]
+        rho = math.sqrt(ar * ar + br * br + 2.0 * mu)
+        sp = ar + br
+        pos = sp > 0.0
+        phi[r] = (2.0 * (ar * br - mu) if pos else sp - rho) / (sp + rho if pos else 1.0)
+        apos = ar > 0.0
+        ida[r] = (rho * (rho + ar) if apos else rho) / (br * br + 2.0 * mu if apos else rho - ar)
+        bpos = br > 0.0
+        db[r] = (ar * ar + 2.0 * mu if bpos else rho - br) / (rho * (rho + br) if bpos else rho)
+
+
+@njit(**OPTIONS)
+def fischer_burmeister(a, b, mu):  # pragma: no cover - compiled
+    """``(phi_mu(a, b), 1 / D_a, D_b)`` of §7.4, each without cancellation.
+
+    ``rho = sqrt(a^2 + b^2 + 2 mu)``; ``phi = a + b - rho`` is evaluated as
+    ``2 (ab - mu) / (a + b + rho)`` when ``a + b > 0``; ``D_a = 1 - a/rho`` as
+    ``(b^2 + 2 mu) / (rho (rho + a))`` when ``a > 0`` (``D_b`` likewise), so that
+    ``D_a`` keeps its relative accuracy at an active row (``a >> b``), where the weight
+    ``D_b / D_a`` of the reduced system is large. ``D_a`` is returned inverted: the
+    step only ever divides by it.
+    """
+    x = np.array([a])
+    phi, ida, db = np.empty(1), np.empty(1), np.empty(1)
+    _fb_rows(x, np.array([b]), mu, phi, ida, db)
+    return phi[0], ida[0], db[0]
+
+
+@njit(fastmath=FASTMATH, **OPTIONS)
+def _vp_eval(P, q, GT, hk, A, b, lb, ub, uidx, lidx, p, mu, e, s, iDa, Db, Pd):
+    # pragma: no cover - compiled
+    """Error ``e = Phi_mu(p)`` (§7.1), slacks ``s = ht - Gt d``, ``1/D_a``, ``D_b``
+    and ``P d``.
+
+    ``p = [d | y_G | y_ub | y_lb | w]``, ``e`` in the same layout: the Lagrangian
+    gradient ``P d + q + Gt' y + A' w``, then ``phi_mu(y_i, s_i)`` per row of ``Gt``,
+    then ``A d - b``.
+    """
+    n = q.shape[0]
+    mg, nu, nl = hk.shape[0], uidx.shape[0], lidx.shape[0]
+    mt = mg + nu + nl
+    pe = b.shape[0]
+    for i in range(n):
+        acc = 0.0
+        for j in range(n):
+            acc += P[i, j] * p[j]
+        gy = 0.0
+        for r in range(mg):  # G' y_G
+            gy += GT[i, r] * p[n + r]
+        Pd[i] = acc
+        e[i] = acc + q[i] + gy
+    for r in range(mg):
+        s[r] = hk[r]
+    for j in range(n):  # s_G = hk - G d
+        dj = p[j]
+        for r in range(mg):
+            s[r] -= GT[j, r] * dj
+    for r in range(nu):
+        i = uidx[r]
+        s[mg + r] = ub[i] - p[i]
+        e[i] += p[n + mg + r]
+    for r in range(nl):
+        i = lidx[r]
+        s[mg + nu + r] = p[i] - lb[i]
+        e[i] -= p[n + mg + nu + r]
+    for r in range(pe):
+        ad = 0.0
+        w = p[n + mt + r]
+        for j in range(n):
+            ad += A[r, j] * p[j]
+            e[j] += A[r, j] * w
+        e[n + mt + r] = ad - b[r]
+    _fb_rows(p[n:n + mt], s, mu, e[n:n + mt], iDa, Db)
+
+
+@njit(**OPTIONS)
+def _vp_inline(q, hk, b, lb, ub, uidx, lidx, p, e, s, Pd, zb):  # pragma: no cover - compiled
+    """Our residuals (§4.3) at ``p`` from the quantities the error evaluation has
+    already computed: the formulas of ``dense_kkt`` in ``O(n + m)``, equal to its result
+    up to rounding. A screen: convergence is confirmed by ``dense_kkt`` itself."""
+    n = q.shape[0]
+    mg, nu, nl = hk.shape[0], uidx.shape[0], lidx.shape[0]
+    mt = mg + nu + nl
+    pri = 0.0
+    du = 0.0
+    gap = 0.0
+    sg = 0.0
+    for i in range(n):
+        du = max(du, abs(e[i]))  # e_d = P d + q + G' z + A' y + z_box
+        gap += p[i] * Pd[i] + q[i] * p[i]
+        zb[i] = 0.0
+    for r in range(mg):
+        y = p[n + r]
+        pri = max(pri, -s[r])
+        gap += hk[r] * y
+        sg = max(sg, -y)
+    for r in range(nu):
+        pri = max(pri, -s[mg + r])
+        zb[uidx[r]] += p[n + mg + r]
+    for r in range(nl):
+        pri = max(pri, -s[mg + nu + r])
+        zb[lidx[r]] -= p[n + mg + nu + r]
+    for r in range(b.shape[0]):
+        pri = max(pri, abs(e[n + mt + r]))
+        gap += b[r] * p[n + mt + r]
+    for i in range(n):
+        z = zb[i]
+        if z < 0.0:
+            if math.isfinite(lb[i]):
+                gap += lb[i] * z
+            else:
+                sg = max(sg, -z)
+        elif z > 0.0:
+            if math.isfinite(ub[i]):
+                gap += ub[i] * z
+            else:
+                sg = max(sg, z)
+    return pri, du, abs(gap), sg
+
+
+@njit(fastmath=FASTMATH, **OPTIONS)
+def _vp_direction(P, GT, A, uidx, lidx, F, iDa, Db, scale, M, rhs, dp, wv, ry, tmp):
+    # pragma: no cover - compiled
+    """Solve ``J dp = -scale F`` (§7.4) through the reduced system.
+
+    Eliminating the row multipliers, ``dy = (-r_y + D_b Gt dd) / D_a``, leaves
+    ``[[P + Gt' diag(D_b/D_a) Gt, A'], [A, 0]] [dd; dw] = [-r_d + Gt'(r_y / D_a); -r_eq]``
+    with ``r = scale F``: one ``(n + p)``-square solve per step (:func:`lu_solve`).
+    ``wv, ry, tmp`` are scratch of length ``mg``.
+    """
+    n = P.shape[0]
+    mg, nu, nl = GT.shape[1], uidx.shape[0], lidx.shape[0]
+    mt = mg + nu + nl
+    pe = A.shape[0]
+    scl = 1.0
+    for r in range(mg):
+        wv[r] = Db[r] * iDa[r]
+        ry[r] = scale * F[n + r] * iDa[r]
+    for i in range(n):
+        acc = 0.0
+        for r in range(mg):
+            acc += GT[i, r] * ry[r]
+            tmp[r] = GT[i, r] * wv[r]
+        rhs[i] = acc - scale * F[i]
+        for j in range(i + 1):  # P + G' diag(w) G, symmetric
+            acc = 0.0
+            for r in range(mg):
+                acc += tmp[r] * GT[j, r]
+            M[i, j] = P[i, j] + acc
+            M[j, i] = M[i, j]
+            scl = max(scl, abs(P[i, j]))
+    for r in range(nu):
+        i, k = uidx[r], mg + r
+        M[i, i] += Db[k] * iDa[k]
+        rhs[i] += scale * F[n + k] * iDa[k]
+    for r in range(nl):
+        i, k = lidx[r], mg + nu + r
+        M[i, i] += Db[k] * iDa[k]
+        rhs[i] -= scale * F[n + k] * iDa[k]
+    for r in range(pe):
+        for j in range(n):
+            M[n + r, j] = A[r, j]
+            M[j, n + r] = A[r, j]
+        for j in range(n, n + pe):
+            M[n + r, j] = 0.0
+        rhs[n + r] = -scale * F[n + mt + r]
+    lu_solve(M, rhs, 1e-30 * scl)  # catches exact zeros only: legit pivots reach 1e-13
+    for i in range(n):
+        dp[i] = rhs[i]
+    for r in range(pe):
+        dp[n + mt + r] = rhs[n + r]
+    for r in range(mg):
+        tmp[r] = 0.0
+    for j in range(n):  # tmp = G dd
+        dj = rhs[j]
+        for r in range(mg):
+            tmp[r] += GT[j, r] * dj
+    for r in range(mg):
+        dp[n + r] = (Db[r] * tmp[r] - scale * F[n + r]) * iDa[r]
+    for r in range(nu):
+        k = mg + r
+        dp[n + k] = (Db[k] * rhs[uidx[r]] - scale * F[n + k]) * iDa[k]
+    for r in range(nl):
+        k = mg + nu + r
+        dp[n + k] = (-Db[k] * rhs[lidx[r]] - scale * F[n + k]) * iDa[k]
+
+
+@njit(**OPTIONS)
+def vpcdnn_run(data, ints, buf, warm, rec, ctl):
+    # pragma: no cover - compiled
+    """Corrected VPCDNN (§7) from step ``k0`` to at most ``k1`` (arguments: :mod:`.core`).
+
+    Per step: ``alpha_k = min(h lambda(tau_k), 1 / max_i F(e_i)/e_i)`` (``min(1, h
+    lambda)`` for the linear activation), ``dp`` from ``J dp = -alpha_k F(e)``, optional
+    Armijo backtracking on ``||Phi||``, then the smoothing continuation ``mu_k``.
+    """
+    n, m, pe, mg, nu, nl = ints[0], ints[1], ints[2], ints[3], ints[4], ints[5]
+    gidx = ints[I_HEAD:I_HEAD + mg]
+    uidx = ints[I_HEAD + mg:I_HEAD + mg + nu]
+    lidx = ints[I_HEAD + mg + nu:I_HEAD + mg + nu + nl]
+    par, P, q, G, h, A, b, lb, ub, GT, hk, _ = data_views(data, n, m, pe, mg)
+    k0, k1, final = ctl[0], ctl[1], ctl[2]
+    mt = mg + nu + nl
+    nv = n + mt + pe
+    out, p, pbest, sc = state_views(buf, n, m, pe, nv)
+    tol, hstep, mu = par[P_TOL], par[P_H], par[P_MU]
+    gcode, act = int(par[P_GAIN]), int(par[P_ACT])
+    backtrack, adaptive, keep = par[P_BACKTRACK] != 0.0, par[P_ADAPTIVE] != 0.0, par[P_BEST]
+    recording = rec.shape[0] > 0
+    kbase = k0 if k0 == 0 else k0 + 1
+    xo, yo, zo, zbo = out[:n], out[n:n + pe], out[n + pe:n + pe + m], out[n + pe + m:]
+    nk = n + pe
+    work = np.empty(5 * nv + 6 * mt + 3 * mg + 3 * n + nk * (nk + 1))
+    e, e2, F, dp, pt = (work[:nv], work[nv:2 * nv], work[2 * nv:3 * nv],
+                        work[3 * nv:4 * nv], work[4 * nv:5 * nv])
+    o = 5 * nv
+    s, s2, iDa, iDa2, Db, Db2 = (work[o:o + mt], work[o + mt:o + 2 * mt],
+                                 work[o + 2 * mt:o + 3 * mt], work[o + 3 * mt:o + 4 * mt],
+                                 work[o + 4 * mt:o + 5 * mt], work[o + 5 * mt:o + 6 * mt])
+    o += 6 * mt
+    wv, ry, tmp = work[o:o + mg], work[o + mg:o + 2 * mg], work[o + 2 * mg:o + 3 * mg]
+    o += 3 * mg
+    Pd, Pd2, zb = work[o:o + n], work[o + n:o + 2 * n], work[o + 2 * n:o + 3 * n]
+    o += 3 * n
+    rhs = work[o:o + nk]
+    M = work[o + nk:o + nk * (nk + 1)].reshape((nk, nk))
+
+    k = k0
+    if k0 == 0:  # start at zero or at the warm start (§7.7)
+        if warm.shape[0] == 0:
+            for i in range(nv):
+                p[i] = 0.0
+        else:
+            wx, wy, wz, wzb = warm_views(warm, n, m, pe)
+            warm_block(p[:n], wx)
+            warm_rows(p[n:n + mg], wz, gidx, False)  # y_G = z on the kept rows
+            for r in range(nu):  # y_ub, y_lb from the sign of z_box
+                v = wzb[uidx[r]]
+                p[n + mg + r] = v if (v > 0.0 and math.isfinite(v)) else 0.0
+            for r in range(nl):
+                v = -wzb[lidx[r]]
+                p[n + mg + nu + r] = v if (v > 0.0 and math.isfinite(v)) else 0.0
+            warm_block(p[n + mt:], wy)
+        init_scalars(sc, pbest, p)
+        sc[S_MU] = mu
+        if warm.shape[0] != 0 and par[P_RESUME] != 0.0:
+            sc[S_TAU] = full_step_tau(int(par[P_GAIN]), par[P_LAMBDA0], par[P_KAPPA],
+                                      par[P_EXPONENT], hstep)
+    tau = sc[S_TAU]
+    mu_k = sc[S_MU]
+    # One loop evaluates every point, so that the error evaluation is compiled once:
+    # ``pt`` is the point to evaluate; ``stepping`` says it is a trial step from ``p``
+    # (else it is ``p`` itself, at entry); ``fresh`` that an entry point is new (step
+    # 0) rather than the last point of the previous chunk, already processed.
+    copy_into(pt, p)
+    fresh = k0 == 0
+    stepping = False
+    t = alpha = slope = psi0 = 0.0
+    halvings = 0
+    code = RUNNING
+    while True:
+        bounded = finite_and_bounded(pt)
+        if bounded:
+            _vp_eval(P, q, GT, hk, A, b, lb, ub, uidx, lidx, pt, mu_k, e2, s2, iDa2, Db2, Pd2)
+        if stepping:
+            if not bounded and not backtrack:
+                code = DIVERGED
+                break
+            if not bounded or (backtrack and 0.5 * norms(e2)[0] ** 2
+                               > psi0 - ARMIJO * t * alpha * slope):
+                halvings += 1  # Armijo backtracking on ||Phi||
+                if halvings == MAX_HALVINGS:
+                    code = STALLED
+                    break
+                t *= 0.5
+                for i in range(nv):
+                    pt[i] = p[i] + t * dp[i]
+                continue
+            k += 1
+            tau += hstep
+        copy_into(p, pt)  # accept
+        e, e2 = e2, e
+        s, s2 = s2, s
+        iDa, iDa2 = iDa2, iDa
+        Db, Db2 = Db2, Db
+        Pd, Pd2 = Pd2, Pd
+        err, emax = norms(e)
+        if stepping or fresh:
+            if adaptive:  # smoothing continuation, at the point just reached
+                cand = THETA * emax * emax
+                new = max(mu, cand) if k == 0 else max(mu, min(mu_k, cand))
+                if new != mu_k:
+                    mu_k = new
+                    _fb_rows(p[n:n + mt], s, mu_k, e[n:n + mt], iDa, Db)
+                    err = norms(e)[0]
+            pri, du, gap, sg = _vp_inline(q, hk, b, lb, ub, uidx, lidx, p, e, s, Pd, zb)
+            if recording or max(pri, du, gap, sg) <= tol:  # the screen passed: confirm
+                unpack_rows(p, n, m, pe, gidx, uidx, lidx, out)
+                pri, du, gap, sg, _ = dense_kkt(P, q, G, h, A, b, lb, ub, xo, yo, zo, zbo)
+            code = settle(rec, k - kbase, sc, pbest, p, k, tau, err, pri, du, gap, sg, True, tol)
+        if code != RUNNING or k >= k1:
+            break
+        # Euler step in tau with the capped gain (§7.3): J dp = -alpha_k F(e).
+        if act == ACT_LINEAR:
+            Fe, ratio, slope = e, 1.0, err * err
+        else:
+            ratio, slope = activate(act, e, F)
+            Fe = F
+        alpha = min(hstep * gain(gcode, par[P_LAMBDA0], par[P_KAPPA], par[P_EXPONENT], tau),
+                    1.0 / ratio)
+        _vp_direction(P, GT, A, uidx, lidx, Fe, iDa, Db, alpha, M, rhs, dp, wv, ry, tmp)
+        psi0 = 0.5 * err * err
+        t = 1.0
+        halvings = 0
+        stepping = True
+        for i in range(nv):
+            pt[i] = p[i] + dp[i]
+    sc[S_TAU] = tau
+    sc[S_MU] = mu_k
+    done = code != RUNNING or final != 0
+    unpack_rows(pbest if (done and keep != 0.0 and sc[S_BEST_K] != k) else p,
+               n, m, pe, gidx, uidx, lidx, out)
+    return k, code
+
+
+# The kernels above compile the helpers of .core and kkt.dense_kkt into their own code.
+refresh_stale_caches(globals(), [__file__, core.__file__, kkt.__file__], "neural_vpcdnn")
