@@ -27,14 +27,26 @@ def all_finite(x):  # pragma: no cover - compiled
     return True
 
 
+#: Data magnitudes below this make the residual floors shrink in proportion (§4.4):
+#: a QP whose cost, rows or bounds are that small is measured relative to them.
+SCALE_FLOOR = 1e-2
+
+
+@njit(cache=True, nogil=True)
+def _floor(magnitude):  # pragma: no cover - compiled
+    """The floor of a residual's scale for data of this magnitude (§4.4)."""
+    return min(1.0, magnitude / SCALE_FLOOR)
+
+
 @njit(cache=True, nogil=True)
 def dense_kkt(P, q, G, h, A, b, lb, ub, x, y, z, zb):  # pragma: no cover - compiled
-    """Residuals and objective of a dense QP at ``(x, y, z, zb)``.
+    """Residuals, objective and the residuals' scales of a dense QP at ``(x, y, z, zb)``.
 
     ``G, h`` / ``A, b`` have zero rows when absent; ``lb, ub`` are full length with
     +-inf for absent bounds and ``zb`` is zeros when there are no bounds. Returns
-    ``(primal, dual, gap, dual_sign, objective)`` with the definitions of
-    :mod:`nmpc_vpc.qp`.
+    ``(primal, dual, gap, dual_sign, objective, primal_scale, dual_scale, gap_scale,
+    sign_scale)``: the residuals of :mod:`nmpc_vpc.qp` (§4.3) and what each is measured
+    against (§4.4, :func:`certifies`).
 
     A non-finite number anywhere in the point certifies nothing (§4.3): with ``x`` not
     finite all four residuals are infinite and the objective NaN; with a multiplier not
@@ -43,71 +55,122 @@ def dense_kkt(P, q, G, h, A, b, lb, ub, x, y, z, zb):  # pragma: no cover - comp
     """
     n = x.shape[0]
     if not all_finite(x):  # no point: nothing to certify
-        return math.inf, math.inf, math.inf, math.inf, math.nan
+        return (math.inf, math.inf, math.inf, math.inf, math.nan, 1.0, 1.0, 1.0, 1.0)
     duals_finite = all_finite(y) and all_finite(z) and all_finite(zb)
-    grad = np.empty(n)
+    work = np.empty(2 * n)
+    grad, pq = work[:n], work[n:]  # the Lagrangian's gradient; P x + q
     xPx = 0.0
     qx = 0.0
+    s_px = s_q = s_x = s_z = cost = 0.0  # magnitudes for the scales (§4.4)
     for i in range(n):
         s = 0.0
         for j in range(n):
             s += P[i, j] * x[j]
+            cost = max(cost, abs(P[i, j]))
         xPx += x[i] * s
         qx += q[i] * x[i]
-        grad[i] = s + q[i]
-    primal = 0.0
+        grad[i] = pq[i] = s + q[i]
+        s_px = max(s_px, abs(s))
+        s_q = max(s_q, abs(q[i]))
+        s_x = max(s_x, abs(x[i]))
+    cost = max(cost, s_q)
+    primal = primal_n = 0.0  # the largest violation; the largest relative to its block
     gap = xPx + qx
+    hz = 0.0
     sign = 0.0
+    # Rows G x <= h.
+    viol = s_gx = s_h = m_g = 0.0
     for k in range(G.shape[0]):
         s = 0.0
         for j in range(n):
             s += G[k, j] * x[j]
-        viol = s - h[k]
-        if viol > primal:
-            primal = viol
+            m_g = max(m_g, abs(G[k, j]))
+        viol = max(viol, s - h[k])
+        s_gx = max(s_gx, abs(s))
         zk = z[k]
+        s_z = max(s_z, abs(zk))
         for j in range(n):
             grad[j] += G[k, j] * zk
         if math.isfinite(h[k]):
-            gap += h[k] * zk
+            hz += h[k] * zk
+            s_h = max(s_h, abs(h[k]))
             if -zk > sign:
                 sign = -zk
         elif abs(zk) > sign:
             sign = abs(zk)
+    if viol > 0.0:
+        primal = viol
+        primal_n = viol / max(s_gx, s_h, _floor(max(m_g, s_h)))
+    s_gz = 0.0
+    for i in range(n):  # |G'z|, then P x + q + G'z in pq
+        s_gz = max(s_gz, abs(grad[i] - pq[i]))
+        pq[i] = grad[i]
+    # Rows A x = b.
+    viol = s_ax = s_b = m_a = by = 0.0
     for k in range(A.shape[0]):
         s = 0.0
         for j in range(n):
             s += A[k, j] * x[j]
-        viol = abs(s - b[k])
-        if viol > primal:
-            primal = viol
+            m_a = max(m_a, abs(A[k, j]))
+        viol = max(viol, abs(s - b[k]))
+        s_ax = max(s_ax, abs(s))
+        s_b = max(s_b, abs(b[k]))
         for j in range(n):
             grad[j] += A[k, j] * y[k]
-        gap += b[k] * y[k]
-    dual = 0.0
+        by += b[k] * y[k]
+    if viol > 0.0:
+        primal = max(primal, viol)
+        primal_n = max(primal_n, viol / max(s_ax, s_b, _floor(max(m_a, s_b))))
+    s_ay = 0.0
+    for i in range(n):  # |A'y|
+        s_ay = max(s_ay, abs(grad[i] - pq[i]))
+    # Bounds lb <= x <= ub, and the dual residual.
+    viol = s_bound = 0.0
+    dual = s_zb = lbz = ubz = 0.0
     for i in range(n):
-        if lb[i] - x[i] > primal:
-            primal = lb[i] - x[i]
-        if x[i] - ub[i] > primal:
-            primal = x[i] - ub[i]
+        viol = max(viol, lb[i] - x[i], x[i] - ub[i])
+        if math.isfinite(lb[i]):
+            s_bound = max(s_bound, abs(lb[i]))
+        if math.isfinite(ub[i]):
+            s_bound = max(s_bound, abs(ub[i]))
         zi = zb[i]
+        s_zb = max(s_zb, abs(zi))
         g = grad[i] + zi
         if abs(g) > dual:
             dual = abs(g)
         if zi < 0.0:
             if math.isfinite(lb[i]):
-                gap += lb[i] * zi
+                lbz += lb[i] * zi
             elif -zi > sign:
                 sign = -zi
         elif zi > 0.0:
             if math.isfinite(ub[i]):
-                gap += ub[i] * zi
+                ubz += ub[i] * zi
             elif zi > sign:
                 sign = zi
+    if viol > 0.0:
+        primal = max(primal, viol)
+        primal_n = max(primal_n, viol / max(s_x, s_bound, _floor(s_bound)))
+    gap += hz + by + lbz + ubz
     objective = 0.5 * xPx + qx
     if not (duals_finite and dual < math.inf and abs(gap) < math.inf):
-        return primal, math.inf, math.inf, math.inf, objective
-    return primal, dual, abs(gap), sign, objective
+        return (primal, math.inf, math.inf, math.inf, objective,
+                primal / primal_n if primal_n > 0.0 else 1.0, 1.0, 1.0, 1.0)
+    floor = _floor(cost)
+    s_dual = max(s_px, s_q, s_gz, s_ay, s_zb, floor)
+    s_gap = max(abs(xPx), abs(qx), abs(hz), abs(by), abs(lbz), abs(ubz), floor)
+    s_sign = max(s_z, s_zb, floor)
+    return (primal, dual, abs(gap), sign, objective,
+            primal / primal_n if primal_n > 0.0 else 1.0, s_dual, s_gap, s_sign)
+
+
+@njit(cache=True, nogil=True)
+def certifies(primal, dual, gap, sign, s_primal, s_dual, s_gap, s_sign, tol):
+    # pragma: no cover - compiled
+    """Whether residuals certify a point at ``tol`` (§4.4): each at most ``tol`` times
+    its scale. NaN never does."""
+    return (primal <= tol * s_primal and dual <= tol * s_dual and gap <= tol * s_gap
+            and sign <= tol * s_sign)
 
 
 @njit(cache=True, nogil=True)

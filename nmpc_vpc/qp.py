@@ -59,7 +59,8 @@ DENSE_CONVEXITY_LIMIT = 2000
 
 
 class Residuals(NamedTuple):
-    """KKT residuals of a candidate primal-dual point, computed by nmpc-vpc.
+    """KKT residuals of a candidate primal-dual point, computed by nmpc-vpc, and the
+    scale each is measured against (docs/formulation.md §4.3-§4.4).
 
     Attributes
     ----------
@@ -71,21 +72,45 @@ class Residuals(NamedTuple):
         Absolute duality gap.
     dual_sign : float
         Largest sign violation of the inequality and bound multipliers.
+    primal_scale, dual_scale, gap_scale, sign_scale : float
+        What each residual is measured against: at least 1 for data of ordinary
+        magnitude (so that ``tol`` is an absolute tolerance there), the size of the
+        terms it sums when they are larger, and proportionally smaller for data much
+        smaller than 1. A point is certified when every residual is at most ``tol``
+        times its scale (:meth:`meets`).
     """
 
     primal: float
     dual: float
     gap: float
     dual_sign: float = 0.0
+    primal_scale: float = 1.0
+    dual_scale: float = 1.0
+    gap_scale: float = 1.0
+    sign_scale: float = 1.0
 
     @property
     def max(self) -> float:
         """The largest of the four residuals."""
         return max(self.primal, self.dual, self.gap, self.dual_sign)
 
+    @property
+    def relative(self) -> tuple[float, float, float, float]:
+        """The four residuals divided by their scales."""
+        return (self.primal / self.primal_scale, self.dual / self.dual_scale,
+                self.gap / self.gap_scale, self.dual_sign / self.sign_scale)
+
+    @property
+    def relative_max(self) -> float:
+        """The largest relative residual: what :meth:`meets` compares with ``tol``."""
+        return max(self.relative)
+
     def meets(self, tol: float) -> bool:
-        """Whether every residual is at most ``tol`` (NaN never meets it)."""
-        return self.max <= tol
+        """Whether every residual is at most ``tol`` times its scale (NaN never meets
+        it): the verdict of §4.4."""
+        return bool(self.primal <= tol * self.primal_scale and self.dual <= tol * self.dual_scale
+                    and self.gap <= tol * self.gap_scale
+                    and self.dual_sign <= tol * self.sign_scale)
 
     @classmethod
     def unavailable(cls) -> Residuals:
@@ -565,14 +590,14 @@ class QP:
         z_box = _multipliers(z_box, self.n if has_bounds else 0)
         missing = ((self.m_eq and y is None) or (self.m_ineq and z is None)
                    or (has_bounds and z_box is None))
-        primal, dual, gap, sign, obj = kkt.dense_kkt(
+        primal, dual, gap, sign, obj, *scales = kkt.dense_kkt(
             *args, x,
             np.zeros(self.m_eq) if y is None else y,
             np.zeros(self.m_ineq) if z is None else z,
             np.zeros(self.n) if z_box is None else z_box)
         if missing:  # without them optimality cannot be certified
-            return Residuals(primal, math.inf, math.inf, math.inf), obj
-        return Residuals(primal, dual, gap, sign), obj
+            return Residuals(primal, math.inf, math.inf, math.inf, scales[0]), obj
+        return Residuals(primal, dual, gap, sign, *scales), obj
 
     def residuals_reference(
         self,
@@ -597,54 +622,88 @@ class QP:
         return self._residuals_numpy(x, y, z, z_box)
 
     def _residuals_numpy(self, x: np.ndarray, y: Any, z: Any, z_box: Any) -> Residuals:
-        """The reference implementation of :meth:`residuals` (numpy, any matrix type)."""
+        """The reference implementation of :meth:`residuals` (numpy, any matrix type):
+        the definitions of §4.3 and the scales of §4.4, term by term."""
         y = _multipliers(y, self.m_eq)
         z = _multipliers(z, self.m_ineq)
-        z_box = _multipliers(z_box, self.n if (self.lb is not None or self.ub is not None) else 0)
-        primal = 0.0
+        bounded = self.lb is not None or self.ub is not None
+        z_box = _multipliers(z_box, self.n if bounded else 0)
+        floor = kkt.SCALE_FLOOR
+
+        def norm(v: np.ndarray) -> float:  # the largest magnitude of a vector
+            return float(np.max(np.abs(v), initial=0.0))
+
+        def mag(M: Matrix) -> float:  # the largest entry of a matrix
+            return float(abs(M).max()) if M.shape[0] * M.shape[1] else 0.0
+
         Px = self.P @ x
         grad = Px + self.q
-        gap = float(x @ Px + self.q @ x)
-        sign = 0.0
+        terms = {"xPx": float(x @ Px), "qx": float(self.q @ x)}
         duals_ok = True
+        sign = 0.0
+        primal, primal_n = 0.0, 0.0  # the largest violation; the largest relative to its block
+        s_dual = [norm(Px), norm(self.q)]
+        cost = max(mag(self.P), norm(self.q))
+
+        def violated(viol: float, *scales: float) -> None:
+            nonlocal primal, primal_n
+            if viol > 0.0:
+                primal = max(primal, viol)
+                primal_n = max(primal_n, viol / max(*scales))
+
         if self.G is not None:
-            primal = max(primal, float(np.max(self.G @ x - self.h, initial=0.0)))
+            Gx, hf = self.G @ x, self.h[np.isfinite(self.h)]
+            violated(float(np.max(Gx - self.h, initial=0.0)), norm(Gx), norm(hf),
+                     min(1.0, max(mag(self.G), norm(hf)) / floor))
             if z is None:
                 duals_ok = False
             else:
-                grad = grad + self.G.T @ z
-                gap += _finite_dot(self.h, z)
+                Gz = self.G.T @ z
+                grad = grad + Gz
+                s_dual.append(norm(Gz))
+                terms["hz"] = _finite_dot(self.h, z)
                 # z >= 0, and z = 0 on rows with h = +inf (they can never be active).
                 sign = max(sign, float(np.max(-z, initial=0.0)),
                            float(np.max(np.abs(z[np.isinf(self.h)]), initial=0.0)))
         if self.A is not None:
-            primal = max(primal, float(np.max(np.abs(self.A @ x - self.b))))
+            Ax = self.A @ x
+            violated(float(np.max(np.abs(Ax - self.b))), norm(Ax), norm(self.b),
+                     min(1.0, max(mag(self.A), norm(self.b)) / floor))
             if y is None:
                 duals_ok = False
             else:
-                grad = grad + self.A.T @ y
-                gap += float(self.b @ y)
-        if self.lb is not None:
-            primal = max(primal, float(np.max(self.lb - x, initial=0.0)))
-        if self.ub is not None:
-            primal = max(primal, float(np.max(x - self.ub, initial=0.0)))
-        if self.lb is not None or self.ub is not None:
+                Ay = self.A.T @ y
+                grad = grad + Ay
+                s_dual.append(norm(Ay))
+                terms["by"] = float(self.b @ y)
+        lb, ub = self.lower_bounds(), self.upper_bounds()
+        if bounded:
+            fb = np.concatenate([lb[np.isfinite(lb)], ub[np.isfinite(ub)]])
+            violated(float(max(np.max(lb - x), np.max(x - ub))), norm(x), norm(fb),
+                     min(1.0, norm(fb) / floor))
             if z_box is None:
                 duals_ok = False
             else:
                 grad = grad + z_box
+                s_dual.append(norm(z_box))
                 neg, pos = np.minimum(z_box, 0.0), np.maximum(z_box, 0.0)
-                lb, ub = self.lower_bounds(), self.upper_bounds()
-                gap += _finite_dot(lb, neg) + _finite_dot(ub, pos)
+                terms["lbz"], terms["ubz"] = _finite_dot(lb, neg), _finite_dot(ub, pos)
                 # A multiplier pushing against an absent bound has the wrong sign.
                 sign = max(sign, float(np.max(-neg[np.isinf(lb)], initial=0.0)),
                            float(np.max(pos[np.isinf(ub)], initial=0.0)))
+        s_primal = primal / primal_n if primal_n > 0.0 else 1.0
         if not duals_ok:
-            return Residuals(primal, math.inf, math.inf, math.inf)
+            return Residuals(primal, math.inf, math.inf, math.inf, s_primal)
         dual = float(np.max(np.abs(grad), initial=0.0))
+        gap = sum(terms.values())
         if not (math.isfinite(dual) and math.isfinite(gap)):
-            return Residuals(primal, math.inf, math.inf, math.inf)
-        return Residuals(primal, dual, abs(gap), sign)
+            return Residuals(primal, math.inf, math.inf, math.inf, s_primal)
+        cost_floor = min(1.0, cost / floor)
+        s_gap = max(*(abs(t) for t in terms.values()), cost_floor)
+        s_sign = max(norm(z) if z is not None else 0.0,
+                     norm(z_box) if z_box is not None else 0.0, cost_floor)
+        return Residuals(primal, dual, abs(gap), sign, s_primal, max(*s_dual, cost_floor),
+                         s_gap, s_sign)
 
     # ------------------------------------------------------------------ conversion and I/O
     def to_qpsolvers(self) -> qpsolvers.Problem:

@@ -245,7 +245,7 @@ def test_trace_is_consistent_with_the_result(name):
     np.testing.assert_array_equal(tr.step, np.arange(res.iterations + 1))
     assert tr.tau[0] == 0.0 and np.all(np.diff(tr.tau) > 0)
     last = (tr.primal[-1], tr.dual[-1], tr.gap[-1], tr.dual_sign[-1])
-    assert last == tuple(res.residuals)  # the last recorded residuals are the result's
+    assert last == tuple(res.residuals)[:4]  # the last recorded residuals are the result's
     np.testing.assert_array_equal(tr.x[-1], res.x)
     assert tr.state.shape == (len(tr), sum(size for _, size in tr.blocks))
     assert np.isfinite(tr.error_norm).all()
@@ -264,7 +264,7 @@ def test_trace_ends_with_the_returned_best_state(name):
     for qp in qps[1:]:
         res = nv.solve(qp, name, max_iter=2, record=True, warm_start=prev)
         tr = res.trace
-        assert tuple(res.residuals) == (tr.primal[-1], tr.dual[-1], tr.gap[-1],
+        assert tuple(res.residuals)[:4] == (tr.primal[-1], tr.dual[-1], tr.gap[-1],
                                         tr.dual_sign[-1])
         assert tr.residual_max[-1] == tr.residual_max.min()
         np.testing.assert_array_equal(tr.x[-1], res.x)
@@ -419,7 +419,7 @@ def test_time_limit_with_record_keeps_the_trace_consistent():
                    record=True)
     assert res.status is nv.Status.TIME_LIMIT
     tr = res.trace
-    assert tuple(res.residuals) == (tr.primal[-1], tr.dual[-1], tr.gap[-1], tr.dual_sign[-1])
+    assert tuple(res.residuals)[:4] == (tr.primal[-1], tr.dual[-1], tr.gap[-1], tr.dual_sign[-1])
 
 
 def test_nan_multipliers_in_a_warm_start_are_ignored():

@@ -17,7 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.linalg import solve_triangular
 
-from ..qp import QP
+from ..qp import QP, Residuals
 from . import _neural_kernels as K
 
 
@@ -61,14 +61,14 @@ class Problem:
         ht = np.concatenate([self.h[self.gidx], self.ub[self.uidx], -self.lb[self.lidx]])
         return Gt, ht
 
-    def check(self, out: np.ndarray) -> tuple[float, float, float, float]:
-        """Our residuals of the point packed in ``out = [x | y | z | z_box]``."""
+    def check(self, out: np.ndarray) -> Residuals:
+        """Our residuals (and their scales) of the point packed in
+        ``out = [x | y | z | z_box]``."""
         n, m, pe = self.n, self.m, self.pe
         qp = self.qp
-        res = qp.check(out[:n], out[n:n + pe] if pe else None,
-                       out[n + pe:n + pe + m] if m else None,
-                       out[n + pe + m:] if (qp.lb is not None or qp.ub is not None) else None)[0]
-        return res.primal, res.dual, res.gap, res.dual_sign
+        return qp.check(out[:n], out[n:n + pe] if pe else None,
+                        out[n + pe:n + pe + m] if m else None,
+                        out[n + pe + m:] if (qp.lb is not None or qp.ub is not None) else None)[0]
 
 
 def _state(buf: np.ndarray, n: int, m: int, pe: int, nv: int):
@@ -110,16 +110,15 @@ def _keep_best(sc, pbest, p, k, tau, err, res) -> None:
 
 
 def _settle(rec: np.ndarray, row: int, sc: np.ndarray, pbest: np.ndarray, p: np.ndarray,
-            k: int, tau: float, err: float, res: tuple, gate: bool, tol: float) -> int:
+            k: int, tau: float, err: float, res: tuple, met: bool) -> int:
     """Record, keep the best and decide whether to stop, at an evaluated state ``p``, as
-    :func:`nmpc_vpc.solvers._neural_kernels.core.settle`: ``res`` are our residuals
-    (§4.3) at ``p``, from :meth:`Problem.check` where the screen passed or the run
-    records. ``CONVERGED`` when ``gate`` (grnn's projection residual, §8.1) holds and
-    ``res`` meet ``tol``, ``DIVERGED`` when ``err`` is not finite, else ``RUNNING``."""
+    :func:`nmpc_vpc.solvers._neural_kernels.core.settle`: ``res`` are our four residuals
+    (§4.3) at ``p``; ``met`` says whether they certify it (§4.4) and, for grnn, the
+    projection residual is within tol (§8.1)."""
     if rec.shape[0] > 0:
         _record(rec, row, tau, err, res, p)
     _keep_best(sc, pbest, p, k, tau, err, res)
-    if gate and max(res) <= tol:
+    if met:
         return K.CONVERGED
     if not math.isfinite(err):
         return K.DIVERGED
@@ -301,10 +300,12 @@ class VPCDNN:
                         e[n:n + mt] = phi
                 err = float(np.linalg.norm(e))
                 res = self._inline(p, e, s, Pd)
+                met = False
                 if recording or max(res) <= tol:  # the screen passed: confirm
                     self._unpack(p, out)
-                    res = pr.check(out)
-                code = _settle(rec, k - kbase, sc, pbest, p, k, tau, err, res, True, tol)
+                    checked = pr.check(out)
+                    res, met = tuple(checked[:4]), checked.meets(tol)
+                code = _settle(rec, k - kbase, sc, pbest, p, k, tau, err, res, met)
             if code != K.RUNNING or k >= k1:
                 break
             F, ratio, slope = activate(act, e)
@@ -418,12 +419,14 @@ class GRNN:
             if evaluated_new:
                 err, einf, res = self._measures(z, F)
                 rest = einf <= tol  # the network at rest, besides our residuals (§8.1)
+                met = False
                 if recording or (rest and max(res) <= tol):  # the screen passed
                     self._unpack(z, F, out)
-                    res = pr.check(out)
+                    checked = pr.check(out)
+                    res, met = tuple(checked[:4]), rest and checked.meets(tol)
                 else:
                     res = (*res, 0.0)  # dual_sign: 0 by construction
-                code = _settle(rec, k - kbase, sc, zbest, z, k, tau, err, res, rest, tol)
+                code = _settle(rec, k - kbase, sc, zbest, z, k, tau, err, res, met)
             if code != K.RUNNING or k >= k1:
                 break
             zbar = np.clip(z - beta * F, self.lo, self.hi)
@@ -487,7 +490,7 @@ class WNet:
         while True:
             if evaluated_new and recording:
                 self._unpack(p, out)
-                _record(rec, k - kbase, tau, float(np.linalg.norm(e)), pr.check(out), p)
+                _record(rec, k - kbase, tau, float(np.linalg.norm(e)), tuple(pr.check(out)[:4]), p)
             if stalled:
                 code = K.STALLED
                 break

@@ -41,8 +41,8 @@ class Status(str, enum.Enum):
 
 
 def classify(claim: Status, residuals: Residuals, tol: float) -> Status:
-    """Final status from the back-end's claim and our residuals (§4.4)."""
-    if max(residuals) <= tol:  # Residuals.meets, inlined: this runs every solve
+    """Final status from the back-end's claim and our residuals (docs/formulation.md §4.4)."""
+    if residuals.meets(tol):
         return Status.SOLVED
     if claim in (Status.SOLVED, Status.SOLVED_INACCURATE):
         return Status.SOLVED_INACCURATE

@@ -57,7 +57,7 @@ from ..condensing import (
 )
 from ..errors import ModelError
 from ..jit import HAVE_NUMBA, njit, refresh_stale_caches
-from ..kkt import all_finite, dense_kkt, first_impossible
+from ..kkt import all_finite, certifies, dense_kkt, first_impossible
 from ..qp import Residuals
 from ..solvers import QPResult, RawSolution, SolverOptions, WarmStart
 from ..solvers.result import assemble_result, infeasible_result
@@ -94,6 +94,10 @@ from .layout import (
     RS_PRIMAL,
     RS_QP_ITER,
     RS_RAW,
+    RS_S_DUAL,
+    RS_S_GAP,
+    RS_S_PRIMAL,
+    RS_S_SIGN,
     RS_SIGN,
     RS_SQP,
     RS_T_BUILD,
@@ -233,18 +237,20 @@ def step_kernel(ctx, x, t, rec):  # pragma: no cover - compiled
                                          sc.ctypes.data)
         tc = _now(ctx)
         if sc[RS_FOUND] != 0.0:  # our check (§4)
-            pri, du, gap, sg, obj = dense_kkt(P, q, G, h, G[:0], q[:0], lb, ub, d, q[:0], z,
-                                              z_box)
+            pri, du, gap, sg, obj, s_pri, s_du, s_gap, s_sg = dense_kkt(
+                P, q, G, h, G[:0], q[:0], lb, ub, d, q[:0], z, z_box)
         else:
             pri, du, gap, sg, obj = math.inf, math.inf, math.inf, math.inf, math.nan
+            s_pri = s_du = s_gap = s_sg = 1.0
         td = _now(ctx)
         sc[RS_PRIMAL], sc[RS_DUAL], sc[RS_GAP], sc[RS_SIGN], sc[RS_OBJECTIVE] = (
             pri, du, gap, sg, obj)
+        sc[RS_S_PRIMAL], sc[RS_S_DUAL], sc[RS_S_GAP], sc[RS_S_SIGN] = s_pri, s_du, s_gap, s_sg
         sc[RS_T_SOLVE] += (td - tb) * 1e-9
         sc[RS_ITER] += max(sc[RS_QP_ITER], 0.0)  # summed over SQP iterations
         sc[RS_T_SETUP], sc[RS_T_QP], sc[RS_T_CHECK] = ((t1 - tb) * 1e-9, (tc - t1) * 1e-9,
                                                        (td - tc) * 1e-9)
-        if not max(pri, du, gap, sg) <= tol:  # classify(): NaN never meets it
+        if not certifies(pri, du, gap, sg, s_pri, s_du, s_gap, s_sg, tol):  # as classify()
             code = STEP_NOT_SOLVED
             break
         code = STEP_SOLVED
@@ -465,7 +471,8 @@ class CompiledStep:
                              v["z"] if found and m else None, v["z_box"] if found else None,
                              claim, text, iterations, s[RS_WARM] != 0.0,
                              info={"workspace": "compiled step"})
-        residuals = Residuals(s[RS_PRIMAL], s[RS_DUAL], s[RS_GAP], s[RS_SIGN])
+        residuals = Residuals(s[RS_PRIMAL], s[RS_DUAL], s[RS_GAP], s[RS_SIGN], s[RS_S_PRIMAL],
+                              s[RS_S_DUAL], s[RS_S_GAP], s[RS_S_SIGN])
         return assemble_result(answer, self.solver, self.tol, residuals, s[RS_OBJECTIVE],
                                s[RS_T_SETUP], s[RS_T_QP], s[RS_T_CHECK])
 

@@ -43,14 +43,14 @@ RECORD_BLOCKS = ("u", "w", "z_plan", "u_plan", "x", "z", "z_box", "error", "scal
 #: iterations of this QP, whether it returned a point, whether it was warm-started,
 #: whether its update failed. Then the step's: seconds of build, solve (setup, the
 #: solver's own call and our check of the last QP), iterations summed over SQP
-#: iterations, QPs solved, our residuals and the objective of the last QP.
+#: iterations, QPs solved, our residuals, their scales and the objective of the last QP.
 RECORD_SCALARS = ("raw", "qp_iterations", "found", "warm_started", "update_failed",
                   "build_time", "solve_time", "setup_time", "qp_time", "check_time",
                   "iterations", "sqp_iterations", "primal", "dual", "gap", "dual_sign",
-                  "objective")
+                  "primal_scale", "dual_scale", "gap_scale", "sign_scale", "objective")
 (RS_RAW, RS_QP_ITER, RS_FOUND, RS_WARM, RS_UPDATE_FAILED, RS_T_BUILD, RS_T_SOLVE,
  RS_T_SETUP, RS_T_QP, RS_T_CHECK, RS_ITER, RS_SQP, RS_PRIMAL, RS_DUAL, RS_GAP, RS_SIGN,
- RS_OBJECTIVE) = range(17)
+ RS_S_PRIMAL, RS_S_DUAL, RS_S_GAP, RS_S_SIGN, RS_OBJECTIVE) = range(21)
 STAGE_REPORT_LEN = 5
 
 

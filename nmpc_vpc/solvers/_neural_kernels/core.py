@@ -348,21 +348,22 @@ def _keep_best(sc, pbest, p, k, tau, err, pri, du, gap, sg):  # pragma: no cover
 
 
 @njit(**OPTIONS)
-def settle(rec, row, sc, pbest, p, k, tau, err, pri, du, gap, sg, gate, tol):
+def settle(rec, row, sc, pbest, p, k, tau, err, pri, du, gap, sg, met):
     # pragma: no cover - compiled
     """Record, keep the best and decide whether to stop, at an evaluated state ``p``.
 
     ``pri, du, gap, sg`` are our residuals (§4.3) at ``p`` (step ``k``): those of
     ``dense_kkt`` where the network's screen passed or the run records, the screen's
-    otherwise. Writes trace row ``row`` when recording and keeps the state with the
-    smallest largest residual (§7.8). Returns ``CONVERGED`` when ``gate`` (the network's
-    own criterion besides ours: grnn's projection residual, §8.1) holds and the residuals
-    meet ``tol``, ``DIVERGED`` when the error norm ``err`` is not finite, else ``RUNNING``.
+    otherwise; ``met`` says whether they certify ``p`` (§4.4) and the network's own
+    criterion besides ours holds (grnn's projection residual, §8.1). Writes trace row
+    ``row`` when recording and keeps the state with the smallest largest residual
+    (§7.8). Returns ``CONVERGED`` when ``met``, ``DIVERGED`` when the error norm ``err``
+    is not finite, else ``RUNNING``.
     """
     if rec.shape[0] > 0:
         record(rec, row, tau, err, pri, du, gap, sg, p)
     _keep_best(sc, pbest, p, k, tau, err, pri, du, gap, sg)
-    if gate and max(pri, du, gap, sg) <= tol:
+    if met:
         return CONVERGED
     if not math.isfinite(err):
         return DIVERGED

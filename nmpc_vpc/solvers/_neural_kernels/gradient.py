@@ -11,7 +11,7 @@ import numpy as np
 
 from ... import kkt
 from ...jit import njit, refresh_stale_caches
-from ...kkt import dense_kkt
+from ...kkt import certifies, dense_kkt
 from . import core
 from .core import (
     DIVERGED,
@@ -189,10 +189,13 @@ def grnn_run(data, ints, buf, warm, rec, ctl):
             err, einf, pri, du, gap = _gr_measures(q, hk, b, lb, ub, z, F, Pd)
             sg = 0.0  # y >= 0 and z_box of the right sign by construction
             rest = einf <= tol  # the network at rest, besides our residuals (§8.1)
+            met = False
             if recording or (rest and max(pri, du, gap) <= tol):  # the screen passed
                 _gr_unpack(z, F, n, m, pe, lb, ub, gidx, out)
-                pri, du, gap, sg, _ = dense_kkt(P, q, G, h, A, b, lb, ub, xo, yo, zo, zbo)
-            code = settle(rec, k - kbase, sc, zbest, z, k, tau, err, pri, du, gap, sg, rest, tol)
+                pri, du, gap, sg, _, s_pri, s_du, s_gap, s_sg = dense_kkt(
+                    P, q, G, h, A, b, lb, ub, xo, yo, zo, zbo)
+                met = rest and certifies(pri, du, gap, sg, s_pri, s_du, s_gap, s_sg, tol)
+            code = settle(rec, k - kbase, sc, zbest, z, k, tau, err, pri, du, gap, sg, met)
         if code != RUNNING or k >= k1:
             break
         _gr_project(z, F, beta, lb, ub, n, mg, zbar)
@@ -276,7 +279,7 @@ def wnet_run(data, ints, buf, warm, rec, ctl):
     while True:
         if evaluated_new and recording:
             _w_unpack(p, n, m, pe, gidx, out)
-            pri, du, gap, sg, _ = dense_kkt(P, q, G, h, A, b, lb, ub, xo, yo, zo, zbo)
+            pri, du, gap, sg = dense_kkt(P, q, G, h, A, b, lb, ub, xo, yo, zo, zbo)[:4]
             record(rec, k - kbase, tau, norms(e)[0], pri, du, gap, sg, p)
         if stalled:
             code = STALLED

@@ -12,7 +12,7 @@ import numpy as np
 
 from ... import kkt
 from ...jit import njit, refresh_stale_caches
-from ...kkt import dense_kkt
+from ...kkt import certifies, dense_kkt
 from . import core
 from .core import (
     ACT_LINEAR,
@@ -361,10 +361,13 @@ def vpcdnn_run(data, ints, buf, warm, rec, ctl):
                     _fb_rows(p[n:n + mt], s, mu_k, e[n:n + mt], iDa, Db)
                     err = norms(e)[0]
             pri, du, gap, sg = _vp_inline(q, hk, b, lb, ub, uidx, lidx, p, e, s, Pd, zb)
+            met = False
             if recording or max(pri, du, gap, sg) <= tol:  # the screen passed: confirm
                 unpack_rows(p, n, m, pe, gidx, uidx, lidx, out)
-                pri, du, gap, sg, _ = dense_kkt(P, q, G, h, A, b, lb, ub, xo, yo, zo, zbo)
-            code = settle(rec, k - kbase, sc, pbest, p, k, tau, err, pri, du, gap, sg, True, tol)
+                pri, du, gap, sg, _, s_pri, s_du, s_gap, s_sg = dense_kkt(
+                    P, q, G, h, A, b, lb, ub, xo, yo, zo, zbo)
+                met = certifies(pri, du, gap, sg, s_pri, s_du, s_gap, s_sg, tol)
+            code = settle(rec, k - kbase, sc, pbest, p, k, tau, err, pri, du, gap, sg, met)
         if code != RUNNING or k >= k1:
             break
         # Euler step in tau with the capped gain (§7.3): J dp = -alpha_k F(e).
