@@ -10,6 +10,7 @@ from . import models, references, scenarios
 from .controller import NMPC
 from .errors import (
     BoundsOrderError,
+    FileFormatError,
     ModelError,
     NonFiniteError,
     NotConvexError,
@@ -49,6 +50,7 @@ __all__ = [
     "Bounds",
     "BoundsOrderError",
     "ControllerOptions",
+    "FileFormatError",
     "Metrics",
     "ModelError",
     "NonFiniteError",

@@ -6,6 +6,8 @@ offending field (and index, where there is one) and says how to fix it.
 
 from __future__ import annotations
 
+import os
+
 
 class NmpcVpcError(Exception):
     """Base class of every exception raised on purpose by nmpc-vpc."""
@@ -58,6 +60,30 @@ class SolverOptionError(NmpcVpcError, ValueError):
 
 class ModelError(NmpcVpcError, ValueError):
     """A dynamic model, reference or controller setting is malformed."""
+
+
+class FileFormatError(NmpcVpcError, ValueError):
+    """A file cannot be read as what it should be (``QP.load``, ``SimResult.load``, ...).
+
+    Every problem reading a file raises it, a missing file and a folder included (so that
+    one ``except FileFormatError`` covers them all): not a zip / ``.npz`` archive,
+    truncated or corrupt data, an array whose header claims more data than the file
+    holds, an object array (never unpickled), a missing or ill-typed array, arrays of
+    inconsistent lengths, bad JSON metadata. The message names the file, the array
+    (where there is one), what is wrong and how to fix it.
+
+    Attributes
+    ----------
+    path : str
+        The file.
+    field : str or None
+        The offending array (member of the archive), when there is one.
+    """
+
+    def __init__(self, message: str, path: str | os.PathLike, field: str | None = None):
+        super().__init__(message)
+        self.path = os.fspath(path)
+        self.field = field
 
 
 class UsageError(Exception):

@@ -20,10 +20,10 @@ import casadi as ca
 import numpy as np
 
 from .controller import NMPC
-from .errors import ModelError
+from .errors import FileFormatError, ModelError
 from .metrics import Metrics, compute_metrics, input_violation
 from .models import Model, tracking_error
-from .qp import QP
+from .qp import QP, _read_npz
 from .scenarios import Scenario, get_scenario
 
 PLANTS = ("auto", "exact", "rk4", "cvodes")
@@ -139,19 +139,118 @@ class SimResult:
 
     @classmethod
     def load(cls, path: str | Path) -> SimResult:
-        """Read a result written by :meth:`save` (``allow_pickle=False``)."""
-        with np.load(Path(path), allow_pickle=False) as data:
-            arrays = {k: data[k] for k in _ARRAYS if k in data or k not in _OPTIONAL}
-            extra = json.loads(str(data["meta_json"]))
-        limits = {}
-        for k, v in extra["limits"].items():
+        """Read a result written by :meth:`save`.
+
+        Nothing is unpickled, every array's header is checked against the size of its
+        data before the data are read, and every array is checked against ``time``
+        (``K + 1`` samples: ``K + 1`` rows for the sampled arrays, ``K`` for the per-step
+        ones) and for its type.
+
+        Raises
+        ------
+        FileFormatError
+            The file is missing, a folder, not an ``.npz`` archive, truncated or corrupt,
+            lacks an array, holds an array of the wrong type or length, or bad metadata.
+        """
+        path = Path(path)
+        data = _read_npz(path, "a SimResult file", {**_KINDS, "meta_json": "U"},
+                         "write one with SimResult.save, e.g. by 'nmpc-vpc run'")
+        missing = [k for k in (*_ARRAYS, "meta_json")
+                   if data.get(k) is None and k not in _OPTIONAL]
+        if missing:
+            names = ", ".join(map(repr, missing[:3])) + (
+                f" and {len(missing) - 3} more" if len(missing) > 3 else "")
+            raise FileFormatError(
+                f"{path}: no array {names}: not a SimResult file (write one with "
+                "SimResult.save, e.g. by 'nmpc-vpc run').", path, missing[0])
+        _check_lengths(path, data)
+        meta, limits = _load_meta(path, data["meta_json"])
+        return cls(**{k: data[k] for k in _ARRAYS if data.get(k) is not None}, meta=meta,
+                   limits=limits)
+
+
+_FLOAT, _INT = "biuf", "iu"
+#: Legal dtype kinds of the arrays of a SimResult file.
+_KINDS = {**dict.fromkeys(_ARRAYS, _FLOAT), "success": "b", "qp_iterations": _INT,
+          "sqp_iterations": _INT, "fallback": "U", "status": "U"}
+#: Arrays of K + 1 samples (the others have one entry per step, K) and their columns:
+#: None for a vector, 0 for "as many as the input", -1 for "one or more".
+_SAMPLED = {"time": None, "state": -1, "reference": 5, "reference_input": 0, "error": 3}
+_COLUMNS = {**dict.fromkeys(_ARRAYS, None), **_SAMPLED, "input": -1, "w": 0, "w_prev": 0}
+
+
+def _check_lengths(path: Path, data: dict[str, Any]) -> None:
+    """Every array of a SimResult file against ``time`` (K + 1 samples) and ``input``."""
+    def fail(name: str, what: str) -> FileFormatError:
+        return FileFormatError(f"{path}: array {name!r} {what}; the file is corrupt or was "
+                               "edited: write it again with SimResult.save.", path, name)
+
+    time = data["time"]
+    if time.ndim != 1 or time.shape[0] < 2:
+        raise fail("time", f"has shape {time.shape}; it must be a vector of K + 1 >= 2 "
+                   "sample times (one step at least)")
+    samples = time.shape[0]
+    nu = None
+    for name in _ARRAYS:  # "input" comes before the arrays that have its columns
+        arr = data.get(name)
+        if arr is None:
+            continue
+        rows, per = (samples, "one per sample") if name in _SAMPLED else \
+            (samples - 1, "one per step")
+        cols = nu if _COLUMNS[name] == 0 else _COLUMNS[name]
+        if cols is None:
+            ok, need = arr.shape == (rows,), f"{rows} entries ({per}) in one vector"
+        else:
+            ok = arr.ndim == 2 and arr.shape[0] == rows and (
+                arr.shape[1] == cols or (cols == -1 and arr.shape[1] >= 1))
+            need = f"{rows} rows ({per}) and " + (
+                "at least one column" if cols == -1 else f"{cols} columns"
+                + (" (as 'input')" if _COLUMNS[name] == 0 else ""))
+        if not ok:
+            raise fail(name, f"has shape {arr.shape} but 'time' has {samples} samples: it "
+                       f"must have {need}")
+        if name == "input":
+            nu = arr.shape[1]
+
+
+def _load_meta(path: Path, arr: np.ndarray) -> tuple[dict[str, Any], dict[str, Any]]:
+    """The ``meta`` and ``limits`` of a SimResult file from its ``meta_json`` array."""
+    def fail(what: str) -> FileFormatError:
+        return FileFormatError(f"{path}: array 'meta_json' {what}; the file is corrupt or was "
+                               "edited: write it again with SimResult.save.", path, "meta_json")
+
+    if arr.shape != ():
+        raise fail(f"has shape {arr.shape}; it must be one string (shape ())")
+    try:
+        extra = json.loads(str(arr[()]))
+    except json.JSONDecodeError as exc:
+        raise fail(f"is not valid JSON ({exc.msg} at character {exc.pos})") from None
+    except RecursionError:
+        raise fail("is JSON nested too deeply") from None
+    if not (isinstance(extra, dict) and isinstance(extra.get("meta"), dict)
+            and isinstance(extra.get("limits"), dict)):
+        raise fail('must be a JSON object {"meta": {...}, "limits": {...}}')
+    if not isinstance(extra["meta"].get("transient", 0.0), (int, float)):
+        raise fail(f"has meta.transient = {extra['meta']['transient']!r}; it must be seconds")
+    limits: dict[str, Any] = {}
+    for k, v in extra["limits"].items():
+        try:
             if k == "rows" and v is not None:
-                limits[k] = tuple(np.asarray(a) for a in v)
+                C, d = (np.asarray(a, dtype=float) for a in v)
+                limits[k] = (C, d)
             elif isinstance(v, list):
                 limits[k] = np.asarray(v, dtype=float)
             else:
                 limits[k] = v
-        return cls(**arrays, meta=extra["meta"], limits=limits)
+        except (TypeError, ValueError):
+            raise fail(f"has limits.{k} = {_short(v)}, not numbers"
+                       + (" (rows must be [C, d])" if k == "rows" else "")) from None
+    return extra["meta"], limits
+
+
+def _short(value: Any, width: int = 60) -> str:
+    text = json.dumps(value)
+    return text if len(text) <= width else text[:width - 3] + "..."
 
 
 def _json_default(obj: Any) -> Any:

@@ -196,8 +196,8 @@ def test_loading_never_unpickles(tmp_path, monkeypatch):
     np.savez(tmp_path / "evil.npz", P=np.eye(1), q=np.zeros(1),
              G=np.array([_Boom()], dtype=object), h=np.array(None))
     assert pickle.dumps(_Boom())  # the payload is real
-    qp = nv.QP.load(tmp_path / "evil.npz")
-    assert qp.G is None
+    with pytest.raises(nv.FileFormatError, match="array 'G' is an object array"):
+        nv.QP.load(tmp_path / "evil.npz")  # refused, not read as absent (tests/test_files.py)
     assert not (tmp_path / "BOOM_WAS_UNPICKLED").exists()
 
 
