@@ -8,6 +8,7 @@ legal values and exit with status 2, without a traceback.
 from __future__ import annotations
 
 import argparse
+import math
 import shlex
 import sys
 from collections.abc import Callable, Sequence
@@ -34,35 +35,36 @@ def _split(text: str | None) -> list[str]:
     return [t.strip() for t in (text or "").split(",") if t.strip()]
 
 
-def _check_solvers(names: Sequence[str]) -> list[str]:
-    from .solvers import available_solvers, qpsolvers_solvers
-    from .solvers.registry import QPSOLVERS_PREFIX
+def _check_names(kind: str, names: Sequence[str]) -> list[str]:
+    from .bench.suites import legal_names
 
-    legal = available_solvers()
-    via = [QPSOLVERS_PREFIX + s for s in qpsolvers_solvers()]
+    legal = legal_names(kind)
     for n in names:
-        if n not in legal and n not in via:
-            raise UsageError(f"unknown solver {n!r}; legal: {', '.join(legal + via)}")
+        if n not in legal:
+            raise UsageError(f"unknown {kind} {n!r}; legal: {', '.join(legal)}")
     return list(names)
+
+
+def _check_solvers(names: Sequence[str]) -> list[str]:
+    return _check_names("solver", names)
 
 
 def _check_scenarios(names: Sequence[str]) -> list[str]:
-    from .scenarios import available_scenarios
-
-    legal = available_scenarios()
-    for n in names:
-        if n not in legal:
-            raise UsageError(f"unknown scenario {n!r}; legal: {', '.join(legal)}")
-    return list(names)
+    return _check_names("scenario", names)
 
 
 def _check_formulations(names: Sequence[str]) -> list[str]:
-    from .condensing import FORMULATIONS
+    return _check_names("formulation", names)
 
-    for n in names:
-        if n not in FORMULATIONS:
-            raise UsageError(f"unknown formulation {n!r}; legal: {', '.join(FORMULATIONS)}")
-    return list(names)
+
+def _names(cfg: dict[str, Any], key: str, where: dict[str, str]) -> list[str]:
+    """The comma-separated names of ``cfg[key]``; an empty list is a mistake."""
+    names = _split(cfg[key])
+    if not names:
+        raise UsageError(f"{where.get(key, '--' + key)} {cfg[key]!r} names no "
+                         f"{key[:-1]}; give comma-separated names, e.g. --{key} "
+                         f"{DEFAULTS.get(key, 'daqp,osqp')}")
+    return names
 
 
 def _check_horizons(text: str, control: int | None) -> list[int]:
@@ -79,15 +81,21 @@ def _check_horizons(text: str, control: int | None) -> list[int]:
     return values
 
 
-def _positive(kind: type, what: str) -> Callable[[str], Any]:
+def _positive(kind: type, what: str, zero: bool = False) -> Callable[[str], Any]:
+    """An argparse type: a positive (``zero``: non-negative) int, or a finite float."""
+    sign = "non-negative" if zero else "positive"
+    noun = "integer" if kind is int else "number"
+
     def parse(text: str) -> Any:
         try:
             value = kind(text)
         except ValueError:
-            raise argparse.ArgumentTypeError(f"{what} must be a positive {kind.__name__}, "
-                                             f"got {text!r}") from None
-        if not value > 0:
-            raise argparse.ArgumentTypeError(f"{what} must be positive, got {text!r}")
+            raise argparse.ArgumentTypeError(f"{what} must be a {sign} {noun}, got {text!r}"
+                                             ) from None
+        if not (value >= 0 if zero else value > 0):
+            raise argparse.ArgumentTypeError(f"{what} must be {sign}, got {text!r}")
+        if kind is float and not math.isfinite(value):
+            raise argparse.ArgumentTypeError(f"{what} must be a finite number, got {text!r}")
         return value
 
     return parse
@@ -189,8 +197,9 @@ def _fmt_metric(key: str, value: Any) -> str:
     return str(value)
 
 
-def _resolve_bench(args: argparse.Namespace) -> dict[str, Any]:
-    """Command-line values over suite-file values over defaults."""
+def _resolve_bench(args: argparse.Namespace) -> tuple[dict[str, Any], dict[str, str]]:
+    """Command-line values over suite-file values over defaults, and where each came
+    from (``"--tol"`` or ``"suite file FILE: tol ="``, for messages)."""
     suite: dict[str, Any] = {}
     if args.suite:
         from .bench.suites import load_suite
@@ -198,27 +207,28 @@ def _resolve_bench(args: argparse.Namespace) -> dict[str, Any]:
         suite = load_suite(args.suite)
     out = dict(DEFAULTS)
     out.update(suite)
+    where = {k: f"suite file {args.suite}: {k} =" for k in suite}
     for key in ("solvers", "scenarios", "formulations", "horizons", "control_horizon", "tol",
                 "repeat", "seed", "duration", "warm", "python_step"):
         value = getattr(args, key, None)
         if value is not None:
             out[key] = value
-    return out
+            where[key] = "--" + key.replace("_", "-")
+    return out, where
 
 
 def cmd_bench(args: argparse.Namespace) -> int:
     from .solvers import available_solvers
 
-    cfg = _resolve_bench(args)
-    solvers = _check_solvers(_split(cfg.get("solvers")) if cfg.get("solvers")
+    cfg, where = _resolve_bench(args)
+    solvers = _check_solvers(_names(cfg, "solvers", where) if "solvers" in cfg
                              else available_solvers())
-    out = _out_dir(args.out, "results/bench")
     if args.qp_set:
-        return _bench_qp_set(args, cfg, solvers, out)
+        return _bench_qp_set(args, cfg, solvers, _out_dir(args.out, "results/bench"))
     from .bench.closed_loop import RunConfig
 
-    scenarios = _check_scenarios(_split(cfg["scenarios"]))
-    formulations = _check_formulations(_split(cfg["formulations"]))
+    scenarios = _check_scenarios(_names(cfg, "scenarios", where))
+    formulations = _check_formulations(_names(cfg, "formulations", where))
     horizons = _check_horizons(str(cfg["horizons"]), int(cfg["control_horizon"]))
     repeat = int(cfg["repeat"])
     options = {"compiled_step": False} if cfg.get("python_step") else {}
@@ -227,7 +237,7 @@ def cmd_bench(args: argparse.Namespace) -> int:
                          dict(options))
                for sc in scenarios for f in formulations for n in horizons
                for s in solvers for r in range(repeat)]
-    return _bench_closed_loop(args, configs, out)
+    return _bench_closed_loop(args, configs, _out_dir(args.out, "results/bench"))
 
 
 def _bench_closed_loop(args: argparse.Namespace, configs, out: Path) -> int:
@@ -486,7 +496,8 @@ def build_parser() -> argparse.ArgumentParser:
                         "that all solvers run the same glue; by default DAQP and vpcdnn "
                         "run the compiled step")
     p.add_argument("--repeat", type=_positive(int, "--repeat"), help="runs per configuration")
-    p.add_argument("--seed", type=int, help="noise seed (recorded)")
+    p.add_argument("--seed", type=_positive(int, "--seed", zero=True),
+                   help="noise seed, >= 0 (recorded)")
     p.add_argument("--duration", type=_positive(float, "--duration"),
                    help="seconds per run (default: the scenario's)")
     p.add_argument("--qp-set", metavar="PATH",
