@@ -224,7 +224,10 @@ def cmd_bench(args: argparse.Namespace) -> int:
     solvers = _check_solvers(_names(cfg, "solvers", where) if "solvers" in cfg
                              else available_solvers())
     if args.qp_set:
-        return _bench_qp_set(args, cfg, solvers, _out_dir(args.out, "results/bench"))
+        from .bench.qpset import load_qp_set
+
+        problems = load_qp_set(args.qp_set)  # FileFormatError: one line, exit 2
+        return _bench_qp_set(args, cfg, solvers, problems, _out_dir(args.out, "results/bench"))
     from .bench.closed_loop import RunConfig
 
     scenarios = _check_scenarios(_names(cfg, "scenarios", where))
@@ -349,9 +352,9 @@ def _print_profile(rows: list[dict[str, Any]]) -> None:
 
 
 def _bench_qp_set(args: argparse.Namespace, cfg: dict[str, Any], solvers: list[str],
-                  out: Path) -> int:
+                  problems: list[tuple[str, Any]], out: Path) -> int:
     from .bench.machine import machine_info
-    from .bench.qpset import COLUMNS, aggregate, load_qp_set, performance_profiles, run_qp_set
+    from .bench.qpset import COLUMNS, aggregate, performance_profiles, run_qp_set
     from .bench.report import (
         QPSET_HEADER,
         profile_figure,
@@ -363,10 +366,6 @@ def _bench_qp_set(args: argparse.Namespace, cfg: dict[str, Any], solvers: list[s
         write_json,
     )
 
-    try:
-        problems = load_qp_set(args.qp_set)
-    except FileNotFoundError as exc:
-        raise UsageError(str(exc)) from None
     tol, repeat = float(cfg["tol"]), int(cfg["repeat"])
     bar = _progress(len(problems) * len(solvers) * repeat, "qp-set")
     try:

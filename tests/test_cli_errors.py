@@ -123,3 +123,64 @@ def test_bad_bench_options(tmp_path, capsys, argv, fragment):
     err = fails(["bench", *argv, "--out", tmp_path / "o"], capsys)
     assert fragment in err
     assert not (tmp_path / "o").exists()
+
+
+# ------------------------------------------------------------------ --qp-set files
+def qp_folder(tmp_path) -> Path:
+    import numpy as np
+
+    import nmpc_vpc as nv
+
+    folder = tmp_path / "qps"
+    folder.mkdir()
+    nv.QP(P=np.eye(2), q=[1.0, -1.0], lb=[-1, -1], ub=[1, 1]).save(folder / "a_00000")
+    return folder
+
+
+@pytest.mark.parametrize(("make", "fragment"), [
+    (lambda f: (f / "b.npz").write_bytes(b""), "b.npz: the file is empty"),
+    (lambda f: (f / "b.npz").write_text("not a QP\n"), "b.npz: not an .npz archive"),
+    (lambda f: (f / "b.npz").write_bytes((f / "a_00000.npz").read_bytes()[:300]),
+     "b.npz: truncated or corrupt"),
+    (lambda f: (f / "b.npz").write_bytes(__import__("os").urandom(3000)), "b.npz: not an .npz"),
+    (lambda f: (f / "b.npz").mkdir(), "b.npz is a folder"),
+    (lambda f: __import__("numpy").savez(f / "b.npz", P=[[1.0]]), "b.npz: no array q"),
+    (lambda f: __import__("numpy").savez(f / "b.npz", P=[[-1.0]], q=[0.0]),
+     "b.npz: QP.P is not positive semidefinite"),
+])
+def test_garbage_in_a_qp_set(tmp_path, capsys, make, fragment):
+    folder = qp_folder(tmp_path)
+    make(folder)
+    err = fails(["bench", "--qp-set", folder, "--solvers", "daqp", "--out", tmp_path / "o"],
+                capsys)
+    assert fragment in err and str(folder) in err
+    assert not (tmp_path / "o").exists()
+
+
+def test_a_crafted_header_in_a_qp_set(tmp_path, capsys):
+    import io
+    import zipfile
+
+    import numpy as np
+
+    folder = qp_folder(tmp_path)
+    header = io.BytesIO()
+    np.lib.format.write_array_header_1_0(header, {"descr": "<f8", "fortran_order": False,
+                                                  "shape": (10**10,)})
+    with zipfile.ZipFile(folder / "b.npz", "w") as z:
+        z.writestr("P.npy", header.getvalue() + b"\0" * 8)
+        z.writestr("q.npy", header.getvalue() + b"\0" * 8)
+    err = fails(["bench", "--qp-set", folder, "--solvers", "daqp"], capsys)
+    assert "b.npz: array 'P' claims shape (10000000000,) of float64" in err
+
+
+@pytest.mark.parametrize(("where", "fragment"), [
+    ("missing", "missing does not exist: no .npz QP files there"),
+    ("empty", "empty: no .npz QP files there"),
+    ("file.txt", "file.txt: not an .npz archive"),
+])
+def test_a_qp_set_path_without_qps(tmp_path, capsys, where, fragment):
+    (tmp_path / "empty").mkdir()
+    (tmp_path / "file.txt").write_text("hello\n")
+    err = fails(["bench", "--qp-set", tmp_path / where, "--solvers", "daqp"], capsys)
+    assert fragment in err

@@ -27,6 +27,7 @@ from typing import Any
 
 import numpy as np
 
+from ..errors import FileFormatError
 from ..qp import QP
 
 #: Columns of a QP-set results row (one row per problem, solver and repeat).
@@ -41,12 +42,18 @@ def _natural_key(path: Path) -> list[Any]:
 
 
 def load_qp_set(path: str | Path) -> list[tuple[str, QP]]:
-    """Every ``.npz`` QP in a folder (natural order), or a single file."""
+    """Every ``.npz`` QP in a folder (natural order), or a single file.
+
+    Raises :class:`~nmpc_vpc.errors.FileFormatError` when there is no such folder or file,
+    no ``.npz`` file in the folder, or a file that is not a QP (the message names it), and
+    the ``QPValidationError`` of a QP whose data are invalid (likewise).
+    """
     path = Path(path)
     files = [path] if path.is_file() else sorted(path.glob("*.npz"), key=_natural_key)
     if not files:
-        raise FileNotFoundError(f"{path}: no .npz QP files there (write some with "
-                                "'nmpc-vpc export-qps SCENARIO --out DIR').")
+        where = " does not exist" if not path.exists() else ""
+        raise FileFormatError(f"{path}{where}: no .npz QP files there (write some with "
+                              "'nmpc-vpc export-qps SCENARIO --out DIR').", path)
     return [(f.stem, QP.load(f)) for f in files]
 
 
