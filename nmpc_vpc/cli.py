@@ -21,6 +21,8 @@ DEFAULTS: dict[str, Any] = {
     "scenarios": "paper-circle,paper-figure8", "formulations": "ltv", "horizons": "3,20",
     "control_horizon": 2, "tol": 1e-6, "repeat": 1, "seed": 0, "warm": True,
 }
+#: The longest run the CLI accepts, in control steps (its arrays take ~300 bytes a step).
+MAX_STEPS = 10**7
 
 
 class _Parser(argparse.ArgumentParser):
@@ -81,6 +83,21 @@ def _check_horizons(text: str, control: int | None) -> list[int]:
     return values
 
 
+def _check_duration(duration: float | None, scenarios: Sequence[Any], what: str) -> None:
+    """A duration of at least one control step, and at most MAX_STEPS, of each scenario."""
+    if duration is None:
+        return
+    for sc in scenarios:
+        steps = round(duration / sc.dt)
+        if steps < 1:
+            raise UsageError(f"{what} {duration:g} s is shorter than one control step of "
+                             f"{sc.name} (dt = {sc.dt:g} s); give at least {sc.dt:g}")
+        if steps > MAX_STEPS:
+            raise UsageError(f"{what} {duration:g} s is {steps:.3g} control steps of {sc.name} "
+                             f"(dt = {sc.dt:g} s); at most {MAX_STEPS:.0e} steps, i.e. "
+                             f"{MAX_STEPS * sc.dt:g} s")
+
+
 def _positive(kind: type, what: str, zero: bool = False) -> Callable[[str], Any]:
     """An argparse type: a positive (``zero``: non-negative) int, or a finite float."""
     sign = "non-negative" if zero else "positive"
@@ -92,10 +109,11 @@ def _positive(kind: type, what: str, zero: bool = False) -> Callable[[str], Any]
         except ValueError:
             raise argparse.ArgumentTypeError(f"{what} must be a {sign} {noun}, got {text!r}"
                                              ) from None
+        if kind is float and not math.isfinite(value):
+            raise argparse.ArgumentTypeError(f"{what} must be a finite {sign} number, got "
+                                             f"{text!r}")
         if not (value >= 0 if zero else value > 0):
             raise argparse.ArgumentTypeError(f"{what} must be {sign}, got {text!r}")
-        if kind is float and not math.isfinite(value):
-            raise argparse.ArgumentTypeError(f"{what} must be a finite number, got {text!r}")
         return value
 
     return parse
@@ -148,6 +166,7 @@ def _scenario_run(args: argparse.Namespace) -> tuple[Any, dict[str, Any]]:
     if args.formulation:
         _check_formulations([args.formulation])
     sc = get_scenario(args.scenario)
+    _check_duration(args.duration, [sc], "--duration")
     given = {"formulation": args.formulation, "horizon": args.horizon,
              "control_horizon": args.control_horizon,
              "terminal_cost": getattr(args, "terminal_cost", None)}
@@ -233,6 +252,10 @@ def cmd_bench(args: argparse.Namespace) -> int:
     scenarios = _check_scenarios(_names(cfg, "scenarios", where))
     formulations = _check_formulations(_names(cfg, "formulations", where))
     horizons = _check_horizons(str(cfg["horizons"]), int(cfg["control_horizon"]))
+    from .scenarios import get_scenario
+
+    _check_duration(cfg.get("duration"), [get_scenario(n) for n in scenarios],
+                    where.get("duration", "--duration"))
     repeat = int(cfg["repeat"])
     options = {"compiled_step": False} if cfg.get("python_step") else {}
     configs = [RunConfig(sc, s, f, n, int(cfg["control_horizon"]), float(cfg["tol"]),
@@ -466,7 +489,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--control-horizon", type=_positive(int, "--control-horizon"),
                    help="control horizon Nu <= N")
     p.add_argument("--terminal-cost", choices=["riccati"], help="terminal cost")
-    p.add_argument("--duration", type=_positive(float, "--duration"), help="seconds")
+    p.add_argument("--duration", type=_positive(float, "--duration"),
+                   help="seconds, at least one control step (default: the scenario's)")
     p.add_argument("--tol", type=_positive(float, "--tol"), default=1e-6,
                    help="QP tolerance (default 1e-6)")
     p.add_argument("--out", help="output folder (default results/run-SCENARIO)")

@@ -116,8 +116,8 @@ def test_a_valid_suite_reads_typed_values(tmp_path):
     (["--formulations", " "], "--formulations ' ' names no formulation"),
     (["--seed", "-1"], "--seed must be non-negative, got '-1'"),
     (["--seed", "x"], "--seed must be a non-negative integer, got 'x'"),
-    (["--tol", "inf"], "--tol must be a finite number, got 'inf'"),
-    (["--tol", "nan"], "--tol must be positive, got 'nan'"),
+    (["--tol", "inf"], "--tol must be a finite positive number, got 'inf'"),
+    (["--tol", "nan"], "--tol must be a finite positive number, got 'nan'"),
 ])
 def test_bad_bench_options(tmp_path, capsys, argv, fragment):
     err = fails(["bench", *argv, "--out", tmp_path / "o"], capsys)
@@ -184,3 +184,33 @@ def test_a_qp_set_path_without_qps(tmp_path, capsys, where, fragment):
     (tmp_path / "file.txt").write_text("hello\n")
     err = fails(["bench", "--qp-set", tmp_path / where, "--solvers", "daqp"], capsys)
     assert fragment in err
+
+
+# ------------------------------------------------------------------ --duration
+@pytest.mark.parametrize(("argv", "fragment"), [
+    (["run", "paper-circle", "--duration", "inf"],
+     "--duration must be a finite positive number, got 'inf'"),
+    (["run", "paper-circle", "--duration", "nan"], "--duration must be a finite positive"),
+    (["run", "paper-circle", "--duration", "1e-9"], "--duration 1e-09 s is shorter than one "
+     "control step of paper-circle (dt = 0.1 s); give at least 0.1"),
+    (["run", "paper-circle", "--duration", "0.04"], "--duration 0.04 s is shorter than one"),
+    (["run", "paper-circle", "--duration", "1e300"], "--duration 1e+300 s is 1e+301 control "
+     "steps of paper-circle (dt = 0.1 s); at most 1e+07 steps"),
+    (["export-qps", "paper-circle", "--duration", "1e-9"], "--duration 1e-09 s is shorter"),
+    (["export-qps", "paper-circle", "--duration", "inf"], "must be a finite positive number"),
+    (["bench", "--solvers", "daqp", "--duration", "1e-9"], "--duration 1e-09 s is shorter than "
+     "one control step of paper-circle"),
+    (["bench", "--solvers", "daqp", "--scenarios", "paper-figure8", "--duration", "inf"],
+     "--duration must be a finite positive number"),
+])
+def test_bad_durations(tmp_path, capsys, argv, fragment):
+    err = fails([*argv, "--out", tmp_path / "o"], capsys)
+    assert fragment in err
+    assert not (tmp_path / "o").exists()
+
+
+def test_a_suite_duration_shorter_than_a_step(tmp_path, capsys):
+    suite = tmp_path / "s.toml"
+    suite.write_text('[bench]\nscenarios = ["paper-figure8"]\nduration = 1e-9\n')
+    err = fails(["bench", "--suite", suite, "--solvers", "daqp"], capsys)
+    assert f"suite file {suite}: duration = 1e-09 s is shorter than one control step" in err
