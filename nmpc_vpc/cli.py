@@ -11,6 +11,7 @@ import argparse
 import math
 import shlex
 import sys
+import tempfile
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
@@ -127,9 +128,41 @@ def _progress(total: int, desc: str):
 
 
 def _out_dir(path: str | None, default: str) -> Path:
+    """The output folder, made if missing and checked to be writable."""
     out = Path(path or default)
-    out.mkdir(parents=True, exist_ok=True)
+    what = f"--out {out}" if path else f"the default output folder {out} (--out)"
+    if out.exists() and not out.is_dir():
+        raise UsageError(f"{what} is an existing file, not a folder; give a folder (it is made "
+                         "if missing)")
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        with tempfile.TemporaryFile(dir=out):
+            pass
+    except OSError as exc:
+        raise UsageError(f"{what} cannot be written ({exc.strerror or exc}); give a folder you "
+                         "can write to") from None
     return out
+
+
+def _out_file(path: str, option: str) -> Path:
+    """An output file whose folder exists (it is written later; see _write)."""
+    out = Path(path)
+    if out.is_dir():
+        raise UsageError(f"{option} {out} is a folder; give a file name, e.g. "
+                         f"{out / 'solvers.json'}")
+    if not out.parent.is_dir():
+        raise UsageError(f"{option} {out}: the folder {out.parent} does not exist; create it "
+                         "or give another path")
+    return out
+
+
+def _write(option: str, path: Path, write: Callable[[Path], Any]) -> None:
+    """``write(path)``, with an OSError reported as a one-line usage error."""
+    try:
+        write(path)
+    except OSError as exc:
+        raise UsageError(f"{option} {path} cannot be written ({exc.strerror or exc}); give a "
+                         "path you can write to") from None
 
 
 def _command_line(argv: Sequence[str] | None) -> str:
@@ -145,9 +178,10 @@ def cmd_solvers(args: argparse.Namespace) -> int:
     def yes(flag: bool) -> str:
         return "yes" if flag else "-"
 
+    json_path = _out_file(args.json, "--json") if args.json else None
     infos = [solver_info(n) for n in available_solvers(include_qpsolvers=args.qpsolvers)]
-    if args.json:
-        write_json([i.as_dict() for i in infos], Path(args.json))
+    if json_path is not None:
+        _write("--json", json_path, lambda p: write_json([i.as_dict() for i in infos], p))
     rows = [[i.name, i.kind, i.version or "?", yes(i.warm_start), yes(i.duals),
              yes(i.detects_infeasibility), yes(i.stateful_update),
              "sparse" if i.sparse else "dense", yes(i.neural), yes(i.convergent)]

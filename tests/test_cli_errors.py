@@ -214,3 +214,42 @@ def test_a_suite_duration_shorter_than_a_step(tmp_path, capsys):
     suite.write_text('[bench]\nscenarios = ["paper-figure8"]\nduration = 1e-9\n')
     err = fails(["bench", "--suite", suite, "--solvers", "daqp"], capsys)
     assert f"suite file {suite}: duration = 1e-09 s is shorter than one control step" in err
+
+
+# ------------------------------------------------------------------ output paths
+def out_cases(tmp_path) -> dict[str, tuple[Path, str]]:
+    (tmp_path / "afile").write_text("x")
+    return {"file": (tmp_path / "afile", "is an existing file, not a folder; give a folder"),
+            "under_file": (tmp_path / "afile" / "sub", "cannot be written (Not a directory)"),
+            "proc": (Path("/proc/forbidden"), "cannot be written (No such file or directory); "
+                     "give a folder you can write to")}
+
+
+@pytest.mark.parametrize("case", ["file", "under_file", "proc"])
+@pytest.mark.parametrize("argv", [["run", "paper-circle"], ["export-qps", "paper-circle"],
+                                  ["bench", "--solvers", "daqp"], ["demo", "--quick"]])
+def test_out_that_cannot_be_a_folder(tmp_path, capsys, case, argv):
+    if case == "proc" and not Path("/proc/self").exists():
+        pytest.skip("needs Linux /proc")
+    path, fragment = out_cases(tmp_path)[case]
+    err = fails([*argv, "--out", path], capsys)
+    assert f"--out {path} " in err and fragment in err
+
+
+@pytest.mark.parametrize(("where", "fragment"), [
+    ("nowhere/solvers.json", "solvers.json: the folder {tmp}/nowhere does not exist; create it"),
+    (".", "is a folder; give a file name, e.g. {tmp}/solvers.json"),
+    ("afile/solvers.json", "the folder {tmp}/afile does not exist"),
+])
+def test_json_path_that_cannot_be_written(tmp_path, capsys, where, fragment):
+    (tmp_path / "afile").write_text("x")
+    path = tmp_path / where if where != "." else tmp_path
+    err = fails(["solvers", "--json", path], capsys)
+    assert f"--json {path}" in err and fragment.format(tmp=tmp_path) in err
+
+
+def test_json_path_refused_by_the_system(capsys):
+    if not Path("/proc/self").exists():
+        pytest.skip("needs Linux /proc")
+    err = fails(["solvers", "--json", "/proc/solvers.json"], capsys)
+    assert "--json /proc/solvers.json cannot be written (" in err
