@@ -24,6 +24,8 @@ DEFAULTS: dict[str, Any] = {
 }
 #: The longest run the CLI accepts, in control steps (its arrays take ~300 bytes a step).
 MAX_STEPS = 10**7
+#: Seconds to wait for a --scheduler to answer.
+SCHEDULER_TIMEOUT = 5.0
 
 
 class _Parser(argparse.ArgumentParser):
@@ -97,6 +99,50 @@ def _check_duration(duration: float | None, scenarios: Sequence[Any], what: str)
             raise UsageError(f"{what} {duration:g} s is {steps:.3g} control steps of {sc.name} "
                              f"(dt = {sc.dt:g} s); at most {MAX_STEPS:.0e} steps, i.e. "
                              f"{MAX_STEPS * sc.dt:g} s")
+
+
+def _check_scheduler(address: str) -> str:
+    """A Dask scheduler address of the form ``[tcp|tls]://HOST:PORT``, reachable now.
+
+    Checked before anything runs: the form, that dask.distributed is installed, a TCP
+    connection within SCHEDULER_TIMEOUT seconds and, over TCP, the first byte of the
+    handshake a Dask scheduler sends on accepting (Dask itself waits for it forever).
+    """
+    import importlib.util
+    import socket
+
+    form = (f"bad --scheduler address {address!r}; give tcp://HOST:PORT, e.g. "
+            "tcp://127.0.0.1:8786")
+    scheme, sep, rest = address.strip().partition("://")
+    if not sep:
+        scheme, rest = "tcp", address.strip()
+    host, colon, port = rest.rpartition(":")
+    if (scheme not in ("tcp", "tls") or not colon or not host or not port.isdigit()
+            or not 0 < int(port) < 65536 or "/" in host):
+        raise UsageError(form)
+    if importlib.util.find_spec("distributed") is None:
+        raise UsageError("--scheduler needs dask.distributed: pip install 'nmpc-vpc[cluster]'")
+    address = f"{scheme}://{host}:{port}"
+    try:
+        sock = socket.create_connection((host.strip("[]"), int(port)), SCHEDULER_TIMEOUT)
+    except OSError as exc:
+        reason = "no answer" if isinstance(exc, TimeoutError) else exc.strerror or str(exc)
+        raise UsageError(f"cannot reach the Dask scheduler at {address} ({reason} within "
+                         f"{SCHEDULER_TIMEOUT:g} s); start one with 'dask scheduler' or fix "
+                         "--scheduler") from None
+    with sock:  # over TCP a Dask scheduler sends its handshake first; Dask would wait forever
+        try:
+            first = sock.recv(1) if scheme == "tcp" else b"tls"
+        except TimeoutError:
+            first = None
+        except OSError:  # reset
+            first = b""
+    if not first:
+        why = f"no handshake within {SCHEDULER_TIMEOUT:g} s" if first is None else "it hung up"
+        raise UsageError(f"{address} accepts connections but does not answer as a Dask "
+                         f"scheduler ({why}); give the scheduler's port (8786 by default, "
+                         "not the dashboard's)")
+    return address
 
 
 def _positive(kind: type, what: str, zero: bool = False) -> Callable[[str], Any]:
@@ -297,6 +343,8 @@ def cmd_bench(args: argparse.Namespace) -> int:
                          dict(options))
                for sc in scenarios for f in formulations for n in horizons
                for s in solvers for r in range(repeat)]
+    if args.scheduler is not None:
+        args.scheduler = _check_scheduler(args.scheduler)
     return _bench_closed_loop(args, configs, _out_dir(args.out, "results/bench"))
 
 
@@ -322,7 +370,11 @@ def _bench_closed_loop(args: argparse.Namespace, configs, out: Path) -> int:
     bar = _progress(len(configs), "bench")
     try:
         outcomes = run_configs(configs, jobs=args.jobs, scheduler=args.scheduler,
-                               progress=bar.update)
+                               progress=bar.update, timeout=SCHEDULER_TIMEOUT)
+    except ConnectionError as exc:  # the scheduler went away, or is not a Dask scheduler
+        if args.scheduler is None:
+            raise
+        raise UsageError(str(exc)) from None
     finally:
         bar.close()
     rows = [o[0] for o in outcomes]
@@ -563,7 +615,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--jobs", type=_positive(int, "--jobs"), default=1,
                    help="local processes for independent runs (default 1)")
     p.add_argument("--scheduler", metavar="ADDRESS",
-                   help="run on an existing Dask cluster (e.g. tcp://127.0.0.1:8786)")
+                   help="run on an existing Dask cluster, tcp://HOST:PORT (e.g. "
+                        "tcp://127.0.0.1:8786; checked before the runs, 5 s timeout)")
     p.add_argument("--profile", action="store_true",
                    help="print where the time of a step goes (build / solve / glue)")
     p.add_argument("--update-readme", action="store_true",

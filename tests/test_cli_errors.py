@@ -5,6 +5,8 @@ Every check runs before anything expensive: no simulation, no output folder.
 
 from __future__ import annotations
 
+import socket
+import time
 from pathlib import Path
 
 import pytest
@@ -253,3 +255,79 @@ def test_json_path_refused_by_the_system(capsys):
         pytest.skip("needs Linux /proc")
     err = fails(["solvers", "--json", "/proc/solvers.json"], capsys)
     assert "--json /proc/solvers.json cannot be written (" in err
+
+
+# ------------------------------------------------------------------ --scheduler
+BENCH = ["bench", "--solvers", "daqp", "--scenarios", "paper-circle", "--horizons", "3",
+         "--duration", "1"]
+
+
+@pytest.mark.parametrize("address", ["garbage", "tcp://127.0.0.1", "tcp://:8786",
+                                     "http://127.0.0.1:8786", "tcp://127.0.0.1:99999",
+                                     "tcp://127.0.0.1:port", "tcp://127.0.0.1:0", ""])
+def test_a_malformed_scheduler_address(tmp_path, capsys, address):
+    start = time.perf_counter()
+    err = fails([*BENCH, "--scheduler", address, "--out", tmp_path / "o"], capsys)
+    assert time.perf_counter() - start < 5
+    assert f"bad --scheduler address {address!r}; give tcp://HOST:PORT, e.g. " in err
+    assert not (tmp_path / "o").exists()
+
+
+def closed_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def test_a_scheduler_on_a_closed_port(tmp_path, capsys):
+    pytest.importorskip("distributed")
+    port = closed_port()
+    start = time.perf_counter()
+    err = fails([*BENCH, "--scheduler", f"tcp://127.0.0.1:{port}", "--out", tmp_path / "o"],
+                capsys)
+    assert time.perf_counter() - start < 10
+    assert f"cannot reach the Dask scheduler at tcp://127.0.0.1:{port} (" in err
+    assert "start one with 'dask scheduler' or fix --scheduler" in err
+    assert not (tmp_path / "o").exists()
+
+
+def test_a_scheduler_that_is_not_dask(tmp_path, capsys, monkeypatch):
+    """A port that accepts connections but never speaks Dask: a short timeout, one line."""
+    pytest.importorskip("distributed")
+    import nmpc_vpc.cli as cli
+
+    monkeypatch.setattr(cli, "SCHEDULER_TIMEOUT", 1.0)
+    with socket.socket() as server:
+        server.bind(("127.0.0.1", 0))
+        server.listen(8)
+        port = server.getsockname()[1]
+        start = time.perf_counter()
+        err = fails([*BENCH, "--scheduler", f"127.0.0.1:{port}", "--out", tmp_path / "o"],
+                    capsys)
+    assert time.perf_counter() - start < 5
+    assert (f"tcp://127.0.0.1:{port} accepts connections but does not answer as a Dask "
+            "scheduler (no handshake within 1 s); give the scheduler's port") in err
+
+
+def test_a_scheduler_that_hangs_up(tmp_path, capsys):
+    pytest.importorskip("distributed")
+    import threading
+
+    with socket.socket() as server:
+        server.bind(("127.0.0.1", 0))
+        server.listen(8)
+        port = server.getsockname()[1]
+        threading.Thread(target=lambda: server.accept()[0].close(), daemon=True).start()
+        err = fails([*BENCH, "--scheduler", f"tcp://127.0.0.1:{port}"], capsys)
+    assert "does not answer as a Dask scheduler (it hung up)" in err
+
+
+def test_the_scheduler_check_passes_a_real_scheduler(tmp_path):
+    distributed = pytest.importorskip("distributed")
+    from nmpc_vpc.cli import _check_scheduler
+
+    with distributed.LocalCluster(n_workers=0, processes=False, protocol="tcp://",
+                                  host="127.0.0.1", dashboard_address=None) as cluster:
+        address = cluster.scheduler_address
+        assert _check_scheduler(address) == address
+        assert _check_scheduler(address[len("tcp://"):]) == address

@@ -38,7 +38,8 @@ def _local_worker(config: RunConfig) -> Outcome:
 
 
 def run_configs(configs: Sequence[RunConfig], jobs: int = 1, scheduler: str | None = None,
-                progress: Callable[[int], None] | None = None) -> list[Outcome]:
+                progress: Callable[[int], None] | None = None, timeout: float = 5.0
+                ) -> list[Outcome]:
     """Run configurations and return their outcomes in the order given.
 
     Parameters
@@ -50,11 +51,13 @@ def run_configs(configs: Sequence[RunConfig], jobs: int = 1, scheduler: str | No
         Address of an existing Dask scheduler (``tcp://host:8786``); overrides ``jobs``.
     progress : callable, optional
         Called with the number of configurations just finished.
+    timeout : float
+        Seconds to wait for the Dask scheduler to answer; then :class:`ConnectionError`.
     """
     configs = list(configs)
     tick = progress or (lambda k: None)
     if scheduler is not None:
-        return _run_dask(configs, scheduler, tick)
+        return _run_dask(configs, scheduler, tick, timeout)
     if jobs <= 1:
         out = []
         for c in configs:
@@ -71,15 +74,22 @@ def run_configs(configs: Sequence[RunConfig], jobs: int = 1, scheduler: str | No
     return [r for r in results if r is not None]
 
 
-def _run_dask(configs: list[RunConfig], address: str, tick: Callable[[int], None]
-              ) -> list[Outcome]:
+def _run_dask(configs: list[RunConfig], address: str, tick: Callable[[int], None],
+              timeout: float) -> list[Outcome]:
     try:
         from distributed import Client
         from distributed import as_completed as dask_completed
     except ImportError as exc:  # pragma: no cover - optional dependency
         raise RuntimeError("--scheduler needs dask.distributed: pip install 'nmpc-vpc[cluster]'"
                            ) from exc
-    with Client(address, timeout="20s") as client:
+    try:
+        client = Client(address, timeout=f"{timeout}s")
+    except (OSError, TimeoutError) as exc:
+        raise ConnectionError(f"cannot connect to the Dask scheduler at {address} within "
+                              f"{timeout:g} s ({(str(exc) or type(exc).__name__).splitlines()[0]}"
+                              "); check the address, and that a Dask scheduler runs there"
+                              ) from exc
+    with client:
         workers = sorted(client.scheduler_info()["workers"])
         if not workers:
             raise RuntimeError(f"the Dask scheduler at {address} has no workers.")
