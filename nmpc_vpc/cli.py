@@ -343,6 +343,8 @@ def cmd_bench(args: argparse.Namespace) -> int:
                          dict(options))
                for sc in scenarios for f in formulations for n in horizons
                for s in solvers for r in range(repeat)]
+    if args.update_readme:
+        _readme_section(args)
     if args.scheduler is not None:
         args.scheduler = _check_scheduler(args.scheduler)
     return _bench_closed_loop(args, configs, _out_dir(args.out, "results/bench"))
@@ -421,19 +423,30 @@ def _bench_closed_loop(args: argparse.Namespace, configs, out: Path) -> int:
     return 0
 
 
-def _update_readme(args: argparse.Namespace, rows: list[dict[str, Any]],
-                   machine: dict[str, Any]) -> None:
-    """Write the head-to-head table between ``<!-- SUITE:begin/end -->`` in the README."""
-    from .bench.report import head_to_head_markdown
-
+def _readme_section(args: argparse.Namespace) -> tuple[Path, str, str]:
+    """The README and the markers of the section --update-readme rewrites (checked)."""
     if not args.suite:
         raise UsageError("--update-readme needs --suite (its name marks the README section)")
     readme = Path(args.readme)
     name = Path(args.suite).stem
     begin, end = f"<!-- {name}:begin -->", f"<!-- {name}:end -->"
-    text = readme.read_text() if readme.exists() else ""
-    if begin not in text or end not in text:
-        raise UsageError(f"{readme} has no section {begin} ... {end}")
+    try:
+        text = readme.read_text(encoding="utf-8") if readme.is_file() else ""
+    except (OSError, UnicodeDecodeError) as exc:
+        raise UsageError(f"{readme} cannot be read ({exc})") from None
+    if text.count(begin) != 1 or text.count(end) != 1 or text.index(begin) > text.index(end):
+        raise UsageError(f"{readme} has no section {begin} ... {end} (once each, in that "
+                         "order)")
+    return readme, begin, end
+
+
+def _update_readme(args: argparse.Namespace, rows: list[dict[str, Any]],
+                   machine: dict[str, Any]) -> None:
+    """Write the head-to-head table between ``<!-- SUITE:begin/end -->`` in the README."""
+    from .bench.report import head_to_head_markdown
+
+    readme, begin, end = _readme_section(args)
+    text = readme.read_text(encoding="utf-8")
     head, rest = text.split(begin)
     _, tail = rest.split(end)
     block = head_to_head_markdown(rows, machine, args.command_line)

@@ -331,3 +331,35 @@ def test_the_scheduler_check_passes_a_real_scheduler(tmp_path):
         address = cluster.scheduler_address
         assert _check_scheduler(address) == address
         assert _check_scheduler(address[len("tcp://"):]) == address
+
+
+# ------------------------------------------------------------------ --update-readme
+@pytest.mark.parametrize(("readme", "suite", "fragment"), [
+    (None, False, "--update-readme needs --suite"),
+    (None, True, "has no section <!-- s:begin --> ... <!-- s:end -->"),
+    ("# Bench\n", True, "has no section <!-- s:begin -->"),
+    ("<!-- s:end -->\n<!-- s:begin -->\n", True, "(once each, in that order)"),
+    ("<!-- s:begin -->\n<!-- s:end -->\n<!-- s:begin -->\n", True, "(once each"),
+])
+def test_update_readme_is_checked_before_running(tmp_path, capsys, readme, suite, fragment):
+    path = tmp_path / "README.md"
+    if readme is not None:
+        path.write_text(readme)
+    argv = [*BENCH, "--update-readme", "--readme", path, "--out", tmp_path / "o"]
+    if suite:
+        (tmp_path / "s.toml").write_text("[bench]\n")
+        argv += ["--suite", tmp_path / "s.toml"]
+    assert fragment in fails(argv, capsys)
+    assert not (tmp_path / "o").exists()  # nothing ran
+
+
+def test_update_readme_rewrites_its_section(tmp_path, capsys):
+    path = tmp_path / "README.md"
+    path.write_text("# Bench\n<!-- s:begin -->\nold\n<!-- s:end -->\ntail\n")
+    (tmp_path / "s.toml").write_text("[bench]\n")
+    assert main([str(a) for a in [*BENCH, "--update-readme", "--readme", path, "--suite",
+                                  tmp_path / "s.toml", "--out", tmp_path / "o"]]) == 0
+    text = path.read_text()
+    assert text.startswith("# Bench\n<!-- s:begin -->\n")
+    assert text.endswith("<!-- s:end -->\ntail\n")
+    assert "old" not in text and "daqp" in text
