@@ -1,8 +1,10 @@
 """The ``nmpc-vpc`` command line.
 
 ``nmpc-vpc --help`` lists the commands; each has ``--help`` with examples. User mistakes
-(unknown solver, scenario, formulation, bad horizon, ...) print one line naming the
-legal values and exit with status 2, without a traceback.
+(unknown solver, scenario, formulation, bad horizon or duration, a wrong suite file, a
+broken QP file, an output path that cannot be written, a bad --scheduler, ...) print one
+line naming the option, file or key and what is legal, and exit with status 2, without a
+traceback. Arguments are checked before anything expensive runs.
 """
 
 from __future__ import annotations
