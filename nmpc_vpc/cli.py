@@ -1,15 +1,19 @@
 """The ``nmpc-vpc`` command line.
 
 ``nmpc-vpc --help`` lists the commands; each has ``--help`` with examples. User mistakes
-(unknown solver, scenario, formulation, bad horizon, ...) print one line naming the
-legal values and exit with status 2, without a traceback.
+(unknown solver, scenario, formulation, bad horizon or duration, a wrong suite file, a
+broken QP file, an output path that cannot be written, a bad --scheduler, ...) print one
+line naming the option, file or key and what is legal, and exit with status 2, without a
+traceback. Arguments are checked before anything expensive runs.
 """
 
 from __future__ import annotations
 
 import argparse
+import math
 import shlex
 import sys
+import tempfile
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
@@ -20,6 +24,10 @@ DEFAULTS: dict[str, Any] = {
     "scenarios": "paper-circle,paper-figure8", "formulations": "ltv", "horizons": "3,20",
     "control_horizon": 2, "tol": 1e-6, "repeat": 1, "seed": 0, "warm": True,
 }
+#: The longest run the CLI accepts, in control steps (its arrays take ~300 bytes a step).
+MAX_STEPS = 10**7
+#: Seconds to wait for a --scheduler to answer.
+SCHEDULER_TIMEOUT = 5.0
 
 
 class _Parser(argparse.ArgumentParser):
@@ -34,35 +42,36 @@ def _split(text: str | None) -> list[str]:
     return [t.strip() for t in (text or "").split(",") if t.strip()]
 
 
-def _check_solvers(names: Sequence[str]) -> list[str]:
-    from .solvers import available_solvers, qpsolvers_solvers
-    from .solvers.registry import QPSOLVERS_PREFIX
+def _check_names(kind: str, names: Sequence[str]) -> list[str]:
+    from .bench.suites import legal_names
 
-    legal = available_solvers()
-    via = [QPSOLVERS_PREFIX + s for s in qpsolvers_solvers()]
+    legal = legal_names(kind)
     for n in names:
-        if n not in legal and n not in via:
-            raise UsageError(f"unknown solver {n!r}; legal: {', '.join(legal + via)}")
+        if n not in legal:
+            raise UsageError(f"unknown {kind} {n!r}; legal: {', '.join(legal)}")
     return list(names)
+
+
+def _check_solvers(names: Sequence[str]) -> list[str]:
+    return _check_names("solver", names)
 
 
 def _check_scenarios(names: Sequence[str]) -> list[str]:
-    from .scenarios import available_scenarios
-
-    legal = available_scenarios()
-    for n in names:
-        if n not in legal:
-            raise UsageError(f"unknown scenario {n!r}; legal: {', '.join(legal)}")
-    return list(names)
+    return _check_names("scenario", names)
 
 
 def _check_formulations(names: Sequence[str]) -> list[str]:
-    from .condensing import FORMULATIONS
+    return _check_names("formulation", names)
 
-    for n in names:
-        if n not in FORMULATIONS:
-            raise UsageError(f"unknown formulation {n!r}; legal: {', '.join(FORMULATIONS)}")
-    return list(names)
+
+def _names(cfg: dict[str, Any], key: str, where: dict[str, str]) -> list[str]:
+    """The comma-separated names of ``cfg[key]``; an empty list is a mistake."""
+    names = _split(cfg[key])
+    if not names:
+        raise UsageError(f"{where.get(key, '--' + key)} {cfg[key]!r} names no "
+                         f"{key[:-1]}; give comma-separated names, e.g. --{key} "
+                         f"{DEFAULTS.get(key, 'daqp,osqp')}")
+    return names
 
 
 def _check_horizons(text: str, control: int | None) -> list[int]:
@@ -79,15 +88,81 @@ def _check_horizons(text: str, control: int | None) -> list[int]:
     return values
 
 
-def _positive(kind: type, what: str) -> Callable[[str], Any]:
+def _check_duration(duration: float | None, scenarios: Sequence[Any], what: str) -> None:
+    """A duration of at least one control step, and at most MAX_STEPS, of each scenario."""
+    if duration is None:
+        return
+    for sc in scenarios:
+        steps = round(duration / sc.dt)
+        if steps < 1:
+            raise UsageError(f"{what} {duration:g} s is shorter than one control step of "
+                             f"{sc.name} (dt = {sc.dt:g} s); give at least {sc.dt:g}")
+        if steps > MAX_STEPS:
+            raise UsageError(f"{what} {duration:g} s is {steps:.3g} control steps of {sc.name} "
+                             f"(dt = {sc.dt:g} s); at most {MAX_STEPS:.0e} steps, i.e. "
+                             f"{MAX_STEPS * sc.dt:g} s")
+
+
+def _check_scheduler(address: str) -> str:
+    """A Dask scheduler address of the form ``[tcp|tls]://HOST:PORT``, reachable now.
+
+    Checked before anything runs: the form, that dask.distributed is installed, a TCP
+    connection within SCHEDULER_TIMEOUT seconds and, over TCP, the first byte of the
+    handshake a Dask scheduler sends on accepting (Dask itself waits for it forever).
+    """
+    import importlib.util
+    import socket
+
+    form = (f"bad --scheduler address {address!r}; give tcp://HOST:PORT, e.g. "
+            "tcp://127.0.0.1:8786")
+    scheme, sep, rest = address.strip().partition("://")
+    if not sep:
+        scheme, rest = "tcp", address.strip()
+    host, colon, port = rest.rpartition(":")
+    if (scheme not in ("tcp", "tls") or not colon or not host or not port.isdigit()
+            or not 0 < int(port) < 65536 or "/" in host):
+        raise UsageError(form)
+    if importlib.util.find_spec("distributed") is None:
+        raise UsageError("--scheduler needs dask.distributed: pip install 'nmpc-vpc[cluster]'")
+    address = f"{scheme}://{host}:{port}"
+    try:
+        sock = socket.create_connection((host.strip("[]"), int(port)), SCHEDULER_TIMEOUT)
+    except OSError as exc:
+        reason = "no answer" if isinstance(exc, TimeoutError) else exc.strerror or str(exc)
+        raise UsageError(f"cannot reach the Dask scheduler at {address} ({reason} within "
+                         f"{SCHEDULER_TIMEOUT:g} s); start one with 'dask scheduler' or fix "
+                         "--scheduler") from None
+    with sock:  # over TCP a Dask scheduler sends its handshake first; Dask would wait forever
+        try:
+            first = sock.recv(1) if scheme == "tcp" else b"tls"
+        except TimeoutError:
+            first = None
+        except OSError:  # reset
+            first = b""
+    if not first:
+        why = f"no handshake within {SCHEDULER_TIMEOUT:g} s" if first is None else "it hung up"
+        raise UsageError(f"{address} accepts connections but does not answer as a Dask "
+                         f"scheduler ({why}); give the scheduler's port (8786 by default, "
+                         "not the dashboard's)")
+    return address
+
+
+def _positive(kind: type, what: str, zero: bool = False) -> Callable[[str], Any]:
+    """An argparse type: a positive (``zero``: non-negative) int, or a finite float."""
+    sign = "non-negative" if zero else "positive"
+    noun = "integer" if kind is int else "number"
+
     def parse(text: str) -> Any:
         try:
             value = kind(text)
         except ValueError:
-            raise argparse.ArgumentTypeError(f"{what} must be a positive {kind.__name__}, "
-                                             f"got {text!r}") from None
-        if not value > 0:
-            raise argparse.ArgumentTypeError(f"{what} must be positive, got {text!r}")
+            raise argparse.ArgumentTypeError(f"{what} must be a {sign} {noun}, got {text!r}"
+                                             ) from None
+        if kind is float and not math.isfinite(value):
+            raise argparse.ArgumentTypeError(f"{what} must be a finite {sign} number, got "
+                                             f"{text!r}")
+        if not (value >= 0 if zero else value > 0):
+            raise argparse.ArgumentTypeError(f"{what} must be {sign}, got {text!r}")
         return value
 
     return parse
@@ -101,9 +176,41 @@ def _progress(total: int, desc: str):
 
 
 def _out_dir(path: str | None, default: str) -> Path:
+    """The output folder, made if missing and checked to be writable."""
     out = Path(path or default)
-    out.mkdir(parents=True, exist_ok=True)
+    what = f"--out {out}" if path else f"the default output folder {out} (--out)"
+    if out.exists() and not out.is_dir():
+        raise UsageError(f"{what} is an existing file, not a folder; give a folder (it is made "
+                         "if missing)")
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        with tempfile.TemporaryFile(dir=out):
+            pass
+    except OSError as exc:
+        raise UsageError(f"{what} cannot be written ({exc.strerror or exc}); give a folder you "
+                         "can write to") from None
     return out
+
+
+def _out_file(path: str, option: str) -> Path:
+    """An output file whose folder exists (it is written later; see _write)."""
+    out = Path(path)
+    if out.is_dir():
+        raise UsageError(f"{option} {out} is a folder; give a file name, e.g. "
+                         f"{out / 'solvers.json'}")
+    if not out.parent.is_dir():
+        raise UsageError(f"{option} {out}: the folder {out.parent} does not exist; create it "
+                         "or give another path")
+    return out
+
+
+def _write(option: str, path: Path, write: Callable[[Path], Any]) -> None:
+    """``write(path)``, with an OSError reported as a one-line usage error."""
+    try:
+        write(path)
+    except OSError as exc:
+        raise UsageError(f"{option} {path} cannot be written ({exc.strerror or exc}); give a "
+                         "path you can write to") from None
 
 
 def _command_line(argv: Sequence[str] | None) -> str:
@@ -119,9 +226,10 @@ def cmd_solvers(args: argparse.Namespace) -> int:
     def yes(flag: bool) -> str:
         return "yes" if flag else "-"
 
+    json_path = _out_file(args.json, "--json") if args.json else None
     infos = [solver_info(n) for n in available_solvers(include_qpsolvers=args.qpsolvers)]
-    if args.json:
-        write_json([i.as_dict() for i in infos], Path(args.json))
+    if json_path is not None:
+        _write("--json", json_path, lambda p: write_json([i.as_dict() for i in infos], p))
     rows = [[i.name, i.kind, i.version or "?", yes(i.warm_start), yes(i.duals),
              yes(i.detects_infeasibility), yes(i.stateful_update),
              "sparse" if i.sparse else "dense", yes(i.neural), yes(i.convergent)]
@@ -140,6 +248,7 @@ def _scenario_run(args: argparse.Namespace) -> tuple[Any, dict[str, Any]]:
     if args.formulation:
         _check_formulations([args.formulation])
     sc = get_scenario(args.scenario)
+    _check_duration(args.duration, [sc], "--duration")
     given = {"formulation": args.formulation, "horizon": args.horizon,
              "control_horizon": args.control_horizon,
              "terminal_cost": getattr(args, "terminal_cost", None)}
@@ -189,8 +298,9 @@ def _fmt_metric(key: str, value: Any) -> str:
     return str(value)
 
 
-def _resolve_bench(args: argparse.Namespace) -> dict[str, Any]:
-    """Command-line values over suite-file values over defaults."""
+def _resolve_bench(args: argparse.Namespace) -> tuple[dict[str, Any], dict[str, str]]:
+    """Command-line values over suite-file values over defaults, and where each came
+    from (``"--tol"`` or ``"suite file FILE: tol ="``, for messages)."""
     suite: dict[str, Any] = {}
     if args.suite:
         from .bench.suites import load_suite
@@ -198,28 +308,36 @@ def _resolve_bench(args: argparse.Namespace) -> dict[str, Any]:
         suite = load_suite(args.suite)
     out = dict(DEFAULTS)
     out.update(suite)
+    where = {k: f"suite file {args.suite}: {k} =" for k in suite}
     for key in ("solvers", "scenarios", "formulations", "horizons", "control_horizon", "tol",
                 "repeat", "seed", "duration", "warm", "python_step"):
         value = getattr(args, key, None)
         if value is not None:
             out[key] = value
-    return out
+            where[key] = "--" + key.replace("_", "-")
+    return out, where
 
 
 def cmd_bench(args: argparse.Namespace) -> int:
     from .solvers import available_solvers
 
-    cfg = _resolve_bench(args)
-    solvers = _check_solvers(_split(cfg.get("solvers")) if cfg.get("solvers")
+    cfg, where = _resolve_bench(args)
+    solvers = _check_solvers(_names(cfg, "solvers", where) if "solvers" in cfg
                              else available_solvers())
-    out = _out_dir(args.out, "results/bench")
     if args.qp_set:
-        return _bench_qp_set(args, cfg, solvers, out)
+        from .bench.qpset import load_qp_set
+
+        problems = load_qp_set(args.qp_set)  # FileFormatError: one line, exit 2
+        return _bench_qp_set(args, cfg, solvers, problems, _out_dir(args.out, "results/bench"))
     from .bench.closed_loop import RunConfig
 
-    scenarios = _check_scenarios(_split(cfg["scenarios"]))
-    formulations = _check_formulations(_split(cfg["formulations"]))
+    scenarios = _check_scenarios(_names(cfg, "scenarios", where))
+    formulations = _check_formulations(_names(cfg, "formulations", where))
     horizons = _check_horizons(str(cfg["horizons"]), int(cfg["control_horizon"]))
+    from .scenarios import get_scenario
+
+    _check_duration(cfg.get("duration"), [get_scenario(n) for n in scenarios],
+                    where.get("duration", "--duration"))
     repeat = int(cfg["repeat"])
     options = {"compiled_step": False} if cfg.get("python_step") else {}
     configs = [RunConfig(sc, s, f, n, int(cfg["control_horizon"]), float(cfg["tol"]),
@@ -227,7 +345,11 @@ def cmd_bench(args: argparse.Namespace) -> int:
                          dict(options))
                for sc in scenarios for f in formulations for n in horizons
                for s in solvers for r in range(repeat)]
-    return _bench_closed_loop(args, configs, out)
+    if args.update_readme:
+        _readme_section(args)
+    if args.scheduler is not None:
+        args.scheduler = _check_scheduler(args.scheduler)
+    return _bench_closed_loop(args, configs, _out_dir(args.out, "results/bench"))
 
 
 def _bench_closed_loop(args: argparse.Namespace, configs, out: Path) -> int:
@@ -252,7 +374,11 @@ def _bench_closed_loop(args: argparse.Namespace, configs, out: Path) -> int:
     bar = _progress(len(configs), "bench")
     try:
         outcomes = run_configs(configs, jobs=args.jobs, scheduler=args.scheduler,
-                               progress=bar.update)
+                               progress=bar.update, timeout=SCHEDULER_TIMEOUT)
+    except ConnectionError as exc:  # the scheduler went away, or is not a Dask scheduler
+        if args.scheduler is None:
+            raise
+        raise UsageError(str(exc)) from None
     finally:
         bar.close()
     rows = [o[0] for o in outcomes]
@@ -299,19 +425,30 @@ def _bench_closed_loop(args: argparse.Namespace, configs, out: Path) -> int:
     return 0
 
 
-def _update_readme(args: argparse.Namespace, rows: list[dict[str, Any]],
-                   machine: dict[str, Any]) -> None:
-    """Write the head-to-head table between ``<!-- SUITE:begin/end -->`` in the README."""
-    from .bench.report import head_to_head_markdown
-
+def _readme_section(args: argparse.Namespace) -> tuple[Path, str, str]:
+    """The README and the markers of the section --update-readme rewrites (checked)."""
     if not args.suite:
         raise UsageError("--update-readme needs --suite (its name marks the README section)")
     readme = Path(args.readme)
     name = Path(args.suite).stem
     begin, end = f"<!-- {name}:begin -->", f"<!-- {name}:end -->"
-    text = readme.read_text() if readme.exists() else ""
-    if begin not in text or end not in text:
-        raise UsageError(f"{readme} has no section {begin} ... {end}")
+    try:
+        text = readme.read_text(encoding="utf-8") if readme.is_file() else ""
+    except (OSError, UnicodeDecodeError) as exc:
+        raise UsageError(f"{readme} cannot be read ({exc})") from None
+    if text.count(begin) != 1 or text.count(end) != 1 or text.index(begin) > text.index(end):
+        raise UsageError(f"{readme} has no section {begin} ... {end} (once each, in that "
+                         "order)")
+    return readme, begin, end
+
+
+def _update_readme(args: argparse.Namespace, rows: list[dict[str, Any]],
+                   machine: dict[str, Any]) -> None:
+    """Write the head-to-head table between ``<!-- SUITE:begin/end -->`` in the README."""
+    from .bench.report import head_to_head_markdown
+
+    readme, begin, end = _readme_section(args)
+    text = readme.read_text(encoding="utf-8")
     head, rest = text.split(begin)
     _, tail = rest.split(end)
     block = head_to_head_markdown(rows, machine, args.command_line)
@@ -339,9 +476,9 @@ def _print_profile(rows: list[dict[str, Any]]) -> None:
 
 
 def _bench_qp_set(args: argparse.Namespace, cfg: dict[str, Any], solvers: list[str],
-                  out: Path) -> int:
+                  problems: list[tuple[str, Any]], out: Path) -> int:
     from .bench.machine import machine_info
-    from .bench.qpset import COLUMNS, aggregate, load_qp_set, performance_profiles, run_qp_set
+    from .bench.qpset import COLUMNS, aggregate, performance_profiles, run_qp_set
     from .bench.report import (
         QPSET_HEADER,
         profile_figure,
@@ -353,10 +490,6 @@ def _bench_qp_set(args: argparse.Namespace, cfg: dict[str, Any], solvers: list[s
         write_json,
     )
 
-    try:
-        problems = load_qp_set(args.qp_set)
-    except FileNotFoundError as exc:
-        raise UsageError(str(exc)) from None
     tol, repeat = float(cfg["tol"]), int(cfg["repeat"])
     bar = _progress(len(problems) * len(solvers) * repeat, "qp-set")
     try:
@@ -457,7 +590,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--control-horizon", type=_positive(int, "--control-horizon"),
                    help="control horizon Nu <= N")
     p.add_argument("--terminal-cost", choices=["riccati"], help="terminal cost")
-    p.add_argument("--duration", type=_positive(float, "--duration"), help="seconds")
+    p.add_argument("--duration", type=_positive(float, "--duration"),
+                   help="seconds, at least one control step (default: the scenario's)")
     p.add_argument("--tol", type=_positive(float, "--tol"), default=1e-6,
                    help="QP tolerance (default 1e-6)")
     p.add_argument("--out", help="output folder (default results/run-SCENARIO)")
@@ -486,7 +620,8 @@ def build_parser() -> argparse.ArgumentParser:
                         "that all solvers run the same glue; by default DAQP and vpcdnn "
                         "run the compiled step")
     p.add_argument("--repeat", type=_positive(int, "--repeat"), help="runs per configuration")
-    p.add_argument("--seed", type=int, help="noise seed (recorded)")
+    p.add_argument("--seed", type=_positive(int, "--seed", zero=True),
+                   help="noise seed, >= 0 (recorded)")
     p.add_argument("--duration", type=_positive(float, "--duration"),
                    help="seconds per run (default: the scenario's)")
     p.add_argument("--qp-set", metavar="PATH",
@@ -495,7 +630,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--jobs", type=_positive(int, "--jobs"), default=1,
                    help="local processes for independent runs (default 1)")
     p.add_argument("--scheduler", metavar="ADDRESS",
-                   help="run on an existing Dask cluster (e.g. tcp://127.0.0.1:8786)")
+                   help="run on an existing Dask cluster, tcp://HOST:PORT (e.g. "
+                        "tcp://127.0.0.1:8786; checked before the runs, 5 s timeout)")
     p.add_argument("--profile", action="store_true",
                    help="print where the time of a step goes (build / solve / glue)")
     p.add_argument("--update-readme", action="store_true",
