@@ -103,7 +103,7 @@ def _check_duration(duration: float | None, scenarios: Sequence[Any], what: str)
                              f"{MAX_STEPS * sc.dt:g} s")
 
 
-def _check_scheduler(address: str) -> str:
+def check_scheduler(address: str) -> str:
     """A Dask scheduler address of the form ``[tcp|tls]://HOST:PORT``, reachable now.
 
     Checked before anything runs: the form, that dask.distributed is installed, a TCP
@@ -348,7 +348,7 @@ def cmd_bench(args: argparse.Namespace) -> int:
     if args.update_readme:
         _readme_section(args)
     if args.scheduler is not None:
-        args.scheduler = _check_scheduler(args.scheduler)
+        args.scheduler = check_scheduler(args.scheduler)
     return _bench_closed_loop(args, configs, _out_dir(args.out, "results/bench"))
 
 

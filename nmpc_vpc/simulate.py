@@ -23,11 +23,12 @@ from .controller import NMPC
 from .errors import FileFormatError, ModelError
 from .metrics import Metrics, compute_metrics, input_violation
 from .models import Model, tracking_error
-from .qp import QP, _read_npz
+from .npz import read_npz
+from .qp import QP
 from .scenarios import Scenario, get_scenario
 
 PLANTS = ("auto", "exact", "rk4", "cvodes")
-_ARRAYS = ("time", "state", "input", "reference", "reference_input", "error", "w", "w_prev",
+SIM_ARRAYS = ("time", "state", "input", "reference", "reference_input", "error", "w", "w_prev",
            "success", "qp_iterations", "sqp_iterations", "residual", "build_time",
            "solve_time", "glue_time", "step_time", "fallback", "status", "check_time")
 _OPTIONAL = ("check_time",)  # absent from files written before it existed
@@ -125,7 +126,7 @@ class SimResult:
         path = Path(path)
         if path.suffix != ".npz":
             path = path.with_name(path.name + ".npz")
-        arrays = {k: np.asarray(getattr(self, k)) for k in _ARRAYS
+        arrays = {k: np.asarray(getattr(self, k)) for k in SIM_ARRAYS
                   if getattr(self, k) is not None}
         arrays["fallback"] = arrays["fallback"].astype(str)
         arrays["status"] = arrays["status"].astype(str)
@@ -153,9 +154,9 @@ class SimResult:
             lacks an array, holds an array of the wrong type or length, or bad metadata.
         """
         path = Path(path)
-        data = _read_npz(path, "a SimResult file", {**_KINDS, "meta_json": "U"},
+        data = read_npz(path, "a SimResult file", {**_KINDS, "meta_json": "U"},
                          "write one with SimResult.save, e.g. by 'nmpc-vpc run'")
-        missing = [k for k in (*_ARRAYS, "meta_json")
+        missing = [k for k in (*SIM_ARRAYS, "meta_json")
                    if data.get(k) is None and k not in _OPTIONAL]
         if missing:
             names = ", ".join(map(repr, missing[:3])) + (
@@ -165,18 +166,18 @@ class SimResult:
                 "SimResult.save, e.g. by 'nmpc-vpc run').", path, missing[0])
         _check_lengths(path, data)
         meta, limits = _load_meta(path, data["meta_json"])
-        return cls(**{k: data[k] for k in _ARRAYS if data.get(k) is not None}, meta=meta,
+        return cls(**{k: data[k] for k in SIM_ARRAYS if data.get(k) is not None}, meta=meta,
                    limits=limits)
 
 
 _FLOAT, _INT = "biuf", "iu"
 #: Legal dtype kinds of the arrays of a SimResult file.
-_KINDS = {**dict.fromkeys(_ARRAYS, _FLOAT), "success": "b", "qp_iterations": _INT,
+_KINDS = {**dict.fromkeys(SIM_ARRAYS, _FLOAT), "success": "b", "qp_iterations": _INT,
           "sqp_iterations": _INT, "fallback": "U", "status": "U"}
 #: Arrays of K + 1 samples (the others have one entry per step, K) and their columns:
 #: None for a vector, 0 for "as many as the input", -1 for "one or more".
 _SAMPLED = {"time": None, "state": -1, "reference": 5, "reference_input": 0, "error": 3}
-_COLUMNS = {**dict.fromkeys(_ARRAYS, None), **_SAMPLED, "input": -1, "w": 0, "w_prev": 0}
+_COLUMNS = {**dict.fromkeys(SIM_ARRAYS, None), **_SAMPLED, "input": -1, "w": 0, "w_prev": 0}
 
 
 def _check_lengths(path: Path, data: dict[str, Any]) -> None:
@@ -191,7 +192,7 @@ def _check_lengths(path: Path, data: dict[str, Any]) -> None:
                    "sample times (one step at least)")
     samples = time.shape[0]
     nu = None
-    for name in _ARRAYS:  # "input" comes before the arrays that have its columns
+    for name in SIM_ARRAYS:  # "input" comes before the arrays that have its columns
         arr = data.get(name)
         if arr is None:
             continue

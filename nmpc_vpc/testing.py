@@ -229,13 +229,13 @@ def paper_qp_sequence(count: int, seed: int = 0, **kwargs) -> list[QP]:
 
 #: The ways :func:`hostile_backend` can misbehave.
 HOSTILE_BEHAVIOURS = ("raises", "returns_none", "nan_x", "wrong_x", "nan_duals",
-                      "nan_bound_duals", "complex_x", "slow")
+                      "nan_bound_duals", "complex_x", "slow", "claims_infeasible")
 
 
 def hostile_backend(behaviour: str, *, delay: float = 0.05) -> type[Backend]:
     """A back-end that misbehaves in one way, for fault-injection tests.
 
-    Each claims success (except ``"raises"`` and ``"returns_none"``), so that only our
+    Each claims success (except the first two and the last), so that only our
     own check stands between it and the plant: a closed loop driven by any of them must
     fall back on every step and never send a non-finite, complex or out-of-bounds input.
 
@@ -246,7 +246,8 @@ def hostile_backend(behaviour: str, *, delay: float = 0.05) -> type[Backend]:
         in ``x``; return a wrong ``x`` (zeros, with zero multipliers); return NaN
         multipliers of the rows / of the bounds at the true solution; return a complex
         ``x``; return the true solution after sleeping ``delay`` seconds (with
-        ``time_limit < delay`` it is late).
+        ``time_limit < delay`` it is late); claim primal infeasibility of a feasible
+        problem.
     delay : float
         Seconds ``"slow"`` sleeps.
 
@@ -272,6 +273,9 @@ def hostile_backend(behaviour: str, *, delay: float = 0.05) -> type[Backend]:
                 raise RuntimeError("hostile back-end")
             if behaviour == "returns_none":
                 return None  # type: ignore[return-value]
+            if behaviour == "claims_infeasible":
+                return RawSolution(None, None, None, None, Status.PRIMAL_INFEASIBLE,
+                                   "hostile: claims infeasibility")
             true = solve(qp.copy(), DEFAULT_SOLVER)
             x, z, zb = true.x, true.z, true.z_box
             if true.x is None:

@@ -324,13 +324,13 @@ def test_a_scheduler_that_hangs_up(tmp_path, capsys):
 
 def test_the_scheduler_check_passes_a_real_scheduler(tmp_path):
     distributed = pytest.importorskip("distributed")
-    from nmpc_vpc.cli import _check_scheduler
+    from nmpc_vpc.cli import check_scheduler
 
     with distributed.LocalCluster(n_workers=0, processes=False, protocol="tcp://",
                                   host="127.0.0.1", dashboard_address=None) as cluster:
         address = cluster.scheduler_address
-        assert _check_scheduler(address) == address
-        assert _check_scheduler(address[len("tcp://"):]) == address
+        assert check_scheduler(address) == address
+        assert check_scheduler(address[len("tcp://"):]) == address
 
 
 # ------------------------------------------------------------------ --update-readme

@@ -17,7 +17,7 @@ import pytest
 
 import nmpc_vpc as nv
 from nmpc_vpc.errors import FileFormatError, NmpcVpcError
-from nmpc_vpc.simulate import _ARRAYS
+from nmpc_vpc.simulate import SIM_ARRAYS
 
 
 def small_qp() -> nv.QP:
@@ -237,7 +237,7 @@ def test_fortran_order_and_compressed_files_still_load(tmp_path):
 
 
 # ------------------------------------------------------------------ SimResult contents
-@pytest.mark.parametrize("name", [a for a in _ARRAYS if a != "time"])
+@pytest.mark.parametrize("name", [a for a in SIM_ARRAYS if a != "time"])
 def test_a_sim_result_with_one_array_shortened(tmp_path, sim_file, name):
     arrays = arrays_of(sim_file)
     arrays[name] = arrays[name][:-1]

@@ -239,3 +239,68 @@ def test_osqp_stays_quiet_and_leaves_stdout_as_it_was(capsys):
     print("still printing")
     out = capsys.readouterr().out
     assert "ERROR" not in out and "Polishing" not in out and "still printing" in out
+
+
+# ---------------------------------------------------------------- scale-aware verdict
+def _scaled(qp, variables=1.0, cost=1.0):
+    """``qp`` with ``x = variables * x_new`` and the cost times ``cost``."""
+    d = variables
+    return nv.QP(qp.P * d * d * cost, qp.q * d * cost, qp.G * d, qp.h,
+                 lb=qp.lb / d, ub=qp.ub / d)
+
+
+SCALINGS = [{"variables": 1e6}, {"variables": 1e-6}, {"cost": 1e-12}, {"cost": 1e6}]
+
+
+@pytest.mark.parametrize("scaling", SCALINGS, ids=lambda s: "-".join(f"{k}{v:g}"
+                                                                     for k, v in s.items()))
+def test_a_rescaled_problem_gets_the_verdict_of_the_original(scaling):
+    """The optimum stays certified, a point 1 % off stays rejected, whatever the scale
+    (absolute tolerances once certified garbage on badly scaled problems)."""
+    d, c = scaling.get("variables", 1.0), scaling.get("cost", 1.0)
+    for seed in range(8):
+        qp = random_qp(seed, n=6, m_ineq=8)
+        ref = nv.solve(qp, "daqp", tol=1e-10)
+        big = _scaled(qp, **scaling)
+        for x, z, zb in ((ref.x, ref.z, ref.z_box), (ref.x * 1.01, ref.z, ref.z_box)):
+            original = qp.residuals(x, z=z, z_box=zb).meets(1e-6)
+            rescaled = big.residuals(x / d, z=z * c, z_box=zb * d * c).meets(1e-6)
+            assert original == rescaled, (seed, original)
+        assert qp.residuals(ref.x, z=ref.z, z_box=ref.z_box).meets(1e-6)
+
+
+@pytest.mark.parametrize("scaling", SCALINGS[:3], ids=["variables1e6", "variables1e-6",
+                                                       "cost1e-12"])
+@pytest.mark.parametrize("solver", ["daqp", "osqp", "clarabel", "proxsuite", "vpcdnn"])
+def test_no_solver_is_certified_wrong_on_a_badly_scaled_problem(scaling, solver):
+    d = scaling.get("variables", 1.0)
+    for seed in range(6):
+        qp = random_qp(seed, n=6, m_ineq=8)
+        ref = nv.solve(qp, "daqp", tol=1e-10)
+        res = nv.solve(_scaled(qp, **scaling), solver)
+        if res.success:
+            np.testing.assert_allclose(res.x * d, ref.x, atol=1e-3 * max(1, abs(ref.x).max()))
+
+
+# ---------------------------------------------------------------- infeasibility claims
+def test_certificates_of_infeasibility():
+    from nmpc_vpc import certificates
+    from nmpc_vpc.testing import infeasible_qp, unbounded_qp
+
+    assert certificates.primal_infeasible(infeasible_qp())
+    assert not certificates.primal_infeasible(random_qp(1, n=5, m_ineq=7, m_eq=1))
+    assert certificates.dual_infeasible(unbounded_qp())
+    assert not certificates.dual_infeasible(random_qp(1, n=5, m_ineq=7))
+    bounded = nv.QP(np.diag([0.0, 1.0]), [-1.0, 0.0], lb=[-1.0, -1.0], ub=[1.0, np.inf])
+    assert not certificates.dual_infeasible(bounded)  # the bound stops the descent
+
+
+def test_a_wrong_infeasibility_claim_is_refuted():
+    with registered_solver(hostile_backend("claims_infeasible")) as info:
+        res = nv.solve(paper_qp(), info.name)
+    assert res.status is nv.Status.NUMERICAL_ERROR and "refuted" in res.raw_status
+    assert res.info["certificate"] == "refuted"
+    from nmpc_vpc.testing import infeasible_qp
+
+    res = nv.solve(infeasible_qp(), "osqp")
+    assert res.status is nv.Status.PRIMAL_INFEASIBLE and res.info["certificate"] == "verified"

@@ -216,3 +216,25 @@ def infeasible_result(reason: str, solver: str, tol: float) -> QPResult:
     like, §4.5): primal infeasible, and no back-end was asked."""
     return QPResult(None, None, None, None, Status.PRIMAL_INFEASIBLE,
                     f"trivially infeasible: {reason}", solver, tol)
+
+
+def checked_claim(qp: Any, result: QPResult) -> QPResult:
+    """``result``, with an infeasibility claim the problem does not bear out refuted
+    (docs/formulation.md §4.6): a primal or dual infeasible status stays only with its
+    certificate (:mod:`nmpc_vpc.certificates`), else it becomes ``numerical_error``."""
+    from .. import certificates
+
+    if result.status is Status.PRIMAL_INFEASIBLE:
+        holds = certificates.primal_infeasible(qp)
+        refuted = "no Farkas vector exists: the constraints are feasible"
+    elif result.status is Status.DUAL_INFEASIBLE:
+        holds = certificates.dual_infeasible(qp)
+        refuted = "no direction of unbounded descent exists"
+    else:
+        return result
+    result.info["certificate"] = "verified" if holds else "refuted"
+    if holds:
+        return result
+    result.status = Status.NUMERICAL_ERROR
+    result.raw_status = f"{result.raw_status} (claim refuted: {refuted})"
+    return result

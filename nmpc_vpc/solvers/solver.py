@@ -16,8 +16,12 @@ from .result import (
     Status,
     WarmStart,
     assemble_result,
+    checked_claim,
     infeasible_result,
 )
+
+#: Claims that are checked before they are passed on (docs/formulation.md §4.6).
+INFEASIBLE = (Status.PRIMAL_INFEASIBLE, Status.DUAL_INFEASIBLE)
 
 #: Default back-end of :func:`solve`. Chosen by measurement (``benchmarks/solver_micro.py``):
 #: on the paper's 4-variable, 26-row QP DAQP is the fastest exact solver cold and
@@ -118,8 +122,9 @@ class Solver:
             status = Status.TIME_LIMIT  # checked after the fact; see SolverInfo.time_limit
         t3 = perf_counter()
         raw.info["workspace"] = "updated" if reused else "setup"
-        return assemble_result(raw, self.name, self._tol, residuals, objective, t1 - t0,
-                               t2 - t1, t3 - t2, status)
+        result = assemble_result(raw, self.name, self._tol, residuals, objective, t1 - t0,
+                                 t2 - t1, t3 - t2, status)
+        return checked_claim(qp, result) if result.status in INFEASIBLE else result
 
     def __repr__(self) -> str:
         return f"Solver({self.name!r}, tol={self._tol:g})"

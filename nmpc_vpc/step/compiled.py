@@ -60,7 +60,8 @@ from ..jit import HAVE_NUMBA, njit, refresh_stale_caches
 from ..kkt import all_finite, certifies, dense_kkt, first_impossible
 from ..qp import Residuals
 from ..solvers import QPResult, RawSolution, SolverOptions, WarmStart
-from ..solvers.result import assemble_result, infeasible_result
+from ..solvers.result import assemble_result, checked_claim, infeasible_result
+from ..solvers.solver import INFEASIBLE
 from . import core, layout
 from .core import (
     commit,
@@ -372,6 +373,7 @@ class CompiledStep:
         self._params = np.array([self.tol])
         self._warm = np.zeros(2 * nd + m)
         self.layout = record_layout(nu, nz, N, nd, m)
+        self._scalars = int(self.layout.bounds[REC_SCALARS])
         self._sizes = (nu, nz, N, nd, m)
         embedded = c.has_reference
         heading = problem.model.pose[2] if problem.formulation == "paper" else -1
@@ -441,6 +443,10 @@ class CompiledStep:
         if code == STEP_IMPOSSIBLE:
             result = infeasible_result(out.qp.trivially_infeasible() or "", self.solver,
                                        self.tol)
+        else:  # an infeasibility claim is checked now, while the QP is still in the buffers
+            status = self.stage.claim(int(rec[self._scalars + RS_RAW]), 0, False)[0]
+            if status in INFEASIBLE:
+                result = checked_claim(out.qp, self.result(rec))
         u, fallback = self.policy.apply(self.memory, x, out.ref[0] if ref is None else ref[0])
         return u, RecordStepInfo(t, u, fallback, perf_counter() - t0, self, rec, result)
 
@@ -457,7 +463,7 @@ class CompiledStep:
 
     def scalar(self, rec: np.ndarray, index: int) -> float:
         """The record's scalar ``index`` (``RS_*``)."""
-        return float(rec[self.layout.bounds[REC_SCALARS] + index])
+        return float(rec[self._scalars + index])
 
     def result(self, rec: np.ndarray) -> QPResult:
         """The :class:`~nmpc_vpc.QPResult` of a record (its arrays are views)."""
