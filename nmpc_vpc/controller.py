@@ -38,6 +38,7 @@ from .settings import ControllerOptions
 from .solvers import Solver, make_solver
 from .solvers.daqp_capi import LayoutError
 from .step import (
+    FLAG_PLAN,
     PLAN_AS_IS,
     PLAN_SHIFT,
     CompiledStep,
@@ -111,6 +112,8 @@ class NMPC:
                                   opts.warm_start, opts.reuse_workspace)
         self.solver_name, self.solver_options = opts.solver, dict(opts.solver_options or {})
         self._x_shape = (model.nx,)
+        self._embedded = c.has_reference
+        self._rti = s.formulation == "rti"
         self._use_compiled_step(self._compiled_step_check(solver, opts.reuse_workspace))
         self.reset()
 
@@ -238,27 +241,41 @@ class NMPC:
             ``x`` is not ``nx`` finite numbers, or ``t`` not a finite time.
         """
         t0 = perf_counter()
-        if np.iscomplexobj(x):
-            raise ModelError(f"state {x!r} is complex: a state is {self.model.nx} real "
-                             "numbers.")
-        x = np.ascontiguousarray(x, dtype=float)  # the compiled step reads C order
-        if x.shape != self._x_shape:
-            raise ModelError(f"state {x!r} must be a vector of {self.model.nx} entries.")
-        t = _time(t)
-        ref = None if self.condensed.has_reference else \
-            self.reference.window(t, self.dt, self.N)
-        if self._fresh or (self.formulation == "rti" and self.memory.plan_state != PLAN_SHIFT):
+        # Fast paths for what a control loop passes (the checks cost a microsecond
+        # otherwise): a C-ordered, writeable float64 state; a float time.
+        if not (type(x) is np.ndarray and x.dtype is _FLOAT and x.shape == self._x_shape
+                and x.flags.c_contiguous and x.flags.writeable):
+            x = self._state(x)
+        if type(t) is not float or t - t != 0.0:  # t - t is NaN for inf and NaN
+            t = _time(t)
+        ref = None if self._embedded else self.reference.window(t, self.dt, self.N)
+        if self._fresh or (self._rti and self.memory.flags[FLAG_PLAN] != PLAN_SHIFT):
             _check_state(x)
             self._first_step_state(x, t, ref)
         self._has_qp = True
         if self.compiled_step_reason is None:
-            # The kernel takes exactly (C-contiguous, writeable) float64 x and float t.
-            done = self._step_compiled(x if x.flags.writeable else x.copy(), t, t0, ref)
-            if done is not None:
-                return done
+            cs = self._compiled or self._set_up_compiled_step(x, t, ref)
+            if cs is not None:
+                done = cs(x, t, t0, ref)
+                if done is not None:
+                    return done
+                self._compiled = None  # the QP no longer fits the stage: set it up later
         else:
             _check_state(x)
         return self._python(x, t, t0, ref)
+
+    def _state(self, x: Any) -> np.ndarray:
+        """The measured state as the step takes it (C-ordered, writeable float64)."""
+        if np.iscomplexobj(x):
+            raise ModelError(f"state {x!r} is complex: a state is {self.model.nx} real "
+                             "numbers.")
+        try:
+            arr = np.array(x, dtype=float, order="C")  # a copy: writeable, C order
+        except (TypeError, ValueError) as exc:
+            raise ModelError(f"state {x!r}: give {self.model.nx} real numbers.") from exc
+        if arr.shape != self._x_shape:
+            raise ModelError(f"state {x!r} must be a vector of {self.model.nx} entries.")
+        return arr
 
     def _first_step_state(self, x: np.ndarray, t: float, ref: np.ndarray | None) -> None:
         """Before a step without history: the formulation input of the previous input
@@ -268,7 +285,7 @@ class NMPC:
         if self._fresh:
             mem.w_prev[:] = self.formulation_input(mem.u_prev, x, window[0])
             self._fresh = False
-        if self.formulation == "rti" and mem.plan_state != PLAN_SHIFT:
+        if self._rti and mem.plan_state != PLAN_SHIFT:
             m = self.model
             plan = np.zeros((self.N + 1, m.nx))
             plan[:, list(m.pose)] = window[:, :3]
@@ -283,26 +300,22 @@ class NMPC:
             mem.plan_u[:] = [self.policy.reference_input(r[3], r[4]) for r in window[:-1]]
             mem.plan_state = PLAN_AS_IS
 
-    def _step_compiled(self, x: np.ndarray, t: float, t0: float, ref: np.ndarray | None
-                       ) -> tuple[np.ndarray, StepInfo] | None:
-        """:meth:`step` as one kernel call (None: let the Python step take this step)."""
-        cs = self._compiled
-        if cs is None:
-            _check_state(x)
-            solver = self.solver
-            try:
-                cs = self._compiled = CompiledStep(
-                    self.settings, self.condensed, self.memory, self.policy, solver.name,
-                    solver.options, self.sqp_iters, self.warm_start, x, t, ref)
-            except SetupFailed:
-                return None  # the Python step solves this step (and reports the failure)
-            except LayoutError as exc:
-                self.compiled_step_reason = str(exc)
-                return None
-        done = cs(x, t, t0, ref)
-        if done is None:  # the QP no longer fits the solver's stage: set it up again later
-            self._compiled = None
-        return done
+    def _set_up_compiled_step(self, x: np.ndarray, t: float, ref: np.ndarray | None
+                              ) -> CompiledStep | None:
+        """The compiled step, set up on this step's QP (None: the Python step takes this
+        step, and reports why the solver could not be set up)."""
+        _check_state(x)
+        solver = self.solver
+        try:
+            self._compiled = CompiledStep(
+                self.settings, self.condensed, self.memory, self.policy, solver.name,
+                solver.options, self.sqp_iters, self.warm_start, x, t, ref)
+        except SetupFailed:
+            return None
+        except LayoutError as exc:
+            self.compiled_step_reason = str(exc)
+            return None
+        return self._compiled
 
     @property
     def last_qp(self) -> QP | None:
@@ -322,6 +335,9 @@ NMPC.__init__.__signature__ = inspect.Signature(  # type: ignore[attr-defined]
                        annotation=Reference)]
     + [inspect.Parameter(f.name, inspect.Parameter.KEYWORD_ONLY, default=f.default,
                          annotation=f.type) for f in dataclasses.fields(ControllerOptions)])
+
+
+_FLOAT = np.dtype(float)
 
 
 def _time(t: Any) -> float:

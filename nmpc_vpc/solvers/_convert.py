@@ -4,8 +4,6 @@ from __future__ import annotations
 
 import sys
 import threading
-from collections.abc import Iterator
-from contextlib import contextmanager
 from typing import Any
 
 import numpy as np
@@ -101,8 +99,36 @@ _LOCK = threading.Lock()
 _SILENCED: dict[int, int] = {}  # thread id -> nesting depth
 
 
-@contextmanager
-def silenced_stdout() -> Iterator[None]:
+class _Silenced:
+    """The context manager of :func:`silenced_stdout` (a class: cheaper than a
+    generator-based one, and it runs at every solve of a quiet OSQP)."""
+
+    __slots__ = ("me",)
+
+    def __enter__(self) -> None:
+        self.me = me = threading.get_ident()
+        _LOCK.acquire()
+        try:
+            if not isinstance(sys.stdout, _ThreadQuiet):
+                sys.stdout = _ThreadQuiet(sys.stdout)  # type: ignore[assignment]
+            _SILENCED[me] = _SILENCED.get(me, 0) + 1
+        finally:
+            _LOCK.release()
+
+    def __exit__(self, *exc: object) -> None:
+        me = self.me
+        _LOCK.acquire()
+        try:
+            _SILENCED[me] -= 1
+            if not _SILENCED[me]:
+                del _SILENCED[me]
+            if not _SILENCED and isinstance(sys.stdout, _ThreadQuiet):
+                sys.stdout = sys.stdout.target
+        finally:
+            _LOCK.release()
+
+
+def silenced_stdout() -> _Silenced:
     """Drop what this thread writes to ``sys.stdout`` while a back-end runs.
 
     OSQP's C code prints through Python's ``sys.stdout`` even when not verbose
@@ -112,17 +138,4 @@ def silenced_stdout() -> Iterator[None]:
     silenced (a plain swap of ``sys.stdout`` from two threads at once could leave the
     process silenced for good).
     """
-    me = threading.get_ident()
-    with _LOCK:
-        if not isinstance(sys.stdout, _ThreadQuiet):
-            sys.stdout = _ThreadQuiet(sys.stdout)  # type: ignore[assignment]
-        _SILENCED[me] = _SILENCED.get(me, 0) + 1
-    try:
-        yield
-    finally:
-        with _LOCK:
-            _SILENCED[me] -= 1
-            if not _SILENCED[me]:
-                del _SILENCED[me]
-            if not _SILENCED and isinstance(sys.stdout, _ThreadQuiet):
-                sys.stdout = sys.stdout.target
+    return _Silenced()

@@ -11,8 +11,8 @@ solution for a negligible cost at these sizes. Override with ``polishing=False``
 
 OSQP 1.x prints "Polishing not needed - no active set detected" and its setup errors
 ("ERROR in LDL_factor") from C whatever ``verbose`` says (osqp/osqp#785), through
-Python's ``sys.stdout``; while it is not verbose, setup and solve drop what they print
-(``_convert.silenced_stdout``, per thread).
+Python's ``sys.stdout``; while it is not verbose, the setup and (with polishing) the
+solve drop what they print (``_convert.silenced_stdout``, per thread).
 """
 
 from __future__ import annotations
@@ -108,9 +108,12 @@ class OSQPBackend(Backend):
             self._C_dense = C.toarray()
             self._low, self._up = low.copy(), up.copy()
         settings = self._settings()
-        self._quiet = silenced_stdout if not settings["verbose"] else nullcontext
+        quiet = silenced_stdout if not settings["verbose"] else nullcontext
+        # Setup prints its errors; a solve prints only about polishing (and the
+        # silencing costs a microsecond a solve: only where it is needed).
+        self._quiet_solve = quiet if settings["polishing"] else nullcontext
         self._solver = osqp.OSQP()
-        with self._quiet():
+        with quiet():
             self._solver.setup(P, qp.q, C, low, up, **settings)
         self._fresh = True
 
@@ -124,8 +127,7 @@ class OSQPBackend(Backend):
         P, C, low, up = self._stack(qp)
         if not (same_pattern(P, self._P) and same_pattern(C, self._C)):
             return False
-        with self._quiet():
-            self._solver.update(q=qp.q, l=low, u=up, Px=P.data, Ax=C.data)
+        self._solver.update(q=qp.q, l=low, u=up, Px=P.data, Ax=C.data)
         self._P, self._C = P, C
         self._fresh = False
         return True
@@ -144,16 +146,14 @@ class OSQPBackend(Backend):
             low[mi + me:] = -np.inf if qp.lb is None else qp.lb
             up[mi + me:] = np.inf if qp.ub is None else qp.ub
         rows, cols = self._P_index
-        with self._quiet():
-            self._solver.update(q=qp.q, l=low, u=up, Px=qp.P[rows, cols],
-                                Ax=C.ravel(order="F"))
+        self._solver.update(q=qp.q, l=low, u=up, Px=qp.P[rows, cols], Ax=C.ravel(order="F"))
 
     def solve(self, warm: WarmStart | None) -> RawSolution:
-        with self._quiet():
-            if warm is not None:
-                mi, me, mb = self._sizes
-                y = stack_multipliers([(warm.z, mi), (warm.y, me), (warm.z_box, mb)])
-                self._solver.warm_start(x=warm.x, y=y)
+        if warm is not None:
+            mi, me, mb = self._sizes
+            y = stack_multipliers([(warm.z, mi), (warm.y, me), (warm.z_box, mb)])
+            self._solver.warm_start(x=warm.x, y=y)
+        with self._quiet_solve():
             res = self._solver.solve(raise_error=False)
         info = res.info
         claim = _STATUS.get(info.status_val, Status.NUMERICAL_ERROR)

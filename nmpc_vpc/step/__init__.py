@@ -14,7 +14,7 @@
 from .compiled import CompiledStep, load_step_kernel, unsupported_reason
 from .core import formulation_input
 from .info import StepInfo
-from .layout import PLAN_AS_IS, PLAN_NONE, PLAN_SHIFT
+from .layout import FLAG_PLAN, PLAN_AS_IS, PLAN_NONE, PLAN_SHIFT
 from .memory import StepMemory
 from .policy import FallbackPolicy
 from .python_step import PythonStep
@@ -22,6 +22,6 @@ from .stage import SetupFailed, Stage
 from .stages import STAGES
 from .stages import stage_class as load_stage
 
-__all__ = ["PLAN_AS_IS", "PLAN_NONE", "PLAN_SHIFT", "STAGES", "CompiledStep",
+__all__ = ["FLAG_PLAN", "PLAN_AS_IS", "PLAN_NONE", "PLAN_SHIFT", "STAGES", "CompiledStep",
            "FallbackPolicy", "PythonStep", "SetupFailed", "Stage", "StepInfo", "StepMemory",
            "formulation_input", "load_stage", "load_step_kernel", "unsupported_reason"]

@@ -374,6 +374,7 @@ class CompiledStep:
         self._warm = np.zeros(2 * nd + m)
         self.layout = record_layout(nu, nz, N, nd, m)
         self._scalars = int(self.layout.bounds[REC_SCALARS])
+        self._rec_len = self.layout.length
         self._sizes = (nu, nz, N, nd, m)
         embedded = c.has_reference
         heading = problem.model.pose[2] if problem.formulation == "paper" else -1
@@ -429,7 +430,7 @@ class CompiledStep:
         compiled step up again; let the Python step take this one)."""
         if ref is not None:
             self.condensed.set_reference(ref)
-        rec = np.zeros(self.layout.length)  # what a caller keeps is never overwritten
+        rec = np.zeros(self._rec_len)  # what a caller keeps is never overwritten
         code = self.kernel(self.ctx, x, t, rec)
         if code == STEP_SOLVED:
             u = rec[:self._nu]  # the record starts with u
