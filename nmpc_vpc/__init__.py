@@ -20,9 +20,10 @@ from .errors import (
     SolverOptionError,
     UnknownSolverError,
 )
+from .limits import Bounds
 from .metrics import Metrics
 from .qp import QP, Residuals
-from .settings import Bounds, ControllerOptions
+from .settings import ControllerOptions
 from .simulate import SimResult, simulate
 from .solvers import (
     DEFAULT_SOLVER,

@@ -26,12 +26,15 @@ import math
 from time import perf_counter
 from typing import Any
 
-import casadi as ca
 import numpy as np
 
 from .condensing import BUILD_CACHE
 from .errors import ModelError
-from .models import Model, wrap_angle
+from .formulations.base import Formulation
+from .formulations.error import ErrorFormulation
+from .formulations.rti import RTIFormulation
+from .models import Model
+from .problem import Problem
 from .qp import QP
 from .references import Reference
 from .settings import ControllerOptions
@@ -52,17 +55,28 @@ from .step import (
     load_step_kernel,
     unsupported_reason,
 )
+from .step.parameters import StageParameters
+from .tracking import tracking_problem
 
 
 class NMPC:
-    """Nonlinear MPC for trajectory tracking with any registered QP solver.
+    """Nonlinear MPC with any registered QP solver.
+
+    Two ways to state what it controls:
+
+    - ``NMPC(problem, **options)``: any :class:`~nmpc_vpc.Problem` (any model, outputs,
+      constraints, parameters), solved by real-time iterations; ``options`` are only
+      how to solve it (:data:`~nmpc_vpc.settings.RUNTIME_OPTIONS`).
+    - ``NMPC(model, reference, **options)``: a planar vehicle tracking a curve in time,
+      the problem nmpc-vpc started from, stated by the options.
 
     Parameters
     ----------
-    model : Model
-        The plant model (a planar pose model: see :class:`nmpc_vpc.models.Model`).
-    reference : Reference
-        The trajectory to track.
+    model : Problem or Model
+        The problem, or the plant model of a tracking controller (a planar pose model:
+        see :class:`nmpc_vpc.models.Model`).
+    reference : Reference, optional
+        The trajectory to track (tracking controllers only).
     **options
         The fields of :class:`~nmpc_vpc.settings.ControllerOptions` (each documented
         there): ``formulation`` ("rti", "ltv", "paper"), ``horizon``,
@@ -78,8 +92,16 @@ class NMPC:
     ----------
     options : ControllerOptions
         The options as given (defaults filled in).
-    settings : MPCSettings
-        The condensed problem they define for the model.
+    problem : Problem or None
+        The problem solved (a tracking controller's ``"rti"`` one is
+        :func:`nmpc_vpc.tracking.tracking_problem`; None for ``"ltv"`` and ``"paper"``).
+    settings : TrackingSettings or None
+        A tracking controller's problem as its options define it (None with a Problem).
+    transcription : Formulation
+        The problem transcribed into the pieces of a condensed QP
+        (:mod:`nmpc_vpc.formulations`).
+    parameters : StageParameters
+        The stage parameters and their sources (:meth:`set_parameters`).
     solver : Solver
         The configured back-end (:meth:`set_solver` swaps it).
     condensed : Condensed
@@ -94,26 +116,39 @@ class NMPC:
         not.
     """
 
-    def __init__(self, model: Model, reference: Reference, **options: Any) -> None:
-        opts = self.options = ControllerOptions.from_keywords(**options)
-        s = self.settings = opts.resolve(model, reference)
-        self.model, self.reference = model, reference
-        self.formulation, self.N, self.Nu, self.dt = s.formulation, s.N, s.Nu, s.dt
-        self.condensed = BUILD_CACHE.get(s, opts.codegen_mode, reference)
-        c = self.condensed
-        self.memory = StepMemory(model.nu, s.nz, s.N, c.n_dec, c.n_rows)
-        flat = ca.Function("flat", [v := ca.SX.sym("v"), w := ca.SX.sym("w")],
-                           [model.reference_input(v, w)])
-        self._heading = model.pose[2] if s.formulation == "paper" else None
-        self.policy = FallbackPolicy(s, lambda v_r, w_r: np.asarray(flat(v_r, w_r)).ravel(),
-                                     self._heading)
+    def __init__(self, model: Problem | Model, reference: Reference | None = None,
+                 **options: Any) -> None:
+        if isinstance(model, Problem):
+            if reference is not None:
+                raise ModelError("NMPC(problem, reference): a Problem states its own "
+                                 "reference (Problem.reference); give the problem alone.")
+            opts = ControllerOptions.for_problem(**options)
+            self.problem, self.settings = model, None
+            self.model, self.reference = model.model, None
+            f: Formulation = RTIFormulation(model)
+        else:
+            opts = ControllerOptions.from_keywords(**options)
+            s = self.settings = opts.resolve(model, reference)
+            self.model, self.reference = model, reference
+            if s.formulation == "rti":
+                self.problem = tracking_problem(s, reference)
+                f = RTIFormulation(self.problem)
+            else:
+                self.problem = None
+                f = ErrorFormulation(s, reference)
+        self.options, self.transcription = opts, f
+        self.formulation, self.N, self.Nu, self.dt = f.name, f.N, f.Nu, f.dt
+        self.condensed = c = BUILD_CACHE.get(f, opts.codegen_mode)
+        self.parameters = StageParameters(f, c)
+        self.memory = StepMemory(self.model.nu, f.nz, f.N, c.n_dec, c.n_rows)
+        self.policy = FallbackPolicy(f)
         solver = make_solver(opts.solver, **(opts.solver_options or {}))
-        self._python = PythonStep(s, c, self.memory, self.policy, opts.sqp_iters, solver,
+        self._python = PythonStep(f, c, self.memory, self.policy, opts.sqp_iters, solver,
                                   opts.warm_start, opts.reuse_workspace)
         self.solver_name, self.solver_options = opts.solver, dict(opts.solver_options or {})
-        self._x_shape = (model.nx,)
-        self._embedded = c.has_reference
-        self._rti = s.formulation == "rti"
+        self._x_shape = (self.model.nx,)
+        self._linearizes = f.linearizes
+        self._dynamic = self.parameters.dynamic
         self._use_compiled_step(self._compiled_step_check(solver, opts.reuse_workspace))
         self.reset()
 
@@ -215,15 +250,45 @@ class NMPC:
     @property
     def input_limits(self) -> dict[str, Any]:
         """The limits the controller enforces, in the formulation's input ``w``."""
-        s = self.settings
-        return {"w_lb": s.input_lb, "w_ub": s.input_ub, "dw_lb": s.du_lb, "dw_ub": s.du_ub,
-                "rows": s.input_rows, "state_lb": s.state_lb, "state_ub": s.state_ub,
-                "soft_states": s.soft_states}
+        f = self.transcription
+        if self.settings is not None:
+            s = self.settings
+            states = (s.state_lb, s.state_ub, s.soft_states)
+        else:
+            r = self.problem.resolved
+            states = (r.state_lb, r.state_ub, self.problem.soft_state_bounds)
+        return {"w_lb": f.input_lb, "w_ub": f.input_ub, "dw_lb": f.du_lb, "dw_ub": f.du_ub,
+                "rows": f.input_rows, "state_lb": states[0], "state_ub": states[1],
+                "soft_states": states[2]}
 
-    def formulation_input(self, u: np.ndarray, x: np.ndarray, ref0: np.ndarray) -> np.ndarray:
-        """The formulation's input ``w`` for a physical input ``u`` (``u_e`` of eq. 5 for
-        ``"paper"``; ``u`` itself otherwise)."""
-        return formulation_input(u, x, ref0, self._heading)
+    def formulation_input(self, u: np.ndarray, x: np.ndarray, params0: np.ndarray
+                          ) -> np.ndarray:
+        """The formulation's input ``w`` for a physical input ``u`` at the state ``x``
+        and the stage-0 parameters ``params0`` (``u_e`` of eq. 5 for ``"paper"``, whose
+        parameters are the reference sample; ``u`` itself otherwise)."""
+        return formulation_input(u, x, params0, self.transcription.heading)
+
+    def set_parameters(self, values: Any, name: str = "p") -> None:
+        """Set stage parameters for the next steps (kept until set again).
+
+        Parameters
+        ----------
+        values : array_like
+            ``(size,)`` for every stage, or ``(N + 1, size)``, one row per stage
+            ``0..N`` (stage ``k`` is the time ``t + k dt`` of the step).
+        name : str
+            The block: ``"p"`` (the problem's parameters), ``"y_ref"``, ``"y_ref_N"``
+            (:attr:`parameters` ``.names``). A block given by a callable or a CasADi
+            expression of time cannot be set.
+        """
+        self.parameters.set(name, values)
+
+    def set_reference(self, y_ref: Any, terminal: Any = None) -> None:
+        """Set the output reference ``y_ref`` (and the terminal one) for the next steps:
+        a setpoint ``(ny,)`` or one row per stage ``(N + 1, ny)``."""
+        self.parameters.set("y_ref", y_ref)
+        if terminal is not None:
+            self.parameters.set("y_ref_N", terminal)
 
     # ------------------------------------------------------------------ the step
     def step(self, x: Any, t: float) -> tuple[np.ndarray, StepInfo]:
@@ -248,21 +313,22 @@ class NMPC:
             x = self._state(x)
         if type(t) is not float or t - t != 0.0:  # t - t is NaN for inf and NaN
             t = _time(t)
-        ref = None if self._embedded else self.reference.window(t, self.dt, self.N)
-        if self._fresh or (self._rti and self.memory.flags[FLAG_PLAN] != PLAN_SHIFT):
+        if self._dynamic:  # stage parameters from Python callables of time
+            self.parameters.refresh(t)
+        if self._fresh or (self._linearizes and self.memory.flags[FLAG_PLAN] != PLAN_SHIFT):
             _check_state(x)
-            self._first_step_state(x, t, ref)
+            self._first_step_state(x, t)
         self._has_qp = True
         if self.compiled_step_reason is None:
-            cs = self._compiled or self._set_up_compiled_step(x, t, ref)
+            cs = self._compiled or self._set_up_compiled_step(x, t)
             if cs is not None:
-                done = cs(x, t, t0, ref)
+                done = cs(x, t, t0)
                 if done is not None:
                     return done
                 self._compiled = None  # the QP no longer fits the stage: set it up later
         else:
             _check_state(x)
-        return self._python(x, t, t0, ref)
+        return self._python(x, t, t0)
 
     def _state(self, x: Any) -> np.ndarray:
         """The measured state as the step takes it (C-ordered, writeable float64)."""
@@ -277,39 +343,29 @@ class NMPC:
             raise ModelError(f"state {x!r} must be a vector of {self.model.nx} entries.")
         return arr
 
-    def _first_step_state(self, x: np.ndarray, t: float, ref: np.ndarray | None) -> None:
+    def _first_step_state(self, x: np.ndarray, t: float) -> None:
         """Before a step without history: the formulation input of the previous input
-        and, for RTI without a successful plan, the reference's plan (from ``x``)."""
+        and, for RTI without a successful plan, the problem's initial plan (from ``x``,
+        §11.4)."""
         mem = self.memory
-        window = ref if ref is not None else self.reference.window(t, self.dt, self.N)
+        params = self.parameters.at(t)
         if self._fresh:
-            mem.w_prev[:] = self.formulation_input(mem.u_prev, x, window[0])
+            mem.w_prev[:] = self.formulation_input(mem.u_prev, x, params[0])
             self._fresh = False
-        if self._rti and mem.plan_state != PLAN_SHIFT:
-            m = self.model
-            plan = np.zeros((self.N + 1, m.nx))
-            plan[:, list(m.pose)] = window[:, :3]
-            # One continuous plan (§1.6): the reference's heading unwrapped along the
-            # window, each angle of the measured state taken nearest the plan's start.
-            plan[:, m.pose[2]] = np.unwrap(window[:, 2])
-            angles = list(m.angle_states)
-            start = x.copy()
-            start[angles] = plan[0, angles] + wrap_angle(x[angles] - plan[0, angles])
-            plan[0] = start
-            mem.plan_x[:] = plan
-            mem.plan_u[:] = [self.policy.reference_input(r[3], r[4]) for r in window[:-1]]
+        if self._linearizes and mem.plan_state != PLAN_SHIFT:
+            mem.plan_x[:], mem.plan_u[:] = self.transcription.initial_plan(x, params,
+                                                                           mem.u_prev)
             mem.plan_state = PLAN_AS_IS
 
-    def _set_up_compiled_step(self, x: np.ndarray, t: float, ref: np.ndarray | None
-                              ) -> CompiledStep | None:
+    def _set_up_compiled_step(self, x: np.ndarray, t: float) -> CompiledStep | None:
         """The compiled step, set up on this step's QP (None: the Python step takes this
         step, and reports why the solver could not be set up)."""
         _check_state(x)
         solver = self.solver
         try:
             self._compiled = CompiledStep(
-                self.settings, self.condensed, self.memory, self.policy, solver.name,
-                solver.options, self.sqp_iters, self.warm_start, x, t, ref)
+                self.transcription, self.condensed, self.memory, self.policy, solver.name,
+                solver.options, self.sqp_iters, self.warm_start, x, t)
         except SetupFailed:
             return None
         except LayoutError as exc:
@@ -323,16 +379,18 @@ class NMPC:
         return self.condensed.output.qp.copy() if self._has_qp else None
 
     def __repr__(self) -> str:
-        return (f"NMPC({self.model.name}, formulation={self.formulation!r}, N={self.N}, "
+        what = self.problem.name if self.settings is None else self.model.name
+        return (f"NMPC({what}, formulation={self.formulation!r}, N={self.N}, "
                 f"Nu={self.Nu}, solver={self.solver_name!r})")
 
 
 # help(NMPC) and IDEs that read signatures at run time show the options as keywords.
 NMPC.__init__.__signature__ = inspect.Signature(  # type: ignore[attr-defined]
     [inspect.Parameter("self", inspect.Parameter.POSITIONAL_OR_KEYWORD),
-     inspect.Parameter("model", inspect.Parameter.POSITIONAL_OR_KEYWORD, annotation=Model),
-     inspect.Parameter("reference", inspect.Parameter.POSITIONAL_OR_KEYWORD,
-                       annotation=Reference)]
+     inspect.Parameter("model", inspect.Parameter.POSITIONAL_OR_KEYWORD,
+                       annotation=Problem | Model),
+     inspect.Parameter("reference", inspect.Parameter.POSITIONAL_OR_KEYWORD, default=None,
+                       annotation=Reference | None)]
     + [inspect.Parameter(f.name, inspect.Parameter.KEYWORD_ONLY, default=f.default,
                          annotation=f.type) for f in dataclasses.fields(ControllerOptions)])
 

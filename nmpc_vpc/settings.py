@@ -3,8 +3,10 @@
 :class:`ControllerOptions` lists every keyword :class:`~nmpc_vpc.NMPC` takes, with its
 default, legal values and meaning; it checks what can be checked without the model
 when it is made, and :meth:`ControllerOptions.resolve` turns it, for a model, into the
-:class:`~nmpc_vpc.condensing.MPCSettings` of the condensed problem (docs/formulation.md
-§3), where the sizes and the model's own limits enter.
+:class:`~nmpc_vpc.tracking.TrackingSettings` of the planar tracking problem
+(docs/formulation.md §3), where the sizes and the model's own limits enter. A general
+:class:`~nmpc_vpc.Problem` states the problem itself; the controller then takes only the
+options of :data:`RUNTIME_OPTIONS` (how to solve it).
 """
 
 from __future__ import annotations
@@ -17,29 +19,30 @@ from typing import Any
 
 import numpy as np
 
-from .condensing import FORMULATIONS, MPCSettings
 from .errors import ModelError
+from .formulations import FORMULATIONS
+from .limits import Bounds, bounds_pair, weight_matrix
 from .models import DISCRETIZATIONS, Model
 from .references import Reference
+from .tracking import TrackingSettings
 
 #: The paper formulation's limits on its error input ``u_e`` and state (§3.2).
 PAPER_INPUT_BOUND = np.array([0.3, 0.6])
 PAPER_INCREMENT_BOUND = np.array([0.03, 0.06])
 PAPER_STATE_BOUND = np.ones(3)
 CODEGENS = ("auto", "jit", "buffer")
+#: The options that say how a problem is solved, not what it is: all that
+#: ``NMPC(problem, ...)`` takes with a :class:`~nmpc_vpc.Problem`.
+RUNTIME_OPTIONS = ("sqp_iters", "solver", "solver_options", "warm_start", "reuse_workspace",
+                   "codegen", "compiled_step")
+#: Where a tracking option lives in a Problem (for the error that says so).
+PROBLEM_FIELDS = {"horizon": "horizon", "control_horizon": "control_horizon", "dt": "dt",
+                  "Q": "weights", "R": "increment_weights", "Ru": "weights",
+                  "terminal_cost": "terminal_weights", "terminal_scale": "terminal_weights",
+                  "input_bounds": "input_bounds", "increment_bounds": "increment_bounds",
+                  "state_bounds": "state_bounds", "soft_state_bounds": "soft_state_bounds",
+                  "soft_penalty": "soft_penalty", "discretization": "discretization"}
 TERMINAL_COSTS = (None, "riccati")
-
-
-@dataclass(frozen=True)
-class Bounds:
-    """Asymmetric limits ``lower <= value <= upper`` (scalars broadcast per entry).
-
-    Wherever nmpc-vpc takes limits, a plain number or sequence means the symmetric
-    ``|value| <= magnitude``; ``Bounds(lower, upper)`` says otherwise.
-    """
-
-    lower: Any
-    upper: Any
 
 
 @dataclass(frozen=True)
@@ -182,12 +185,29 @@ class ControllerOptions:
                                  f"{', '.join(names)}.")
         return cls(**options)
 
+    @classmethod
+    def for_problem(cls, **options: Any) -> ControllerOptions:
+        """The options of a controller of a :class:`~nmpc_vpc.Problem`: only
+        :data:`RUNTIME_OPTIONS`; one that the problem states is a :class:`ModelError`
+        naming the problem's field."""
+        for key in options:
+            if key == "formulation":
+                raise ModelError("NMPC(problem, formulation=...): a Problem is solved by "
+                                 "real-time iterations ('rti'); the 'ltv' and 'paper' "
+                                 "formulations are NMPC(model, reference, ...)'s.")
+            if key in PROBLEM_FIELDS:
+                raise ModelError(f"NMPC(problem, {key}=...): {key!r} is part of the "
+                                 f"problem; set Problem.{PROBLEM_FIELDS[key]} instead "
+                                 "(with a Problem, NMPC takes only "
+                                 f"{', '.join(RUNTIME_OPTIONS)}).")
+        return cls.from_keywords(**options)
+
     @property
     def codegen_mode(self) -> str:
         """``codegen``, or its default (``NMPC_VPC_CODEGEN``, else ``"auto"``)."""
         return self.codegen or os.environ.get("NMPC_VPC_CODEGEN", "auto")
 
-    def resolve(self, model: Model, reference: Reference) -> MPCSettings:
+    def resolve(self, model: Model, reference: Reference) -> TrackingSettings:
         """The condensed problem of these options for ``model`` tracking ``reference``
         (the model's sizes and limits enter here)."""
         formulation = self.formulation
@@ -209,29 +229,29 @@ class ControllerOptions:
         nu = model.nu
         nz = model.nx if formulation == "rti" else 3
         paper = formulation == "paper"
-        Q = _matrix(self.Q, nz, "Q", 3.0)
-        R = _matrix(self.R, nu, "R", 1.0)
+        Q = weight_matrix(self.Q, nz, "Q", 3.0)
+        R = weight_matrix(self.R, nu, "R", 1.0)
         if np.linalg.eigvalsh(R).min() <= 0:
             raise ModelError("R must be positive definite: the QP needs a strictly convex "
                              "cost in the increments.")
         if np.linalg.eigvalsh(Q).min() < 0:
             raise ModelError("Q must be positive semidefinite.")
-        Ru = None if self.Ru is None else _matrix(self.Ru, nu, "Ru", None)
+        Ru = None if self.Ru is None else weight_matrix(self.Ru, nu, "Ru", None)
         term = self.terminal_cost
         if term is not None and not isinstance(term, str):
-            term = _matrix(term, nz, "terminal_cost", None)
-        lo_u, hi_u = _bounds(self.input_bounds, nu, "input_bounds",
-                             PAPER_INPUT_BOUND if paper
-                             else Bounds(model.input_lb, model.input_ub))
-        lo_du, hi_du = _bounds(self.increment_bounds, nu, "increment_bounds",
-                               PAPER_INCREMENT_BOUND if paper else np.inf)
+            term = weight_matrix(term, nz, "terminal_cost", None)
+        lo_u, hi_u = bounds_pair(self.input_bounds, nu, "input_bounds",
+                                 PAPER_INPUT_BOUND if paper
+                                 else Bounds(model.input_lb, model.input_ub))
+        lo_du, hi_du = bounds_pair(self.increment_bounds, nu, "increment_bounds",
+                                   PAPER_INCREMENT_BOUND if paper else np.inf)
         state_bounds = PAPER_STATE_BOUND if self.state_bounds is None and paper \
             else self.state_bounds
         lo_x = hi_x = None
         if state_bounds is not None:
-            lo_x, hi_x = _bounds(state_bounds, nz, "state_bounds", None)
+            lo_x, hi_x = bounds_pair(state_bounds, nz, "state_bounds", None)
         N = int(self.horizon)
-        return MPCSettings(
+        return TrackingSettings(
             model, formulation, N, int(N if self.control_horizon is None
                                        else self.control_horizon),
             float(self.dt), Q, R, Ru, term, float(self.terminal_scale), lo_u, hi_u,
@@ -255,48 +275,3 @@ def _reals(v: Any) -> bool:
         return all(_is_real(e) for e in v)
     except TypeError:
         return False
-
-
-def _matrix(value: Any, size: int, what: str, default: Any) -> np.ndarray:
-    """A weight: a scalar (times I), ``size`` diagonal entries, or a square matrix."""
-    if value is None:
-        value = default
-    try:
-        arr = np.asarray(value, dtype=float)
-    except (TypeError, ValueError) as exc:
-        raise ModelError(f"{what} = {value!r} is not a number, a vector or a matrix.") from exc
-    if arr.ndim == 0:
-        arr = arr * np.eye(size)
-    elif arr.ndim == 1:
-        arr = np.diag(arr)
-    if arr.shape != (size, size):
-        raise ModelError(f"{what} has shape {arr.shape}; give a scalar, {size} diagonal "
-                         f"entries or a ({size}, {size}) matrix.")
-    if not np.isfinite(arr).all() or not np.allclose(arr, arr.T):
-        raise ModelError(f"{what} must be finite and symmetric.")
-    return arr
-
-
-def _bounds(value: Any, size: int, what: str, default: Any) -> tuple[np.ndarray, np.ndarray]:
-    """``value``: None (default), a symmetric magnitude, or :class:`Bounds`."""
-    if value is None:
-        value = default
-    try:
-        if isinstance(value, Bounds):
-            lo, hi = (np.broadcast_to(np.asarray(v, dtype=float), (size,)).copy()
-                      for v in (value.lower, value.upper))
-        else:
-            hi = np.broadcast_to(np.asarray(value, dtype=float), (size,)).copy()
-            if (hi < 0).any():
-                raise ModelError(f"{what} = {value!r}: a magnitude must be >= 0; use "
-                                 "Bounds(lower, upper) for asymmetric limits.")
-            lo = -hi
-    except (TypeError, ValueError) as exc:
-        if isinstance(exc, ModelError):
-            raise
-        raise ModelError(f"{what} = {value!r}: give a magnitude per entry ({size} entries) "
-                         "or Bounds(lower, upper).") from exc
-    if np.isnan(lo).any() or np.isnan(hi).any() or (lo > hi).any():
-        raise ModelError(f"{what}: lower bounds {lo} must not exceed upper bounds {hi} "
-                         "(NaN is not a bound; use inf).")
-    return lo, hi

@@ -106,10 +106,10 @@ def test_the_build_cache_is_bounded():
     made = [nv.NMPC(sc.model, sc.reference, formulation="ltv", codegen="buffer", R=r)
             for r in (1.0, 2.0, 3.0)]
     for ctrl in made:
-        cache.get(ctrl.settings, "buffer", sc.reference)
+        cache.get(ctrl.transcription, "buffer")
     assert len(cache) == 2
-    first = cache.get(made[1].settings, "buffer", sc.reference)  # still there: no build
-    assert first.function is cache.get(made[1].settings, "buffer", sc.reference).function
+    first = cache.get(made[1].transcription, "buffer")  # still there: no build
+    assert first.function is cache.get(made[1].transcription, "buffer").function
 
 
 def test_a_truncated_library_does_not_kill_a_new_process(tmp_path):

@@ -116,7 +116,7 @@ def test_reference_window_from_python():
     ref = nv.references.waypoints(sc.reference.sample(np.arange(0, 12, 0.5))[:, :2], speed=0.3)
     a = nv.NMPC(sc.model, ref, codegen="jit", formulation="ltv")
     b = nv.NMPC(sc.model, ref, codegen="jit", formulation="ltv", compiled_step=False)
-    assert a.compiled_step and not a.condensed.has_reference
+    assert a.compiled_step and a.parameters.dynamic  # sampled in Python each step
     x0 = np.r_[ref.window(0.0, 0.1, 0)[0, :2] + [0.05, -0.05], ref.window(0.0, 0.1, 0)[0, 2]]
     _same_steps(a, b, sc, steps=30, x0=x0)
 

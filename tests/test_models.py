@@ -8,7 +8,8 @@ import pytest
 import scipy.linalg
 
 import nmpc_vpc as nv
-from nmpc_vpc.condensing import Condensed, MPCSettings, sda_riccati
+from nmpc_vpc.condensing import Condensed
+from nmpc_vpc.formulations.error import ErrorFormulation
 from nmpc_vpc.models import (
     Model,
     differential_drive,
@@ -22,6 +23,7 @@ from nmpc_vpc.models import (
 )
 from nmpc_vpc.references import circle, curve, figure8, sinusoid, waypoints
 from nmpc_vpc.testing import paper_qp
+from nmpc_vpc.tracking import TrackingSettings, sda_riccati
 
 
 # --------------------------------------------------------------------------- models
@@ -161,8 +163,8 @@ def paper_settings(**kw):
                 state_lb=-np.ones(3), state_ub=np.ones(3), soft_states=False,
                 discretization="euler")
     base.update(kw)
-    return MPCSettings(differential_drive(), "paper", 3, 2, 0.1, 3 * np.eye(3), np.eye(2),
-                       **base)
+    return TrackingSettings(differential_drive(), "paper", 3, 2, 0.1, 3 * np.eye(3),
+                            np.eye(2), **base)
 
 
 def sorted_rows(G, h):
@@ -173,11 +175,12 @@ def sorted_rows(G, h):
 @pytest.mark.parametrize("seed", range(3))
 def test_casadi_paper_formulation_equals_the_numpy_reconstruction(seed):
     rng = np.random.default_rng(seed)
-    c = Condensed(paper_settings())
     ref = circle()
+    c = Condensed(ErrorFormulation(paper_settings(), ref))
     x = ref.pose(0.0) + rng.normal(0, 0.1, 3)
     w = rng.uniform(-0.05, 0.05, 2)
-    out = c.evaluate(x, w, ref.window(0.0, 0.1, 3))
+    out = c.evaluate(x, w, 0.0)  # the circle is compiled into the build
+    np.testing.assert_allclose(out.params, ref.window(0.0, 0.1, 3), atol=1e-15)
     e = tracking_error(x, ref.pose(0.0))
     expect = paper_qp(e, w, v_r=0.2, omega_r=0.2)  # eqs. (18)-(26), numpy
     np.testing.assert_allclose(out.qp.P, expect.P, atol=1e-14)
@@ -191,15 +194,18 @@ def test_casadi_paper_formulation_equals_the_numpy_reconstruction(seed):
 
 def test_ltv_prediction_is_the_linearized_model_propagated():
     m = differential_drive()
-    s = MPCSettings(m, "ltv", 5, 2, 0.1, 3 * np.eye(3), np.eye(2),
-                    input_lb=m.input_lb, input_ub=m.input_ub, du_lb=-np.full(2, np.inf),
-                    du_ub=np.full(2, np.inf))
-    c = Condensed(s)
+    s = TrackingSettings(m, "ltv", 5, 2, 0.1, 3 * np.eye(3), np.eye(2),
+                         input_lb=m.input_lb, input_ub=m.input_ub,
+                         du_lb=-np.full(2, np.inf), du_ub=np.full(2, np.inf))
     ref = figure8()
     win = ref.window(7.0, 0.1, 5)
+    # Sampled in Python (not compiled in): the window is the build's parameter input.
+    sampled = nv.references.waypoints(ref.sample(np.arange(0, 20, 0.1))[:, :2])
+    c = Condensed(ErrorFormulation(s, sampled))
     x = win[0, :3] + np.array([0.05, -0.04, 0.1])
     w = np.array([0.1, 0.05])
-    out = c.evaluate(x, w, win)
+    out = c.evaluate(x, w, 7.0, win)
+    np.testing.assert_array_equal(out.params, win)
     d = np.array([0.01, -0.02, 0.03, 0.0])
     z = (out.z_free.ravel() + out.z_jac @ d).reshape(6, 3)
     lin = pose_error_linearization(m)

@@ -56,7 +56,7 @@ def legal_names(kind: str) -> list[str]:
 
         return available_scenarios()
     if kind == "formulation":
-        from ..condensing import FORMULATIONS
+        from ..formulations import FORMULATIONS
 
         return list(FORMULATIONS)
     from ..solvers import available_solvers, qpsolvers_solvers

@@ -1,10 +1,11 @@
 """A dynamic model as CasADi expressions, and its discretization.
 
-A :class:`Model` is ``x' = f(x, u)`` with named states and inputs, default input
-limits, and (for planar vehicles) the indices of the pose ``(x, y, heading)`` and a
-*flat input map* ``(v_r, omega_r) -> u_r`` that turns a reference curve's speed and
-turn rate into the model's reference input. The built-in robots are models like any
-other; a user's own CasADi model plugs in the same way (see :func:`Model.__init__`).
+A :class:`Model` is ``x' = f(x, u, p)`` (or a discrete map ``x+ = F(x, u, p)``) with
+named states and inputs, parameters ``p`` with default values, default input limits,
+and (for planar vehicles) the indices of the pose ``(x, y, heading)`` and a *flat input
+map* ``(v_r, omega_r) -> u_r`` that turns a reference curve's speed and turn rate into
+the model's reference input. The built-in robots are models like any other; a user's
+own CasADi model plugs in the same way (see :func:`Model.__init__`).
 """
 
 from __future__ import annotations
@@ -47,7 +48,8 @@ def _limits(value: Any, size: int, fill: float, what: str) -> np.ndarray:
 
 @dataclass(frozen=True, eq=False)
 class Model:
-    """Continuous-time model ``x' = f(x, u)`` in CasADi.
+    """A dynamic model in CasADi: ``x' = f(x, u, p)``, or ``x+ = F(x, u, p)`` when
+    ``discrete``.
 
     Parameters
     ----------
@@ -56,7 +58,8 @@ class Model:
     x, u : casadi.SX
         Column vectors of pure symbols: the state and the input.
     ode : casadi.SX
-        ``f(x, u)``, same length as ``x``, depending on ``x`` and ``u`` only.
+        ``f(x, u, p)`` (``F(x, u, p)`` when ``discrete``), same length as ``x``,
+        depending on ``x``, ``u`` and ``p`` only.
     state_names, input_names : sequence of str, optional
         Names (default ``x0, x1, ...`` / ``u0, u1, ...``).
     state_units, input_units : sequence of str, optional
@@ -80,6 +83,15 @@ class Model:
         ``(x, u, T) -> x_next`` in closed form (numpy), used by the simulator's exact plant.
     params : dict
         Physical parameters, for reports.
+    p : casadi.SX, optional
+        A column of pure symbols: parameters the dynamics depend on (a mass, a wind),
+        settable per stage of the horizon (see :class:`nmpc_vpc.Problem`).
+    p_default : array_like, optional
+        Their default values (zeros when not given).
+    discrete : bool
+        ``ode`` is the one-step map ``x+ = F(x, u, p)`` over ``dt`` (not a derivative).
+    dt : float, optional
+        The sampling period of a discrete model (required then; unused otherwise).
 
     Raises
     ------
@@ -104,23 +116,45 @@ class Model:
     flat_input: Callable[[Any, Any], Any] | None = None
     exact_step: Callable[[np.ndarray, np.ndarray, float], np.ndarray] | None = None
     params: dict[str, Any] = field(default_factory=dict)
+    p: ca.SX | None = None
+    p_default: Any = None
+    discrete: bool = False
+    dt: float | None = None
 
     def __post_init__(self) -> None:
         set_ = object.__setattr__
-        for sym, what in ((self.x, "x"), (self.u, "u")):
-            if not isinstance(sym, ca.SX) or not sym.is_column() or not sym.is_valid_input():
+        p = ca.SX.sym("p", 0) if self.p is None else self.p
+        for sym, what in ((self.x, "x"), (self.u, "u"), (p, "p")):
+            if not isinstance(sym, ca.SX) or not (sym.is_column() or sym.numel() == 0) \
+                    or not sym.is_valid_input():
                 raise ModelError(f"Model.{what} must be a column vector of CasADi SX symbols "
                                  f"(e.g. casadi.SX.sym('{what}', 3)).")
+        set_(self, "p", p)
         ode = ca.SX(self.ode)
+        what = ("the map x+ = F(x, u, p) needs one entry" if self.discrete
+                else "the ODE needs one derivative")
         if ode.shape != self.x.shape:
-            raise ModelError(f"Model.ode has shape {ode.shape} but x has {self.x.shape}: the "
-                             "ODE needs one derivative per state.")
-        free = set(map(str, ca.symvar(ode))) - set(map(str, ca.symvar(ca.vertcat(self.x,
-                                                                                    self.u))))
+            raise ModelError(f"Model.ode has shape {ode.shape} but x has {self.x.shape}: "
+                             f"{what} per state.")
+        free = set(map(str, ca.symvar(ode))) - set(map(str, ca.symvar(ca.vertcat(
+            self.x, self.u, p))))
         if free:
             raise ModelError(f"Model.ode depends on symbols {sorted(free)} that are neither "
-                             "states nor inputs; substitute parameter values first.")
+                             "states, inputs nor parameters: declare them as Model.p (with "
+                             "p_default) or substitute their values.")
         set_(self, "ode", ode)
+        npar = int(p.numel())
+        default = np.zeros(npar) if self.p_default is None else np.asarray(
+            self.p_default, dtype=float).ravel()
+        if default.shape != (npar,) or not np.isfinite(default).all():
+            raise ModelError(f"Model.p_default has shape {default.shape}; give {npar} finite "
+                             "values, one per parameter.")
+        set_(self, "p_default", default)
+        if self.discrete:
+            if self.dt is None or not float(self.dt) > 0:
+                raise ModelError(f"Model.dt = {self.dt!r}: a discrete model needs its "
+                                 "sampling period (seconds, > 0).")
+            set_(self, "dt", float(self.dt))
         # Plain ints: CasADi's shape() costs ~1 us a call and these sit on the hot path.
         set_(self, "_nx", int(self.x.shape[0]))
         set_(self, "_nu", int(self.u.shape[0]))
@@ -170,10 +204,36 @@ class Model:
         return self._nu  # type: ignore[attr-defined]
 
     @property
+    def npar(self) -> int:
+        """Number of parameters."""
+        return int(self.p.numel())
+
+    @property
     def f(self) -> ca.Function:
-        """``f(x, u)`` as a CasADi Function."""
+        """``f(x, u)`` (``f(x, u, p)`` with parameters) as a CasADi Function: the ODE, or
+        the one-step map of a discrete model."""
+        if self.npar:
+            return ca.Function(f"{self.name}_ode", [self.x, self.u, self.p], [self.ode],
+                               ["x", "u", "p"], ["xdot"])
         return ca.Function(f"{self.name}_ode", [self.x, self.u], [self.ode], ["x", "u"],
                            ["xdot"])
+
+    def step_function(self, dt: float, method: str = "rk4", steps: int = 1) -> ca.Function:
+        """``x_next = F(x, u, p)`` over ``dt`` (``p`` may be empty): :meth:`discretize`
+        with the parameters always an argument, for code that serves every model."""
+        if self.discrete:
+            self._check_dt(dt)
+            return ca.Function(f"{self.name}_map", [self.x, self.u, self.p], [self.ode],
+                               ["x", "u", "p"], ["x_next"])
+        f = ca.Function(f"{self.name}_ode3", [self.x, self.u, self.p], [self.ode])
+        xn = integrate(lambda x, u: f(x, u, self.p), self.x, self.u, dt, method, steps)
+        return ca.Function(f"{self.name}_{method}", [self.x, self.u, self.p], [xn],
+                           ["x", "u", "p"], ["x_next"])
+
+    def _check_dt(self, dt: float) -> None:
+        if abs(float(dt) - float(self.dt)) > 1e-12 * max(1.0, abs(float(self.dt))):
+            raise ModelError(f"model {self.name!r} is discrete with dt = {self.dt}; a "
+                             f"controller or simulation at dt = {dt} cannot use it.")
 
     def reference_input(self, v_r: Any, omega_r: Any) -> Any:
         """The flat input map ``u_r(v_r, omega_r)``; raises if the model has none."""
@@ -184,7 +244,8 @@ class Model:
         return ca.vertcat(*out) if isinstance(out, (list, tuple)) else out
 
     def discretize(self, dt: float, method: str = "rk4", steps: int = 1) -> ca.Function:
-        """One-step map ``x_next = F(x, u)`` over ``dt`` with ``u`` held constant.
+        """One-step map ``x_next = F(x, u)`` over ``dt`` with ``u`` held constant
+        (``F(x, u, p)`` for a model with parameters; the map itself, for a discrete one).
 
         Parameters
         ----------
@@ -200,8 +261,10 @@ class Model:
                              f"{', '.join(DISCRETIZATIONS)}.")
         if not (dt > 0 and steps >= 1):
             raise ModelError(f"dt = {dt} and steps = {steps}: dt must be > 0 and steps >= 1.")
-        return ca.Function(f"{self.name}_{method}", [self.x, self.u],
-                           [integrate(self.f, self.x, self.u, dt, method, steps)],
+        F = self.step_function(dt, method, steps)
+        if self.npar:
+            return F
+        return ca.Function(F.name(), [self.x, self.u], [F(self.x, self.u, self.p)],
                            ["x", "u"], ["x_next"])
 
 

@@ -39,23 +39,23 @@ from ..condensing import (
     BUILD_OUTPUTS,
     IN_PLAN_U,
     IN_PLAN_X,
-    IN_REF,
+    IN_T,
     IN_W_PREV,
     IN_X,
-    OUT_ERROR,
     OUT_G,
     OUT_H,
     OUT_P,
+    OUT_PARAMS,
     OUT_Q,
-    OUT_REF,
+    OUT_REPORT,
     OUT_U_FREE,
     OUT_U_JAC,
     OUT_Z_FREE,
     OUT_Z_JAC,
     Condensed,
-    MPCSettings,
 )
 from ..errors import ModelError
+from ..formulations.base import Formulation
 from ..jit import HAVE_NUMBA, njit, refresh_stale_caches
 from ..kkt import all_finite, certifies, dense_kkt, first_impossible
 from ..qp import Residuals
@@ -132,14 +132,14 @@ if HAVE_NUMBA:
     CTX_BUILD, CTX_BUILD_ARGS, CTX_BUILD_RESULTS, CTX_BUILD_IW, CTX_BUILD_W,
     # the clock and its timespec; float parameters (CTX_PARAMS: PAR_*)
     CTX_CLOCK, CTX_CLOCK_BUF, CTX_PARAMS,
-    # the decision's bounds; the reference's row 0 (x_r, y_r, theta_r, v_r, omega_r)
-    CTX_LB, CTX_UB, CTX_REF0,
+    # the decision's bounds; the stage-0 parameters the build used (for "paper", the
+    # reference's row 0: x_r, y_r, theta_r, v_r, omega_r)
+    CTX_LB, CTX_UB, CTX_PARAMS0,
     # sizes: state, input, formulation state, horizon, held inputs (Nu), decision, rows
     CTX_NX, CTX_NU, CTX_NZ, CTX_N, CTX_N_HELD, CTX_ND, CTX_M,
-    # flags: reference embedded (the build takes t), the heading's index for the
-    # "paper" formulation's input map (-1: none), QPs per step, linearize along the
-    # plan ("rti"), warm-start on
-    CTX_EMBEDDED, CTX_HEADING, CTX_SQP, CTX_RTI, CTX_WARM,
+    # the report's size; flags: the heading's index for the "paper" formulation's input
+    # map (-1: none), QPs per step, linearize along the plan ("rti"), warm-start on
+    CTX_N_REPORT, CTX_HEADING, CTX_SQP, CTX_LINEARIZE, CTX_WARM,
     # the memory and its length
     CTX_MEM, CTX_MEM_LEN,
     # the stage: its two entry points, its context, whether it reads the warm start,
@@ -209,7 +209,7 @@ def step_kernel(ctx, x, t, rec):  # pragma: no cover - compiled
     code, it = STEP_NOT_SOLVED, 0
     for it in range(ctx[CTX_SQP]):
         ta = _now(ctx)
-        if ctx[CTX_RTI]:  # linearize along the shifted plan, then the last iterate
+        if ctx[CTX_LINEARIZE]:  # along the shifted plan, then the last iterate
             if it == 0:
                 linearization_plan(mem, mb, N, plan_x, plan_u)
             else:
@@ -217,8 +217,7 @@ def step_kernel(ctx, x, t, rec):  # pragma: no cover - compiled
                 predict(u_free, u_jac, d, plan_u)
         copy_into(in_x, 0, x)
         copy_into(in_w, 0, block(mem, mb, MEM_W_PREV))
-        if ctx[CTX_EMBEDDED]:
-            f64_array(args[IN_REF], 1)[0] = t
+        f64_array(args[IN_T], 1)[0] = t
         # The generated SX code has no failing operation: its status is always 0.
         call_casadi(ctx[CTX_BUILD], ctx[CTX_BUILD_ARGS], ctx[CTX_BUILD_RESULTS],
                     ctx[CTX_BUILD_IW], ctx[CTX_BUILD_W])
@@ -262,14 +261,14 @@ def step_kernel(ctx, x, t, rec):  # pragma: no cover - compiled
         u, w = block(rec, rb, REC_U), block(rec, rb, REC_W)
         copy_into(u, 0, u_plan[:nu])
         if ctx[CTX_HEADING] >= 0:
-            error_input(u, x[ctx[CTX_HEADING]], f64_array(ctx[CTX_REF0], 5), w)
+            error_input(u, x[ctx[CTX_HEADING]], f64_array(ctx[CTX_PARAMS0], 5), w)
         else:
             copy_into(w, 0, u)
         commit(mem, mb, z_plan, u_plan, d, z, z_box, True, w)
     else:  # the predictions at a zero decision, as the Python step reports
         copy_into(z_plan, 0, z_free)
         copy_into(u_plan, 0, u_free)
-    copy_into(block(rec, rb, REC_ERROR), 0, f64_array(res[OUT_ERROR], 3))
+    copy_into(block(rec, rb, REC_ERROR), 0, f64_array(res[OUT_REPORT], ctx[CTX_N_REPORT]))
     sc[RS_SQP] = it + 1
     return code
 
@@ -322,8 +321,8 @@ class CompiledStep:
 
     Parameters
     ----------
-    problem : MPCSettings
-        The controller's problem.
+    problem : Formulation
+        The controller's transcribed problem.
     condensed : Condensed
         Its build function (compiled to C) and buffers.
     memory : StepMemory
@@ -337,9 +336,9 @@ class CompiledStep:
         QPs per step.
     warm_start : bool
         Whether the solver starts from the shifted last solution (:meth:`set_warm_start`).
-    x, t, ref
-        The state, time and reference window (None when embedded) of the first step
-        (the solver is set up on its QP).
+    x, t
+        The state and time of the first step (the solver is set up on its QP; the
+        stage parameters are those in the build's input).
 
     Raises
     ------
@@ -347,10 +346,9 @@ class CompiledStep:
         The solver could not be set up on that QP.
     """
 
-    def __init__(self, problem: MPCSettings, condensed: Condensed, memory: StepMemory,
+    def __init__(self, problem: Formulation, condensed: Condensed, memory: StepMemory,
                  policy: FallbackPolicy, solver: str, options: SolverOptions,
-                 sqp_iters: int, warm_start: bool, x: np.ndarray, t: float,
-                 ref: np.ndarray | None) -> None:
+                 sqp_iters: int, warm_start: bool, x: np.ndarray, t: float) -> None:
         c = condensed
         nd, m, N, nu, nz, nx = c.n_dec, c.n_rows, problem.N, c.nu, c.nz, problem.model.nx
         self.kernel = load_step_kernel()
@@ -372,31 +370,30 @@ class CompiledStep:
         self._timespec = np.zeros(2, dtype=np.int64)
         self._params = np.array([self.tol])
         self._warm = np.zeros(2 * nd + m)
-        self.layout = record_layout(nu, nz, N, nd, m)
+        self.layout = record_layout(nu, nz, N, nd, m, problem.n_report)
         self._scalars = int(self.layout.bounds[REC_SCALARS])
         self._rec_len = self.layout.length
         self._sizes = (nu, nz, N, nd, m)
-        embedded = c.has_reference
-        heading = problem.model.pose[2] if problem.formulation == "paper" else -1
+        heading = -1 if problem.heading is None else problem.heading
         ctx = np.zeros(CTX_LEN, dtype=np.int64)
         ctx[CTX_BUILD:CTX_PARAMS + 1] = [
             _native.address(getattr(lib, name)), _addr(self._args), _addr(self._results),
             _addr(self._iw), _addr(self._w), _native.clock_gettime_address(),
             _addr(self._timespec), _addr(self._params)]
         ctx[CTX_LB], ctx[CTX_UB] = _addr(c.lb), _addr(c.ub)
-        ctx[CTX_REF0] = _addr(c.outputs[OUT_REF] if embedded else c.inputs[IN_REF])
-        ctx[CTX_NX:CTX_WARM + 1] = [nx, nu, nz, N, problem.Nu, nd, m, embedded, heading,
-                                    sqp_iters, problem.formulation == "rti", warm_start]
+        ctx[CTX_PARAMS0] = _addr(c.outputs[OUT_PARAMS])
+        ctx[CTX_NX:CTX_WARM + 1] = [nx, nu, nz, N, problem.Nu, nd, m, problem.n_report,
+                                    heading, sqp_iters, problem.linearizes, warm_start]
         ctx[CTX_MEM], ctx[CTX_MEM_LEN] = _addr(memory.array), memory.array.size
         ctx[CTX_MEM_BOUNDS:CTX_REC_BOUNDS] = memory.bounds
         ctx[CTX_REC_BOUNDS:CTX_LEN] = self.layout.bounds
         # The first QP (the solver is set up on it), built from Python as the Python
         # step builds it.
         plan_x = plan_u = None
-        if problem.formulation == "rti":
+        if problem.linearizes:
             plan_x, plan_u = np.empty((N + 1) * nx), np.empty(N * nu)
             linearization_plan(memory.array, memory.bounds, N, plan_x, plan_u)
-        c.evaluate(x, memory.w_prev, t if embedded else ref, plan_x, plan_u)
+        c.evaluate(x, memory.w_prev, t, None, plan_x, plan_u)
         warm = self._first_warm_start(problem.Nu) if warm_start else None
         cls = stage_class(solver)
         assert cls is not None  # unsupported_reason said so
@@ -423,13 +420,11 @@ class CompiledStep:
         self.ctx[CTX_WARM] = on
 
     # ------------------------------------------------------------------ a step
-    def __call__(self, x: np.ndarray, t: float, t0: float, ref: np.ndarray | None
+    def __call__(self, x: np.ndarray, t: float, t0: float
                  ) -> tuple[np.ndarray, StepInfo] | None:
-        """One step (``t0``: its start on ``perf_counter``; ``ref``: the reference
-        window when it is not embedded). None: the QP no longer fits the stage (set the
+        """One step (``t0``: its start on ``perf_counter``; the stage parameters are
+        those in the build's input). None: the QP no longer fits the stage (set the
         compiled step up again; let the Python step take this one)."""
-        if ref is not None:
-            self.condensed.set_reference(ref)
         rec = np.zeros(self._rec_len)  # what a caller keeps is never overwritten
         code = self.kernel(self.ctx, x, t, rec)
         if code == STEP_SOLVED:
@@ -448,7 +443,7 @@ class CompiledStep:
             status = self.stage.claim(int(rec[self._scalars + RS_RAW]), 0, False)[0]
             if status in INFEASIBLE:
                 result = checked_claim(out.qp, self.result(rec))
-        u, fallback = self.policy.apply(self.memory, x, out.ref[0] if ref is None else ref[0])
+        u, fallback = self.policy.apply(self.memory, x, out.params[0])
         return u, RecordStepInfo(t, u, fallback, perf_counter() - t0, self, rec, result)
 
     # ------------------------------------------------------------------ records
@@ -459,7 +454,7 @@ class CompiledStep:
                 self.layout.view(rec, "u_plan").reshape(N, nu))
 
     def error(self, rec: np.ndarray) -> np.ndarray:
-        """The tracking error of a record (a view)."""
+        """The report of a record (a view): the tracking error, or the output residual."""
         return self.layout.view(rec, "error")
 
     def scalar(self, rec: np.ndarray, index: int) -> float:

@@ -33,7 +33,8 @@ PLAN_NONE, PLAN_SHIFT, PLAN_AS_IS = 0, 1, 2
 
 #: Blocks of a compiled step's record: the input to apply and its formulation input,
 #: the predictions, the QP's answer (``x | z | z_box``, consecutive: the solver stage
-#: writes them at once), the tracking error, scalars (``RS_*``).
+#: writes them at once), the step's report (the tracking error, or the output
+#: residual at stage 0), scalars (``RS_*``).
 RECORD_BLOCKS = ("u", "w", "z_plan", "u_plan", "x", "z", "z_box", "error", "scalars")
 (REC_U, REC_W, REC_Z_PLAN, REC_U_PLAN, REC_X, REC_Z, REC_Z_BOX, REC_ERROR,
  REC_SCALARS) = range(9)
@@ -95,9 +96,10 @@ def memory_layout(nu: int, nz: int, N: int, nd: int, m: int) -> Layout:
     return Layout(MEMORY_BLOCKS, (nu, nu, (N + 1) * nz, N * nu, nd, m, nd, len(FLAG_NAMES)))
 
 
-def record_layout(nu: int, nz: int, N: int, nd: int, m: int) -> Layout:
-    """A record's layout (sizes as :func:`memory_layout`)."""
-    return Layout(RECORD_BLOCKS, (nu, nu, (N + 1) * nz, N * nu, nd, m, nd, 3,
+def record_layout(nu: int, nz: int, N: int, nd: int, m: int, n_report: int) -> Layout:
+    """A record's layout (sizes as :func:`memory_layout`; ``n_report``: the size of what
+    :attr:`~nmpc_vpc.StepInfo.error` shows)."""
+    return Layout(RECORD_BLOCKS, (nu, nu, (N + 1) * nz, N * nu, nd, m, nd, n_report,
                                   len(RECORD_SCALARS)))
 
 

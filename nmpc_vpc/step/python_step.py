@@ -11,7 +11,8 @@ from time import perf_counter
 
 import numpy as np
 
-from ..condensing import Condensed, MPCSettings
+from ..condensing import Condensed
+from ..formulations.base import Formulation
 from ..solvers import QPResult, Solver, WarmStart
 from .core import commit, formulation_input, linearization_plan, predict, shifted_warm_start
 from .info import StepInfo
@@ -24,8 +25,8 @@ class PythonStep:
 
     Parameters
     ----------
-    problem : MPCSettings
-        The controller's problem.
+    problem : Formulation
+        The controller's transcribed problem.
     condensed : Condensed
         Its build function and buffers.
     memory : StepMemory
@@ -45,7 +46,7 @@ class PythonStep:
         Keep the solver's workspace between steps (False: set it up at every step).
     """
 
-    def __init__(self, problem: MPCSettings, condensed: Condensed, memory: StepMemory,
+    def __init__(self, problem: Formulation, condensed: Condensed, memory: StepMemory,
                  policy: FallbackPolicy, sqp_iters: int, solver: Solver, warm_start: bool,
                  reuse_workspace: bool) -> None:
         self.problem, self.condensed, self.memory, self.policy = (problem, condensed, memory,
@@ -54,8 +55,8 @@ class PythonStep:
         self.solver, self.warm_start, self.reuse_workspace = solver, warm_start, reuse_workspace
         N, nx, nu, nd, m = problem.N, problem.model.nx, condensed.nu, condensed.n_dec, \
             condensed.n_rows
-        self._heading = problem.model.pose[2] if problem.formulation == "paper" else None
-        self._rti = problem.formulation == "rti"
+        self._heading = problem.heading
+        self._linearizes = problem.linearizes
         out = condensed.output  # views of the build's buffers: fixed for its life
         self._z_free, self._u_free = out.z_free.reshape(-1), out.u_free.reshape(-1)
         # Preallocated per-step arrays: the linearization plan, the warm start.
@@ -76,13 +77,12 @@ class PythonStep:
         ws.z_box = self._warm_zb if duals else None
         return ws
 
-    def __call__(self, x: np.ndarray, t: float, t0: float, ref: np.ndarray | None
-                 ) -> tuple[np.ndarray, StepInfo]:
+    def __call__(self, x: np.ndarray, t: float, t0: float) -> tuple[np.ndarray, StepInfo]:
         """One step at the state ``x`` and time ``t`` (``t0``: its start on
-        ``perf_counter``; ``ref``: the reference window when it is not embedded)."""
+        ``perf_counter``), the stage parameters written in the build's input."""
         N, nu, mem, c = self.problem.N, self.condensed.nu, self.memory, self.condensed
         plan_x = plan_u = None
-        if self._rti:  # §3.3: linearize along the shifted plan
+        if self._linearizes:  # §11.4: linearize along the shifted plan
             plan_x, plan_u = self._plan_x, self._plan_u
             linearization_plan(mem.array, mem.bounds, N, plan_x, plan_u)
         warm = self._warm_start()
@@ -92,7 +92,7 @@ class PythonStep:
         out = c.output
         for it in range(self.sqp_iters):
             tb = perf_counter()
-            out = c.evaluate(x, mem.w_prev, t if c.has_reference else ref, plan_x, plan_u)
+            out = c.evaluate(x, mem.w_prev, t, None, plan_x, plan_u)
             ts = perf_counter()
             if not self.reuse_workspace:
                 self.solver.reset()
@@ -107,7 +107,7 @@ class PythonStep:
                 predict(self._z_free, out.z_jac, result.x, plan_x)
                 predict(self._u_free, out.u_jac, result.x, plan_u)
         assert result is not None
-        ref0 = out.ref[0] if c.has_reference else ref[0]
+        params0 = out.params[0]
         fallback = None
         if result.success:
             z_plan, u_plan = np.empty(self._z_free.size), np.empty(self._u_free.size)
@@ -118,11 +118,11 @@ class PythonStep:
             commit(mem.array, mem.bounds, z_plan, u_plan, result.x,
                    result.z if result.z is not None else self._no_rows,
                    result.z_box if duals else self._warm_zb, duals,
-                   formulation_input(u, x, ref0, self._heading))
+                   formulation_input(u, x, params0, self._heading))
         else:
             z_plan, u_plan = self._z_free.copy(), self._u_free.copy()
-            u, fallback = self.policy.apply(mem, x, ref0)
+            u, fallback = self.policy.apply(mem, x, params0)
         total = perf_counter() - t0
         return u, StepInfo(t, u, result, fallback, build_time, solve_time,
                            total - build_time - solve_time, total, qp_iters, it + 1,
-                           z_plan.reshape(N + 1, -1), u_plan.reshape(N, nu), out.error.copy())
+                           z_plan.reshape(N + 1, -1), u_plan.reshape(N, nu), out.report.copy())
