@@ -11,6 +11,7 @@ from .controller import NMPC
 from .errors import (
     BoundsOrderError,
     FileFormatError,
+    LowSuccessWarning,
     ModelError,
     NonFiniteError,
     NotConvexError,
@@ -51,6 +52,7 @@ __all__ = [
     "BoundsOrderError",
     "ControllerOptions",
     "FileFormatError",
+    "LowSuccessWarning",
     "Metrics",
     "ModelError",
     "NonFiniteError",

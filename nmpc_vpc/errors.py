@@ -86,5 +86,10 @@ class FileFormatError(NmpcVpcError, ValueError):
         self.field = field
 
 
+class LowSuccessWarning(RuntimeWarning):
+    """A closed loop ran with too few QPs solved (:data:`nmpc_vpc.simulate.WARN_BELOW`):
+    the other steps were driven by the failure policy, not by the controller's QP."""
+
+
 class UsageError(Exception):
     """A command-line mistake: reported in one line, exit status 2."""

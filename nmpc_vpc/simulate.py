@@ -10,6 +10,7 @@
 from __future__ import annotations
 
 import json
+import warnings
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from functools import cached_property
@@ -20,7 +21,7 @@ import casadi as ca
 import numpy as np
 
 from .controller import NMPC
-from .errors import FileFormatError, ModelError
+from .errors import FileFormatError, LowSuccessWarning, ModelError
 from .metrics import Metrics, compute_metrics, input_violation
 from .models import Model, tracking_error
 from .npz import read_npz
@@ -32,6 +33,9 @@ SIM_ARRAYS = ("time", "state", "input", "reference", "reference_input", "error",
            "success", "qp_iterations", "sqp_iterations", "residual", "build_time",
            "solve_time", "glue_time", "step_time", "fallback", "status", "check_time")
 _OPTIONAL = ("check_time",)  # absent from files written before it existed
+#: :func:`simulate` warns (:class:`~nmpc_vpc.errors.LowSuccessWarning`) at the end of a run
+#: in which a smaller fraction of the QPs was solved.
+WARN_BELOW = 0.9
 
 
 @dataclass(eq=False)
@@ -440,10 +444,25 @@ def simulate(
         "nmpc_vpc": __version__,
         "compiled_step": ctrl.compiled_step,
     }
+    if K and success.mean() < WARN_BELOW:
+        _warn_low_success(success, status, ctrl.solver_name)
     return SimResult(time, states, inputs, refs, u_ref, error, ws, wps, success, iters, sqp,
                      resid, times["build"], times["solve"], times["glue"], times["step"],
                      fallback.astype(str), status.astype(str), check_time=times["check"],
                      meta=meta, limits=ctrl.input_limits, qps=qps)
+
+
+def _warn_low_success(success: np.ndarray, status: np.ndarray, solver: str) -> None:
+    """One line at the end of a run whose QPs were mostly not solved (see WARN_BELOW)."""
+    values, counts = np.unique(status[~success].astype(str), return_counts=True)
+    worst = ", ".join(f"{v} {c}" for v, c in sorted(zip(values, counts, strict=True),
+                                                     key=lambda vc: -vc[1])[:3])
+    warnings.warn(
+        f"nmpc-vpc: solver {solver!r} solved {success.mean():.0%} of the {success.size} QPs "
+        f"of this run ({worst}); the other steps ran on the fallback. A QP counts as solved "
+        "only when our residuals meet tol (docs/formulation.md §4.4): a back-end must return "
+        "accurate multipliers and stop on that test (docs/solvers.md).",
+        LowSuccessWarning, stacklevel=3)
 
 
 def _describe(terminal: Any) -> Any:

@@ -11,6 +11,7 @@ measure, the corrected alternative.
 from __future__ import annotations
 
 import math
+import warnings
 from collections.abc import Callable
 from pathlib import Path
 from time import perf_counter
@@ -18,10 +19,11 @@ from typing import Any
 
 import numpy as np
 
+from ..errors import LowSuccessWarning
 from ..plots import comparison_figures, paper_figures, path_figure
 from ..scenarios import paper_circle, paper_figure8, sinusoid_bicycle
 from ..simulate import SimResult, simulate
-from ..solvers import available_solvers
+from ..solvers import available_solvers, solver_info
 from .machine import machine_info, machine_markdown
 from .report import markdown_table, num, us, write_csv, write_json
 
@@ -93,7 +95,10 @@ def run_demo(out: Path, quick: bool = False, command: str = "nmpc-vpc demo",
 
     def run(sc, solver: str, formulation: str, tuning: str = "paper", **kw) -> SimResult:
         t0 = perf_counter()
-        res = simulate(sc, solver=solver, formulation=formulation, **kw)
+        with warnings.catch_warnings():
+            if not solver_info(solver).convergent:  # failing is what the demo shows of it
+                warnings.simplefilter("ignore", LowSuccessWarning)
+            res = simulate(sc, solver=solver, formulation=formulation, **kw)
         runs[sc.name, formulation, solver, tuning] = res
         m = res.metrics
         echo(f"  {sc.name:22s} {formulation:6s} {solver:13s} {tuning:8s} success "

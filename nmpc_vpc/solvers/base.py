@@ -21,6 +21,9 @@ from ..errors import SolverOptionError
 from ..qp import QP
 from .result import RawSolution, WarmStart
 
+#: The ``package`` of the back-ends that ship with nmpc-vpc (their version is ours).
+OWN_PACKAGE = "nmpc-vpc"
+
 
 @dataclass(frozen=True)
 class SolverInfo:
@@ -33,7 +36,9 @@ class SolverInfo:
     kind : str
         Algorithm family ("active-set", "interior-point", "ADMM", "neural", ...).
     package : str or None
-        PyPI distribution that provides it (for the version and install hints).
+        The distribution that provides it (for the version and install hints):
+        ``"nmpc-vpc"`` for the back-ends that ship with it; None for a plug-in loaded
+        from an entry point means the distribution that declares the entry point.
     module : str or None
         Python module that must be importable for the back-end to be available.
     warm_start : bool
@@ -77,8 +82,12 @@ class SolverInfo:
 
     @property
     def version(self) -> str | None:
-        """Installed version of ``package`` (None if unknown or not installed)."""
+        """Installed version of ``package`` (None if unknown or not installed): for the
+        back-ends that ship with nmpc-vpc (``package="nmpc-vpc"``) nmpc-vpc's, for a
+        plug-in loaded from an entry point its own distribution's."""
         if self.package is None:
+            return None
+        if self.package == OWN_PACKAGE:
             from .. import __version__
 
             return __version__

@@ -4,20 +4,28 @@ Built-ins are declared here with their capabilities and imported only when first
 used, so that ``import nmpc_vpc`` does not pay for every solver library. Third-party
 back-ends register through :func:`register_solver` or the entry-point group
 ``nmpc_vpc.solvers`` (each entry point names a :class:`Backend` subclass).
+
+Plug-ins are loaded when a name is asked for that is not registered yet, or when the
+registry is listed, and never while ``nmpc_vpc`` itself is being imported: a plug-in
+does ``import nmpc_vpc as nv`` and subclasses ``nv.Backend``, which needs the package
+whole. Looking up a registered name (a built-in back-end's module does, for its own
+capabilities, when it is imported) does not load them.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import importlib
 import importlib.util
+import sys
 import warnings
 from collections.abc import Callable
 from dataclasses import dataclass
 from importlib.metadata import entry_points
 
 from ..errors import UnknownSolverError
-from .base import Backend, SolverInfo
+from .base import OWN_PACKAGE, Backend, SolverInfo
 
 ENTRY_POINT_GROUP = "nmpc_vpc.solvers"
 QPSOLVERS_PREFIX = "qpsolvers:"
@@ -57,23 +65,23 @@ _BUILTINS = [
                 sparse=False, dense=True, time_limit=False,
                 description="ProxSuite ProxQP, dense backend"),
      ".proxsuite_backend:ProxSuiteBackend"),
-    (SolverInfo("vpcdnn", "neural (zeroing dynamics)", None, None, warm_start=True, duals=True,
-                detects_infeasibility=False, stateful_update=True, sparse=False, dense=True,
-                neural=True, time_limit=True,
+    (SolverInfo("vpcdnn", "neural (zeroing dynamics)", OWN_PACKAGE, None, warm_start=True,
+                duals=True, detects_infeasibility=False, stateful_update=True, sparse=False,
+                dense=True, neural=True, time_limit=True,
                 description="corrected VPCDNN: varying-gain zeroing dynamics on the "
                             "smoothed Fischer-Burmeister KKT map (docs/formulation.md §7)"),
      ".vpcdnn:VPCDNNBackend"),
-    (SolverInfo("vpcdnn-paper", "neural (zeroing dynamics)", None, None, warm_start=True,
+    (SolverInfo("vpcdnn-paper", "neural (zeroing dynamics)", OWN_PACKAGE, None, warm_start=True,
                 duals=True, detects_infeasibility=False, stateful_update=True, sparse=False,
                 dense=True, neural=True, time_limit=True, convergent=False,
                 description="VPCDNN eq. (35) as printed, for comparison (§6)"),
      ".vpcdnn:VPCDNNPaperBackend"),
-    (SolverInfo("grnn", "neural (gradient)", None, None, warm_start=True, duals=True,
+    (SolverInfo("grnn", "neural (gradient)", OWN_PACKAGE, None, warm_start=True, duals=True,
                 detects_infeasibility=False, stateful_update=True, sparse=False, dense=True,
                 neural=True, time_limit=True,
                 description="projected primal-dual gradient network, constant gain (§8.1)"),
      ".grnn:GRNNBackend"),
-    (SolverInfo("grnn-paper", "neural (gradient)", None, None, warm_start=True, duals=True,
+    (SolverInfo("grnn-paper", "neural (gradient)", OWN_PACKAGE, None, warm_start=True, duals=True,
                 detects_infeasibility=False, stateful_update=True, sparse=False, dense=True,
                 neural=True, time_limit=True, convergent=False,
                 description="gradient network on the paper's W p = l (§8.2)"),
@@ -84,20 +92,51 @@ _registry: dict[str, _Entry] = {
     info.name: _Entry(info, _lazy(path)) for info, path in _BUILTINS
 }
 _plugins_loaded = False
+#: Names registered from entry points (what :func:`reset_plugins` forgets).
+_from_plugins: set[str] = set()
+
+
+def _package_initializing() -> bool:
+    """Whether ``import nmpc_vpc`` is still running (a plug-in could not use it yet)."""
+    spec = getattr(sys.modules.get(__package__.partition(".")[0]), "__spec__", None)
+    return bool(getattr(spec, "_initializing", False))
 
 
 def _load_plugins() -> None:
     global _plugins_loaded
-    if _plugins_loaded:
-        return
+    if _plugins_loaded or _package_initializing():
+        return  # once; and not before the package is whole (tried again at the next call)
     _plugins_loaded = True
     for ep in entry_points(group=ENTRY_POINT_GROUP):
         try:
             backend = ep.load()
-            register_solver(backend, replace=False)
+            info = getattr(backend, "info", None)
+            entry = _registry.get(getattr(info, "name", ep.name))
+            if entry is not None and entry.info is info:
+                continue  # the plug-in registered itself when it was imported
+            dist = getattr(ep, "dist", None)
+            if isinstance(info, SolverInfo) and info.package is None and dist is not None:
+                # Its version is its distribution's, not nmpc-vpc's.
+                backend.info = dataclasses.replace(info, package=dist.name)
+            _from_plugins.add(register_solver(backend, replace=False).name)
         except Exception as exc:  # a broken plug-in must not break the toolkit
             warnings.warn(f"nmpc-vpc: solver plug-in {ep.name!r} ({ep.value}) could not be "
                           f"loaded: {exc}", RuntimeWarning, stacklevel=2)
+
+
+def reset_plugins() -> list[str]:
+    """Forget the plug-ins loaded from entry points, so that the next lookup loads them
+    again (after installing one in a running session, and in tests).
+
+    Returns the names it unregistered.
+    """
+    global _plugins_loaded
+    names = sorted(_from_plugins)
+    for name in names:
+        _registry.pop(name, None)
+    _from_plugins.clear()
+    _plugins_loaded = False
+    return names
 
 
 def register_solver(backend: type[Backend], *, replace: bool = False) -> SolverInfo:
@@ -211,8 +250,10 @@ def _entry(name: str) -> _Entry:
             )
         info, backend = qpsolvers_entry(inner)
         return _Entry(info, lambda: backend)
-    _load_plugins()
     entry = _registry.get(name)
+    if entry is None:  # registered names never need the plug-ins (see the module docstring)
+        _load_plugins()
+        entry = _registry.get(name)
     if entry is None:
         raise _unknown(name)
     if not _is_available(entry.info):
