@@ -14,6 +14,7 @@ import math
 import shlex
 import sys
 import tempfile
+import textwrap
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
@@ -222,20 +223,20 @@ def _command_line(argv: Sequence[str] | None) -> str:
 def cmd_solvers(args: argparse.Namespace) -> int:
     from .bench.report import text_table, write_json
     from .solvers import available_solvers, solver_info
-
-    def yes(flag: bool) -> str:
-        return "yes" if flag else "-"
+    from .solvers.registry import builtin_solvers
+    from .solvers.table import COLUMNS, LEGEND, readme_block, solver_rows
 
     json_path = _out_file(args.json, "--json") if args.json else None
+    if args.update_readme:
+        readme = _readme_section(Path(args.readme), "solvers")
     infos = [solver_info(n) for n in available_solvers(include_qpsolvers=args.qpsolvers)]
     if json_path is not None:
         _write("--json", json_path, lambda p: write_json([i.as_dict() for i in infos], p))
-    rows = [[i.name, i.kind, i.version or "?", yes(i.warm_start), yes(i.duals),
-             yes(i.detects_infeasibility), yes(i.stateful_update),
-             "sparse" if i.sparse else "dense", yes(i.neural), yes(i.convergent)]
-            for i in infos]
-    print(text_table(rows, ["solver", "kind", "version", "warm", "duals", "infeas.",
-                            "stateful", "matrices", "neural", "convergent"]))
+    print(text_table(solver_rows(infos, versions=True), [*COLUMNS, "version"]))
+    print("\n" + textwrap.fill(LEGEND, 100))
+    if args.update_readme:  # the built-ins only: what any installation has
+        _update_readme(readme, "solvers", readme_block([solver_info(n)
+                                                         for n in builtin_solvers()]))
     return 0
 
 
@@ -346,7 +347,7 @@ def cmd_bench(args: argparse.Namespace) -> int:
                for sc in scenarios for f in formulations for n in horizons
                for s in solvers for r in range(repeat)]
     if args.update_readme:
-        _readme_section(args)
+        _bench_readme(args)
     if args.scheduler is not None:
         args.scheduler = check_scheduler(args.scheduler)
     return _bench_closed_loop(args, configs, _out_dir(args.out, "results/bench"))
@@ -418,19 +419,18 @@ def _bench_closed_loop(args: argparse.Namespace, configs, out: Path) -> int:
     (out / "report.md").write_text(closed_loop_markdown(rows, machine, args.command_line,
                                                         plots))
     if args.update_readme:
-        _update_readme(args, rows, machine)
+        from .bench.report import head_to_head_markdown
+
+        _update_readme(_bench_readme(args), Path(args.suite).stem,
+                       head_to_head_markdown(rows, machine, args.command_line))
     failed = sum(1 for r in rows if r["error"])
     print(f"wrote {out / 'results.csv'}, results.json, report.md and {len(plots)} plots in "
           f"{out}" + (f"; {failed} runs failed (see the error column)" if failed else ""))
     return 0
 
 
-def _readme_section(args: argparse.Namespace) -> tuple[Path, str, str]:
-    """The README and the markers of the section --update-readme rewrites (checked)."""
-    if not args.suite:
-        raise UsageError("--update-readme needs --suite (its name marks the README section)")
-    readme = Path(args.readme)
-    name = Path(args.suite).stem
+def _readme_section(readme: Path, name: str) -> Path:
+    """``readme``, checked to hold the section ``<!-- NAME:begin -->`` ... ``end``."""
     begin, end = f"<!-- {name}:begin -->", f"<!-- {name}:end -->"
     try:
         text = readme.read_text(encoding="utf-8") if readme.is_file() else ""
@@ -438,21 +438,25 @@ def _readme_section(args: argparse.Namespace) -> tuple[Path, str, str]:
         raise UsageError(f"{readme} cannot be read ({exc})") from None
     if text.count(begin) != 1 or text.count(end) != 1 or text.index(begin) > text.index(end):
         raise UsageError(f"{readme} has no section {begin} ... {end} (once each, in that "
-                         "order)")
-    return readme, begin, end
+                         "order); give the file with --readme")
+    return readme
 
 
-def _update_readme(args: argparse.Namespace, rows: list[dict[str, Any]],
-                   machine: dict[str, Any]) -> None:
-    """Write the head-to-head table between ``<!-- SUITE:begin/end -->`` in the README."""
-    from .bench.report import head_to_head_markdown
+def _bench_readme(args: argparse.Namespace) -> Path:
+    """The README bench --update-readme rewrites (its section is named by --suite)."""
+    if not args.suite:
+        raise UsageError("--update-readme needs --suite (its name marks the README section)")
+    return _readme_section(Path(args.readme), Path(args.suite).stem)
 
-    readme, begin, end = _readme_section(args)
+
+def _update_readme(readme: Path, name: str, block: str) -> None:
+    """Write ``block`` between ``<!-- NAME:begin -->`` and ``<!-- NAME:end -->``."""
+    begin, end = f"<!-- {name}:begin -->", f"<!-- {name}:end -->"
     text = readme.read_text(encoding="utf-8")
     head, rest = text.split(begin)
     _, tail = rest.split(end)
-    block = head_to_head_markdown(rows, machine, args.command_line)
-    readme.write_text(f"{head}{begin}\n{block}\n{end}{tail}")
+    _write("--readme", readme, lambda p: p.write_text(f"{head}{begin}\n{block}\n{end}{tail}",
+                                                        encoding="utf-8"))
     print(f"updated {readme}")
 
 
@@ -580,6 +584,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--qpsolvers", action="store_true",
                    help="also list the solvers reachable as qpsolvers:<name>")
     p.add_argument("--json", metavar="FILE", help="also write the table as JSON")
+    p.add_argument("--update-readme", action="store_true",
+                   help="write the table of the built-in solvers into --readme (its "
+                        "<!-- solvers:begin/end --> section)")
+    p.add_argument("--readme", default="README.md", metavar="FILE",
+                   help="the README --update-readme rewrites (default README.md)")
 
     p = command("run", "one closed-loop run: summary table, figures, result file, report",
                 cmd_run)
@@ -636,7 +645,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="print where the time of a step goes (build / solve / glue)")
     p.add_argument("--update-readme", action="store_true",
                    help="write the head-to-head table into --readme (section named by --suite)")
-    p.add_argument("--readme", default="benchmarks/README.md", help=argparse.SUPPRESS)
+    p.add_argument("--readme", default="benchmarks/README.md", metavar="FILE",
+                   help="the README --update-readme rewrites (default benchmarks/README.md)")
     p.add_argument("--out", help="output folder (default results/bench)")
 
     p = command("export-qps", "write the QPs of a closed-loop run as qpsolvers .npz files",

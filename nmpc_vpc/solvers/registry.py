@@ -47,44 +47,44 @@ def _lazy(path: str) -> Callable[[], type[Backend]]:
 
 
 _BUILTINS = [
-    (SolverInfo("daqp", "active-set (dual)", "daqp", "daqp", warm_start=True, duals=True,
+    (SolverInfo("daqp", "dual active set (C)", "daqp", "daqp", warm_start=True, duals=True,
                 detects_infeasibility=True, stateful_update=True, sparse=False, dense=True,
                 time_limit=True, description="DAQP dual active-set solver (C, dense)"),
      ".daqp_backend:DAQPBackend"),
-    (SolverInfo("osqp", "ADMM", "osqp", "osqp", warm_start=True, duals=True,
+    (SolverInfo("osqp", "ADMM, with polishing", "osqp", "osqp", warm_start=True, duals=True,
                 detects_infeasibility=True, stateful_update=True, sparse=True, dense=False,
                 time_limit=True, description="OSQP operator-splitting solver, with polishing"),
      ".osqp_backend:OSQPBackend"),
-    (SolverInfo("clarabel", "interior-point", "clarabel", "clarabel", warm_start=False,
+    (SolverInfo("clarabel", "interior point (Rust)", "clarabel", "clarabel", warm_start=False,
                 duals=True, detects_infeasibility=True, stateful_update=True, sparse=True,
                 dense=False, time_limit=True,
                 description="Clarabel interior-point conic solver (Rust)"),
      ".clarabel_backend:ClarabelBackend"),
-    (SolverInfo("proxsuite", "proximal augmented Lagrangian", "proxsuite", "proxsuite",
+    (SolverInfo("proxsuite", "prox. augmented Lagrangian", "proxsuite", "proxsuite",
                 warm_start=True, duals=True, detects_infeasibility=True, stateful_update=True,
                 sparse=False, dense=True, time_limit=False,
                 description="ProxSuite ProxQP, dense backend"),
      ".proxsuite_backend:ProxSuiteBackend"),
-    (SolverInfo("vpcdnn", "neural (zeroing dynamics)", OWN_PACKAGE, None, warm_start=True,
-                duals=True, detects_infeasibility=False, stateful_update=True, sparse=False,
-                dense=True, neural=True, time_limit=True,
+    (SolverInfo("vpcdnn", "neural: corrected VPCDNN", OWN_PACKAGE, None,
+                warm_start=True, duals=True, detects_infeasibility=False,
+                stateful_update=True, sparse=False, dense=True, neural=True, time_limit=True,
                 description="corrected VPCDNN: varying-gain zeroing dynamics on the "
                             "smoothed Fischer-Burmeister KKT map (docs/formulation.md §7)"),
      ".vpcdnn:VPCDNNBackend"),
-    (SolverInfo("vpcdnn-paper", "neural (zeroing dynamics)", OWN_PACKAGE, None, warm_start=True,
-                duals=True, detects_infeasibility=False, stateful_update=True, sparse=False,
-                dense=True, neural=True, time_limit=True, convergent=False,
+    (SolverInfo("vpcdnn-paper", "neural: eq. (35) as printed", OWN_PACKAGE, None,
+                warm_start=True, duals=True, detects_infeasibility=False, stateful_update=True,
+                sparse=False, dense=True, neural=True, time_limit=True, convergent=False,
                 description="VPCDNN eq. (35) as printed, for comparison (§6)"),
      ".vpcdnn:VPCDNNPaperBackend"),
-    (SolverInfo("grnn", "neural (gradient)", OWN_PACKAGE, None, warm_start=True, duals=True,
-                detects_infeasibility=False, stateful_update=True, sparse=False, dense=True,
-                neural=True, time_limit=True,
+    (SolverInfo("grnn", "neural: gradient network", OWN_PACKAGE, None,
+                warm_start=True, duals=True, detects_infeasibility=False, stateful_update=True,
+                sparse=False, dense=True, neural=True, time_limit=True,
                 description="projected primal-dual gradient network, constant gain (§8.1)"),
      ".grnn:GRNNBackend"),
-    (SolverInfo("grnn-paper", "neural (gradient)", OWN_PACKAGE, None, warm_start=True, duals=True,
-                detects_infeasibility=False, stateful_update=True, sparse=False, dense=True,
-                neural=True, time_limit=True, convergent=False,
-                description="gradient network on the paper's W p = l (§8.2)"),
+    (SolverInfo("grnn-paper", "neural: gradient on W p = l", OWN_PACKAGE,
+                None, warm_start=True, duals=True, detects_infeasibility=False,
+                stateful_update=True, sparse=False, dense=True, neural=True, time_limit=True,
+                convergent=False, description="gradient network on the paper's W p = l (§8.2)"),
      ".grnn:GRNNPaperBackend"),
 ]
 
@@ -209,6 +209,11 @@ def available_solvers(include_qpsolvers: bool = False) -> list[str]:
     if include_qpsolvers:
         names += [QPSOLVERS_PREFIX + s for s in qpsolvers_solvers()]
     return names
+
+
+def builtin_solvers() -> list[str]:
+    """The back-ends that ship with nmpc-vpc, in table order (installed or not)."""
+    return [info.name for info, _ in _BUILTINS]
 
 
 def registered_solvers() -> list[str]:
