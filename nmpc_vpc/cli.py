@@ -329,7 +329,8 @@ def cmd_bench(args: argparse.Namespace) -> int:
         from .bench.qpset import load_qp_set
 
         problems = load_qp_set(args.qp_set)  # FileFormatError: one line, exit 2
-        return _bench_qp_set(args, cfg, solvers, problems, _out_dir(args.out, "results/bench"))
+        return _bench_qp_set(args, cfg, where, solvers, problems,
+                             _out_dir(args.out, "results/bench"))
     from .bench.closed_loop import RunConfig
 
     scenarios = _check_scenarios(_names(cfg, "scenarios", where))
@@ -479,10 +480,16 @@ def _print_profile(rows: list[dict[str, Any]]) -> None:
                              "check [us]", "glue [us]"]))
 
 
-def _bench_qp_set(args: argparse.Namespace, cfg: dict[str, Any], solvers: list[str],
-                  problems: list[tuple[str, Any]], out: Path) -> int:
+def _bench_qp_set(args: argparse.Namespace, cfg: dict[str, Any], where: dict[str, str],
+                  solvers: list[str], problems: list[tuple[str, Any]], out: Path) -> int:
     from .bench.machine import machine_info
-    from .bench.qpset import COLUMNS, aggregate, performance_profiles, run_qp_set
+    from .bench.qpset import (
+        COLUMNS,
+        aggregate,
+        performance_profiles,
+        run_qp_set,
+        sequence_reason,
+    )
     from .bench.report import (
         QPSET_HEADER,
         profile_figure,
@@ -495,14 +502,28 @@ def _bench_qp_set(args: argparse.Namespace, cfg: dict[str, Any], solvers: list[s
     )
 
     tol, repeat = float(cfg["tol"]), int(cfg["repeat"])
+    reason = sequence_reason(problems)
+    if "warm" in where:  # --warm, --cold or the suite file's choice
+        warm = bool(cfg["warm"])
+        given = where["warm"].rstrip(" =") if where["warm"] != "--warm" else \
+            "--warm" if warm else "--cold"
+        mode = f"{'warm' if warm else 'cold'} ({given})"
+        if warm and reason is not None:
+            mode += ("; warm starts only between consecutive QPs of the same shape, "
+                     f"the files are not a sequence: {reason}")
+    else:
+        warm = reason is None
+        mode = ("warm: the files form a sequence (--cold to solve each from scratch)" if warm
+                else f"cold: the files are not a sequence, {reason} (--warm to carry warm "
+                     "starts between consecutive QPs of the same shape)")
     bar = _progress(len(problems) * len(solvers) * repeat, "qp-set")
     try:
-        rows = run_qp_set(problems, solvers, tol=tol, repeat=repeat, warm=bool(cfg["warm"]),
+        rows = run_qp_set(problems, solvers, tol=tol, repeat=repeat, warm=warm,
                           on_solve=lambda: bar.update(1))
     finally:
         bar.close()
     stats = aggregate(rows, tol)
-    print(f"{len(problems)} QPs from {args.qp_set}, tol = {tol:g}")
+    print(f"{len(problems)} QPs from {args.qp_set}, tol = {tol:g}; {mode}")
     print(text_table(qpset_table(stats), QPSET_HEADER))
     machine = machine_info()
     write_csv(rows, COLUMNS, out / "qpset_results.csv")
@@ -512,7 +533,8 @@ def _bench_qp_set(args: argparse.Namespace, cfg: dict[str, Any], solvers: list[s
     save_figure(profile_figure(taus, profiles, f"Performance profiles ({len(problems)} QPs)"),
                 out / "performance_profiles.png")
     (out / "qpset_report.md").write_text(
-        qpset_markdown(stats, machine, args.command_line, tol, ["performance_profiles.png"]))
+        qpset_markdown(stats, machine, args.command_line, tol, ["performance_profiles.png"],
+                       mode=mode))
     print(f"wrote qpset_results.csv, qpset_results.json, qpset_report.md and "
           f"performance_profiles.png in {out}")
     return 0

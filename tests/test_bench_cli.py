@@ -225,3 +225,63 @@ def _same(a, b):
         if x != y:
             return False
     return True
+
+
+def _save_qps(folder, named):
+    folder.mkdir()
+    for name, qp in named:
+        qp.save(folder / name)
+    return folder
+
+
+def test_a_qp_set_of_different_sizes_runs_cold_by_default(tmp_path, capsys):
+    """Unrelated QPs of different shapes: no warm start carried from one to the next."""
+    from nmpc_vpc import QP
+    from nmpc_vpc.testing import paper_qp
+
+    big = QP(np.eye(100), np.ones(100), lb=-np.ones(100), ub=np.ones(100))
+    folder = _save_qps(tmp_path / "mixed", [("a", big), ("b", paper_qp()), ("c", big)])
+    out = tmp_path / "o"
+    assert main(["bench", "--qp-set", str(folder), "--solvers", "daqp,osqp",
+                 "--out", str(out)]) == 0
+    text = capsys.readouterr().out
+    assert "cold: the files are not a sequence" in text
+    _, rows = read_csv(out / "qpset_results.csv")
+    assert len(rows) == 6 and {r["warm"] for r in rows} == {"False"}
+    assert all(r["success"] == "True" for r in rows)
+    assert "Mode: cold" in (out / "qpset_report.md").read_text()
+
+
+def test_qp_set_warm_starts_only_between_qps_of_one_shape(tmp_path, capsys):
+    from nmpc_vpc import QP
+    from nmpc_vpc.testing import paper_qp_sequence
+
+    seq = paper_qp_sequence(3)
+    other = QP(np.eye(3), np.ones(3))
+    folder = _save_qps(tmp_path / "qps", [("s_1", seq[0]), ("s_2", seq[1]), ("s_3", other),
+                                          ("s_4", seq[2])])
+    out = tmp_path / "o"
+    assert main(["bench", "--qp-set", str(folder), "--solvers", "daqp", "--warm",
+                 "--out", str(out)]) == 0
+    assert "warm (--warm); warm starts only between consecutive QPs of the same shape" in \
+        capsys.readouterr().out
+    _, rows = read_csv(out / "qpset_results.csv")
+    assert [r["warm"] for r in rows] == ["False", "True", "False", "False"]
+    assert all(r["success"] == "True" for r in rows)
+
+
+def test_an_exported_sequence_runs_warm_by_default(tmp_path, capsys):
+    from nmpc_vpc.bench.qpset import load_qp_set, sequence_reason
+    from nmpc_vpc.testing import paper_qp_sequence
+
+    folder = _save_qps(tmp_path / "qps", [(f"fig8_paper_{k:05d}", qp) for k, qp in
+                                          enumerate(paper_qp_sequence(4))])
+    assert sequence_reason(load_qp_set(folder)) is None
+    out = tmp_path / "o"
+    assert main(["bench", "--qp-set", str(folder), "--solvers", "daqp", "--out", str(out)]) == 0
+    assert "warm: the files form a sequence" in capsys.readouterr().out
+    _, rows = read_csv(out / "qpset_results.csv")
+    assert [r["warm"] for r in rows] == ["False", "True", "True", "True"]
+    assert main(["bench", "--qp-set", str(folder), "--solvers", "daqp", "--cold",
+                 "--out", str(out)]) == 0
+    assert "cold (--cold)" in capsys.readouterr().out

@@ -57,24 +57,55 @@ def load_qp_set(path: str | Path) -> list[tuple[str, QP]]:
     return [(f.stem, QP.load(f)) for f in files]
 
 
+_NUMBERED = re.compile(r"^(.*?)(\d+)$")
+
+
+def sequence_reason(problems: Sequence[tuple[str, QP]]) -> str | None:
+    """Why the problems do not form a sequence (None: they do).
+
+    A sequence is what ``nmpc-vpc export-qps`` writes of one closed loop: at least two
+    files named one prefix and a step number (``paper-figure8_paper_00003``), in order,
+    of QPs of one shape. Along such a set a warm start from the previous QP is what a
+    controller gives its solver; between unrelated QPs it is not.
+    """
+    if len(problems) < 2:
+        return "a single QP"
+    matches = [_NUMBERED.match(name) for name, _ in problems]
+    if not all(matches):
+        name = next(n for (n, _), m in zip(problems, matches, strict=True) if m is None)
+        return f"{name!r} does not end in a step number"
+    if len({m.group(1) for m in matches}) > 1:
+        return "the file names have different prefixes"
+    shapes = {qp.structure() for _, qp in problems}
+    if len(shapes) > 1:
+        return f"the QPs have {len(shapes)} different shapes"
+    return None
+
+
 def run_qp_set(problems: Sequence[tuple[str, QP]], solvers: Iterable[str], tol: float = 1e-6,
                repeat: int = 1, warm: bool = False, worker: str = "",
                on_solve: Callable[[], None] | None = None) -> list[dict[str, Any]]:
     """Solve every problem with every solver ``repeat`` times; one row per solve.
 
     ``warm=True`` solves the set in order with one stateful solver per back-end
-    (workspace reuse and warm starts from the previous problem, as along a closed loop);
-    ``warm=False`` solves each problem cold.
+    (workspace reuse and warm starts from the previous problem, as along a closed loop),
+    carried over only between consecutive QPs of the same shape: a QP of another shape
+    gets a fresh solver and a cold start (its row says ``warm = False``). ``warm=False``
+    solves each problem cold. :func:`sequence_reason` tells whether a set is a sequence,
+    along which warm starts make sense.
     """
     from ..solvers import make_solver
 
     rows = []
     for name in solvers:
         for r in range(repeat):
-            stateful = make_solver(name, tol=tol) if warm else None
-            prev = None
+            stateful, shape, prev = None, None, None
             for pname, qp in problems:
-                if stateful is not None:
+                warmed = False
+                if warm:
+                    if qp.structure() != shape:  # nothing carries over to another shape
+                        stateful, shape, prev = make_solver(name, tol=tol), qp.structure(), None
+                    warmed = prev is not None
                     res = stateful.solve(qp, warm_start=prev)
                     prev = res if res.x is not None else None
                 else:
@@ -86,7 +117,7 @@ def run_qp_set(problems: Sequence[tuple[str, QP]], solvers: Iterable[str], tol: 
                              "setup_time": res.setup_time, "solve_time": res.solve_time,
                              "iterations": res.iterations, "primal": rr.primal,
                              "dual": rr.dual, "gap": rr.gap, "dual_sign": rr.dual_sign,
-                             "objective": res.objective, "warm": warm, "worker": worker})
+                             "objective": res.objective, "warm": warmed, "worker": worker})
                 if on_solve is not None:
                     on_solve()
     return rows

@@ -148,11 +148,12 @@ def qpset_table(stats: Sequence[Mapping[str, Any]]) -> list[list[str]]:
 
 
 def qpset_markdown(stats: Sequence[Mapping[str, Any]], machine: Mapping[str, Any],
-                   command: str, tol: float, plots: Sequence[str] = ()) -> str:
-    """The Markdown report of a QP-set benchmark."""
+                   command: str, tol: float, plots: Sequence[str] = (), mode: str = "") -> str:
+    """The Markdown report of a QP-set benchmark (``mode``: warm or cold, and why)."""
     from .qpset import RUNTIME_SHIFT
 
     parts = ["# nmpc-vpc QP-set benchmark", "", f"Command: `{command}`", "",
+             *([f"Mode: {mode}.", ""] if mode else []),
              f"Success: our residuals (primal, dual, gap, multiplier signs) within "
              f"tol = {tol:g}. Shifted geometric means: runtime normalized to the fastest "
              f"solver (1.00), shift {RUNTIME_SHIFT * 1e6:g} us, failures counted at 10x the "
