@@ -4,13 +4,13 @@
 (unknown solver, scenario, formulation, bad horizon or duration, a wrong suite file, a
 broken QP file, an output path that cannot be written, a bad --scheduler, ...) print one
 line naming the option, file or key and what is legal, and exit with status 2, without a
-traceback. Arguments are checked before anything expensive runs.
+traceback. Arguments are checked before anything expensive runs. Each command that writes
+files owns its output folder's previous outputs (:mod:`nmpc_vpc.outputs`).
 """
 
 from __future__ import annotations
 
 import argparse
-import math
 import shlex
 import sys
 import tempfile
@@ -19,7 +19,9 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
+from .cliargs import HelpFormatter, Parser, check_names, positive, unrecognized
 from .errors import NmpcVpcError, UsageError  # UsageError stays importable from here
+from .outputs import MANIFEST, OutputFolder
 
 DEFAULTS: dict[str, Any] = {
     "scenarios": "paper-circle,paper-figure8", "formulations": "ltv", "horizons": "3,20",
@@ -29,40 +31,13 @@ DEFAULTS: dict[str, Any] = {
 MAX_STEPS = 10**7
 #: Seconds to wait for a --scheduler to answer.
 SCHEDULER_TIMEOUT = 5.0
-
-
-class _Parser(argparse.ArgumentParser):
-    """An ArgumentParser whose errors are one line: ``nmpc-vpc CMD: error: ...``."""
-
-    def error(self, message: str) -> None:  # type: ignore[override]
-        self.exit(2, f"{self.prog}: error: {message}\n")
+#: The output folders of the running command (their records are written at its end).
+_WRITING: list[OutputFolder] = []
 
 
 # ---------------------------------------------------------------------------- validation
 def _split(text: str | None) -> list[str]:
     return [t.strip() for t in (text or "").split(",") if t.strip()]
-
-
-def _check_names(kind: str, names: Sequence[str]) -> list[str]:
-    from .bench.suites import legal_names
-
-    legal = legal_names(kind)
-    for n in names:
-        if n not in legal:
-            raise UsageError(f"unknown {kind} {n!r}; legal: {', '.join(legal)}")
-    return list(names)
-
-
-def _check_solvers(names: Sequence[str]) -> list[str]:
-    return _check_names("solver", names)
-
-
-def _check_scenarios(names: Sequence[str]) -> list[str]:
-    return _check_names("scenario", names)
-
-
-def _check_formulations(names: Sequence[str]) -> list[str]:
-    return _check_names("formulation", names)
 
 
 def _names(cfg: dict[str, Any], key: str, where: dict[str, str]) -> list[str]:
@@ -148,27 +123,6 @@ def check_scheduler(address: str) -> str:
     return address
 
 
-def _positive(kind: type, what: str, zero: bool = False) -> Callable[[str], Any]:
-    """An argparse type: a positive (``zero``: non-negative) int, or a finite float."""
-    sign = "non-negative" if zero else "positive"
-    noun = "integer" if kind is int else "number"
-
-    def parse(text: str) -> Any:
-        try:
-            value = kind(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"{what} must be a {sign} {noun}, got {text!r}"
-                                             ) from None
-        if kind is float and not math.isfinite(value):
-            raise argparse.ArgumentTypeError(f"{what} must be a finite {sign} number, got "
-                                             f"{text!r}")
-        if not (value >= 0 if zero else value > 0):
-            raise argparse.ArgumentTypeError(f"{what} must be {sign}, got {text!r}")
-        return value
-
-    return parse
-
-
 def _progress(total: int, desc: str):
     from tqdm import tqdm
 
@@ -190,6 +144,12 @@ def _out_dir(path: str | None, default: str) -> Path:
     except OSError as exc:
         raise UsageError(f"{what} cannot be written ({exc.strerror or exc}); give a folder you "
                          "can write to") from None
+    folder = OutputFolder(out)
+    removed = folder.clear_previous()
+    if removed:
+        print(f"{out}: removed the {len(removed)} files of the previous run there (listed in "
+              f"{MANIFEST}; other files are kept)", file=sys.stderr)
+    _WRITING.append(folder)
     return out
 
 
@@ -244,15 +204,17 @@ def _scenario_run(args: argparse.Namespace) -> tuple[Any, dict[str, Any]]:
     """The scenario of ``run`` / ``export-qps`` and the controller options given."""
     from .scenarios import get_scenario
 
-    _check_scenarios([args.scenario])
-    _check_solvers([args.solver])
+    (args.scenario,) = check_names("scenario", [args.scenario])
+    (args.solver,) = check_names("solver", [args.solver])
     if args.formulation:
-        _check_formulations([args.formulation])
+        (args.formulation,) = check_names("formulation", [args.formulation])
     sc = get_scenario(args.scenario)
     _check_duration(args.duration, [sc], "--duration")
+    terminal = getattr(args, "terminal_cost", None)
+    if terminal == "none":  # no terminal cost, whatever the scenario's
+        sc, terminal = sc.replace(controller={"terminal_cost": None}), None
     given = {"formulation": args.formulation, "horizon": args.horizon,
-             "control_horizon": args.control_horizon,
-             "terminal_cost": getattr(args, "terminal_cost", None)}
+             "control_horizon": args.control_horizon, "terminal_cost": terminal}
     opts = {k: v for k, v in given.items() if v is not None}
     n = opts.get("horizon", sc.controller.get("horizon", 3))
     nu = opts.get("control_horizon", sc.controller.get("control_horizon", 2))
@@ -322,8 +284,11 @@ def _resolve_bench(args: argparse.Namespace) -> tuple[dict[str, Any], dict[str, 
 def cmd_bench(args: argparse.Namespace) -> int:
     from .solvers import available_solvers
 
+    if args.qp_set and args.update_readme:
+        raise UsageError("--update-readme writes the closed-loop head-to-head table; it does "
+                         "not apply to --qp-set")
     cfg, where = _resolve_bench(args)
-    solvers = _check_solvers(_names(cfg, "solvers", where) if "solvers" in cfg
+    solvers = check_names("solver", _names(cfg, "solvers", where) if "solvers" in cfg
                              else available_solvers())
     if args.qp_set:
         from .bench.qpset import load_qp_set
@@ -333,8 +298,8 @@ def cmd_bench(args: argparse.Namespace) -> int:
                              _out_dir(args.out, "results/bench"))
     from .bench.closed_loop import RunConfig
 
-    scenarios = _check_scenarios(_names(cfg, "scenarios", where))
-    formulations = _check_formulations(_names(cfg, "formulations", where))
+    scenarios = check_names("scenario", _names(cfg, "scenarios", where))
+    formulations = check_names("formulation", _names(cfg, "formulations", where))
     horizons = _check_horizons(str(cfg["horizons"]), int(cfg["control_horizon"]))
     from .scenarios import get_scenario
 
@@ -545,7 +510,7 @@ def cmd_export_qps(args: argparse.Namespace) -> int:
     from .simulate import simulate
 
     sc, opts = _scenario_run(args)
-    out = _out_dir(args.out, "")
+    out = _out_dir(args.out, f"results/qps-{args.scenario}")
     res = simulate(sc, solver=args.solver, duration=args.duration, record_qps=True, **opts)
     index = []
     for k, qp in enumerate(res.qps):
@@ -587,13 +552,15 @@ _EPILOGS = {
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of ``nmpc-vpc`` (exposed for documentation and tests)."""
     from . import __version__
+    from .scenarios import available_scenarios
 
-    raw = argparse.RawDescriptionHelpFormatter
-    parser = _Parser(prog="nmpc-vpc", formatter_class=raw,
+    scenarios = f"one of {', '.join(available_scenarios())} (case does not matter)"
+    raw = HelpFormatter
+    parser = Parser(prog="nmpc-vpc", formatter_class=raw,
                      description="Nonlinear MPC with pluggable QP solvers; reproduces and "
                      "corrects Hu et al. (2019).")
     parser.add_argument("--version", action="version", version=f"nmpc-vpc {__version__}")
-    sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=Parser)
 
     def command(name: str, help_: str, func) -> argparse.ArgumentParser:
         p = sub.add_parser(name, help=help_, description=help_, epilog=_EPILOGS[name],
@@ -614,16 +581,18 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = command("run", "one closed-loop run: summary table, figures, result file, report",
                 cmd_run)
-    p.add_argument("scenario", help="paper-circle, paper-figure8, sinusoid-bicycle, ...")
+    p.add_argument("scenario", help=scenarios)
     p.add_argument("--solver", default="daqp", help="any registered solver (default daqp)")
     p.add_argument("--formulation", help="paper, ltv or rti (default: the scenario's, rti)")
-    p.add_argument("--horizon", type=_positive(int, "--horizon"), help="prediction horizon N")
-    p.add_argument("--control-horizon", type=_positive(int, "--control-horizon"),
+    p.add_argument("--horizon", type=positive(int), help="prediction horizon N")
+    p.add_argument("--control-horizon", type=positive(int),
                    help="control horizon Nu <= N")
-    p.add_argument("--terminal-cost", choices=["riccati"], help="terminal cost")
-    p.add_argument("--duration", type=_positive(float, "--duration"),
+    p.add_argument("--terminal-cost", choices=["none", "riccati"],
+                   help="none, or riccati: e_N' P e_N with P from the Riccati equation "
+                        "(default: the scenario's)")
+    p.add_argument("--duration", type=positive(float),
                    help="seconds, at least one control step (default: the scenario's)")
-    p.add_argument("--tol", type=_positive(float, "--tol"), default=1e-6,
+    p.add_argument("--tol", type=positive(float), default=1e-6,
                    help="QP tolerance (default 1e-6)")
     p.add_argument("--out", help="output folder (default results/run-SCENARIO)")
     p.add_argument("--no-plots", action="store_true", help="skip the figures")
@@ -638,9 +607,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--scenarios", help=f"comma-separated (default {DEFAULTS['scenarios']})")
     p.add_argument("--formulations", help="comma-separated paper,ltv,rti (default ltv)")
     p.add_argument("--horizons", help="comma-separated, e.g. 3,10,20,50 (default 3,20)")
-    p.add_argument("--control-horizon", type=_positive(int, "--control-horizon"),
+    p.add_argument("--control-horizon", type=positive(int),
                    help="Nu for every horizon (default 2, the paper's)")
-    p.add_argument("--tol", type=_positive(float, "--tol"), help="QP tolerance (default 1e-6)")
+    p.add_argument("--tol", type=positive(float), help="QP tolerance (default 1e-6)")
     warm = p.add_mutually_exclusive_group()
     warm.add_argument("--warm", dest="warm", action="store_true", default=None,
                       help="warm starts and workspace reuse (default)")
@@ -650,15 +619,15 @@ def build_parser() -> argparse.ArgumentParser:
                    help="every controller steps through Python (compiled_step=False), so "
                         "that all solvers run the same glue; by default DAQP and vpcdnn "
                         "run the compiled step")
-    p.add_argument("--repeat", type=_positive(int, "--repeat"), help="runs per configuration")
-    p.add_argument("--seed", type=_positive(int, "--seed", zero=True),
+    p.add_argument("--repeat", type=positive(int), help="runs per configuration")
+    p.add_argument("--seed", type=positive(int, zero=True),
                    help="noise seed, >= 0 (recorded)")
-    p.add_argument("--duration", type=_positive(float, "--duration"),
+    p.add_argument("--duration", type=positive(float),
                    help="seconds per run (default: the scenario's)")
     p.add_argument("--qp-set", metavar="PATH",
                    help="benchmark on a folder of qpsolvers .npz QPs instead")
     p.add_argument("--suite", metavar="FILE", help="a suite file (benchmarks/suites/*.toml)")
-    p.add_argument("--jobs", type=_positive(int, "--jobs"), default=1,
+    p.add_argument("--jobs", type=positive(int), default=1,
                    help="local processes for independent runs (default 1)")
     p.add_argument("--scheduler", metavar="ADDRESS",
                    help="run on an existing Dask cluster, tcp://HOST:PORT (e.g. "
@@ -673,14 +642,14 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = command("export-qps", "write the QPs of a closed-loop run as qpsolvers .npz files",
                 cmd_export_qps)
-    p.add_argument("scenario", help="paper-circle, paper-figure8, sinusoid-bicycle, ...")
-    p.add_argument("--out", required=True, help="output folder")
+    p.add_argument("scenario", help=scenarios)
+    p.add_argument("--out", help="output folder (default results/qps-SCENARIO)")
     p.add_argument("--solver", default="daqp", help="solver of the run (default daqp)")
     p.add_argument("--formulation", help="paper, ltv or rti")
-    p.add_argument("--horizon", type=_positive(int, "--horizon"))
-    p.add_argument("--control-horizon", type=_positive(int, "--control-horizon"))
-    p.add_argument("--duration", type=_positive(float, "--duration"), help="seconds")
-    p.add_argument("--every", type=_positive(int, "--every"), default=1,
+    p.add_argument("--horizon", type=positive(int))
+    p.add_argument("--control-horizon", type=positive(int))
+    p.add_argument("--duration", type=positive(float), help="seconds")
+    p.add_argument("--every", type=positive(int), default=1,
                    help="keep every k-th QP (default 1)")
     return parser
 
@@ -688,7 +657,10 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``nmpc-vpc`` console script."""
     parser = build_parser()
-    args = parser.parse_args(argv)
+    args, extra = parser.parse_known_args(argv)
+    if extra:
+        print(unrecognized(parser, getattr(args, "command", None), extra), file=sys.stderr)
+        return 2
     func: Callable[[argparse.Namespace], int] | None = getattr(args, "func", None)
     if func is None:
         parser.print_help()
@@ -699,6 +671,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     except (UsageError, NmpcVpcError) as exc:
         print(f"nmpc-vpc {args.command}: error: {exc}", file=sys.stderr)
         return 2
+    finally:  # what this run wrote, for the next run into the same folder (outputs.py)
+        while _WRITING:
+            _WRITING.pop().record(args.command_line)
 
 
 if __name__ == "__main__":  # pragma: no cover

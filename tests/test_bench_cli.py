@@ -161,9 +161,9 @@ def test_demo_quick(tmp_path, capsys):
     (["bench", "--horizons", "0"], "bad horizon list"),
     (["bench", "--horizons", "3", "--control-horizon", "5"], "bad control horizon 5"),
     (["run", "paper-circle", "--horizon", "2", "--control-horizon", "3"], "control horizon"),
-    (["run", "paper-circle", "--horizon", "-1"], "--horizon must be positive"),
+    (["run", "paper-circle", "--horizon", "-1"],
+     "argument --horizon: must be a positive integer, got '-1'"),
     (["run", "paper-circle", "--solver", "x"], "unknown solver 'x'"),
-    (["export-qps", "paper-circle"], "--out"),
     (["bench", "--qp-set", "/nonexistent/folder"], "no .npz QP files"),
     (["bench", "--suite", "/nonexistent.toml"], "does not exist"),
 ])

@@ -116,10 +116,10 @@ def test_a_valid_suite_reads_typed_values(tmp_path):
      "--solvers daqp,osqp"),
     (["--scenarios", ","], "--scenarios ',' names no scenario"),
     (["--formulations", " "], "--formulations ' ' names no formulation"),
-    (["--seed", "-1"], "--seed must be non-negative, got '-1'"),
-    (["--seed", "x"], "--seed must be a non-negative integer, got 'x'"),
-    (["--tol", "inf"], "--tol must be a finite positive number, got 'inf'"),
-    (["--tol", "nan"], "--tol must be a finite positive number, got 'nan'"),
+    (["--seed", "-1"], "argument --seed: must be a non-negative integer, got '-1'"),
+    (["--seed", "x"], "argument --seed: must be a non-negative integer, got 'x'"),
+    (["--tol", "inf"], "argument --tol: must be a finite positive number, got 'inf'"),
+    (["--tol", "nan"], "argument --tol: must be a finite positive number, got 'nan'"),
 ])
 def test_bad_bench_options(tmp_path, capsys, argv, fragment):
     err = fails(["bench", *argv, "--out", tmp_path / "o"], capsys)
@@ -191,8 +191,9 @@ def test_a_qp_set_path_without_qps(tmp_path, capsys, where, fragment):
 # ------------------------------------------------------------------ --duration
 @pytest.mark.parametrize(("argv", "fragment"), [
     (["run", "paper-circle", "--duration", "inf"],
-     "--duration must be a finite positive number, got 'inf'"),
-    (["run", "paper-circle", "--duration", "nan"], "--duration must be a finite positive"),
+     "argument --duration: must be a finite positive number, got 'inf'"),
+    (["run", "paper-circle", "--duration", "nan"],
+     "argument --duration: must be a finite positive"),
     (["run", "paper-circle", "--duration", "1e-9"], "--duration 1e-09 s is shorter than one "
      "control step of paper-circle (dt = 0.1 s); give at least 0.1"),
     (["run", "paper-circle", "--duration", "0.04"], "--duration 0.04 s is shorter than one"),
@@ -203,7 +204,7 @@ def test_a_qp_set_path_without_qps(tmp_path, capsys, where, fragment):
     (["bench", "--solvers", "daqp", "--duration", "1e-9"], "--duration 1e-09 s is shorter than "
      "one control step of paper-circle"),
     (["bench", "--solvers", "daqp", "--scenarios", "paper-figure8", "--duration", "inf"],
-     "--duration must be a finite positive number"),
+     "argument --duration: must be a finite positive number"),
 ])
 def test_bad_durations(tmp_path, capsys, argv, fragment):
     err = fails([*argv, "--out", tmp_path / "o"], capsys)
@@ -363,3 +364,113 @@ def test_update_readme_rewrites_its_section(tmp_path, capsys):
     assert text.startswith("# Bench\n<!-- s:begin -->\n")
     assert text.endswith("<!-- s:end -->\ntail\n")
     assert "old" not in text and "daqp" in text
+
+
+# ------------------------------------------------------------------ rough edges (issue 15: 7)
+def test_a_misspelled_option_names_the_command_and_the_closest_option(capsys):
+    err = fails(["run", "paper-circle", "--sovler", "daqp"], capsys)
+    assert err.startswith("nmpc-vpc run: error: unrecognized option '--sovler' (did you mean "
+                          "--solver?)")
+    err = fails(["bench", "--horizns=3"], capsys)
+    assert "nmpc-vpc bench: error: unrecognized option '--horizns=3' (did you mean " \
+           "--horizons?)" in err
+    with pytest.raises(SystemExit) as exc:
+        main(["rn", "paper-circle"])
+    assert exc.value.code == 2 and "(did you mean run?)" in capsys.readouterr().err
+
+
+def test_names_are_case_insensitive_and_misspelled_ones_get_a_suggestion(tmp_path, capsys):
+    import numpy as np
+
+    assert main(["run", "Paper-Circle", "--solver", "DAQP", "--formulation", "LTV",
+                 "--duration", "0.3", "--no-plots", "--out", str(tmp_path)]) == 0
+    meta = np.load(tmp_path / "result.npz")["meta_json"]
+    assert '"solver": "daqp"' in str(meta) and '"scenario": "paper-circle"' in str(meta)
+    assert "unknown solver 'dapq' (did you mean daqp?); legal: daqp" in \
+        fails(["run", "paper-circle", "--solver", "dapq"], capsys)
+    assert "unknown scenario 'paper-circel' (did you mean paper-circle?)" in \
+        fails(["bench", "--scenarios", "paper-circel"], capsys)
+
+
+def test_a_bad_number_names_its_option_once(capsys):
+    err = fails(["run", "paper-circle", "--horizon", "0"], capsys)
+    assert err == "nmpc-vpc run: error: argument --horizon: must be a positive integer, got '0'"
+
+
+@pytest.mark.parametrize("cmd", ["run", "export-qps"])
+def test_help_lists_every_scenario(cmd, capsys):
+    from nmpc_vpc.scenarios import available_scenarios
+
+    with pytest.raises(SystemExit):
+        main([cmd, "--help"])
+    words = capsys.readouterr().out.replace(",", " ").split()
+    assert all(name in words for name in available_scenarios())
+
+
+def test_bench_help_lists_readme(capsys):
+    with pytest.raises(SystemExit):
+        main(["bench", "--help"])
+    assert "--readme FILE" in capsys.readouterr().out
+
+
+def test_terminal_cost_none_overrides_the_scenario(tmp_path):
+    import json
+
+    import numpy as np
+
+    for cost, expected in (([], "riccati"), (["--terminal-cost", "none"], None)):
+        out = tmp_path / str(expected)
+        assert main(["run", "paper-figure8-tuned", "--duration", "0.2", "--no-plots", *cost,
+                     "--out", str(out)]) == 0
+        meta = json.loads(str(np.load(out / "result.npz")["meta_json"]))["meta"]
+        assert meta["terminal_cost"] == expected
+
+
+def test_export_qps_has_a_default_folder(tmp_path, monkeypatch, capsys):
+    monkeypatch.chdir(tmp_path)
+    assert main(["export-qps", "paper-circle", "--duration", "0.3"]) == 0
+    assert len(list((tmp_path / "results" / "qps-paper-circle").glob("*.npz"))) == 3
+
+
+def test_update_readme_does_not_apply_to_a_qp_set(tmp_path, capsys):
+    err = fails(["bench", "--qp-set", tmp_path, "--update-readme", "--suite", "x.toml"], capsys)
+    assert "--update-readme writes the closed-loop head-to-head table; it does not apply to " \
+           "--qp-set" in err
+
+
+def test_a_run_replaces_the_files_of_the_previous_run_and_keeps_yours(tmp_path, capsys):
+    out = tmp_path / "out"
+    assert main(["run", "paper-circle", "--duration", "0.3", "--solver", "osqp",
+                 "--out", str(out)]) == 0
+    first = sorted(p.name for p in (out / "figures").glob("*.png"))
+    assert first and all("osqp" in name for name in first)
+    (out / "notes.txt").write_text("mine")
+    capsys.readouterr()
+    assert main(["run", "paper-circle", "--duration", "0.3", "--solver", "daqp",
+                 "--out", str(out)]) == 0
+    assert "removed the 8 files of the previous run there" in capsys.readouterr().err
+    second = sorted(p.name for p in (out / "figures").glob("*.png"))
+    assert len(second) == len(first) and not any("osqp" in name for name in second)
+    assert (out / "notes.txt").read_text() == "mine"
+
+
+def test_an_export_replaces_the_qps_of_the_previous_export(tmp_path):
+    out = tmp_path / "qps"
+    assert main(["export-qps", "paper-circle", "--duration", "0.5", "--out", str(out)]) == 0
+    assert main(["export-qps", "paper-circle", "--duration", "0.2", "--out", str(out)]) == 0
+    assert len(list(out.glob("*.npz"))) == 2  # not the 5 of the first export
+
+
+def test_a_crafted_record_removes_nothing_outside_its_folder(tmp_path):
+    import json
+
+    from nmpc_vpc.outputs import MANIFEST, OutputFolder
+
+    victim = tmp_path / "victim.txt"
+    victim.write_text("keep")
+    folder = tmp_path / "out"
+    folder.mkdir()
+    (folder / MANIFEST).write_text(json.dumps(
+        {"files": ["../victim.txt", str(victim), "sub/../../victim.txt"]}))
+    assert OutputFolder(folder).clear_previous() == []
+    assert victim.read_text() == "keep"
