@@ -6,7 +6,7 @@ Mobile Robot Using Varying-Parameter Convergent Differential Neural Network".
 
 __version__ = "0.1.0"
 
-from . import models, references, scenarios
+from . import models, notices, references, scenarios
 from .controller import NMPC
 from .errors import (
     BoundsOrderError,
@@ -76,6 +76,7 @@ __all__ = [
     "available_solvers",
     "make_solver",
     "models",
+    "notices",
     "references",
     "register_solver",
     "scenarios",

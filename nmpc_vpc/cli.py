@@ -11,6 +11,7 @@ files owns its output folder's previous outputs (:mod:`nmpc_vpc.outputs`).
 from __future__ import annotations
 
 import argparse
+import logging
 import shlex
 import sys
 import tempfile
@@ -21,6 +22,7 @@ from typing import Any
 
 from .cliargs import HelpFormatter, Parser, check_names, positive, unrecognized
 from .errors import NmpcVpcError, UsageError  # UsageError stays importable from here
+from .notices import LOGGER, notices_shown
 from .outputs import MANIFEST, OutputFolder
 
 DEFAULTS: dict[str, Any] = {
@@ -127,7 +129,7 @@ def _progress(total: int, desc: str):
     from tqdm import tqdm
 
     return tqdm(total=total, desc=desc, delay=1.0, file=sys.stderr, leave=False,
-                dynamic_ncols=True)
+                dynamic_ncols=True, disable=LOGGER.getEffectiveLevel() > logging.INFO)
 
 
 def _out_dir(path: str | None, default: str) -> Path:
@@ -147,8 +149,8 @@ def _out_dir(path: str | None, default: str) -> Path:
     folder = OutputFolder(out)
     removed = folder.clear_previous()
     if removed:
-        print(f"{out}: removed the {len(removed)} files of the previous run there (listed in "
-              f"{MANIFEST}; other files are kept)", file=sys.stderr)
+        LOGGER.info("%s: removed the %d files of the previous run there (listed in %s; other "
+                    "files are kept)", out, len(removed), MANIFEST)
     _WRITING.append(folder)
     return out
 
@@ -566,6 +568,9 @@ def build_parser() -> argparse.ArgumentParser:
         p = sub.add_parser(name, help=help_, description=help_, epilog=_EPILOGS[name],
                            formatter_class=raw)
         p.set_defaults(func=func)
+        p.add_argument("-q", "--quiet", action="store_true",
+                       help="no progress bars and no notices (a one-time compilation, the "
+                            "previous run's files replaced) on standard error")
         return p
 
     p = command("solvers", "list the solver registry with versions and capabilities",
@@ -667,7 +672,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
     args.command_line = _command_line(argv)
     try:
-        return func(args)
+        with notices_shown(not args.quiet):  # compilation, replaced outputs (notices.py)
+            return func(args)
     except (UsageError, NmpcVpcError) as exc:
         print(f"nmpc-vpc {args.command}: error: {exc}", file=sys.stderr)
         return 2

@@ -28,6 +28,7 @@ from pathlib import Path
 import casadi as ca
 
 from .errors import ModelError
+from .notices import compiling
 
 
 def cache_dir() -> Path:
@@ -76,7 +77,7 @@ def compile_library(fn: ca.Function) -> Path:
                       f"({problem}); rebuilding it.", RuntimeWarning, stacklevel=3)
         remove_entry(lib)
     directory.mkdir(parents=True, exist_ok=True)
-    with tempfile.TemporaryDirectory(dir=directory) as tmp:
+    with compiling(directory), tempfile.TemporaryDirectory(dir=directory) as tmp:
         gen = ca.CodeGenerator(f"{name}.c", {"with_header": False})
         gen.add(fn)
         gen.generate(tmp + os.sep)

@@ -45,7 +45,7 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
-from .codegen import compile_library, compiler, remove_entry
+from .codegen import cache_dir, compile_library, compiler, remove_entry
 from .errors import ModelError
 from .models import Model
 from .models.base import wrap_angle
@@ -55,6 +55,7 @@ from .models.error import (
     rotation,
     tracking_error,
 )
+from .notices import compiling
 from .qp import QP
 
 FORMULATIONS = ("paper", "ltv", "rti")
@@ -554,7 +555,9 @@ class BuildCache:
         key = (settings.key(), codegen, ref_key)
         entry = self._entries.get(key)
         if entry is None:
-            entry = Condensed(settings, codegen, fn)
+            where = "memory (codegen='buffer')" if codegen == "buffer" else cache_dir()
+            with compiling(where):  # one line if it takes more than a second (notices.py)
+                entry = Condensed(settings, codegen, fn)
             self._entries[key] = entry
             while len(self._entries) > self.maxsize:
                 self._entries.popitem(last=False)

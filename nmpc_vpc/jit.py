@@ -4,7 +4,9 @@ Every compiled kernel of nmpc-vpc is written in the subset of Python that numba
 compiles and that also runs, unchanged, as plain Python: with numba missing or
 disabled (``NMPC_VPC_NO_JIT=1``) :func:`njit` returns the function itself, so the
 same code serves both. Kernels are cached on disk (numba's ``cache=True``); the two
-helpers at the end keep those caches honest when a kernel's dependencies change.
+helpers at the end keep those caches honest when a kernel's dependencies change. A
+compilation of one of nmpc-vpc's kernels that lasts more than a second is announced on
+the logger ``"nmpc_vpc"`` (:mod:`nmpc_vpc.notices`).
 """
 
 from __future__ import annotations
@@ -15,6 +17,8 @@ import warnings
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
+
+from .notices import Announcement, compiling
 
 try:  # numba is a dependency, but a broken install must not break the toolkit
     if os.environ.get("NMPC_VPC_NO_JIT"):
@@ -31,6 +35,53 @@ except ImportError:  # pragma: no cover - exercised with NMPC_VPC_NO_JIT=1
             return f
 
         return wrap if not (args and callable(args[0])) else args[0]
+
+
+def _cache_path(obj: Any) -> str:
+    """Where numba caches a kernel (a dispatcher or a cfunc): NUMBA_CACHE_DIR, or the
+    ``__pycache__`` folders of the package."""
+    from numba.core import config
+
+    if config.CACHE_DIR:
+        return str(config.CACHE_DIR)
+    path = getattr(getattr(obj, "_cache", None), "cache_path", None)
+    return "__pycache__ of nmpc_vpc's modules" + (f", e.g. {path}" if path else "")
+
+
+_LISTENING = False
+
+
+def announce_compilations(package: str = __name__.partition(".")[0]) -> None:
+    """Announce numba's compilations of the kernels of ``package`` that last (one line
+    each, through :mod:`nmpc_vpc.notices`); called once, when this module is imported."""
+    global _LISTENING
+    if not HAVE_NUMBA or _LISTENING:
+        return
+    _LISTENING = True
+    import threading
+
+    from numba.core import event
+
+    open_ = threading.local()
+
+    class Kernels(event.Listener):
+        def on_start(self, ev: Any) -> None:
+            dispatcher = (ev.data or {}).get("dispatcher")
+            module = getattr(getattr(dispatcher, "py_func", None), "__module__", "") or ""
+            note = (Announcement(_cache_path(dispatcher)).start()
+                    if module.partition(".")[0] == package else None)
+            open_.stack = [*getattr(open_, "stack", []), note]
+
+        def on_end(self, ev: Any) -> None:
+            stack = getattr(open_, "stack", [])
+            note = stack.pop() if stack else None
+            if note is not None:
+                note.stop()
+
+    event.register("numba:compile", Kernels())
+
+
+announce_compilations()
 
 
 def _digest(sources: Sequence[str]) -> str:
@@ -134,7 +185,8 @@ def cached_cfunc(signature: Any, sources: Sequence[str], tag: str, **options: An
         cf.enable_caching()
         _guard(cf._cache, f"{func.__module__}.{func.__name__}")
         _flush_if_stale([cf._cache], [*sources, func.__code__.co_filename], tag)
-        cf.compile()
+        with compiling(_cache_path(cf)):
+            cf.compile()
         return cf
 
     return wrap
