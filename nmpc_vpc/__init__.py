@@ -6,11 +6,12 @@ Mobile Robot Using Varying-Parameter Convergent Differential Neural Network".
 
 __version__ = "0.1.0"
 
-from . import models, references, scenarios
+from . import models, notices, references, scenarios
 from .controller import NMPC
 from .errors import (
     BoundsOrderError,
     FileFormatError,
+    LowSuccessWarning,
     ModelError,
     NonFiniteError,
     NotConvexError,
@@ -52,6 +53,7 @@ __all__ = [
     "BoundsOrderError",
     "ControllerOptions",
     "FileFormatError",
+    "LowSuccessWarning",
     "Metrics",
     "ModelError",
     "NonFiniteError",
@@ -75,6 +77,7 @@ __all__ = [
     "available_solvers",
     "make_solver",
     "models",
+    "notices",
     "references",
     "register_solver",
     "scenarios",

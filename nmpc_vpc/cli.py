@@ -4,21 +4,26 @@
 (unknown solver, scenario, formulation, bad horizon or duration, a wrong suite file, a
 broken QP file, an output path that cannot be written, a bad --scheduler, ...) print one
 line naming the option, file or key and what is legal, and exit with status 2, without a
-traceback. Arguments are checked before anything expensive runs.
+traceback. Arguments are checked before anything expensive runs. Each command that writes
+files owns its output folder's previous outputs (:mod:`nmpc_vpc.outputs`).
 """
 
 from __future__ import annotations
 
 import argparse
-import math
+import logging
 import shlex
 import sys
 import tempfile
+import textwrap
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
+from .cliargs import HelpFormatter, Parser, check_names, positive, unrecognized
 from .errors import NmpcVpcError, UsageError  # UsageError stays importable from here
+from .notices import LOGGER, notices_shown
+from .outputs import MANIFEST, OutputFolder
 
 DEFAULTS: dict[str, Any] = {
     "scenarios": "paper-circle,paper-figure8", "formulations": "ltv", "horizons": "3,20",
@@ -28,40 +33,13 @@ DEFAULTS: dict[str, Any] = {
 MAX_STEPS = 10**7
 #: Seconds to wait for a --scheduler to answer.
 SCHEDULER_TIMEOUT = 5.0
-
-
-class _Parser(argparse.ArgumentParser):
-    """An ArgumentParser whose errors are one line: ``nmpc-vpc CMD: error: ...``."""
-
-    def error(self, message: str) -> None:  # type: ignore[override]
-        self.exit(2, f"{self.prog}: error: {message}\n")
+#: The output folders of the running command (their records are written at its end).
+_WRITING: list[OutputFolder] = []
 
 
 # ---------------------------------------------------------------------------- validation
 def _split(text: str | None) -> list[str]:
     return [t.strip() for t in (text or "").split(",") if t.strip()]
-
-
-def _check_names(kind: str, names: Sequence[str]) -> list[str]:
-    from .bench.suites import legal_names
-
-    legal = legal_names(kind)
-    for n in names:
-        if n not in legal:
-            raise UsageError(f"unknown {kind} {n!r}; legal: {', '.join(legal)}")
-    return list(names)
-
-
-def _check_solvers(names: Sequence[str]) -> list[str]:
-    return _check_names("solver", names)
-
-
-def _check_scenarios(names: Sequence[str]) -> list[str]:
-    return _check_names("scenario", names)
-
-
-def _check_formulations(names: Sequence[str]) -> list[str]:
-    return _check_names("formulation", names)
 
 
 def _names(cfg: dict[str, Any], key: str, where: dict[str, str]) -> list[str]:
@@ -147,32 +125,11 @@ def check_scheduler(address: str) -> str:
     return address
 
 
-def _positive(kind: type, what: str, zero: bool = False) -> Callable[[str], Any]:
-    """An argparse type: a positive (``zero``: non-negative) int, or a finite float."""
-    sign = "non-negative" if zero else "positive"
-    noun = "integer" if kind is int else "number"
-
-    def parse(text: str) -> Any:
-        try:
-            value = kind(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"{what} must be a {sign} {noun}, got {text!r}"
-                                             ) from None
-        if kind is float and not math.isfinite(value):
-            raise argparse.ArgumentTypeError(f"{what} must be a finite {sign} number, got "
-                                             f"{text!r}")
-        if not (value >= 0 if zero else value > 0):
-            raise argparse.ArgumentTypeError(f"{what} must be {sign}, got {text!r}")
-        return value
-
-    return parse
-
-
 def _progress(total: int, desc: str):
     from tqdm import tqdm
 
     return tqdm(total=total, desc=desc, delay=1.0, file=sys.stderr, leave=False,
-                dynamic_ncols=True)
+                dynamic_ncols=True, disable=LOGGER.getEffectiveLevel() > logging.INFO)
 
 
 def _out_dir(path: str | None, default: str) -> Path:
@@ -189,6 +146,12 @@ def _out_dir(path: str | None, default: str) -> Path:
     except OSError as exc:
         raise UsageError(f"{what} cannot be written ({exc.strerror or exc}); give a folder you "
                          "can write to") from None
+    folder = OutputFolder(out)
+    removed = folder.clear_previous()
+    if removed:
+        LOGGER.info("%s: removed the %d files of the previous run there (listed in %s; other "
+                    "files are kept)", out, len(removed), MANIFEST)
+    _WRITING.append(folder)
     return out
 
 
@@ -222,20 +185,20 @@ def _command_line(argv: Sequence[str] | None) -> str:
 def cmd_solvers(args: argparse.Namespace) -> int:
     from .bench.report import text_table, write_json
     from .solvers import available_solvers, solver_info
-
-    def yes(flag: bool) -> str:
-        return "yes" if flag else "-"
+    from .solvers.registry import builtin_solvers
+    from .solvers.table import COLUMNS, LEGEND, readme_block, solver_rows
 
     json_path = _out_file(args.json, "--json") if args.json else None
+    if args.update_readme:
+        readme = _readme_section(Path(args.readme), "solvers")
     infos = [solver_info(n) for n in available_solvers(include_qpsolvers=args.qpsolvers)]
     if json_path is not None:
         _write("--json", json_path, lambda p: write_json([i.as_dict() for i in infos], p))
-    rows = [[i.name, i.kind, i.version or "?", yes(i.warm_start), yes(i.duals),
-             yes(i.detects_infeasibility), yes(i.stateful_update),
-             "sparse" if i.sparse else "dense", yes(i.neural), yes(i.convergent)]
-            for i in infos]
-    print(text_table(rows, ["solver", "kind", "version", "warm", "duals", "infeas.",
-                            "stateful", "matrices", "neural", "convergent"]))
+    print(text_table(solver_rows(infos, versions=True), [*COLUMNS, "version"]))
+    print("\n" + textwrap.fill(LEGEND, 100))
+    if args.update_readme:  # the built-ins only: what any installation has
+        _update_readme(readme, "solvers", readme_block([solver_info(n)
+                                                         for n in builtin_solvers()]))
     return 0
 
 
@@ -243,15 +206,17 @@ def _scenario_run(args: argparse.Namespace) -> tuple[Any, dict[str, Any]]:
     """The scenario of ``run`` / ``export-qps`` and the controller options given."""
     from .scenarios import get_scenario
 
-    _check_scenarios([args.scenario])
-    _check_solvers([args.solver])
+    (args.scenario,) = check_names("scenario", [args.scenario])
+    (args.solver,) = check_names("solver", [args.solver])
     if args.formulation:
-        _check_formulations([args.formulation])
+        (args.formulation,) = check_names("formulation", [args.formulation])
     sc = get_scenario(args.scenario)
     _check_duration(args.duration, [sc], "--duration")
+    terminal = getattr(args, "terminal_cost", None)
+    if terminal == "none":  # no terminal cost, whatever the scenario's
+        sc, terminal = sc.replace(controller={"terminal_cost": None}), None
     given = {"formulation": args.formulation, "horizon": args.horizon,
-             "control_horizon": args.control_horizon,
-             "terminal_cost": getattr(args, "terminal_cost", None)}
+             "control_horizon": args.control_horizon, "terminal_cost": terminal}
     opts = {k: v for k, v in given.items() if v is not None}
     n = opts.get("horizon", sc.controller.get("horizon", 3))
     nu = opts.get("control_horizon", sc.controller.get("control_horizon", 2))
@@ -321,18 +286,22 @@ def _resolve_bench(args: argparse.Namespace) -> tuple[dict[str, Any], dict[str, 
 def cmd_bench(args: argparse.Namespace) -> int:
     from .solvers import available_solvers
 
+    if args.qp_set and args.update_readme:
+        raise UsageError("--update-readme writes the closed-loop head-to-head table; it does "
+                         "not apply to --qp-set")
     cfg, where = _resolve_bench(args)
-    solvers = _check_solvers(_names(cfg, "solvers", where) if "solvers" in cfg
+    solvers = check_names("solver", _names(cfg, "solvers", where) if "solvers" in cfg
                              else available_solvers())
     if args.qp_set:
         from .bench.qpset import load_qp_set
 
         problems = load_qp_set(args.qp_set)  # FileFormatError: one line, exit 2
-        return _bench_qp_set(args, cfg, solvers, problems, _out_dir(args.out, "results/bench"))
+        return _bench_qp_set(args, cfg, where, solvers, problems,
+                             _out_dir(args.out, "results/bench"))
     from .bench.closed_loop import RunConfig
 
-    scenarios = _check_scenarios(_names(cfg, "scenarios", where))
-    formulations = _check_formulations(_names(cfg, "formulations", where))
+    scenarios = check_names("scenario", _names(cfg, "scenarios", where))
+    formulations = check_names("formulation", _names(cfg, "formulations", where))
     horizons = _check_horizons(str(cfg["horizons"]), int(cfg["control_horizon"]))
     from .scenarios import get_scenario
 
@@ -346,7 +315,7 @@ def cmd_bench(args: argparse.Namespace) -> int:
                for sc in scenarios for f in formulations for n in horizons
                for s in solvers for r in range(repeat)]
     if args.update_readme:
-        _readme_section(args)
+        _bench_readme(args)
     if args.scheduler is not None:
         args.scheduler = check_scheduler(args.scheduler)
     return _bench_closed_loop(args, configs, _out_dir(args.out, "results/bench"))
@@ -418,19 +387,18 @@ def _bench_closed_loop(args: argparse.Namespace, configs, out: Path) -> int:
     (out / "report.md").write_text(closed_loop_markdown(rows, machine, args.command_line,
                                                         plots))
     if args.update_readme:
-        _update_readme(args, rows, machine)
+        from .bench.report import head_to_head_markdown
+
+        _update_readme(_bench_readme(args), Path(args.suite).stem,
+                       head_to_head_markdown(rows, machine, args.command_line))
     failed = sum(1 for r in rows if r["error"])
     print(f"wrote {out / 'results.csv'}, results.json, report.md and {len(plots)} plots in "
           f"{out}" + (f"; {failed} runs failed (see the error column)" if failed else ""))
     return 0
 
 
-def _readme_section(args: argparse.Namespace) -> tuple[Path, str, str]:
-    """The README and the markers of the section --update-readme rewrites (checked)."""
-    if not args.suite:
-        raise UsageError("--update-readme needs --suite (its name marks the README section)")
-    readme = Path(args.readme)
-    name = Path(args.suite).stem
+def _readme_section(readme: Path, name: str) -> Path:
+    """``readme``, checked to hold the section ``<!-- NAME:begin -->`` ... ``end``."""
     begin, end = f"<!-- {name}:begin -->", f"<!-- {name}:end -->"
     try:
         text = readme.read_text(encoding="utf-8") if readme.is_file() else ""
@@ -438,21 +406,25 @@ def _readme_section(args: argparse.Namespace) -> tuple[Path, str, str]:
         raise UsageError(f"{readme} cannot be read ({exc})") from None
     if text.count(begin) != 1 or text.count(end) != 1 or text.index(begin) > text.index(end):
         raise UsageError(f"{readme} has no section {begin} ... {end} (once each, in that "
-                         "order)")
-    return readme, begin, end
+                         "order); give the file with --readme")
+    return readme
 
 
-def _update_readme(args: argparse.Namespace, rows: list[dict[str, Any]],
-                   machine: dict[str, Any]) -> None:
-    """Write the head-to-head table between ``<!-- SUITE:begin/end -->`` in the README."""
-    from .bench.report import head_to_head_markdown
+def _bench_readme(args: argparse.Namespace) -> Path:
+    """The README bench --update-readme rewrites (its section is named by --suite)."""
+    if not args.suite:
+        raise UsageError("--update-readme needs --suite (its name marks the README section)")
+    return _readme_section(Path(args.readme), Path(args.suite).stem)
 
-    readme, begin, end = _readme_section(args)
+
+def _update_readme(readme: Path, name: str, block: str) -> None:
+    """Write ``block`` between ``<!-- NAME:begin -->`` and ``<!-- NAME:end -->``."""
+    begin, end = f"<!-- {name}:begin -->", f"<!-- {name}:end -->"
     text = readme.read_text(encoding="utf-8")
     head, rest = text.split(begin)
     _, tail = rest.split(end)
-    block = head_to_head_markdown(rows, machine, args.command_line)
-    readme.write_text(f"{head}{begin}\n{block}\n{end}{tail}")
+    _write("--readme", readme, lambda p: p.write_text(f"{head}{begin}\n{block}\n{end}{tail}",
+                                                        encoding="utf-8"))
     print(f"updated {readme}")
 
 
@@ -475,10 +447,16 @@ def _print_profile(rows: list[dict[str, Any]]) -> None:
                              "check [us]", "glue [us]"]))
 
 
-def _bench_qp_set(args: argparse.Namespace, cfg: dict[str, Any], solvers: list[str],
-                  problems: list[tuple[str, Any]], out: Path) -> int:
+def _bench_qp_set(args: argparse.Namespace, cfg: dict[str, Any], where: dict[str, str],
+                  solvers: list[str], problems: list[tuple[str, Any]], out: Path) -> int:
     from .bench.machine import machine_info
-    from .bench.qpset import COLUMNS, aggregate, performance_profiles, run_qp_set
+    from .bench.qpset import (
+        COLUMNS,
+        aggregate,
+        performance_profiles,
+        run_qp_set,
+        sequence_reason,
+    )
     from .bench.report import (
         QPSET_HEADER,
         profile_figure,
@@ -491,14 +469,28 @@ def _bench_qp_set(args: argparse.Namespace, cfg: dict[str, Any], solvers: list[s
     )
 
     tol, repeat = float(cfg["tol"]), int(cfg["repeat"])
+    reason = sequence_reason(problems)
+    if "warm" in where:  # --warm, --cold or the suite file's choice
+        warm = bool(cfg["warm"])
+        given = where["warm"].rstrip(" =") if where["warm"] != "--warm" else \
+            "--warm" if warm else "--cold"
+        mode = f"{'warm' if warm else 'cold'} ({given})"
+        if warm and reason is not None:
+            mode += ("; warm starts only between consecutive QPs of the same shape, "
+                     f"the files are not a sequence: {reason}")
+    else:
+        warm = reason is None
+        mode = ("warm: the files form a sequence (--cold to solve each from scratch)" if warm
+                else f"cold: the files are not a sequence, {reason} (--warm to carry warm "
+                     "starts between consecutive QPs of the same shape)")
     bar = _progress(len(problems) * len(solvers) * repeat, "qp-set")
     try:
-        rows = run_qp_set(problems, solvers, tol=tol, repeat=repeat, warm=bool(cfg["warm"]),
+        rows = run_qp_set(problems, solvers, tol=tol, repeat=repeat, warm=warm,
                           on_solve=lambda: bar.update(1))
     finally:
         bar.close()
     stats = aggregate(rows, tol)
-    print(f"{len(problems)} QPs from {args.qp_set}, tol = {tol:g}")
+    print(f"{len(problems)} QPs from {args.qp_set}, tol = {tol:g}; {mode}")
     print(text_table(qpset_table(stats), QPSET_HEADER))
     machine = machine_info()
     write_csv(rows, COLUMNS, out / "qpset_results.csv")
@@ -508,7 +500,8 @@ def _bench_qp_set(args: argparse.Namespace, cfg: dict[str, Any], solvers: list[s
     save_figure(profile_figure(taus, profiles, f"Performance profiles ({len(problems)} QPs)"),
                 out / "performance_profiles.png")
     (out / "qpset_report.md").write_text(
-        qpset_markdown(stats, machine, args.command_line, tol, ["performance_profiles.png"]))
+        qpset_markdown(stats, machine, args.command_line, tol, ["performance_profiles.png"],
+                       mode=mode))
     print(f"wrote qpset_results.csv, qpset_results.json, qpset_report.md and "
           f"performance_profiles.png in {out}")
     return 0
@@ -519,7 +512,7 @@ def cmd_export_qps(args: argparse.Namespace) -> int:
     from .simulate import simulate
 
     sc, opts = _scenario_run(args)
-    out = _out_dir(args.out, "")
+    out = _out_dir(args.out, f"results/qps-{args.scenario}")
     res = simulate(sc, solver=args.solver, duration=args.duration, record_qps=True, **opts)
     index = []
     for k, qp in enumerate(res.qps):
@@ -561,18 +554,23 @@ _EPILOGS = {
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of ``nmpc-vpc`` (exposed for documentation and tests)."""
     from . import __version__
+    from .scenarios import available_scenarios
 
-    raw = argparse.RawDescriptionHelpFormatter
-    parser = _Parser(prog="nmpc-vpc", formatter_class=raw,
+    scenarios = f"one of {', '.join(available_scenarios())} (case does not matter)"
+    raw = HelpFormatter
+    parser = Parser(prog="nmpc-vpc", formatter_class=raw,
                      description="Nonlinear MPC with pluggable QP solvers; reproduces and "
                      "corrects Hu et al. (2019).")
     parser.add_argument("--version", action="version", version=f"nmpc-vpc {__version__}")
-    sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=Parser)
 
     def command(name: str, help_: str, func) -> argparse.ArgumentParser:
         p = sub.add_parser(name, help=help_, description=help_, epilog=_EPILOGS[name],
                            formatter_class=raw)
         p.set_defaults(func=func)
+        p.add_argument("-q", "--quiet", action="store_true",
+                       help="no progress bars and no notices (a one-time compilation, the "
+                            "previous run's files replaced) on standard error")
         return p
 
     p = command("solvers", "list the solver registry with versions and capabilities",
@@ -580,19 +578,26 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--qpsolvers", action="store_true",
                    help="also list the solvers reachable as qpsolvers:<name>")
     p.add_argument("--json", metavar="FILE", help="also write the table as JSON")
+    p.add_argument("--update-readme", action="store_true",
+                   help="write the table of the built-in solvers into --readme (its "
+                        "<!-- solvers:begin/end --> section)")
+    p.add_argument("--readme", default="README.md", metavar="FILE",
+                   help="the README --update-readme rewrites (default README.md)")
 
     p = command("run", "one closed-loop run: summary table, figures, result file, report",
                 cmd_run)
-    p.add_argument("scenario", help="paper-circle, paper-figure8, sinusoid-bicycle, ...")
+    p.add_argument("scenario", help=scenarios)
     p.add_argument("--solver", default="daqp", help="any registered solver (default daqp)")
     p.add_argument("--formulation", help="paper, ltv or rti (default: the scenario's, rti)")
-    p.add_argument("--horizon", type=_positive(int, "--horizon"), help="prediction horizon N")
-    p.add_argument("--control-horizon", type=_positive(int, "--control-horizon"),
+    p.add_argument("--horizon", type=positive(int), help="prediction horizon N")
+    p.add_argument("--control-horizon", type=positive(int),
                    help="control horizon Nu <= N")
-    p.add_argument("--terminal-cost", choices=["riccati"], help="terminal cost")
-    p.add_argument("--duration", type=_positive(float, "--duration"),
+    p.add_argument("--terminal-cost", choices=["none", "riccati"],
+                   help="none, or riccati: e_N' P e_N with P from the Riccati equation "
+                        "(default: the scenario's)")
+    p.add_argument("--duration", type=positive(float),
                    help="seconds, at least one control step (default: the scenario's)")
-    p.add_argument("--tol", type=_positive(float, "--tol"), default=1e-6,
+    p.add_argument("--tol", type=positive(float), default=1e-6,
                    help="QP tolerance (default 1e-6)")
     p.add_argument("--out", help="output folder (default results/run-SCENARIO)")
     p.add_argument("--no-plots", action="store_true", help="skip the figures")
@@ -607,9 +612,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--scenarios", help=f"comma-separated (default {DEFAULTS['scenarios']})")
     p.add_argument("--formulations", help="comma-separated paper,ltv,rti (default ltv)")
     p.add_argument("--horizons", help="comma-separated, e.g. 3,10,20,50 (default 3,20)")
-    p.add_argument("--control-horizon", type=_positive(int, "--control-horizon"),
+    p.add_argument("--control-horizon", type=positive(int),
                    help="Nu for every horizon (default 2, the paper's)")
-    p.add_argument("--tol", type=_positive(float, "--tol"), help="QP tolerance (default 1e-6)")
+    p.add_argument("--tol", type=positive(float), help="QP tolerance (default 1e-6)")
     warm = p.add_mutually_exclusive_group()
     warm.add_argument("--warm", dest="warm", action="store_true", default=None,
                       help="warm starts and workspace reuse (default)")
@@ -619,15 +624,15 @@ def build_parser() -> argparse.ArgumentParser:
                    help="every controller steps through Python (compiled_step=False), so "
                         "that all solvers run the same glue; by default DAQP and vpcdnn "
                         "run the compiled step")
-    p.add_argument("--repeat", type=_positive(int, "--repeat"), help="runs per configuration")
-    p.add_argument("--seed", type=_positive(int, "--seed", zero=True),
+    p.add_argument("--repeat", type=positive(int), help="runs per configuration")
+    p.add_argument("--seed", type=positive(int, zero=True),
                    help="noise seed, >= 0 (recorded)")
-    p.add_argument("--duration", type=_positive(float, "--duration"),
+    p.add_argument("--duration", type=positive(float),
                    help="seconds per run (default: the scenario's)")
     p.add_argument("--qp-set", metavar="PATH",
                    help="benchmark on a folder of qpsolvers .npz QPs instead")
     p.add_argument("--suite", metavar="FILE", help="a suite file (benchmarks/suites/*.toml)")
-    p.add_argument("--jobs", type=_positive(int, "--jobs"), default=1,
+    p.add_argument("--jobs", type=positive(int), default=1,
                    help="local processes for independent runs (default 1)")
     p.add_argument("--scheduler", metavar="ADDRESS",
                    help="run on an existing Dask cluster, tcp://HOST:PORT (e.g. "
@@ -636,19 +641,20 @@ def build_parser() -> argparse.ArgumentParser:
                    help="print where the time of a step goes (build / solve / glue)")
     p.add_argument("--update-readme", action="store_true",
                    help="write the head-to-head table into --readme (section named by --suite)")
-    p.add_argument("--readme", default="benchmarks/README.md", help=argparse.SUPPRESS)
+    p.add_argument("--readme", default="benchmarks/README.md", metavar="FILE",
+                   help="the README --update-readme rewrites (default benchmarks/README.md)")
     p.add_argument("--out", help="output folder (default results/bench)")
 
     p = command("export-qps", "write the QPs of a closed-loop run as qpsolvers .npz files",
                 cmd_export_qps)
-    p.add_argument("scenario", help="paper-circle, paper-figure8, sinusoid-bicycle, ...")
-    p.add_argument("--out", required=True, help="output folder")
+    p.add_argument("scenario", help=scenarios)
+    p.add_argument("--out", help="output folder (default results/qps-SCENARIO)")
     p.add_argument("--solver", default="daqp", help="solver of the run (default daqp)")
     p.add_argument("--formulation", help="paper, ltv or rti")
-    p.add_argument("--horizon", type=_positive(int, "--horizon"))
-    p.add_argument("--control-horizon", type=_positive(int, "--control-horizon"))
-    p.add_argument("--duration", type=_positive(float, "--duration"), help="seconds")
-    p.add_argument("--every", type=_positive(int, "--every"), default=1,
+    p.add_argument("--horizon", type=positive(int))
+    p.add_argument("--control-horizon", type=positive(int))
+    p.add_argument("--duration", type=positive(float), help="seconds")
+    p.add_argument("--every", type=positive(int), default=1,
                    help="keep every k-th QP (default 1)")
     return parser
 
@@ -656,17 +662,24 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``nmpc-vpc`` console script."""
     parser = build_parser()
-    args = parser.parse_args(argv)
+    args, extra = parser.parse_known_args(argv)
+    if extra:
+        print(unrecognized(parser, getattr(args, "command", None), extra), file=sys.stderr)
+        return 2
     func: Callable[[argparse.Namespace], int] | None = getattr(args, "func", None)
     if func is None:
         parser.print_help()
         return 2
     args.command_line = _command_line(argv)
     try:
-        return func(args)
+        with notices_shown(not args.quiet):  # compilation, replaced outputs (notices.py)
+            return func(args)
     except (UsageError, NmpcVpcError) as exc:
         print(f"nmpc-vpc {args.command}: error: {exc}", file=sys.stderr)
         return 2
+    finally:  # what this run wrote, for the next run into the same folder (outputs.py)
+        while _WRITING:
+            _WRITING.pop().record(args.command_line)
 
 
 if __name__ == "__main__":  # pragma: no cover

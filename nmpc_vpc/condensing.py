@@ -30,9 +30,10 @@ from pathlib import Path
 import casadi as ca
 import numpy as np
 
-from .codegen import compile_library, compiler, remove_entry
+from .codegen import cache_dir, compile_library, compiler, remove_entry
 from .errors import ModelError
 from .formulations.base import Formulation
+from .notices import compiling
 from .qp import QP
 
 #: The build function's inputs, in order: the measured state, the previous formulation
@@ -309,7 +310,9 @@ class BuildCache:
         key = (formulation.key(), codegen)
         entry = self._entries.get(key)
         if entry is None:
-            entry = Condensed(formulation, codegen)
+            where = "memory (codegen='buffer')" if codegen == "buffer" else cache_dir()
+            with compiling(where):  # one line if it takes more than a second (notices.py)
+                entry = Condensed(formulation, codegen)
             self._entries[key] = entry
             while len(self._entries) > self.maxsize:
                 self._entries.popitem(last=False)
