@@ -23,6 +23,8 @@ from .errors import (
 )
 from .limits import Bounds
 from .metrics import Metrics
+from .models import Model
+from .problem import Constraint, Problem
 from .qp import QP, Residuals
 from .settings import ControllerOptions
 from .simulate import SimResult, simulate
@@ -51,14 +53,17 @@ __all__ = [
     "Backend",
     "Bounds",
     "BoundsOrderError",
+    "Constraint",
     "ControllerOptions",
     "FileFormatError",
     "LowSuccessWarning",
     "Metrics",
+    "Model",
     "ModelError",
     "NonFiniteError",
     "NotConvexError",
     "NotSymmetricError",
+    "Problem",
     "QPResult",
     "QPValidationError",
     "RawSolution",

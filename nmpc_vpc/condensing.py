@@ -109,24 +109,42 @@ class Condensed:
         d = ca.SX.sym("d", nu * Nu)
         params = [f.stage_vector(t + k * f.dt, given[P * k:P * (k + 1)]) for k in range(N + 1)]
         D = [d[nu * i: nu * (i + 1)] for i in range(Nu)]
-        # Formulation input trajectory w_k = w_prev + sum_{i <= min(k, Nu-1)} Du_i (hold).
-        W, acc = [], w_prev
-        for k in range(N):
-            if k < Nu:
-                acc = acc + D[k]
-            W.append(acc)
+        # The formulation's input trajectory w_k, held after Nu (§3.1): the decision is
+        # the increments, w_k = w_prev + sum_{i <= min(k, Nu-1)} Du_i, or the inputs
+        # themselves, w_k = d_min(k, Nu-1) (then input bounds are simple bounds).
+        self.input_decision = inputs = f.decision == "inputs"
+        if inputs:
+            W = [D[min(k, Nu - 1)] for k in range(N)]
+            Du = [D[0] - w_prev] + [D[i] - D[i - 1] for i in range(1, Nu)]
+        else:
+            W, acc = [], w_prev
+            for k in range(N):
+                if k < Nu:
+                    acc = acc + D[k]
+                W.append(acc)
+            Du = D
         pieces = f.pieces(x, w_prev, W, params, plan_x, plan_u)
         Z, U = pieces.Z, pieces.U
         # ---- cost
         J = pieces.J
         R = ca.DM(f.increment_weight)
-        for i in range(Nu):
-            J = J + ca.bilin(R, D[i], D[i])
-        # ---- rows: input bounds and input rows on w_k, k < Nu (held afterwards)
+        if np.any(f.increment_weight):
+            for i in range(Nu):
+                J = J + ca.bilin(R, Du[i], Du[i])
+        # ---- rows: bounds on w_k, k < Nu (held afterwards), unless they are simple
+        # bounds; bounds on the increments when they are not; the input rows
         rows, names = [], []
         lb_w, ub_w = f.input_lb, f.input_ub
         for k in range(Nu):
             for i in range(nu):
+                if inputs:  # the increments' bounds, as rows
+                    if np.isfinite(f.du_ub[i]):
+                        rows.append(Du[k][i] - f.du_ub[i])
+                        names.append(f"dw[{k}][{i}] <= {f.du_ub[i]:g}")
+                    if np.isfinite(f.du_lb[i]):
+                        rows.append(f.du_lb[i] - Du[k][i])
+                        names.append(f"dw[{k}][{i}] >= {f.du_lb[i]:g}")
+                    continue
                 if np.isfinite(ub_w[i]):
                     rows.append(W[k][i] - ub_w[i])
                     names.append(f"w[{k}][{i}] <= {ub_w[i]:g}")
@@ -170,8 +188,9 @@ class Condensed:
         G = ca.jacobian(g, dec)
         h = -ca.substitute(g, dec, zero)
         Zv, Uv = ca.vertcat(*Z), ca.vertcat(*U)
-        lb = np.concatenate([np.tile(f.du_lb, Nu), np.zeros(ns)])
-        ub = np.concatenate([np.tile(f.du_ub, Nu), np.full(ns, np.inf)])
+        box_lb, box_ub = (f.input_lb, f.input_ub) if inputs else (f.du_lb, f.du_ub)
+        lb = np.concatenate([np.tile(box_lb, Nu), np.zeros(ns)])
+        ub = np.concatenate([np.tile(box_ub, Nu), np.full(ns, np.inf)])
         self.n_dec, self.n_slack, self.n_rows = int(dec.shape[0]), ns, int(g.shape[0])
         self.row_names = names
         self.lb, self.ub = lb, ub

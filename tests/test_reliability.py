@@ -113,10 +113,12 @@ def test_daqp_takes_read_only_and_broadcast_arrays():
 
 # ---------------------------------------------------------------- the closed loop
 def _bounded_robot():
-    """A differential drive that must keep moving forward: 0.1 <= v <= 0.5."""
-    m = nv.models.differential_drive()
+    """A differential drive that must keep moving forward: 0.1 <= v <= 0.5; with
+    wheel-speed rows, so that every QP has rows (and row multipliers to corrupt)."""
+    m = nv.models.differential_drive(wheel_speed_max=0.6)
     return nv.models.Model(m.name, m.x, m.u, m.ode, input_lb=[0.1, -1.0],
-                           input_ub=[0.5, 1.0], angle_states=m.angle_states, pose=m.pose,
+                           input_ub=[0.5, 1.0], input_rows=m.input_rows,
+                           angle_states=m.angle_states, pose=m.pose,
                            flat_input=m.flat_input, exact_step=m.exact_step,
                            params=m.params)
 

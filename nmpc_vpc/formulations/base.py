@@ -89,6 +89,10 @@ class Formulation(abc.ABC):
         matter): the real-time iteration's, §11.4.
     n_report : int
         Size of what :attr:`nmpc_vpc.StepInfo.error` shows.
+    decision : {"increments", "inputs"}
+        What the QP decides for the first ``Nu`` stages (§3.1): the input increments
+        (increment bounds are simple bounds, input bounds rows) or the inputs (the
+        other way round).
     """
 
     name: str
@@ -107,6 +111,7 @@ class Formulation(abc.ABC):
     heading: int | None = None
     linearizes: bool = False
     n_report: int = 0
+    decision: str = "increments"
 
     @property
     def nu(self) -> int:

@@ -47,6 +47,10 @@ class RTIFormulation(Formulation):
         self.du_lb, self.du_ub = r.du_lb, r.du_ub
         self.input_rows = m.input_rows
         self.increment_weight = r.R
+        # Simple bounds on what has them: the increments if they are bounded, else the
+        # inputs (§3.1).
+        bounded = np.isfinite(r.du_lb).any() or np.isfinite(r.du_ub).any()
+        self.decision = "increments" if bounded else "inputs"
         self.heading = None
         self._np = int(r.p.numel())
         self._ny = int(r.y.numel())

@@ -138,8 +138,9 @@ if HAVE_NUMBA:
     # sizes: state, input, formulation state, horizon, held inputs (Nu), decision, rows
     CTX_NX, CTX_NU, CTX_NZ, CTX_N, CTX_N_HELD, CTX_ND, CTX_M,
     # the report's size; flags: the heading's index for the "paper" formulation's input
-    # map (-1: none), QPs per step, linearize along the plan ("rti"), warm-start on
-    CTX_N_REPORT, CTX_HEADING, CTX_SQP, CTX_LINEARIZE, CTX_WARM,
+    # map (-1: none), QPs per step, linearize along the plan ("rti"), warm-start on,
+    # the decision is the inputs (not their increments)
+    CTX_N_REPORT, CTX_HEADING, CTX_SQP, CTX_LINEARIZE, CTX_WARM, CTX_INPUTS,
     # the memory and its length
     CTX_MEM, CTX_MEM_LEN,
     # the stage: its two entry points, its context, whether it reads the warm start,
@@ -147,7 +148,7 @@ if HAVE_NUMBA:
     CTX_STAGE_UPDATE, CTX_STAGE_SOLVE, CTX_STAGE, CTX_STAGE_WARM, CTX_WARM_BUF,
     # block offsets of the memory, then of the record (layout.Layout.bounds)
     CTX_MEM_BOUNDS,
-) = range(31)
+) = range(32)
 CTX_REC_BOUNDS = CTX_MEM_BOUNDS + len(MEMORY_BLOCKS) + 1
 CTX_LEN = CTX_REC_BOUNDS + len(RECORD_BLOCKS) + 1
 N_BUILD_IN, N_BUILD_OUT = len(BUILD_INPUTS), len(BUILD_OUTPUTS)
@@ -203,8 +204,8 @@ def step_kernel(ctx, x, t, rec):  # pragma: no cover - compiled
     warm = f64_array(ctx[CTX_WARM_BUF], 2 * nd + m)
     warm_given = 0
     if ctx[CTX_STAGE_WARM] and ctx[CTX_WARM] and block(mem, mb, MEM_FLAGS)[FLAG_WARM] != 0.0:
-        shifted_warm_start(mem, mb, ctx[CTX_N_HELD], nu, warm[:nd], warm[nd:nd + m],
-                           warm[nd + m:])
+        shifted_warm_start(mem, mb, ctx[CTX_N_HELD], nu, ctx[CTX_INPUTS], warm[:nd],
+                           warm[nd:nd + m], warm[nd + m:])
         warm_given = 1
     code, it = STEP_NOT_SOLVED, 0
     for it in range(ctx[CTX_SQP]):
@@ -382,8 +383,9 @@ class CompiledStep:
             _addr(self._timespec), _addr(self._params)]
         ctx[CTX_LB], ctx[CTX_UB] = _addr(c.lb), _addr(c.ub)
         ctx[CTX_PARAMS0] = _addr(c.outputs[OUT_PARAMS])
-        ctx[CTX_NX:CTX_WARM + 1] = [nx, nu, nz, N, problem.Nu, nd, m, problem.n_report,
-                                    heading, sqp_iters, problem.linearizes, warm_start]
+        ctx[CTX_NX:CTX_INPUTS + 1] = [nx, nu, nz, N, problem.Nu, nd, m, problem.n_report,
+                                      heading, sqp_iters, problem.linearizes, warm_start,
+                                      c.input_decision]
         ctx[CTX_MEM], ctx[CTX_MEM_LEN] = _addr(memory.array), memory.array.size
         ctx[CTX_MEM_BOUNDS:CTX_REC_BOUNDS] = memory.bounds
         ctx[CTX_REC_BOUNDS:CTX_LEN] = self.layout.bounds
@@ -409,7 +411,8 @@ class CompiledStep:
             return None
         nu, _, _, nd, m = self._sizes
         x, z, z_box = self._warm[:nd], self._warm[nd:nd + m], self._warm[nd + m:]
-        duals = shifted_warm_start(mem.array, mem.bounds, n_held, nu, x, z, z_box)
+        duals = shifted_warm_start(mem.array, mem.bounds, n_held, nu,
+                                   self.condensed.input_decision, x, z, z_box)
         return WarmStart(x.copy(), None, z.copy() if duals and m else None,
                          z_box.copy() if duals else None)
 

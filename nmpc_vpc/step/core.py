@@ -61,15 +61,21 @@ def linearization_plan(mem, bounds, N, out_x, out_u):  # pragma: no cover - comp
 
 
 @njit(cache=True, nogil=True)
-def shifted_warm_start(mem, bounds, n_held, nu, x, z, z_box):  # pragma: no cover - compiled
+def shifted_warm_start(mem, bounds, n_held, nu, inputs, x, z, z_box):  # pragma: no cover
     """The warm start of the next QP (§5.2): the last decision with its ``n_held``
-    input increments moved up one stage (the last one zero, the slacks kept) into
-    ``x``, and its multipliers into ``z``, ``z_box`` (zeros when it had none).
-    Returns whether it had multipliers."""
+    input blocks moved up one stage (the slacks kept) into ``x``, and its multipliers
+    into ``z``, ``z_box`` (zeros when it had none). The last block is zero when the
+    decision is the input increments (hold the input), repeated when it is the inputs
+    themselves (``inputs``, §3.1). Returns whether it had multipliers."""
     od = bounds[MEM_LAST_D]
     k = n_held * nu
     for i in range(x.shape[0]):
-        x[i] = mem[od + i + nu] if i < k - nu else (0.0 if i < k else mem[od + i])
+        if i < k - nu:
+            x[i] = mem[od + i + nu]
+        elif i < k:
+            x[i] = mem[od + i] if inputs else 0.0
+        else:
+            x[i] = mem[od + i]
     duals = mem[bounds[MEM_FLAGS] + FLAG_DUALS] == 1.0
     oz, ozb = bounds[MEM_LAST_Z], bounds[MEM_LAST_ZB]
     for i in range(z.shape[0]):

@@ -71,8 +71,9 @@ class PythonStep:
         mem, ws = self.memory, self._warm
         if not (self.warm_start and mem.has_warm):
             return None
-        duals = shifted_warm_start(mem.array, mem.bounds, self.problem.Nu, self.condensed.nu,
-                                   ws.x, self._warm_z, self._warm_zb)
+        c = self.condensed
+        duals = shifted_warm_start(mem.array, mem.bounds, self.problem.Nu, c.nu,
+                                   c.input_decision, ws.x, self._warm_z, self._warm_zb)
         ws.z = self._warm_z if duals and self._warm_z.size else None
         ws.z_box = self._warm_zb if duals else None
         return ws
