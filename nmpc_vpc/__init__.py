@@ -24,7 +24,7 @@ from .errors import (
 from .limits import Bounds
 from .metrics import Metrics
 from .models import Model
-from .problem import Constraint, Problem
+from .problem import Constraint, Parameters, Problem
 from .qp import QP, Residuals
 from .settings import ControllerOptions
 from .simulate import SimResult, simulate
@@ -63,6 +63,7 @@ __all__ = [
     "NonFiniteError",
     "NotConvexError",
     "NotSymmetricError",
+    "Parameters",
     "Problem",
     "QPResult",
     "QPValidationError",

@@ -75,6 +75,36 @@ class Constraint:
 
 
 @dataclass(frozen=True, eq=False)
+class Parameters:
+    """A named group of stage parameters and where its values come from (§11.2).
+
+    Parameters
+    ----------
+    symbols : casadi.SX
+        A column of pure symbols.
+    values : array_like, optional
+        Defaults, ``(n,)`` or ``(N + 1, n)`` (default: the model's ``p_default`` for the
+        model's parameters, zeros for the others), settable before any step
+        (:meth:`nmpc_vpc.NMPC.set_parameters` with ``name``).
+    function : casadi.Function, casadi.SX or callable, optional
+        ``t -> values`` at each stage's time instead: a CasADi function or expression of
+        :attr:`Problem.time` is compiled into the controller (free per step), a Python
+        callable is evaluated before each step.
+    name : str
+        The group's name (not ``"y_ref"`` or ``"y_ref_N"``).
+    vectorized : bool
+        A Python ``function`` takes the array of the ``N + 1`` stage times and returns
+        one row per stage (one call per step instead of ``N + 1``).
+    """
+
+    symbols: Any
+    values: Any = None
+    function: Any = None
+    name: str = "p"
+    vectorized: bool = False
+
+
+@dataclass(frozen=True, eq=False)
 class Problem:
     """A general NMPC problem (see the module docstring).
 
@@ -110,14 +140,16 @@ class Problem:
         State bounds as soft constraints (penalty ``soft_penalty``).
     constraints : sequence of Constraint
         General nonlinear constraints.
-    parameters : casadi.SX, optional
-        Every parameter symbol the cost and constraints use (default: the model's; the
-        model's must be among them).
+    parameters : casadi.SX, Parameters or sequence of Parameters, optional
+        Every parameter symbol the dynamics, cost and constraints use (default: the
+        model's; the model's must be among them): one group ``"p"`` (a column of
+        symbols, with ``parameter_values`` / ``parameter_function``), or named groups,
+        each with its own source (:class:`Parameters`).
     parameter_values : array_like, optional
-        Defaults, ``(np,)`` or ``(N + 1, np)`` (default: the model's ``p_default``, zeros
-        for the others).
-    parameter_function : casadi.Function or callable, optional
-        ``t -> p``: the parameters at each stage's time (compiled in when CasADi).
+        Defaults of the group ``"p"``, ``(np,)`` or ``(N + 1, np)`` (default: the
+        model's ``p_default``, zeros for the others).
+    parameter_function : casadi.Function, casadi.SX or callable, optional
+        ``t -> p``: the group ``"p"`` at each stage's time (compiled in when CasADi).
     time : casadi.SX, optional
         The time symbol of reference expressions.
     input_reference : casadi.SX, optional
@@ -218,7 +250,7 @@ class Resolved:
     state_lb: np.ndarray | None
     state_ub: np.ndarray | None
     constraints: tuple[Constraint, ...]
-    sources: dict[str, StageParameterBlock]  # "p", "y_ref", "y_ref_N"
+    sources: dict[str, StageParameterBlock]  # the parameter groups, "y_ref", "y_ref_N"
     input_reference: ca.SX | None
     report: ca.SX
     key: str
@@ -300,6 +332,47 @@ def _source(spec: Any, name: str, size: int, N: int, time: ca.SX | None, what: s
     return StageParameterBlock(name, size, arr)
 
 
+def _parameter_groups(pb: Problem) -> list[Parameters]:
+    """The problem's parameter groups, checked (see :class:`Parameters`)."""
+    given = pb.parameters
+    if given is None or isinstance(given, (ca.SX, ca.MX)):
+        if pb.parameter_function is not None and pb.parameter_values is not None:
+            raise ModelError("give Problem.parameter_values or Problem.parameter_function, "
+                             "not both.")
+        symbols = pb.model.p if given is None else given
+        if not int(ca.SX(symbols).numel()):
+            if pb.parameter_function is not None or pb.parameter_values is not None:
+                raise ModelError("Problem.parameter_values / parameter_function given, but "
+                                 "the problem has no parameters: declare them as "
+                                 "Problem.parameters (or Model.p).")
+            return []
+        groups = [Parameters(symbols, pb.parameter_values, pb.parameter_function, "p",
+                             bool(pb.vectorized))]
+    else:
+        groups = [given] if isinstance(given, Parameters) else list(given)
+        if pb.parameter_values is not None or pb.parameter_function is not None:
+            raise ModelError("Problem.parameters are groups (Parameters): give each group's "
+                             "values or function in it, not Problem.parameter_values / "
+                             "parameter_function.")
+    out, names = [], set()
+    for i, g in enumerate(groups):
+        if not isinstance(g, Parameters):
+            raise ModelError(f"Problem.parameters[{i}] must be a nmpc_vpc.Parameters (or "
+                             "give one casadi.SX column).")
+        what = f"Problem.parameters[{i}] ({g.name!r})"
+        if g.name in ("y_ref", "y_ref_N") or g.name in names or not g.name:
+            raise ModelError(f"{what}: the name must be unique and not 'y_ref' or "
+                             "'y_ref_N' (those are the references).")
+        if g.values is not None and g.function is not None:
+            raise ModelError(f"{what}: give values or a function, not both.")
+        sym = _column(g.symbols, f"{what}.symbols")
+        if not sym.is_valid_input():
+            raise ModelError(f"{what}.symbols must be pure symbols (casadi.SX.sym).")
+        names.add(g.name)
+        out.append(Parameters(sym, g.values, g.function, g.name, bool(g.vectorized)))
+    return out
+
+
 def _resolve(pb: Problem) -> Resolved:
     m = pb.model
     if not isinstance(m, Model):
@@ -321,11 +394,13 @@ def _resolve(pb: Problem) -> Resolved:
     if pb.discretization not in DISCRETIZATIONS:
         raise ModelError(f"Problem.discretization = {pb.discretization!r}: use one of "
                          f"{', '.join(DISCRETIZATIONS)}.")
-    # Parameters: the model's, and any the cost and constraints use besides.
-    p = m.p if pb.parameters is None else _column(pb.parameters, "Problem.parameters")
-    if not p.is_valid_input():
-        raise ModelError("Problem.parameters must be pure symbols (casadi.SX.sym).")
+    # Parameters: the model's, and any the cost and constraints use besides, by group.
+    groups = _parameter_groups(pb)
+    p = ca.vertcat(*[g.symbols for g in groups]) if groups else ca.SX(0, 1)
     npar = int(p.numel())
+    if len(ca.symvar(p)) != npar:
+        raise ModelError("Problem.parameters: a symbol appears twice (in one group or in "
+                         "two); each parameter is one symbol of one group.")
     default_p = np.zeros(npar)
     for j in range(m.npar):  # the model's parameters must be among the problem's
         found = [i for i in range(npar) if ca.is_equal(p[i], m.p[j])]
@@ -396,21 +471,23 @@ def _resolve(pb: Problem) -> Resolved:
             raise ModelError(f"{what}: penalty = {c.penalty!r}; give (quadratic, linear) >= 0.")
         cons.append(Constraint(expr, lo, hi, bool(c.soft), (float(pen[0]), float(pen[1])),
                                c.stages, c.name or f"h{i}"))
-    # Stage-parameter sources.
-    if pb.parameter_function is not None and pb.parameter_values is not None:
-        raise ModelError("give Problem.parameter_values or Problem.parameter_function, not "
-                         "both.")
-    by_function = pb.parameter_function is not None
+    # Stage-parameter sources: the groups in order (their symbols make p), the references.
     vec = bool(pb.vectorized)
-    sources = {
-        "p": _source(pb.parameter_function if by_function else pb.parameter_values, "p",
-                     npar, N, time, "Problem.parameter_function" if by_function
-                     else "Problem.parameter_values", default_p, vec),
+    sources, o = {}, 0
+    for g in groups:
+        n = int(g.symbols.numel())
+        spec, what = ((g.function, f"the function of parameters {g.name!r}")
+                      if g.function is not None else
+                      (g.values, f"the values of parameters {g.name!r}"))
+        sources[g.name] = _source(spec, g.name, n, N, time, what, default_p[o:o + n],
+                                  g.vectorized)
+        o += n
+    sources.update({
         "y_ref": _source(pb.reference, "y_ref", ny, N, time, "Problem.reference",
                          np.zeros(ny), vec),
         "y_ref_N": _source(pb.terminal_reference, "y_ref_N", nyN, N, time,
                            "Problem.terminal_reference", np.zeros(nyN), vec),
-    }
+    })
     u_ref = None
     if pb.input_reference is not None:
         u_ref = _column(pb.input_reference, "Problem.input_reference")

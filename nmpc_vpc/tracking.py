@@ -13,6 +13,7 @@ reference. The error formulations ``"ltv"`` and ``"paper"``
 from __future__ import annotations
 
 import hashlib
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -28,7 +29,7 @@ from .models.error import (
     rotation,
     tracking_error,
 )
-from .problem import Problem
+from .problem import Constraint, Parameters, Problem
 from .references import Reference
 
 REF_COLUMNS = 5  # x_r, y_r, theta_r, v_r, omega_r (see nmpc_vpc.references)
@@ -167,10 +168,15 @@ def reference_plan(model: Model, window: np.ndarray, x: np.ndarray, reference_in
     return plan, inputs
 
 
-def tracking_problem(settings: TrackingSettings, reference: Reference) -> Problem:
+def tracking_problem(settings: TrackingSettings, reference: Reference,
+                     parameters: Sequence[Parameters] = (),
+                     constraints: Sequence[Constraint] = (), name: str | None = None
+                     ) -> Problem:
     """The planar tracking problem of ``settings`` as a general :class:`Problem`.
 
-    Stage parameters: the reference sample ``(x_r, y_r, theta_r, v_r, omega_r)``. Stage
+    Stage parameters: the group ``"reference"``, the reference sample
+    ``(x_r, y_r, theta_r, v_r, omega_r)`` (compiled in for a CasADi curve), then any
+    further ``parameters`` the ``constraints`` use (obstacles, say). Stage
     outputs: the state's difference to the reference state (its pose, the other states
     against zero), the pose rotated into the path frame of the reference, angles
     wrapped; and, with ``Ru``, ``u - u_r``. Weights ``Q`` (and ``Ru``); at the terminal
@@ -227,8 +233,10 @@ def tracking_problem(settings: TrackingSettings, reference: Reference) -> Proble
         input_bounds=Bounds(s.input_lb, s.input_ub),
         increment_bounds=Bounds(s.du_lb, s.du_ub), state_bounds=state_bounds,
         soft_state_bounds=s.soft_states, soft_penalty=s.soft_penalty,
-        parameters=p, parameter_function=block.function if block.function is not None
-        else block.callable, input_reference=u_ref, discretization=s.discretization,
-        name=f"{m.name}-tracking", report=tracking_error(ca.vertcat(*[m.x[i] for i in pose]),
-                                                        p[0:3]),
-        initial_guess=initial_guess, vectorized=block.vectorized)
+        parameters=[Parameters(p, function=block.function if block.function is not None
+                               else block.callable, name="reference",
+                               vectorized=block.vectorized), *parameters],
+        constraints=tuple(constraints), input_reference=u_ref,
+        discretization=s.discretization, name=name or f"{m.name}-tracking",
+        report=tracking_error(ca.vertcat(*[m.x[i] for i in pose]), p[0:3]),
+        initial_guess=initial_guess)

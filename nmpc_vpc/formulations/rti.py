@@ -42,7 +42,7 @@ class RTIFormulation(Formulation):
         self.model = m = pb.model
         self.N, self.Nu, self.dt = r.N, r.Nu, r.dt
         self.nz = m.nx
-        self.blocks = tuple(r.sources[k] for k in ("p", "y_ref", "y_ref_N"))
+        self.blocks = tuple(r.sources.values())  # the parameter groups, y_ref, y_ref_N
         self.input_lb, self.input_ub = r.input_lb, r.input_ub
         self.du_lb, self.du_ub = r.du_lb, r.du_ub
         self.input_rows = m.input_rows
