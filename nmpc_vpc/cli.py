@@ -239,28 +239,20 @@ def cmd_run(args: argparse.Namespace) -> int:
                        duration=duration, on_step=lambda k, K: bar.update(1), **opts)
     finally:
         bar.close()
-    m = res.metrics.as_dict()
-    rows = [[k, _fmt_metric(k, v)] for k, v in m.items()]
+    rows = res.metrics.rows()
     print(f"{res.label}: {res.input.shape[0]} steps")
-    print(text_table(rows, ["metric", "value"]))
+    print(text_table([r[:2] for r in rows], ["metric", "value"]))
+    print("(definitions in report.md)")
     path = res.save(out / "result.npz")
     figures = {} if args.no_plots else res.plot(out / "figures")
     report = ["# nmpc-vpc run", "", f"Command: `{args.command_line}`", "",
               f"Run: {res.label}, {res.input.shape[0]} steps of {res.meta['dt']} s.", "",
-              markdown_table(rows, ["metric", "value"]), ""]
+              markdown_table(rows, ["metric", "value", "definition"]), ""]
     report += [f"![{k}](figures/{p.name})" for k, p in figures.items()]
     report += ["", "## Machine", "", machine_markdown(machine_info())]
     (out / "report.md").write_text("\n".join(report) + "\n")
     print(f"wrote {path}, {out / 'report.md'} and {len(figures)} figures in {out}")
     return 0
-
-
-def _fmt_metric(key: str, value: Any) -> str:
-    if key.startswith(("step_time", "solve_time", "build_time", "glue_time")):
-        return f"{value * 1e6:.1f} us"
-    if isinstance(value, float):
-        return f"{value:.4g}"
-    return str(value)
 
 
 def _resolve_bench(args: argparse.Namespace) -> tuple[dict[str, Any], dict[str, str]]:

@@ -37,15 +37,14 @@ except ImportError:  # pragma: no cover - exercised with NMPC_VPC_NO_JIT=1
         return wrap if not (args and callable(args[0])) else args[0]
 
 
-def _cache_path(obj: Any) -> str:
+def _cache_path(obj: Any = None) -> str:
     """Where numba caches a kernel (a dispatcher or a cfunc): NUMBA_CACHE_DIR, or the
     ``__pycache__`` folders of the package."""
     from numba.core import config
 
     if config.CACHE_DIR:
         return str(config.CACHE_DIR)
-    path = getattr(getattr(obj, "_cache", None), "cache_path", None)
-    return "__pycache__ of nmpc_vpc's modules" + (f", e.g. {path}" if path else "")
+    return f"{Path(__file__).parent}/**/__pycache__"
 
 
 _LISTENING = False

@@ -15,23 +15,57 @@ import numpy as np
 TUBE = 0.01
 
 
+#: Unit and one-line definition of every :class:`Metrics` field, in order.
+METRIC_INFO: dict[str, tuple[str, str]] = {
+    "rmse_position": ("m", "root-mean-square position error sqrt(x_e^2 + y_e^2), whole run"),
+    "rmse_heading": ("rad", "root-mean-square heading error |theta_e|, whole run"),
+    "rmse_position_after": ("m", "the same position RMSE after the transient (t >= "
+                                 "transient)"),
+    "rmse_heading_after": ("rad", "the same heading RMSE after the transient"),
+    "transient": ("s", "the first seconds of the run, left out of the *_after metrics"),
+    "time_to_tube": ("s", "first time the position error is within 1 cm (never: not once)"),
+    "settling_time": ("s", "time from which the position error stays within 1 cm to the "
+                           "end (never: it ends outside)"),
+    "max_position_error": ("m", "largest position error, whole run"),
+    "max_heading_error": ("rad", "largest heading error, whole run"),
+    "max_position_error_after": ("m", "largest position error after the transient"),
+    "final_position_error": ("m", "position error at the end of the run"),
+    "max_violation": ("", "largest violation of the controller's hard limits (inputs, "
+                          "increments, input rows, hard state bounds); 0: all hold"),
+    "solve_success_rate": ("", "fraction of the steps whose QP our residual check accepted"),
+    "fallbacks": ("steps", "steps where the failure policy replaced the QP's answer"),
+    "setup_time": ("s", "the first control step, one-time set-up included (workspaces, "
+                        "first calls)"),
+    "step_time_median": ("s", "median time of a control step, after the first"),
+    "step_time_p95": ("s", "95th percentile of the step time, after the first"),
+    "step_time_max": ("s", "longest control step, after the first"),
+    "solve_time_median": ("s", "median time of the solver call with our KKT check"),
+    "build_time_median": ("s", "median time of building the QP"),
+    "glue_time_median": ("s", "median time of the rest of the step (shift, plan, policy)"),
+    "qp_iterations_median": ("", "median back-end iterations per step"),
+}
+#: Metrics that are times at which something happens: NaN there means "never".
+EVENT_TIMES = ("time_to_tube", "settling_time")
+
+
 @dataclass(frozen=True)
 class Metrics:
-    """Summary of a closed-loop run.
+    """Summary of a closed-loop run (units and definitions: :data:`METRIC_INFO`).
 
     Attributes
     ----------
     rmse_position, rmse_heading : float
-        Root-mean-square position error ``sqrt(x_e^2 + y_e^2)`` and heading error over
-        the whole run.
+        Root-mean-square position error ``sqrt(x_e^2 + y_e^2)`` [m] and heading error
+        [rad] over the whole run.
     rmse_position_after, rmse_heading_after : float
-        The same after ``transient`` seconds.
+        The same after the transient: over the samples with ``t >= transient``.
     transient : float
-        Seconds excluded from the ``*_after`` figures.
+        Seconds at the start excluded from the ``*_after`` figures.
     time_to_tube : float
-        First time the position error is within 1 cm (NaN if never).
-    time_in_tube : float
-        Time from which it stays within 1 cm to the end (NaN if it ends outside).
+        First time the position error is within 1 cm [s] (NaN: never).
+    settling_time : float
+        Time from which the position error stays within 1 cm to the end [s] (NaN: it
+        ends outside). Called ``time_in_tube`` before; that name still reads it.
     max_position_error, max_heading_error, max_position_error_after : float
         Largest errors (whole run; position also after the transient).
     final_position_error : float
@@ -43,10 +77,13 @@ class Metrics:
         Fraction of QPs our residual check accepted.
     fallbacks : int
         Steps where the failure policy replaced the QP's answer.
+    setup_time : float
+        The first control step [s], which includes the one-time set-up (solver
+        workspaces, first calls of compiled code); the step statistics leave it out.
     step_time_median, step_time_p95, step_time_max : float
-        Per control step, seconds.
+        Per control step after the first, seconds.
     solve_time_median, build_time_median, glue_time_median : float
-        The split of the median step.
+        The split of the median step (after the first).
     qp_iterations_median : float
         Median back-end iterations per step.
     """
@@ -57,7 +94,7 @@ class Metrics:
     rmse_heading_after: float
     transient: float
     time_to_tube: float
-    time_in_tube: float
+    settling_time: float
     max_position_error: float
     max_heading_error: float
     max_position_error_after: float
@@ -65,6 +102,7 @@ class Metrics:
     max_violation: float
     solve_success_rate: float
     fallbacks: int
+    setup_time: float
     step_time_median: float
     step_time_p95: float
     step_time_max: float
@@ -73,23 +111,59 @@ class Metrics:
     glue_time_median: float
     qp_iterations_median: float
 
+    @property
+    def time_in_tube(self) -> float:
+        """The former name of :attr:`settling_time`."""
+        return self.settling_time
+
     def as_dict(self) -> dict[str, Any]:
         """Plain dict (JSON-ready)."""
         return asdict(self)
 
+    def format(self, name: str) -> str:
+        """One metric as text with its unit: microseconds for times of a step, "never"
+        for an event that did not happen, the transient named where it matters."""
+        return format_metric(name, getattr(self, name), self.transient)
+
+    def rows(self) -> list[list[str]]:
+        """``[name, value with unit, definition]`` for every metric (for tables)."""
+        return [[k, self.format(k), METRIC_INFO[k][1]] for k in METRIC_INFO]
+
     def __str__(self) -> str:
-        d = self.as_dict()
-        width = max(map(len, d))
-        lines = []
-        for k, v in d.items():
-            if k.startswith(("step_time", "solve_time", "build_time", "glue_time")):
-                text = f"{v * 1e6:.1f} us"
-            elif isinstance(v, float):
-                text = f"{v:.4g}"
-            else:
-                text = str(v)
-            lines.append(f"{k.ljust(width)}  {text}")
-        return "\n".join(lines)
+        width = max(map(len, METRIC_INFO))
+        values = {k: self.format(k) for k in METRIC_INFO}
+        vwidth = max(map(len, values.values()))
+        return "\n".join(f"{k.ljust(width)}  {v.ljust(vwidth)}  {METRIC_INFO[k][1]}"
+                         for k, v in values.items())
+
+
+def duration_text(seconds: float) -> str:
+    """A duration in us, ms or s, whichever reads best."""
+    if seconds >= 1.0:
+        return f"{seconds:.2f} s"
+    return f"{seconds * 1e3:.1f} ms" if seconds >= 1e-3 else f"{seconds * 1e6:.1f} us"
+
+
+def format_metric(name: str, value: Any, transient: float | None = None) -> str:
+    """A metric's value as text with its unit (see :meth:`Metrics.format`)."""
+    unit = METRIC_INFO.get(name, ("", ""))[0]
+    if value is None or (isinstance(value, float) and math.isnan(value)):
+        if name in EVENT_TIMES:
+            return "never"
+        if name.endswith("_after") and transient is not None:
+            return f"n/a (no sample at t >= {transient:g} s)"
+        return "-"
+    if name == "setup_time" or name.startswith(("step_time", "solve_time", "build_time",
+                                                "glue_time")):
+        return duration_text(value)
+    if name == "solve_success_rate":
+        return f"{value:.1%}"
+    if isinstance(value, float):
+        text = f"{value:.4g}" + (f" {unit}" if unit else "")
+        if name.endswith("_after") and transient is not None:
+            text += f" (t >= {transient:g} s)"
+        return text
+    return f"{value} {unit}".strip() if unit and unit != "steps" else str(value)
 
 
 def tube_times(time: np.ndarray, distance: np.ndarray, radius: float = TUBE
@@ -125,6 +199,12 @@ def input_violation(w: np.ndarray, w_prev: np.ndarray, u: np.ndarray, limits: di
     return worst
 
 
+def steady(per_step: np.ndarray) -> np.ndarray:
+    """The steps after the first (the first includes the one-time set-up), or the only
+    step of a one-step run: what the step statistics are taken over."""
+    return per_step[1:] if per_step.shape[0] > 1 else per_step
+
+
 def compute_metrics(time: np.ndarray, error: np.ndarray, success: np.ndarray,
                     fallbacks: int, step_time: np.ndarray, solve_time: np.ndarray,
                     build_time: np.ndarray, glue_time: np.ndarray, qp_iterations: np.ndarray,
@@ -134,20 +214,22 @@ def compute_metrics(time: np.ndarray, error: np.ndarray, success: np.ndarray,
     head = np.abs(error[:, 2])
     after = time >= transient
     first, stay = tube_times(time, pos)
+    steps = steady(step_time)
     return Metrics(
         rmse_position=_rms(pos), rmse_heading=_rms(head),
         rmse_position_after=_rms(pos[after]), rmse_heading_after=_rms(head[after]),
-        transient=float(transient), time_to_tube=first, time_in_tube=stay,
+        transient=float(transient), time_to_tube=first, settling_time=stay,
         max_position_error=float(pos.max()), max_heading_error=float(head.max()),
         max_position_error_after=float(pos[after].max()) if after.any() else math.nan,
         final_position_error=float(pos[-1]), max_violation=float(max_violation),
         solve_success_rate=float(np.mean(success)) if success.size else math.nan,
         fallbacks=int(fallbacks),
-        step_time_median=float(np.median(step_time)),
-        step_time_p95=float(np.percentile(step_time, 95)),
-        step_time_max=float(np.max(step_time)),
-        solve_time_median=float(np.median(solve_time)),
-        build_time_median=float(np.median(build_time)),
-        glue_time_median=float(np.median(glue_time)),
+        setup_time=float(step_time[0]) if step_time.size else math.nan,
+        step_time_median=float(np.median(steps)),
+        step_time_p95=float(np.percentile(steps, 95)),
+        step_time_max=float(np.max(steps)),
+        solve_time_median=float(np.median(steady(solve_time))),
+        build_time_median=float(np.median(steady(build_time))),
+        glue_time_median=float(np.median(steady(glue_time))),
         qp_iterations_median=float(np.median(qp_iterations)),
     )

@@ -152,6 +152,21 @@ def test_demo_quick(tmp_path, capsys):
              and r["scenario"] == "paper-figure8"}
     assert paper["vpcdnn"]["solve_success_rate"] == 1.0
     assert paper["vpcdnn-paper"]["solve_success_rate"] == 0.0  # eq. (35) as printed
+    # The console: a header row above the runs; the claims with a verdict each.
+    out = capsys.readouterr().out.splitlines()
+    first_run = next(i for i, line in enumerate(out) if line.strip().startswith("paper-"))
+    assert out[first_run - 1].split()[:3] == ["scenario", "formulation", "solver"]
+    assert "| paper claim | measured here | verdict | corrected alternative |" in out
+    # One definition and one number for the efficiency claim, with a verdict.
+    claims = json.loads((tmp_path / "results.json").read_text())["claims"]
+    eff = [c for c in claims if "more efficient" in c["claim"]]
+    assert len(eff) == 1 and eff[0]["verdict"].startswith(("holds", "does not hold",
+                                                           "undecided", "not measured"))
+    assert math.isfinite(eff[0]["ratio"]) and eff[0]["definition"] in report
+    assert report.count("more efficient") == 1
+    # "never", not nan or "-", for a tube never reached; units in the headers.
+    assert "| never |" in report and "| nan |" not in report
+    assert "settles in 1 cm at [s]" in report and "setup [ms]" in report
 
 
 @pytest.mark.parametrize(("argv", "fragment"), [

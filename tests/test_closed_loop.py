@@ -24,7 +24,7 @@ def test_quick_start_as_written():
     sc = nv.scenarios.paper_circle()     # also paper_figure8(), sinusoid_bicycle()
     res = nv.simulate(sc, solver="daqp", formulation="ltv")   # any registered solver / formulation
     m = res.metrics
-    for key in ("rmse_position", "rmse_heading", "time_to_tube", "time_in_tube",
+    for key in ("rmse_position", "rmse_heading", "time_to_tube", "settling_time",
                 "max_violation", "solve_success_rate", "fallbacks", "step_time_median",
                 "step_time_p95"):
         assert np.isfinite(getattr(m, key))
@@ -37,7 +37,7 @@ def test_circle_reaches_the_1cm_tube(circle_runs, solver):
     m = circle_runs[solver].metrics
     assert m.solve_success_rate == 1.0 and m.fallbacks == 0
     assert m.time_to_tube < 2.5  # §9.2: exact solvers reach 1 cm at about 1.8 s
-    assert np.isfinite(m.time_in_tube)
+    assert np.isfinite(m.settling_time)
     assert m.max_violation <= 1e-6
 
 
@@ -67,13 +67,13 @@ def test_every_formulation_runs_on_both_presets(scenario, formulation):
 def test_tuned_figure8_reaches_the_tube_within_10s(formulation):
     m = nv.simulate(nv.scenarios.paper_figure8(tuning="tuned"), solver="daqp",
                     formulation=formulation).metrics
-    assert m.time_in_tube < 10.0 and m.max_violation <= 1e-6
+    assert m.settling_time < 10.0 and m.max_violation <= 1e-6
 
 
 def test_riccati_terminal_cost_closes_the_figure8_gap():
     sc = nv.scenarios.paper_figure8()
     m = nv.simulate(sc, solver="daqp", formulation="ltv", terminal_cost="riccati").metrics
-    assert m.time_in_tube < 40.0  # never without it (previous test)
+    assert m.settling_time < 40.0  # never without it (previous test)
 
 
 def test_circle_started_behind_ends_a_few_cm_off():

@@ -31,6 +31,6 @@ def test_quick_start_runs(tmp_path, monkeypatch):
     exec(compile(quick, "README quick-start", "exec"), namespace)
     res = namespace["res"]
     assert res.metrics.solve_success_rate == 1.0
-    assert res.metrics.time_in_tube < 10.0
+    assert res.metrics.settling_time < 10.0
     assert len(list((tmp_path / "figures").glob("*.png"))) == 6
     assert namespace["info"].result.success

@@ -20,17 +20,17 @@ import numpy as np
 COLUMNS = (
     "run_id", "scenario", "solver", "formulation", "horizon", "control_horizon", "tol",
     "warm", "repeat", "seed", "duration", "steps", "error",
-    "step_time_median", "step_time_p95", "step_time_max",
+    "setup_time", "step_time_median", "step_time_p95", "step_time_max",
     "build_time_median", "build_time_p95", "solve_time_median", "solve_time_p95",
     "glue_time_median", "glue_time_p95", "check_time_median", "compiled_step",
     "qp_iterations_median", "qp_iterations_max",
     "residual_median", "residual_max", "solve_success_rate", "fallbacks",
-    "rmse_position", "rmse_heading", "rmse_position_after", "time_to_tube", "time_in_tube",
+    "rmse_position", "rmse_heading", "rmse_position_after", "time_to_tube", "settling_time",
     "max_position_error_after", "max_violation", "worker",
 )
 #: Columns that depend on the machine and its load (everything else is deterministic).
 TIMING_COLUMNS = (*(c for c in COLUMNS if c.endswith(("time_median", "time_p95", "time_max"))),
-                  "worker")
+                  "setup_time", "worker")
 
 
 @dataclass(frozen=True)
@@ -75,6 +75,7 @@ def run_config(config: RunConfig, worker: str | None = None) -> tuple[dict[str, 
     series : dict
         Per-step arrays (``step_time``, ``solve_time``, ``position_error``, ``time``).
     """
+    from ..metrics import steady
     from ..scenarios import get_scenario
     from ..simulate import simulate
 
@@ -97,12 +98,14 @@ def run_config(config: RunConfig, worker: str | None = None) -> tuple[dict[str, 
         return row, {}
     m = res.metrics
     row["duration"], row["steps"] = float(res.time[-1]), int(res.input.shape[0])
-    row["step_time_median"], row["step_time_p95"] = _stats(res.step_time)
-    row["step_time_max"] = float(res.step_time.max())
-    row["build_time_median"], row["build_time_p95"] = _stats(res.build_time)
-    row["solve_time_median"], row["solve_time_p95"] = _stats(res.solve_time)
-    row["glue_time_median"], row["glue_time_p95"] = _stats(res.glue_time)
-    row["check_time_median"] = float(np.median(res.check_time))
+    # Step statistics after the first step; the first, with the one-time set-up, apart.
+    row["setup_time"] = float(res.step_time[0])
+    row["step_time_median"], row["step_time_p95"] = _stats(steady(res.step_time))
+    row["step_time_max"] = float(steady(res.step_time).max())
+    row["build_time_median"], row["build_time_p95"] = _stats(steady(res.build_time))
+    row["solve_time_median"], row["solve_time_p95"] = _stats(steady(res.solve_time))
+    row["glue_time_median"], row["glue_time_p95"] = _stats(steady(res.glue_time))
+    row["check_time_median"] = float(np.median(steady(res.check_time)))
     row["compiled_step"] = bool(res.meta["compiled_step"])
     row["qp_iterations_median"] = float(np.median(res.qp_iterations))
     row["qp_iterations_max"] = int(res.qp_iterations.max())
@@ -110,7 +113,7 @@ def run_config(config: RunConfig, worker: str | None = None) -> tuple[dict[str, 
     row["residual_median"] = float(np.median(finite)) if finite.size else math.inf
     row["residual_max"] = float(np.max(res.residual)) if res.residual.size else math.nan
     for key in ("solve_success_rate", "fallbacks", "rmse_position", "rmse_heading",
-                "rmse_position_after", "time_to_tube", "time_in_tube",
+                "rmse_position_after", "time_to_tube", "settling_time",
                 "max_position_error_after", "max_violation"):
         row[key] = getattr(m, key)
     series = {"time": res.time, "step_time": res.step_time, "solve_time": res.solve_time,

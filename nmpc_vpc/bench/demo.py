@@ -20,20 +20,28 @@ from typing import Any
 import numpy as np
 
 from ..errors import LowSuccessWarning
+from ..metrics import METRIC_INFO
 from ..plots import comparison_figures, paper_figures, path_figure
 from ..scenarios import paper_circle, paper_figure8, sinusoid_bicycle
 from ..simulate import SimResult, simulate
 from ..solvers import available_solvers, solver_info
 from .machine import machine_info, machine_markdown
-from .report import markdown_table, num, us, write_csv, write_json
+from .report import markdown_table, num, us, when, write_csv, write_json
 
 #: The solvers of the paper's comparison, then the classical back-ends, in table order.
 DEMO_SOLVERS = ("vpcdnn", "vpcdnn-paper", "grnn", "grnn-paper", "daqp", "osqp", "clarabel",
                 "proxsuite")
-ROW_KEYS = ("scenario", "formulation", "solver", "tuning", "solve_success_rate", "fallbacks",
-            "rmse_position", "rmse_position_after", "time_to_tube", "time_in_tube",
-            "max_violation", "qp_iterations_median", "solve_time_median", "step_time_median",
-            "step_time_p95")
+ROW_KEYS = ("scenario", "formulation", "solver", "variant", "compiled_step",
+            "solve_success_rate", "fallbacks", "rmse_position", "transient",
+            "rmse_position_after", "time_to_tube", "settling_time", "max_violation",
+            "qp_iterations_median", "solve_time_median", "step_time_median", "step_time_p95",
+            "setup_time")
+#: The console's line per run: its columns and their widths.
+CONSOLE = (("scenario", 22), ("formulation", 11), ("solver", 13), ("variant", 8),
+           ("QPs solved", 10), ("RMSE [m]", 8), ("wall [s]", 8))
+#: Ratios of step times within this of 1 do not tell two solvers apart (one run, one
+#: machine: its noise).
+TIE = 0.1
 
 
 def _steps_figure(results: list[SimResult], path: Path) -> Path:
@@ -56,12 +64,54 @@ def _steps_figure(results: list[SimResult], path: Path) -> Path:
     return path
 
 
-def _row(res: SimResult, tuning: str) -> dict[str, Any]:
+def _row(res: SimResult, variant: str) -> dict[str, Any]:
     m = res.metrics
     row = {"scenario": res.meta["scenario"], "formulation": res.meta["formulation"],
-           "solver": res.meta["solver"], "tuning": tuning}
-    row.update({k: getattr(m, k) for k in ROW_KEYS[4:]})
+           "solver": res.meta["solver"], "variant": variant,
+           "compiled_step": bool(res.meta.get("compiled_step"))}
+    row.update({k: getattr(m, k) for k in ROW_KEYS[5:]})
     return row
+
+
+def _console(*cells: Any) -> str:
+    return "  " + " ".join(f"{c!s:{w}s}" for c, (_, w) in zip(cells, CONSOLE, strict=True))
+
+
+def _step_kind(res: SimResult) -> str:
+    return "compiled" if res.meta.get("compiled_step") else "Python"
+
+
+#: What the efficiency claim is measured as (one definition, for the demo and notebook 1).
+EFFICIENCY = ("the median time of a whole control step after the first (QP build, solve, "
+              "our KKT check, plan), the corrected VPCDNN against DAQP on the same closed "
+              "loop, both through the same step")
+
+
+def efficiency_claim(neural: SimResult, exact: SimResult) -> dict[str, Any]:
+    """The paper's "VPCDNN is more efficient than traditional numerical methods", as one
+    number and a verdict: :data:`EFFICIENCY`, the ratio ``neural / exact`` of the median
+    step times (below 1: the network is faster; within :data:`TIE` of 1: a tie)."""
+    a, b = neural.metrics.step_time_median, exact.metrics.step_time_median
+    ratio = a / b if b > 0 else math.nan
+    keys = ("scenario", "formulation", "horizon", "compiled_step")
+    differ = [k for k in keys if neural.meta.get(k) != exact.meta.get(k)]
+    ns, es = neural.meta["solver"], exact.meta["solver"]
+    m = neural.meta
+    measured = (f"median control step {us(a)} us ({ns}) vs {us(b)} us ({es}): ratio "
+                f"{ratio:.2f} ({_step_kind(neural)} step, {m.get('scenario')}, "
+                f"{m.get('formulation')} QP, N = {m.get('horizon')})")
+    if differ:
+        verdict = f"not measured: the runs differ in {', '.join(differ)}"
+    elif ratio < 1 - TIE:
+        verdict = f"holds: {ns} takes {ratio:.2f} of {es}'s time ({1 / ratio:.1f}x faster)"
+    elif ratio > 1 + TIE:
+        verdict = f"does not hold: {es} is {ratio:.1f}x faster"
+    else:
+        verdict = f"undecided: within {TIE:.0%} of each other"
+    return {"claim": "VPCDNN is more efficient than traditional numerical methods",
+            "measured": measured, "verdict": verdict, "ratio": ratio,
+            "definition": EFFICIENCY,
+            "alternative": "benchmarks/README.md: every solver, both steps, N = 3 and 20"}
 
 
 def w_rank() -> tuple[int, int]:
@@ -101,20 +151,23 @@ def run_demo(out: Path, quick: bool = False, command: str = "nmpc-vpc demo",
             res = simulate(sc, solver=solver, formulation=formulation, **kw)
         runs[sc.name, formulation, solver, tuning] = res
         m = res.metrics
-        echo(f"  {sc.name:22s} {formulation:6s} {solver:13s} {tuning:8s} success "
-             f"{m.solve_success_rate:6.1%}  RMSE {m.rmse_position:.4f} m  "
-             f"({perf_counter() - t0:.1f} s)")
+        echo(_console(sc.name, formulation, solver, tuning, f"{m.solve_success_rate:.1%}",
+                      f"{m.rmse_position:.4f}", f"{perf_counter() - t0:.1f}"))
         return res
 
-    echo("Paper formulation (eqs. 18-26 as printed), every solver (through the same Python "
-         "step, so that the solvers are compared alone):")
+    def group(title: str) -> None:
+        echo(title)
+        echo(_console(*(name for name, _ in CONSOLE)))
+
+    group("Paper formulation (eqs. 18-26 as printed), every solver (through the same Python "
+          "step, so that the solvers are compared alone):")
     for sc in (circle, fig8):
         for s in solvers:
             run(sc, s, "paper", compiled_step=False)
-    echo("The compiled step (one kernel call per control step):")
+    group("The compiled step (one kernel call per control step):")
     for s in ("daqp", neural):
         run(fig8, s, "paper", "compiled")
-    echo("Corrected formulations (exact condensing) and terminal ingredients:")
+    group("Corrected formulations (exact condensing) and terminal ingredients:")
     for sc in (circle, fig8):
         for form in ("ltv", "rti"):
             run(sc, neural, form)
@@ -154,14 +207,17 @@ def run_demo(out: Path, quick: bool = False, command: str = "nmpc-vpc demo",
                      perf_counter() - t_start)
     (out / "report.md").write_text(report)
     echo("")
-    echo(markdown_table([[c["claim"], c["measured"], c["alternative"]] for c in claims],
-                        ["paper claim", "measured here", "corrected alternative"]))
+    echo(markdown_table([[c["claim"], c["measured"], c["verdict"], c["alternative"]]
+                         for c in claims], CLAIMS_HEADER))
     echo(f"\nwrote {out / 'report.md'}, results.json, results.csv ({perf_counter() - t_start:.0f}"
          " s)")
     return {"rows": rows, "claims": claims, "figures": written}
 
 
-def _claims(runs, circle: str, fig8: str, tuned: str, neural: str) -> list[dict[str, str]]:
+CLAIMS_HEADER = ["paper claim", "measured here", "verdict", "corrected alternative"]
+
+
+def _claims(runs, circle: str, fig8: str, tuned: str, neural: str) -> list[dict[str, Any]]:
     def m(sc, form, solver, tuning="paper"):
         r = runs.get((sc, form, solver, tuning))
         return r.metrics if r is not None else None
@@ -169,24 +225,30 @@ def _claims(runs, circle: str, fig8: str, tuned: str, neural: str) -> list[dict[
     def sec(v: float) -> str:
         return "never" if v is None or not math.isfinite(v) else f"{v:.1f} s"
 
+    def settles(x) -> bool:
+        return x is not None and math.isfinite(x.settling_time)
+
     claims = []
     c, f = m(circle, "paper", neural), m(fig8, "paper", neural)
     fl, ft = m(fig8, "ltv", neural), m(tuned, "ltv", neural, "tuned")
     fr = m(fig8, "ltv", neural, "riccati")
     claims.append({
         "claim": "Circle: tracking errors converge quickly to zero (Figs. 8-9)",
-        "measured": f"1 cm reached at {sec(c.time_to_tube)}, held from {sec(c.time_in_tube)}; "
-                    f"RMSE after 5 s {num(c.rmse_position_after)} m" if c else "-",
+        "measured": f"1 cm reached at {sec(c.time_to_tube)}, settled (stays within) from "
+                    f"{sec(c.settling_time)}; RMSE {c.format('rmse_position_after')}"
+        if c else "-",
+        "verdict": "holds" if settles(c) else "does not hold",
         "alternative": "holds as claimed (the robot starts 0.2 m ahead, §9.2)"})
     claims.append({
         "claim": "Figure 8: tracking errors converge quickly to zero (Figs. 14-15)",
-        "measured": (f"with the paper's QP and weights at N = 3 the position error stays at "
-                     f"RMSE {num(f.rmse_position_after, '.3f')} m after 20 s (ltv: "
-                     f"{num(fl.rmse_position_after, '.3f')} m); 1 cm: {sec(f.time_in_tube)}")
-        if f and fl else "-",
-        "alternative": (f"Riccati terminal cost: 1 cm from {sec(fr.time_in_tube)}; with our "
-                        f"tuning (Q = diag(10, 100, 1), terminal x3): {sec(ft.time_in_tube)}")
-        if fr and ft else "-"})
+        "measured": (f"with the paper's QP and weights at N = 3 the position error has "
+                     f"RMSE {f.format('rmse_position_after')} (ltv: "
+                     f"{fl.format('rmse_position_after')}); settles in 1 cm: "
+                     f"{sec(f.settling_time)}") if f and fl else "-",
+        "verdict": "holds" if settles(f) else "does not hold",
+        "alternative": (f"Riccati terminal cost: settles in 1 cm from {sec(fr.settling_time)}; "
+                        f"with our tuning (Q = diag(10, 100, 1), terminal x3): "
+                        f"{sec(ft.settling_time)}") if fr and ft else "-"})
     rank, size = w_rank()
     vp = m(fig8, "paper", "vpcdnn-paper")
     claims.append({
@@ -194,43 +256,62 @@ def _claims(runs, circle: str, fig8: str, tuned: str, neural: str) -> list[dict[
         "measured": f"W has rank {rank} of {size}; eq. (35) as printed solved "
                     f"{vp.solve_success_rate:.0%} of the figure-8 QPs" if vp else
                     f"W has rank {rank} of {size}",
+        "verdict": "holds" if rank == size and vp and vp.solve_success_rate == 1.0
+        else "does not hold",
         "alternative": "corrected VPCDNN (smoothed Fischer-Burmeister KKT map, §7): "
                        f"{m(fig8, 'paper', 'vpcdnn').solve_success_rate:.0%} solved"
         if m(fig8, "paper", "vpcdnn") else "-"})
     v, g = m(fig8, "paper", "vpcdnn"), m(fig8, "paper", "grnn")
     if v and g:
+        faster = v.qp_iterations_median < g.qp_iterations_median
         claims.append({
             "claim": "VPCDNN converges faster than the gradient RNN (Figs. 16-18)",
             "measured": f"median network steps per QP {v.qp_iterations_median:.0f} vs "
                         f"{g.qp_iterations_median:.0f}; {us(v.solve_time_median)} vs "
                         f"{us(g.solve_time_median)} us per solve; same tracking (RMSE "
                         f"{num(v.rmse_position, '.4f')} vs {num(g.rmse_position, '.4f')} m)",
-            "alternative": "holds for the corrected networks; both paper variants fail"})
-    exact = {s: m(fig8, "paper", s) for s in ("daqp", "osqp", "clarabel", "proxsuite")}
-    if v and all(exact.values()):
-        times = ", ".join(f"{s} {us(e.solve_time_median)}" for s, e in exact.items())
-        cv, cd = m(fig8, "paper", neural, "compiled"), m(fig8, "paper", "daqp", "compiled")
-        steps = (f"; whole control step in the compiled step: {neural} "
-                 f"{us(cv.step_time_median)} us, daqp {us(cd.step_time_median)} us"
-                 if cv and cd else "")
-        claims.append({
-            "claim": "VPCDNN is more efficient than traditional numerical methods",
-            "measured": f"median solve through the same Python step (incl. our KKT check): "
-                        f"vpcdnn {us(v.solve_time_median)} us; {times} us{steps}",
-            "alternative": "see benchmarks/README.md for the side-by-side timing runs"})
+            "verdict": "holds (the corrected networks)" if faster else "does not hold",
+            "alternative": "both networks as printed fail (0 % solved)"})
+    # One definition (EFFICIENCY), one pair of runs: the compiled step where both ran it.
+    pair = [runs.get((fig8, "paper", s, "compiled")) for s in (neural, "daqp")]
+    if None in pair:
+        pair = [runs.get((fig8, "paper", s, "paper")) for s in (neural, "daqp")]
+    if None not in pair and neural != "daqp":
+        claims.append(efficiency_claim(*pair))
     return claims
 
 
+def _after(value: float) -> str:
+    return "n/a (shorter run)" if value is None or not math.isfinite(value) else num(value)
+
+
 def _report(rows, claims, figures, out: Path, machine, command, quick, seconds) -> str:
-    header = ["scenario", "formulation", "solver", "tuning", "success", "fallbacks",
-              "RMSE [m]", "RMSE after [m]", "1 cm reached [s]", "1 cm held from [s]",
-              "max viol.", "iters", "solve [us]", "step [us]"]
-    table = [[r["scenario"], r["formulation"], r["solver"], r["tuning"],
+    header = ["scenario", "formulation", "solver", "variant", "step", "QPs solved",
+              "fallbacks", "RMSE [m]", "transient [s]", "RMSE after transient [m]",
+              "1 cm reached at [s]", "settles in 1 cm at [s]", "max viol.", "iters",
+              "solve [us]", "step [us]", "setup [ms]"]
+    table = [[r["scenario"], r["formulation"], r["solver"], r["variant"],
+              "compiled" if r["compiled_step"] else "Python",
               f"{r['solve_success_rate']:.1%}", r["fallbacks"], num(r["rmse_position"]),
-              num(r["rmse_position_after"]), num(r["time_to_tube"], ".1f"),
-              num(r["time_in_tube"], ".1f"), num(r["max_violation"], ".1e"),
+              f"{r['transient']:g}", _after(r["rmse_position_after"]), when(r["time_to_tube"]),
+              when(r["settling_time"]), num(r["max_violation"], ".1e"),
               num(r["qp_iterations_median"], ".0f"), us(r["solve_time_median"]),
-              us(r["step_time_median"])] for r in rows]
+              us(r["step_time_median"]), num(r["setup_time"] * 1e3, ".1f")] for r in rows]
+    columns = {"step": "compiled: one kernel call per control step; Python: the Python step",
+               "QPs solved": METRIC_INFO["solve_success_rate"][1],
+               "fallbacks": METRIC_INFO["fallbacks"][1] + " (its shifted plan, then the "
+                            "reference input)",
+               "RMSE [m]": METRIC_INFO["rmse_position"][1],
+               "transient [s]": METRIC_INFO["transient"][1],
+               "RMSE after transient [m]": "the position RMSE over t >= transient",
+               "1 cm reached at [s]": METRIC_INFO["time_to_tube"][1],
+               "settles in 1 cm at [s]": METRIC_INFO["settling_time"][1],
+               "max viol.": METRIC_INFO["max_violation"][1],
+               "iters": METRIC_INFO["qp_iterations_median"][1],
+               "solve [us]": METRIC_INFO["solve_time_median"][1],
+               "step [us]": METRIC_INFO["step_time_median"][1],
+               "setup [ms]": METRIC_INFO["setup_time"][1]}
+    efficiency = next((c for c in claims if "definition" in c), None)
     parts = [
         "# nmpc-vpc: the paper reproduced", "",
         f"Command: `{command}`{' (quick settings)' if quick else ''}; ran in {seconds:.0f} s.",
@@ -238,12 +319,14 @@ def _report(rows, claims, figures, out: Path, machine, command, quick, seconds) 
         "Varying-Parameter Convergent Differential Neural Network*, Robotics 2019. What "
         "differs from the paper and why: docs/paper-corrections.md.", "",
         "## Paper claims", "",
-        markdown_table([[c["claim"], c["measured"], c["alternative"]] for c in claims],
-                       ["paper claim", "measured here", "corrected alternative"]), "",
-        "## Runs", "",
-        "Fallbacks: steps where a QP was not solved by our residual check and the "
-        "controller applied its shifted plan or the reference input instead.", "",
-        markdown_table(table, header), "", "## Figures", ""]
+        markdown_table([[c["claim"], c["measured"], c["verdict"], c["alternative"]]
+                        for c in claims], CLAIMS_HEADER), ""]
+    if efficiency is not None:
+        parts += [f"Efficiency is measured as {efficiency['definition']}; within "
+                  f"{TIE:.0%} the verdict is undecided (one run on one machine).", ""]
+    parts += ["## Runs", "", markdown_table(table, header), "", "Columns:", ""]
+    parts += [f"- {k}: {v}" for k, v in columns.items()]
+    parts += ["", "## Figures", ""]
     parts += [f"![{p.stem}]({p.relative_to(out)})" for p in figures]
     parts += ["", "## Machine", "", machine_markdown(machine), ""]
     return "\n".join(parts)

@@ -43,6 +43,11 @@ def num(value: float, fmt: str = ".4g") -> str:
     return format(value, fmt)
 
 
+def when(value: float | None, fmt: str = ".1f") -> str:
+    """The time of an event (reaching the 1 cm tube, ...): "never" for NaN / None."""
+    return "never" if value is None or not math.isfinite(value) else format(value, fmt)
+
+
 def write_csv(rows: Sequence[Mapping[str, Any]], columns: Sequence[str], path: Path) -> Path:
     """Rows as CSV with exactly ``columns``, in that order."""
     with open(path, "w", newline="") as fh:
@@ -84,7 +89,7 @@ def _step_kind(r: Mapping[str, Any]) -> str:
 
 CLOSED_LOOP_HEADER = ["scenario", "formulation", "N", "solver", "mode", "step", "step med [us]",
                       "step p95 [us]", "build", "solve", "glue", "iters", "success",
-                      "fallbacks", "RMSE pos [m]", "in 1 cm from [s]", "max viol."]
+                      "fallbacks", "RMSE pos [m]", "settles in 1 cm at [s]", "max viol."]
 
 
 def closed_loop_table(rows: Sequence[Mapping[str, Any]]) -> list[list[str]]:
@@ -101,7 +106,7 @@ def closed_loop_table(rows: Sequence[Mapping[str, Any]]) -> list[list[str]]:
                     us(r["step_time_p95"]), us(r["build_time_median"]),
                     us(r["solve_time_median"]), us(r["glue_time_median"]),
                     num(r["qp_iterations_median"], ".0f"), f"{r['solve_success_rate']:.1%}",
-                    r["fallbacks"], num(r["rmse_position"]), num(r["time_in_tube"], ".1f"),
+                    r["fallbacks"], num(r["rmse_position"]), when(r["settling_time"]),
                     num(r["max_violation"], ".1e")])
     return out
 
@@ -111,10 +116,13 @@ def closed_loop_markdown(rows: Sequence[Mapping[str, Any]], machine: Mapping[str
     """The Markdown report of a closed-loop benchmark."""
     parts = ["# nmpc-vpc closed-loop benchmark", "", f"Command: `{command}`", "",
              "Per-step times are medians and 95th percentiles over the control steps of "
-             "one run (build: QP construction; solve: the solver call with our residual "
-             "check; glue: the rest). Step: one compiled kernel call per step (DAQP, "
-             "vpcdnn) or the Python path (see docs/nmpc.md). Success: QPs our KKT check "
-             "accepted at the tolerance.",
+             "one run after the first (the first, with the one-time set-up, is the "
+             "setup_time column of results.csv; build: QP construction; solve: the solver "
+             "call with our residual check; glue: the rest). Step: one compiled kernel call "
+             "per step (DAQP, vpcdnn) or the Python path (see docs/nmpc.md). Success: QPs "
+             "our KKT check accepted at the tolerance. Settles in 1 cm at: the time from "
+             "which the position error stays within 1 cm to the end (never: it ends "
+             "outside).",
              "", markdown_table(closed_loop_table(rows), CLOSED_LOOP_HEADER), ""]
     parts += [f"![{p}]({p})" for p in plots]
     parts += ["", "## Machine", "", machine_markdown(machine), ""]
@@ -127,10 +135,10 @@ def head_to_head_markdown(rows: Sequence[Mapping[str, Any]], machine: Mapping[st
     table = [[r["scenario"], r["formulation"], r["horizon"], r["solver"], _step_kind(r),
               us(r["step_time_median"]), us(r["step_time_p95"]), us(r["solve_time_median"]),
               f"{r['solve_success_rate']:.1%}", r["fallbacks"], num(r["rmse_position"]),
-              num(r["time_in_tube"], ".1f")] for r in rows if not r.get("error")]
+              when(r["settling_time"])] for r in rows if not r.get("error")]
     header = ["scenario", "formulation", "N", "solver", "step", "step median [us]",
               "step p95 [us]", "solve median [us]", "QPs solved", "fallbacks", "RMSE [m]",
-              "in 1 cm from [s]"]
+              "settles in 1 cm at [s]"]
     return "\n".join([f"Command: `{command}` ({machine['date']}, {machine['cpu']}, "
                       f"{machine['cores']} cores).", "", markdown_table(table, header)])
 
