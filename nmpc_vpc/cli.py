@@ -330,6 +330,7 @@ def _bench_closed_loop(args: argparse.Namespace, configs, out: Path) -> int:
         write_json,
     )
     from .bench.sweep import run_configs
+    from .metrics import steady
     from .plots import timing_figure
 
     bar = _progress(len(configs), "bench")
@@ -354,15 +355,18 @@ def _bench_closed_loop(args: argparse.Namespace, configs, out: Path) -> int:
         f"{i}__{k}": v for i, (_, s) in enumerate(outcomes) for k, v in s.items()})
     plots = []
     groups: dict[tuple, dict[str, Any]] = {}
-    for (_, series), cfg in zip(outcomes, configs, strict=True):
+    for (row, series), cfg in zip(outcomes, configs, strict=True):
         if series:
             key = (cfg.scenario, cfg.formulation, cfg.horizon)
-            groups.setdefault(key, {})[cfg.solver + (f" r{cfg.repeat}" if cfg.repeat else "")
-                                       ] = series
+            kind = "compiled" if row.get("compiled_step") else "Python"
+            label = f"{cfg.solver} ({kind} step)" + (f" r{cfg.repeat}" if cfg.repeat else "")
+            groups.setdefault(key, {})[label] = series
     for (sc, form, n), series in groups.items():
         name = f"step_times_{sc}_{form}_N{n}.png"
-        save_figure(timing_figure({k: s["step_time"] for k, s in series.items()},
-                                  f"Per-step time: {sc}, {form}, N = {n}"), out / name)
+        save_figure(timing_figure({k: steady(s["step_time"]) for k, s in series.items()},
+                                  f"Per-step time after the first step: {sc}, {form}, N = {n}"
+                                  "\n(compiled: one kernel call per step; Python: the Python "
+                                  "step)"), out / name)
         plots.append(name)
         name = f"tracking_{sc}_{form}_N{n}.png"
         save_figure(tracking_figure(series, f"Position error: {sc}, {form}, N = {n}"),

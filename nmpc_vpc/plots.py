@@ -1,18 +1,23 @@
-"""Matplotlib figures reproducing the paper's (Figs. 4-19), from SimResults.
+"""Matplotlib figures of closed-loop runs, in the layout of the paper's Figs. 4-19.
 
 Figures are built with the object-oriented API (``matplotlib.figure.Figure``), so this
 module never selects a backend: saving works headless, and notebooks display the
-returned figures. Each figure is titled with the paper figure it corresponds to (the
-paper's own images are not available, only its text).
+returned figures. Every title says what was run (model, reference, formulation, solver,
+horizons, weights); the paper's figure number appears only for a run of the paper's
+set-up (``meta["paper_setup"]``, see :meth:`nmpc_vpc.scenarios.Scenario.is_paper_setup`).
+Series that coincide get distinct line styles and say so in the legend ("identical to
+..."), legends sit outside the axes, a path much longer than wide is not drawn to scale
+(and says so), and an error plot of a long run gets a second panel on its first seconds.
 """
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import Any, Protocol
 
 import numpy as np
+from matplotlib import ticker
 from matplotlib.figure import Figure
 
 
@@ -26,18 +31,24 @@ class SimResult(Protocol):
     reference: np.ndarray
     reference_input: np.ndarray
     error: np.ndarray
+    success: np.ndarray
+    qp_iterations: np.ndarray
     meta: dict[str, Any]
+
 
 DPI = 100
 SIZE = (6.0, 4.0)
-_PAPER_TITLES = {
-    "path": "Tracking result of {shape} trajectory",
-    "heading": "Tracking result of orientation angle",
-    "v": "Linear velocity of mobile robot",
-    "omega": "Angular velocity of mobile robot",
-    "position_error": "Tracking error in Cartesian space",
-    "heading_error": "Tracking error of orientation angle",
-}
+#: A run longer than this (seconds) gets a second panel on its first seconds.
+ZOOM_LONGER_THAN = 30.0
+#: A path whose extents differ by more than this factor is not drawn to scale.
+ELONGATION_LIMIT = 4.0
+#: Line styles of overlaid runs, in order: drawn first thick, then thinner and broken, so
+#: that a series lying on another stays visible.
+STYLES = ({"ls": "-", "lw": 2.6, "alpha": 0.55}, {"ls": "--", "lw": 1.6},
+          {"ls": ":", "lw": 2.0}, {"ls": "-.", "lw": 1.1}, {"ls": (0, (1, 3)), "lw": 1.4},
+          {"ls": (0, (5, 2, 1, 2)), "lw": 1.0})
+_FORMULATIONS = {"paper": "paper QP (eqs. 18-26)", "ltv": "ltv (exact condensing)",
+                 "rti": "rti (real-time iteration)"}
 
 
 class NotebookFigure(Figure):
@@ -58,73 +69,303 @@ class NotebookFigure(Figure):
 
 
 def new_figure(title: str | None = None, size: tuple[float, float] = SIZE
-               ) -> tuple[NotebookFigure, object]:
+               ) -> tuple[NotebookFigure, Any]:
     """A figure with one grid axes (and a title): the house style of every plot here."""
     fig = NotebookFigure(figsize=size, dpi=DPI, layout="constrained")
     ax = fig.add_subplot()
     if title is not None:
-        ax.set_title(title, fontsize=10)
+        set_title(fig, title)
     ax.grid(True, alpha=0.3)
     return fig, ax
 
 
-def _figure(title: str) -> tuple[Figure, object]:
-    return new_figure(title)
+def plain_log_ticks(axis: Any) -> None:
+    """Label a log axis with plain numbers ("3", "20", "0.5"), never "3x10^0"."""
+    axis.set_major_formatter(ticker.FuncFormatter(_plain))
+    axis.set_minor_formatter(ticker.FuncFormatter(
+        lambda v, pos: _plain(v, pos) if _decades(axis) < 1.2 else ""))
 
 
-def _title(result: SimResult, key: str) -> str:
-    num = result.meta.get("figures", {}).get(key)
-    shape = {"circle": "circle-shape", "figure8": "'8'-shape"}.get(
-        result.meta.get("reference", ""), result.meta.get("reference", "reference"))
-    base = _PAPER_TITLES.get(key, key).format(shape=shape)
-    return f"Fig. {num} (paper): {base}" if num else base
+def _plain(value: float, _pos: Any = None) -> str:
+    return f"{value:g}" if 1e-3 <= abs(value) < 1e5 or value == 0 else f"{value:.0e}"
+
+
+def _decades(axis: Any) -> float:
+    lo, hi = sorted(axis.get_view_interval())
+    return float(np.log10(hi / lo)) if lo > 0 and hi > 0 else np.inf
+
+
+def _chars(fig: Figure) -> int:
+    """About how many characters of 8-10 pt text fit across the figure."""
+    return int(fig.get_figwidth() * 14)
+
+
+def set_title(fig: Figure, title: str) -> None:
+    """The figure's title, each line wrapped to the figure's width."""
+    import textwrap
+
+    lines = [w for line in title.splitlines()
+             for w in textwrap.wrap(line, _chars(fig), break_on_hyphens=False) or [""]]
+    fig.suptitle("\n".join(lines), fontsize=10)
+
+
+def legend_outside(fig: Figure, axes: Any = None, ncols: int | None = None) -> None:
+    """One legend for the figure, outside the axes (never over the data): below them, in
+    as many columns (at most ``ncols``) as fit across the figure."""
+    axes = fig.axes if axes is None else np.atleast_1d(axes)
+    handles, labels = [], []
+    for ax in axes:
+        for h, lab in zip(*ax.get_legend_handles_labels(), strict=True):
+            if lab not in labels:
+                handles.append(h)
+                labels.append(lab)
+    if not handles:
+        return
+    for n in sorted({ncols or min(len(labels), 3), 2, 1}, reverse=True):
+        legend = fig.legend(handles, labels, loc="outside lower center", fontsize=8,
+                            frameon=False, ncols=n)
+        fig.draw_without_rendering()
+        if legend.get_window_extent().width <= fig.bbox.width or n == 1:
+            return
+        legend.remove()
+
+
+# ------------------------------------------------------------------------ titles, names
+def describe(meta: Mapping[str, Any]) -> str:
+    """What was run, in one line: model and reference, formulation, solver, horizons,
+    weights and terminal cost."""
+    parts = [f"{str(meta.get('model', '?')).replace('_', ' ')} on {meta.get('reference', '?')}",
+             _FORMULATIONS.get(meta.get("formulation"), str(meta.get("formulation", "?"))),
+             str(meta.get("solver", "?")),
+             f"N = {meta.get('horizon', '?')}, Nu = {meta.get('control_horizon', '?')}"]
+    if meta.get("tuning"):
+        parts.append(f"{meta['tuning']} weights")
+    if meta.get("terminal_cost"):
+        parts.append(f"{meta['terminal_cost']} terminal cost")
+    return " | ".join(parts)
+
+
+def paper_figure(meta: Mapping[str, Any], key: str) -> str:
+    """"paper Fig. N" (as the scenario cites it) for a run of the paper's set-up, or ""."""
+    num = meta.get("figures", {}).get(key) if meta.get("paper_setup") else None
+    return (meta.get("figure_note") or "paper Fig. {num}").format(num=num) if num else ""
+
+
+def run_title(results: Sequence[SimResult], what: str, key: str) -> str:
+    """``what`` (with the paper's figure, where the runs are its set-up) over what ran."""
+    metas = [r.meta for r in results]
+    cite = paper_figure(metas[0], key) if all(m.get("paper_setup") for m in metas) else ""
+    if len(metas) == 1:
+        desc = describe(metas[0])
+    else:  # what the runs share; the legend names what differs
+        shared = [p for p in describe(metas[0]).split(" | ")
+                  if all(p in describe(m).split(" | ") for m in metas[1:])]
+        desc = " | ".join(shared) + " | solvers: see the legend"
+    return f"{what}{f' ({cite})' if cite else ''}\n{desc}"
+
+
+def file_prefix(meta: Mapping[str, Any]) -> str:
+    """``scenario_formulation_solver`` (a run without a scenario: ``model-reference``)."""
+    scenario = meta.get("scenario")
+    if not scenario or scenario == "custom":
+        scenario = f"{meta.get('model', 'model')}-{meta.get('reference', 'reference')}"
+    text = f"{scenario}_{meta.get('formulation')}_{meta.get('solver')}"
+    return "".join(c if c.isalnum() or c in "-_." else "-" for c in text)
+
+
+# ------------------------------------------------------------------------ series
+def _label(r: SimResult, count: int) -> str:
+    return str(r.meta.get("solver")) if count > 1 else "robot"
+
+
+def _overlaid(ax: Any, results: Sequence[SimResult], values: Callable, steps: bool = False
+              ) -> None:
+    """One line per run, each in its own style; a run that coincides with an earlier one
+    (:func:`twins`) says so ("identical to ...") instead of hiding under it."""
+    same = twins(results)
+    for i, r in enumerate(results):
+        t, y = values(r)
+        label = _label(r, len(results))
+        if i in same:
+            label += f" (identical to {_label(results[same[i]], len(results))})"
+        style = STYLES[i % len(STYLES)] if len(results) > 1 else {"ls": "-", "lw": 1.3}
+        if steps:
+            ax.step(t, y, where="post", color=f"C{i}", label=label, **style)
+        else:
+            ax.plot(t, y, color=f"C{i}", label=label, **style)
+
+
+def twins(results: Sequence[SimResult], rel: float = 1e-3) -> dict[int, int]:
+    """``{i: j}`` for each run ``i`` whose states coincide with an earlier run ``j``'s to
+    within ``rel`` of the path's extent (indistinguishable in a figure)."""
+    out: dict[int, int] = {}
+    for i, r in enumerate(results):
+        for j in range(i):
+            a, b = np.asarray(r.state), np.asarray(results[j].state)
+            if a.shape != b.shape or j in out:
+                continue
+            extent = max(float(np.max(np.ptp(b[:, :2], axis=0))), 1e-9)
+            if float(np.max(np.abs(a - b), initial=0.0)) <= rel * extent:
+                out[i] = j
+                break
+    return out
+
+
+def _zoom(results: Sequence[SimResult]) -> float | None:
+    """The first seconds to show in a second panel (None: the run is short enough)."""
+    end = max(float(r.time[-1]) for r in results)
+    if end <= ZOOM_LONGER_THAN:
+        return None
+    transient = float(results[0].meta.get("transient", 10.0))
+    return min(max(5.0, transient / 2), end / 4)
+
+
+def _time_panels(fig: Figure, results: Sequence[SimResult], rows: int = 1,
+                 sharex: bool = True) -> np.ndarray:
+    """Axes ``[row, column]``: one column, or two (the first seconds, then the whole run)
+    for a long run."""
+    zoom = _zoom(results)
+    cols = 1 if zoom is None else 2
+    axes = np.atleast_2d(fig.subplots(rows, cols, squeeze=False,
+                                      width_ratios=None if cols == 1 else [1, 2]))
+    for ax in axes.flat:
+        ax.grid(True, alpha=0.3)
+    if zoom is not None:
+        for ax in axes[:, 0]:
+            ax.set_xlim(0.0, zoom)
+        axes[0, 0].set_title(f"the first {zoom:g} s", fontsize=9)
+        axes[0, 1].set_title("the whole run", fontsize=9)
+    for ax in axes[-1]:
+        ax.set_xlabel("t [s]")
+    if sharex and rows > 1:
+        for col in range(cols):
+            for ax in axes[:-1, col]:
+                ax.sharex(axes[-1, col])
+                ax.tick_params(labelbottom=False)
+    return axes
+
+
+def _autoscale_to_view(ax: Any) -> None:
+    """Fit the y-axis to the data inside the x-limits (a zoomed panel)."""
+    lo, hi = ax.get_xlim()
+    ys = []
+    for line in ax.get_lines():
+        x, y = (np.asarray(a, dtype=float) for a in line.get_data())
+        inside = (x >= lo) & (x <= hi)
+        ys.append(y[inside] if x.shape == y.shape else y)
+    ys = [y for y in ys if y.size]
+    if ys:
+        y = np.concatenate(ys)
+        y = y[np.isfinite(y)]
+        if y.size:
+            pad = 0.05 * (float(y.max() - y.min()) or 1.0)
+            ax.set_ylim(float(y.min()) - pad, float(y.max()) + pad)
+
+
+def series_figure(results: Sequence[SimResult], title: str, ylabel: str, values: Callable,
+                  ref: tuple[np.ndarray, np.ndarray] | None = None,
+                  ref_label: str = "reference", steps: bool = False) -> Figure:
+    """A quantity over time for each run (and its reference), with a panel on the first
+    seconds of a long run."""
+    fig = NotebookFigure(figsize=(9.0, 4.0) if _zoom(results) else SIZE, dpi=DPI,
+                         layout="constrained")
+    set_title(fig, title)
+    axes = _time_panels(fig, results)
+    for ax in axes[0]:
+        if ref is not None:
+            ax.plot(*ref, "k--", lw=1.0, label=ref_label)
+        _overlaid(ax, results, values, steps=steps)
+        ax.set_ylabel(ylabel)
+    if axes.shape[1] == 2:
+        _autoscale_to_view(axes[0, 0])
+    legend_outside(fig)
+    return fig
+
+
+def error_figure(results: Sequence[SimResult], title: str) -> Figure:
+    """Position errors ``x_e``, ``y_e`` in the robot frame (eq. 3) over time: one panel
+    for one run; a row per component for several; a first-seconds column when long."""
+    long = _zoom(results) is not None
+    rows = 1 if len(results) == 1 else 2
+    fig = NotebookFigure(figsize=(9.0 if long else 6.0, 4.0 if rows == 1 else 6.0), dpi=DPI,
+                         layout="constrained")
+    set_title(fig, title)
+    axes = _time_panels(fig, results, rows=rows)
+    for col in range(axes.shape[1]):
+        if rows == 1:
+            ax, r = axes[0, col], results[0]
+            for j, name in enumerate(("x_e (along the heading)", "y_e (across it)")):
+                ax.plot(r.time, r.error[:, j], color=f"C{j}", lw=1.3, label=name)
+            ax.set_ylabel("error [m]")
+        else:
+            for j, name in enumerate(("x_e [m] (along)", "y_e [m] (across)")):
+                ax = axes[j, col]
+                _overlaid(ax, results, lambda r, j=j: (r.time, r.error[:, j]))
+                ax.set_ylabel(name)
+        for ax in axes[:, col]:
+            ax.axhline(0.0, color="k", lw=0.5)
+    if long:
+        for ax in axes[:, 0]:
+            _autoscale_to_view(ax)
+    legend_outside(fig, axes[:, -1], ncols=min(len(results), 4) if rows > 1 else 2)
+    return fig
 
 
 def path_figure(results: Sequence[SimResult], title: str) -> Figure:
-    """Planar path of each result against the (first result's) reference."""
-    fig, ax = _figure(title)
+    """Planar path of each result against the (first result's) reference; to scale
+    unless the path is much longer than wide (then the y-axis says so)."""
     ref = results[0].reference
-    ax.plot(ref[:, 0], ref[:, 1], "k--", lw=1.2, label="reference")
-    for r in results:
-        ax.plot(r.state[:, 0], r.state[:, 1], lw=1.2, label=_label(r, len(results)))
+    xs = np.concatenate([ref[:, 0], *(r.state[:, 0] for r in results)])
+    ys = np.concatenate([ref[:, 1], *(r.state[:, 1] for r in results)])
+    wx, wy = float(np.ptp(xs)) or 1.0, float(np.ptp(ys)) or 1.0
+    elongated = max(wx, wy) / min(wx, wy) > ELONGATION_LIMIT
+    size = (9.0, 4.0) if elongated and wx > wy else SIZE
+    fig, ax = new_figure(title, size)
+    ax.plot(ref[:, 0], ref[:, 1], "k--", lw=1.0, label="reference")
+    _overlaid(ax, results, lambda r: (r.state[:, 0], r.state[:, 1]))
     ax.plot(results[0].state[0, 0], results[0].state[0, 1], "o", ms=4, color="C3",
             label="start")
     ax.set_xlabel("x [m]")
-    ax.set_ylabel("y [m]")
-    ax.set_aspect("equal", adjustable="datalim")
-    ax.legend(fontsize=8)
+    if elongated:
+        ax.set_ylabel(f"y [m] (not to scale: {wx / wy:.0f} x stretched)" if wx > wy
+                      else "y [m]")
+        if wy > wx:
+            ax.set_xlabel(f"x [m] (not to scale: {wy / wx:.0f} x stretched)")
+    else:
+        ax.set_ylabel("y [m]")
+        ax.set_aspect("equal", adjustable="datalim")
+    legend_outside(fig, ncols=min(len(results) + 2, 4))
     return fig
 
 
-def _label(r: SimResult, count: int) -> str:
-    return f"{r.meta.get('solver')} ({r.meta.get('formulation')})" if count > 1 else "robot"
-
-
-def _series(results: Sequence[SimResult], title: str, ylabel: str, values, ref=None,
-            ref_label: str = "reference", steps: bool = False) -> Figure:
-    fig, ax = _figure(title)
-    if ref is not None:
-        t0, y0 = ref
-        ax.plot(t0, y0, "k--", lw=1.2, label=ref_label)
-    for r in results:
-        t, y = values(r)
-        if steps:
-            ax.step(t, y, where="post", lw=1.2, label=_label(r, len(results)))
-        else:
-            ax.plot(t, y, lw=1.2, label=_label(r, len(results)))
-    ax.set_xlabel("t [s]")
-    ax.set_ylabel(ylabel)
-    ax.legend(fontsize=8)
+def steps_figure(results: Sequence[SimResult], title: str) -> Figure:
+    """Solver iterations (network steps) per QP along each closed loop, log scale."""
+    fig = NotebookFigure(figsize=(9.0, 4.0) if _zoom(results) else (7.0, 4.0), dpi=DPI,
+                         layout="constrained")
+    set_title(fig, title)
+    axes = _time_panels(fig, results)
+    for ax in axes[0]:
+        for i, r in enumerate(results):
+            rate = float(np.mean(r.success))
+            ax.plot(r.time[:-1], np.maximum(r.qp_iterations, 1),
+                    color=f"C{i}", label=f"{r.meta.get('solver')} ({rate:.0%} of QPs solved)",
+                    **STYLES[i % len(STYLES)])
+        ax.set_yscale("log")
+        plain_log_ticks(ax.yaxis)
+        ax.set_ylabel("iterations per QP")
+    legend_outside(fig, ncols=2)
     return fig
 
 
+# ------------------------------------------------------------------------ figure sets
 def paper_figures(result: SimResult, out_dir: str | Path | None = None,
                   prefix: str | None = None) -> dict[str, Figure | Path]:
     """The six figures of one run, as the paper shows them for its scenarios.
 
-    Path vs reference, heading vs reference, ``v`` and ``omega`` vs their references,
-    position errors ``x_e, y_e`` and heading error ``theta_e`` over time (Figs. 4-9 for
-    the circle, 10-15 for the figure 8).
+    Path vs reference, heading vs reference, each input vs its reference (keys: the
+    model's input names, ``"v"`` and ``"omega"`` for the paper's robot), position errors
+    ``x_e, y_e`` and heading error ``theta_e`` over time (Figs. 4-9 for the circle,
+    10-15 for the figure 8, where the run is the paper's set-up).
 
     Parameters
     ----------
@@ -132,25 +373,29 @@ def paper_figures(result: SimResult, out_dir: str | Path | None = None,
     out_dir : path, optional
         Write PNG files there and return their paths instead of the figures.
     prefix : str, optional
-        File-name prefix (default: scenario, formulation and solver).
+        File-name prefix (default: :func:`file_prefix`, scenario, formulation and solver).
     """
     r = result
     t, tu = r.time, r.time[:-1]
+    names = list(r.meta.get("input_names") or ["v", "omega"])
     figs: dict[str, Figure] = {
-        "path": path_figure([r], _title(r, "path")),
-        "heading": _series([r], _title(r, "heading"), "theta [rad]",
-                           lambda x: (x.time, np.unwrap(x.state[:, 2])),
-                           ref=(t, np.unwrap(r.reference[:, 2]))),
-        "v": _series([r], _title(r, "v"), _input_label(r, 0), lambda x: (tu, x.input[:, 0]),
-                     ref=(t, r.reference_input[:, 0]), steps=True),
-        "omega": _series([r], _title(r, "omega"), _input_label(r, 1),
-                         lambda x: (tu, x.input[:, 1]), ref=(t, r.reference_input[:, 1]),
-                         steps=True),
-        "position_error": _errors([r], _title(r, "position_error")),
-        "heading_error": _series([r], _title(r, "heading_error"), "theta_e [rad]",
-                                 lambda x: (x.time, x.error[:, 2])),
+        "path": path_figure([r], run_title([r], "Path and reference", "path")),
+        "heading": series_figure([r], run_title([r], "Heading and reference", "heading"),
+                                 "theta [rad]", lambda x: (x.time, np.unwrap(x.state[:, 2])),
+                                 ref=(t, np.unwrap(r.reference[:, 2]))),
     }
-    return _save(figs, out_dir, prefix or _prefix(r))
+    for i, name in enumerate(names[:r.input.shape[1]]):
+        key = "".join(c if c.isalnum() or c in "-_" else "-" for c in name)
+        figs[key] = series_figure(
+            [r], run_title([r], f"Input {name} and its reference input", key),
+            _input_label(r, i), lambda x, i=i: (tu, x.input[:, i]),
+            ref=(t, r.reference_input[:, i]), ref_label="reference input", steps=True)
+    figs["position_error"] = error_figure(
+        [r], run_title([r], "Position error in the robot frame (eq. 3)", "position_error"))
+    figs["heading_error"] = series_figure(
+        [r], run_title([r], "Heading error", "heading_error"), "theta_e [rad]",
+        lambda x: (x.time, x.error[:, 2]))
+    return _save(figs, out_dir, prefix or file_prefix(r.meta))
 
 
 def _input_label(r: SimResult, i: int) -> str:
@@ -159,52 +404,36 @@ def _input_label(r: SimResult, i: int) -> str:
     return f"{names[i]} [{units[i]}]"
 
 
-def _errors(results: Sequence[SimResult], title: str) -> Figure:
-    fig, ax = _figure(title)
-    for i, r in enumerate(results):
-        tag = f" {_label(r, len(results))}" if len(results) > 1 else ""
-        ax.plot(r.time, r.error[:, 0], lw=1.2, color=f"C{2 * i}", label=f"x_e{tag}")
-        ax.plot(r.time, r.error[:, 1], lw=1.2, color=f"C{2 * i + 1}", ls="-" if i == 0
-                else "--", label=f"y_e{tag}")
-    ax.set_xlabel("t [s]")
-    ax.set_ylabel("error [m]")
-    ax.legend(fontsize=8)
-    return fig
-
-
 def comparison_figures(results: Sequence[SimResult], out_dir: str | Path | None = None,
-                       prefix: str = "comparison", numbers: Sequence[int] = (16, 17, 18)
-                       ) -> dict[str, Figure | Path]:
-    """Runs of one scenario with different solvers overlaid, as the paper's Figs. 16-18
-    compare VPCDNN with the gradient network on the figure 8 (path, x_e and y_e, theta_e).
-    """
-    n16, n17, n18 = numbers
+                       prefix: str = "comparison") -> dict[str, Figure | Path]:
+    """Runs of one scenario with different solvers overlaid (path, ``x_e`` and ``y_e``,
+    ``theta_e``), as the paper's Figs. 16-18 compare VPCDNN with the gradient network on
+    the figure 8 (those numbers in the titles where the runs are the paper's set-up)."""
     figs = {
-        "path": path_figure(results, f"Fig. {n16} (paper): Comparison results of '8'-shape"),
-        "position_error": _errors(results, f"Fig. {n17} (paper): Comparison of X_e, Y_e "
-                                  "errors"),
-        "heading_error": _series(results, f"Fig. {n18} (paper): Comparison of theta_e "
-                                 "error", "theta_e [rad]", lambda x: (x.time, x.error[:, 2])),
+        "path": path_figure(results, run_title(results, "Paths", "comparison_path")),
+        "position_error": error_figure(
+            results, run_title(results, "Position errors in the robot frame",
+                               "comparison_position_error")),
+        "heading_error": series_figure(
+            results, run_title(results, "Heading errors", "comparison_heading_error"),
+            "theta_e [rad]", lambda x: (x.time, x.error[:, 2])),
     }
     return _save(figs, out_dir, prefix)
 
 
 def timing_figure(samples: Mapping[str, np.ndarray], title: str = "Per-step time") -> Figure:
     """Box plots of per-step times (seconds) per label, in microseconds on a log scale
-    (box: quartiles, whiskers: 5th to 95th percentile)."""
-    fig, ax = new_figure(title, (max(6.0, 0.6 * len(samples) + 2), 4.2))
+    (box: quartiles, whiskers: 5th to 95th percentile). Say in the labels which step each
+    ran (compiled or Python): their times are not comparable as solver times."""
+    fig, ax = new_figure(title, (max(6.0, 0.7 * len(samples) + 2), 4.4))
     labels = list(samples)
     ax.boxplot([np.asarray(samples[k]) * 1e6 for k in labels], whis=(5, 95),
                showfliers=False)
     ax.set_xticks(range(1, len(labels) + 1), labels, rotation=35, ha="right", fontsize=7)
-    ax.set_ylabel("time per control step [us] (box: quartiles, whiskers: p5-p95)", fontsize=8)
+    ax.set_ylabel("time per control step [us]\n(box: quartiles, whiskers: p5-p95)", fontsize=8)
     ax.set_yscale("log")
+    plain_log_ticks(ax.yaxis)
     return fig
-
-
-def _prefix(r: SimResult) -> str:
-    m = r.meta
-    return f"{m.get('scenario')}_{m.get('formulation')}_{m.get('solver')}".replace(":", "-")
 
 
 def _save(figs: dict[str, Figure], out_dir: str | Path | None, prefix: str

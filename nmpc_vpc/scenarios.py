@@ -50,9 +50,18 @@ class Scenario:
     transient : float
         Seconds excluded from the "after transient" metrics.
     figures : dict
-        Paper figure numbers of this scenario's plots (for titles).
+        Paper figure numbers of this scenario's plots, for the titles of a run of the
+        paper's set-up (:meth:`is_paper_setup`) only.
     description : str
         One line.
+    tuning : str
+        Whose weights the controller settings are ("paper", "tuned"; "" for none in
+        particular), for titles.
+    setup : dict
+        What a run needs beyond :attr:`controller` to be the paper's set-up (the paper's
+        scenarios: ``{"formulation": "paper"}``).
+    figure_note : str
+        How a title cites the paper's figure ``{num}`` for such a run.
     """
 
     name: str
@@ -65,6 +74,9 @@ class Scenario:
     transient: float = 10.0
     figures: dict[str, int] = field(default_factory=dict)
     description: str = ""
+    tuning: str = ""
+    setup: dict[str, Any] = field(default_factory=dict)
+    figure_note: str = "paper Fig. {num}"
 
     def replace(self, **changes: Any) -> Scenario:
         """A copy with some fields changed (``controller`` entries are merged)."""
@@ -76,6 +88,35 @@ class Scenario:
     def steps(self) -> int:
         """Number of control steps."""
         return round(self.duration / self.dt)
+
+    def is_paper_setup(self, options: dict[str, Any], formulation: str) -> bool:
+        """Whether a run with controller ``options`` (those given on top of
+        :attr:`controller`) and ``formulation`` is the experiment :attr:`figures` cites:
+        the scenario's settings and :attr:`setup`, any solver and implementation."""
+        if not self.figures:
+            return False
+        required = {**self.controller, **self.setup}
+        if formulation != required.get("formulation", formulation):
+            return False
+        for key, value in options.items():
+            if key in IMPLEMENTATION or key == "formulation":
+                continue
+            if key not in required or not same_setting(value, required[key]):
+                return False
+        return True
+
+
+#: Controller options that change how a problem is solved, not which problem it is.
+IMPLEMENTATION = frozenset({"solver", "solver_options", "warm_start", "reuse_workspace",
+                            "codegen", "compiled_step"})
+
+
+def same_setting(a: Any, b: Any) -> bool:
+    """Whether two values of a controller option are the same (arrays by value)."""
+    try:
+        return bool(np.array_equal(np.asarray(a, dtype=object), np.asarray(b, dtype=object)))
+    except (TypeError, ValueError):
+        return a == b
 
 
 #: Our tuning of the paper presets (same horizon, bounds and solver): the error weight
@@ -125,8 +166,9 @@ def paper_circle(start: str = "ahead", duration: float = 10 * np.pi, tuning: str
         name, differential_drive(), ref, x0, duration, controller=_paper_controller(tuning),
         transient=5.0,
         figures={"path": 4, "heading": 5, "v": 6, "omega": 7, "position_error": 8,
-                 "heading_error": 9},
+                 "heading_error": 9} if tuning == "paper" else {},
         description="Hu et al. (2019) Sec. 5.1: circle of radius 1 m at 0.2 m/s",
+        tuning=tuning, setup={"formulation": "paper"},
     )
 
 
@@ -142,8 +184,11 @@ def paper_figure8(duration: float = 40 * np.pi, tuning: str = "paper") -> Scenar
         figure8(), np.array([0.3, 0.0, 0.7]), duration,
         controller=_paper_controller(tuning), transient=20.0,
         figures={"path": 10, "heading": 11, "v": 12, "omega": 13, "position_error": 14,
-                 "heading_error": 15},
+                 "heading_error": 15, "comparison_path": 16,
+                 "comparison_position_error": 17, "comparison_heading_error": 18}
+        if tuning == "paper" else {},
         description="Hu et al. (2019) Sec. 5.2: figure 8, x = sin(0.1 t), y = 2 sin(0.05 t)",
+        tuning=tuning, setup={"formulation": "paper"},
     )
 
 
@@ -162,6 +207,7 @@ def sinusoid_bicycle(duration: float = 16.0) -> Scenario:
                     "increment_bounds": (1.0, 0.1)},
         transient=6.0, figures={"path": 19},
         description="Kinematic bicycle on y = 2 sin(2 pi x / 40) at 5 m/s (cf. paper Fig. 19)",
+        figure_note="in place of paper Fig. {num}, CarSim",
     )
 
 

@@ -26,7 +26,7 @@ from .metrics import Metrics, compute_metrics, input_violation
 from .models import Model, tracking_error
 from .npz import read_npz
 from .qp import QP
-from .scenarios import Scenario, get_scenario
+from .scenarios import Scenario, get_scenario, same_setting
 
 PLANTS = ("auto", "exact", "rk4", "cvodes")
 SIM_ARRAYS = ("time", "state", "input", "reference", "reference_input", "error", "w", "w_prev",
@@ -429,6 +429,7 @@ def simulate(
                        [model.reference_input(v, w)]).map(K + 1)
     u_ref = np.asarray(flat(refs[:, 3].reshape(1, -1), refs[:, 4].reshape(1, -1))).T
     from . import __version__
+    paper_setup = scenario is not None and scenario.is_paper_setup(given, ctrl.formulation)
     meta = {
         "scenario": scenario.name if scenario is not None else "custom",
         "model": model.name, "reference": ref.name, "solver": ctrl.solver_name,
@@ -438,7 +439,10 @@ def simulate(
         "terminal_scale": ctrl.settings.terminal_scale, "sqp_iters": ctrl.sqp_iters,
         "plant": plant, "seed": seed, "input_noise": None if noise is None else noise.tolist(),
         "transient": scenario.transient if scenario is not None else 10.0,
-        "figures": dict(scenario.figures) if scenario is not None else {},
+        "tuning": _tuning(scenario, given),
+        "paper_setup": paper_setup,
+        "figures": dict(scenario.figures) if paper_setup else {},
+        "figure_note": scenario.figure_note if scenario is not None else "",
         "state_names": list(model.state_names), "input_names": list(model.input_names),
         "input_units": list(model.input_units),
         "nmpc_vpc": __version__,
@@ -463,6 +467,21 @@ def _warn_low_success(success: np.ndarray, status: np.ndarray, solver: str) -> N
         "only when our residuals meet tol (docs/formulation.md §4.4): a back-end must return "
         "accurate multipliers and stop on that test (docs/solvers.md).",
         LowSuccessWarning, stacklevel=3)
+
+
+#: Options that make a run's weights its own rather than its scenario's.
+_WEIGHTS = ("Q", "R", "Ru", "terminal_scale")
+
+
+def _tuning(scenario: Scenario | None, given: dict[str, Any]) -> str:
+    """Whose weights a run has, for titles: the scenario's tuning, or "own"."""
+    if scenario is None:
+        return ""
+    own = scenario.controller
+    if any(k in given and (k not in own or not same_setting(given[k], own[k]))
+           for k in _WEIGHTS):
+        return "own"
+    return scenario.tuning
 
 
 def _describe(terminal: Any) -> Any:

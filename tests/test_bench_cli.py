@@ -147,6 +147,11 @@ def test_demo_quick(tmp_path, capsys):
     assert "## Paper claims" in report and "rank 8 of 30" in report
     figs = {p.name for p in (tmp_path / "figures").glob("*.png")}
     assert len(figs) >= 14  # Figs. 4-15, 16-18 and 19
+    import re
+    from pathlib import Path
+
+    readme = (Path(__file__).parent.parent / "README.md").read_text()
+    assert set(re.findall(r"\(docs/figures/([^)]+\.png)\)", readme)) <= figs
     rows = json.loads((tmp_path / "results.json").read_text())["rows"]
     paper = {r["solver"]: r for r in rows if r["formulation"] == "paper"
              and r["scenario"] == "paper-figure8"}

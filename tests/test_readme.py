@@ -34,3 +34,11 @@ def test_quick_start_runs(tmp_path, monkeypatch):
     assert res.metrics.settling_time < 10.0
     assert len(list((tmp_path / "figures").glob("*.png"))) == 6
     assert namespace["info"].result.success
+
+
+def test_the_readme_figures_exist_and_the_demo_writes_them():
+    names = re.findall(r"\(docs/figures/([^)]+\.png)\)", README.read_text())
+    assert names
+    figures = README.parent / "docs" / "figures"
+    assert all((figures / n).is_file() for n in names)
+    assert sorted(p.name for p in figures.glob("*.png")) == sorted(set(names))  # none stale

@@ -3,9 +3,10 @@
 Runs both presets with the paper's formulation (eqs. 18-26, as printed) under every
 solver (VPCDNN as printed and corrected, the gradient networks, the classical
 back-ends), the corrected formulations and our tuning, and the kinematic bicycle in
-place of CarSim. Writes the paper's figures (4-19) as PNG files, a results table
-(JSON, CSV) and ``report.md`` with the paper-claims table: what the paper says, what we
-measure, the corrected alternative.
+place of CarSim. Writes the paper's figures (4-19) as PNG files, named and titled after
+what ran (:func:`nmpc_vpc.plots.file_prefix`, :func:`nmpc_vpc.plots.run_title`), a results
+table (JSON, CSV) and ``report.md`` with the paper-claims table: what the paper says, what
+we measure, the verdict, the corrected alternative.
 """
 
 from __future__ import annotations
@@ -21,7 +22,14 @@ import numpy as np
 
 from ..errors import LowSuccessWarning
 from ..metrics import METRIC_INFO
-from ..plots import comparison_figures, paper_figures, path_figure
+from ..plots import (
+    comparison_figures,
+    file_prefix,
+    paper_figures,
+    path_figure,
+    run_title,
+    steps_figure,
+)
 from ..scenarios import paper_circle, paper_figure8, sinusoid_bicycle
 from ..simulate import SimResult, simulate
 from ..solvers import available_solvers, solver_info
@@ -44,22 +52,7 @@ CONSOLE = (("scenario", 22), ("formulation", 11), ("solver", 13), ("variant", 8)
 TIE = 0.1
 
 
-def _steps_figure(results: list[SimResult], path: Path) -> Path:
-    """Network steps per QP along the closed loop (the quantity behind Figs. 16-18)."""
-    from matplotlib.figure import Figure
-
-    fig = Figure(figsize=(6.0, 4.0), dpi=100, layout="constrained")
-    ax = fig.add_subplot()
-    for r in results:
-        ax.plot(r.time[:-1], np.maximum(r.qp_iterations, 1), lw=1.0,
-                label=f"{r.meta['solver']} ({r.metrics.solve_success_rate:.0%} of QPs solved)")
-    ax.set_yscale("log")
-    ax.set_xlabel("t [s]")
-    ax.set_ylabel("network steps per QP")
-    ax.set_title("Figs. 16-18 (paper), behind the curves: network steps per QP, figure 8",
-                 fontsize=10)
-    ax.grid(True, alpha=0.3)
-    ax.legend(fontsize=8)
+def _save(fig, path: Path) -> Path:
     fig.savefig(path)
     return path
 
@@ -179,22 +172,20 @@ def run_demo(out: Path, quick: bool = False, command: str = "nmpc-vpc demo",
 
     echo("Figures:")
     written = []
-    for sc, base in ((circle, "circle"), (fig8, "figure8")):
-        r = runs[sc.name, "paper", neural, "paper"]
-        written += list(paper_figures(r, figs, prefix=f"{base}_paper_{neural}").values())
+    for sc in (circle, fig8):  # the paper's set-up: its Figs. 4-9 and 10-15
+        written += list(paper_figures(runs[sc.name, "paper", neural, "paper"], figs).values())
     nets = [runs[fig8.name, "paper", s, "paper"] for s in
             ("vpcdnn", "grnn", "vpcdnn-paper", "grnn-paper")
             if (fig8.name, "paper", s, "paper") in runs]
     if len(nets) >= 2:
-        written += list(comparison_figures(nets, figs, prefix="figure8_networks").values())
-        written.append(_steps_figure(nets, figs / "figure8_networks_steps.png"))
-    fig = path_figure([bike], "Fig. 19 (paper, CarSim there): kinematic bicycle on a sinusoid")
-    fig.savefig(figs / "fig19_bicycle_sinusoid.png")
-    written.append(figs / "fig19_bicycle_sinusoid.png")
-    fig = path_figure([runs[tuned.name, "ltv", neural, "tuned"]],
-                      "Figure 8 with our tuning (ltv, Riccati terminal, N = 3)")
-    fig.savefig(figs / "figure8_tuned_path.png")
-    written.append(figs / "figure8_tuned_path.png")
+        prefix = f"{fig8.name}_paper_networks"
+        written += list(comparison_figures(nets, figs, prefix=prefix).values())
+        written.append(_save(steps_figure(nets, run_title(
+            nets, "Network steps per QP along the loop (behind the paper's Figs. 16-18)",
+            "")), figs / f"{prefix}_steps.png"))
+    for r in (bike, runs[tuned.name, "ltv", neural, "tuned"]):
+        written.append(_save(path_figure([r], run_title([r], "Path and reference", "path")),
+                             figs / f"{file_prefix(r.meta)}_path.png"))
     echo(f"  {len(written)} PNG files in {figs}")
 
     rows = [_row(r, key[3]) for key, r in runs.items()]

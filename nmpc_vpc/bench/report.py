@@ -10,6 +10,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from matplotlib import ticker
 from matplotlib.figure import Figure
 
 from .machine import machine_markdown
@@ -174,54 +175,68 @@ def qpset_markdown(stats: Sequence[Mapping[str, Any]], machine: Mapping[str, Any
 
 
 # ---------------------------------------------------------------------------- plots
-def _fig(title: str, size: tuple[float, float] = (7.0, 4.0)):
-    fig = Figure(figsize=size, dpi=100, layout="constrained")
-    ax = fig.add_subplot()
-    ax.set_title(title, fontsize=10)
-    ax.grid(True, alpha=0.3)
-    return fig, ax
+def _fig(title: str, size: tuple[float, float] = (7.0, 4.2)):
+    from ..plots import new_figure
+
+    return new_figure(title, size)
 
 
 def horizon_figure(rows: Sequence[Mapping[str, Any]], title: str) -> Figure:
-    """Median step time against the horizon, one line per solver (log-log)."""
+    """Median step time against the horizon, one line per solver and step (log-log, ticks
+    at the horizons run)."""
+    from ..plots import STYLES, legend_outside, plain_log_ticks
+
     fig, ax = _fig(title)
     by_solver: dict[str, list[tuple[int, float]]] = {}
     for r in rows:
         if not r.get("error") and math.isfinite(r["step_time_median"]):
-            by_solver.setdefault(r["solver"], []).append((r["horizon"], r["step_time_median"]))
-    for s, pts in sorted(by_solver.items()):
+            label = f"{r['solver']} ({_step_kind(r)} step)"
+            by_solver.setdefault(label, []).append((r["horizon"], r["step_time_median"]))
+    for i, (s, pts) in enumerate(sorted(by_solver.items())):
         pts.sort()
-        ax.plot([p[0] for p in pts], [p[1] * 1e6 for p in pts], "o-", label=s, lw=1.2, ms=3)
+        ax.plot([p[0] for p in pts], [p[1] * 1e6 for p in pts], marker="o", ms=3, label=s,
+                color=f"C{i}", **STYLES[i % len(STYLES)])
     ax.set_xscale("log")
     ax.set_yscale("log")
+    horizons = sorted({r["horizon"] for r in rows})
+    ax.set_xticks(horizons, [str(h) for h in horizons])
+    ax.xaxis.set_minor_formatter(ticker.NullFormatter())
+    plain_log_ticks(ax.yaxis)
     ax.set_xlabel("prediction horizon N")
     ax.set_ylabel("median step time [us]")
-    ax.legend(fontsize=7)
+    legend_outside(fig)
     return fig
 
 
 def tracking_figure(series: Mapping[str, Mapping[str, np.ndarray]], title: str) -> Figure:
-    """Position error over time, one line per run."""
+    """Position error over time, one line per run (distinct styles: runs that track alike
+    lie on each other)."""
+    from ..plots import STYLES, legend_outside
+
     fig, ax = _fig(title)
-    for label, s in series.items():
-        ax.semilogy(s["time"], np.maximum(s["position_error"], 1e-7), lw=1.0, label=label)
+    for i, (label, s) in enumerate(series.items()):
+        ax.semilogy(s["time"], np.maximum(s["position_error"], 1e-7), label=label,
+                    color=f"C{i}", **STYLES[i % len(STYLES)])
     ax.axhline(0.01, color="k", ls=":", lw=0.8, label="1 cm")
     ax.set_xlabel("t [s]")
     ax.set_ylabel("position error [m]")
-    ax.legend(fontsize=7)
+    legend_outside(fig)
     return fig
 
 
 def profile_figure(taus: np.ndarray, profiles: Mapping[str, np.ndarray], title: str) -> Figure:
     """Dolan-More performance profiles."""
+    from ..plots import STYLES, legend_outside, plain_log_ticks
+
     fig, ax = _fig(title)
-    for s, rho in sorted(profiles.items()):
-        ax.step(taus, rho, where="post", label=s, lw=1.2)
+    for i, (s, rho) in enumerate(sorted(profiles.items())):
+        ax.step(taus, rho, where="post", label=s, color=f"C{i}", **STYLES[i % len(STYLES)])
     ax.set_xscale("log")
+    plain_log_ticks(ax.xaxis)
     ax.set_ylim(0, 1.02)
     ax.set_xlabel("tau: runtime / fastest runtime on the problem")
     ax.set_ylabel("fraction of problems solved within tau")
-    ax.legend(fontsize=7)
+    legend_outside(fig)
     return fig
 
 
