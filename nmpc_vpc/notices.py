@@ -44,7 +44,7 @@ class _Session:
         self.t0 = self.finished = 0.0
         self.where = ""
         self.caches: dict[str, None] = {}  # every cache filled, in order
-        self.said = False
+        self.said = self.due = False
         self.open = 0
         self.say: threading.Timer | None = None
         self.end: threading.Timer | None = None
@@ -56,6 +56,9 @@ _session: _Session | None = None
 def _say(session: _Session) -> None:
     with _lock:
         if session is not _session or session.said:
+            return
+        if not session.open:  # between two compilations of a row: say it at the next
+            session.due = True
             return
         session.said = True
     LOGGER.info("compiling the controller (once, cached in %s) ...", session.where)
@@ -112,7 +115,7 @@ class Announcement:
                 session.end.cancel()  # the next compilation of the same row
             session.open += 1
             session.caches[self.where] = None
-        if ANNOUNCE_AFTER <= 0:
+        if ANNOUNCE_AFTER <= 0 or session.due:
             _say(session)
         return self
 

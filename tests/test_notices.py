@@ -96,3 +96,15 @@ def test_the_cli_shows_the_notice_unless_quiet(tmp_path, monkeypatch, capsys, qu
     err = capsys.readouterr().err
     assert (COMPILING in err) is not quiet
     assert logging.getLogger("nmpc_vpc").handlers == []  # removed again
+
+
+def test_short_compilations_with_a_pause_between_are_not_announced(monkeypatch, caplog_info):
+    """Each under the threshold, the threshold passing in the pause between them: a row
+    of short compilations is not announced as a long one."""
+    monkeypatch.setattr(notices, "ANNOUNCE_AFTER", 0.2)
+    monkeypatch.setattr(notices, "GAP", 0.3)
+    with notices.compiling("/the/cache"):
+        time.sleep(0.1)
+    time.sleep(0.25)  # the threshold passes here, while nothing compiles
+    notices.flush()
+    assert messages(caplog_info) == []
