@@ -121,6 +121,7 @@ class _Flaky(nv.Backend):
         return RawSolution(r.x, r.y, r.z, r.z_box, nv.Status.SOLVED, "ok", r.iterations)
 
 
+@pytest.mark.filterwarnings("ignore::nmpc_vpc.LowSuccessWarning")  # failing on purpose
 @pytest.mark.parametrize("formulation", ["ltv", "rti", "paper"])
 def test_failing_solver_triggers_the_fallback_and_no_nan_reaches_the_plant(formulation):
     with registered_solver(_Flaky, replace=True):
@@ -148,6 +149,7 @@ class _Never(nv.Backend):
         return RawSolution(None, None, None, None, nv.Status.NUMERICAL_ERROR, "nope")
 
 
+@pytest.mark.filterwarnings("ignore::nmpc_vpc.LowSuccessWarning")  # failing on purpose
 def test_reference_input_fallback_when_no_plan():
     with registered_solver(_Never, replace=True):
         res = nv.simulate(nv.scenarios.paper_circle(), solver="never", formulation="ltv",
@@ -238,6 +240,7 @@ def test_wheel_speed_limits_hold():
     assert res.metrics.max_violation <= 1e-6
 
 
+@pytest.mark.filterwarnings("ignore::nmpc_vpc.LowSuccessWarning")  # failing on purpose
 def test_paper_fallbacks_respect_the_error_input_limits():
     with registered_solver(_Never, replace=True):
         res = nv.simulate(nv.scenarios.paper_figure8(), solver="never", formulation="paper",

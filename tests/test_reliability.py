@@ -121,6 +121,7 @@ def _bounded_robot():
                            params=m.params)
 
 
+@pytest.mark.filterwarnings("ignore::nmpc_vpc.LowSuccessWarning")  # failing on purpose
 @pytest.mark.parametrize("behaviour", HOSTILE_BEHAVIOURS)
 @pytest.mark.parametrize("formulation", ["rti", "ltv"])
 def test_no_bad_input_reaches_the_plant(behaviour, formulation):
