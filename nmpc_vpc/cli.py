@@ -239,28 +239,20 @@ def cmd_run(args: argparse.Namespace) -> int:
                        duration=duration, on_step=lambda k, K: bar.update(1), **opts)
     finally:
         bar.close()
-    m = res.metrics.as_dict()
-    rows = [[k, _fmt_metric(k, v)] for k, v in m.items()]
+    rows = res.metrics.rows()
     print(f"{res.label}: {res.input.shape[0]} steps")
-    print(text_table(rows, ["metric", "value"]))
+    print(text_table([r[:2] for r in rows], ["metric", "value"]))
+    print("(definitions in report.md)")
     path = res.save(out / "result.npz")
     figures = {} if args.no_plots else res.plot(out / "figures")
     report = ["# nmpc-vpc run", "", f"Command: `{args.command_line}`", "",
               f"Run: {res.label}, {res.input.shape[0]} steps of {res.meta['dt']} s.", "",
-              markdown_table(rows, ["metric", "value"]), ""]
+              markdown_table(rows, ["metric", "value", "definition"]), ""]
     report += [f"![{k}](figures/{p.name})" for k, p in figures.items()]
     report += ["", "## Machine", "", machine_markdown(machine_info())]
     (out / "report.md").write_text("\n".join(report) + "\n")
     print(f"wrote {path}, {out / 'report.md'} and {len(figures)} figures in {out}")
     return 0
-
-
-def _fmt_metric(key: str, value: Any) -> str:
-    if key.startswith(("step_time", "solve_time", "build_time", "glue_time")):
-        return f"{value * 1e6:.1f} us"
-    if isinstance(value, float):
-        return f"{value:.4g}"
-    return str(value)
 
 
 def _resolve_bench(args: argparse.Namespace) -> tuple[dict[str, Any], dict[str, str]]:
@@ -338,6 +330,7 @@ def _bench_closed_loop(args: argparse.Namespace, configs, out: Path) -> int:
         write_json,
     )
     from .bench.sweep import run_configs
+    from .metrics import steady
     from .plots import timing_figure
 
     bar = _progress(len(configs), "bench")
@@ -362,15 +355,18 @@ def _bench_closed_loop(args: argparse.Namespace, configs, out: Path) -> int:
         f"{i}__{k}": v for i, (_, s) in enumerate(outcomes) for k, v in s.items()})
     plots = []
     groups: dict[tuple, dict[str, Any]] = {}
-    for (_, series), cfg in zip(outcomes, configs, strict=True):
+    for (row, series), cfg in zip(outcomes, configs, strict=True):
         if series:
             key = (cfg.scenario, cfg.formulation, cfg.horizon)
-            groups.setdefault(key, {})[cfg.solver + (f" r{cfg.repeat}" if cfg.repeat else "")
-                                       ] = series
+            kind = "compiled" if row.get("compiled_step") else "Python"
+            label = f"{cfg.solver} ({kind} step)" + (f" r{cfg.repeat}" if cfg.repeat else "")
+            groups.setdefault(key, {})[label] = series
     for (sc, form, n), series in groups.items():
         name = f"step_times_{sc}_{form}_N{n}.png"
-        save_figure(timing_figure({k: s["step_time"] for k, s in series.items()},
-                                  f"Per-step time: {sc}, {form}, N = {n}"), out / name)
+        save_figure(timing_figure({k: steady(s["step_time"]) for k, s in series.items()},
+                                  f"Per-step time after the first step: {sc}, {form}, N = {n}"
+                                  "\n(compiled: one kernel call per step; Python: the Python "
+                                  "step)"), out / name)
         plots.append(name)
         name = f"tracking_{sc}_{form}_N{n}.png"
         save_figure(tracking_figure(series, f"Position error: {sc}, {form}, N = {n}"),
