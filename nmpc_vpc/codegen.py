@@ -12,7 +12,8 @@ Settings (environment):
 
 - ``NMPC_VPC_CACHE``: cache directory (default ``~/.cache/nmpc_vpc``);
 - ``CC``: the C compiler (default ``cc``, then ``gcc``, ``clang``);
-- ``NMPC_VPC_CFLAGS``: optimization flags (default ``-O2``).
+- ``NMPC_VPC_CFLAGS``: optimization flags (default :func:`default_flags`: ``-O2``, and
+  ``-O1`` for a function of more than :data:`LARGE_FUNCTION` instructions).
 """
 
 from __future__ import annotations
@@ -64,7 +65,7 @@ def compile_library(fn: ca.Function) -> Path:
     if cc is None:
         raise ModelError("codegen='jit' needs a C compiler (set CC, or install gcc); use "
                          "codegen='buffer' to evaluate without one.")
-    flags = os.environ.get("NMPC_VPC_CFLAGS", "-O2").split()
+    flags = os.environ.get("NMPC_VPC_CFLAGS", default_flags(fn)).split()
     key = hashlib.sha256((fn.serialize() + " ".join(flags)).encode()).hexdigest()[:20]
     name = f"{fn.name()}_{key}"
     directory = cache_dir()
@@ -94,6 +95,17 @@ def compile_library(fn: ca.Function) -> Path:
         os.replace(out, lib)
         os.replace(record, _record_path(lib))
     return lib
+
+
+#: Instructions above which a function is compiled with ``-O1``: measured on a 135,000
+#: instruction build (a 12-state quadrotor, N = 10), gcc -O2 took 133 s and 1.6 GB,
+#: -O1 33 s and 1.0 GB, and the -O1 code ran 5 % slower (132 us against 126 us).
+LARGE_FUNCTION = 50_000
+
+
+def default_flags(fn: ca.Function) -> str:
+    """The compiler flags of ``fn`` unless ``NMPC_VPC_CFLAGS`` says otherwise."""
+    return "-O1" if fn.n_instructions() > LARGE_FUNCTION else "-O2"
 
 
 def _record_path(lib: Path) -> Path:

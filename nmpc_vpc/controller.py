@@ -374,6 +374,12 @@ class NMPC:
         return self._compiled
 
     @property
+    def last_parameters(self) -> np.ndarray | None:
+        """The stage parameters the last step's QP was built with, ``(N + 1,
+        n_params)`` (a copy; blocks: :attr:`parameters`), or None before the first."""
+        return self.condensed.output.params.copy() if self._has_qp else None
+
+    @property
     def last_qp(self) -> QP | None:
         """A copy of the QP of the last step (for export), or None before the first."""
         return self.condensed.output.qp.copy() if self._has_qp else None

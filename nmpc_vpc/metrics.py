@@ -1,15 +1,21 @@
 """Closed-loop metrics: tracking accuracy, constraint satisfaction, solver health, timing.
 
-All lengths in metres, angles in radians, times in seconds.
+All lengths in metres, angles in radians, times in seconds. The planar tracking metrics
+(``rmse_position`` ...) exist for a run with a planar reference; the output metrics
+(``output_rmse``, the band times) for a run of a :class:`~nmpc_vpc.Problem`; the
+constraint metrics for every run (docs/formulation.md §11.5).
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass, field
 from typing import Any
 
 import numpy as np
+
+from .margins import Margins
 
 #: Radius of the "tube" around the reference (1 cm, docs/formulation.md §9.5).
 TUBE = 0.01
@@ -30,8 +36,8 @@ METRIC_INFO: dict[str, tuple[str, str]] = {
     "max_heading_error": ("rad", "largest heading error, whole run"),
     "max_position_error_after": ("m", "largest position error after the transient"),
     "final_position_error": ("m", "position error at the end of the run"),
-    "max_violation": ("", "largest violation of the controller's hard limits (inputs, "
-                          "increments, input rows, hard state bounds); 0: all hold"),
+    "max_violation": ("", "largest violation of a hard constraint (input bounds, increments, "
+                          "input rows, hard state bounds and constraints); 0: all hold"),
     "solve_success_rate": ("", "fraction of the steps whose QP our residual check accepted"),
     "fallbacks": ("steps", "steps where the failure policy replaced the QP's answer"),
     "setup_time": ("s", "the first control step, one-time set-up included (workspaces, "
@@ -43,9 +49,17 @@ METRIC_INFO: dict[str, tuple[str, str]] = {
     "build_time_median": ("s", "median time of building the QP"),
     "glue_time_median": ("s", "median time of the rest of the step (shift, plan, policy)"),
     "qp_iterations_median": ("", "median back-end iterations per step"),
+    "soft_overshoot": ("", "largest overshoot of a soft constraint (its slack used along "
+                           "the loop); 0: none"),
+    "time_to_band": ("s", "first time every output of the scenario's band is within its "
+                          "tolerance (never: not once)"),
+    "band_settling_time": ("s", "time from which they stay within it to the end (never: "
+                                "the run ends outside)"),
 }
+#: Metrics given per name (per output, per constraint group), after the scalar ones.
+PER_NAME = ("output_rmse", "min_margins")
 #: Metrics that are times at which something happens: NaN there means "never".
-EVENT_TIMES = ("time_to_tube", "settling_time")
+EVENT_TIMES = ("time_to_tube", "settling_time", "time_to_band", "band_settling_time")
 
 
 @dataclass(frozen=True)
@@ -71,8 +85,19 @@ class Metrics:
     final_position_error : float
         Position error at the end.
     max_violation : float
-        Largest violation of the controller's hard limits along the loop (inputs,
-        increments, input rows, hard state bounds); 0 when all hold.
+        Largest violation of a hard constraint along the loop (input bounds, increments,
+        input rows, hard state bounds and constraints); 0 when all hold.
+    soft_overshoot : float
+        Largest overshoot of a soft constraint (0: its slack was never used).
+    time_to_band, band_settling_time : float
+        For a problem with a band (outputs and tolerances, e.g. a pole within 0.1 rad of
+        upright): the first time all are within it, and the time from which they stay
+        (NaN: never).
+    output_rmse : dict
+        Root-mean-square of ``y - y_ref`` per output (a Problem's run).
+    min_margins : dict
+        The least margin of each constraint group over the run (negative: violated, or
+        for a soft one overshot; see :class:`~nmpc_vpc.margins.Margins`).
     solve_success_rate : float
         Fraction of QPs our residual check accepted.
     fallbacks : int
@@ -88,17 +113,17 @@ class Metrics:
         Median back-end iterations per step.
     """
 
-    rmse_position: float
-    rmse_heading: float
-    rmse_position_after: float
-    rmse_heading_after: float
+    rmse_position: float | None
+    rmse_heading: float | None
+    rmse_position_after: float | None
+    rmse_heading_after: float | None
     transient: float
-    time_to_tube: float
-    settling_time: float
-    max_position_error: float
-    max_heading_error: float
-    max_position_error_after: float
-    final_position_error: float
+    time_to_tube: float | None
+    settling_time: float | None
+    max_position_error: float | None
+    max_heading_error: float | None
+    max_position_error_after: float | None
+    final_position_error: float | None
     max_violation: float
     solve_success_rate: float
     fallbacks: int
@@ -110,6 +135,11 @@ class Metrics:
     build_time_median: float
     glue_time_median: float
     qp_iterations_median: float
+    soft_overshoot: float = 0.0
+    time_to_band: float | None = None
+    band_settling_time: float | None = None
+    output_rmse: dict[str, float] = field(default_factory=dict)
+    min_margins: dict[str, float] = field(default_factory=dict)
 
     @property
     def time_in_tube(self) -> float:
@@ -126,15 +156,22 @@ class Metrics:
         return format_metric(name, getattr(self, name), self.transient)
 
     def rows(self) -> list[list[str]]:
-        """``[name, value with unit, definition]`` for every metric (for tables)."""
-        return [[k, self.format(k), METRIC_INFO[k][1]] for k in METRIC_INFO]
+        """``[name, value with unit, definition]`` for every metric the run has (for
+        tables): the scalar ones, then one per output and per constraint group."""
+        out = [[k, self.format(k), METRIC_INFO[k][1]] for k in METRIC_INFO
+               if getattr(self, k) is not None]
+        out += [[f"rmse[{name}]", f"{v:.4g}", "root-mean-square of y - y_ref, whole run"]
+                for name, v in self.output_rmse.items()]
+        out += [[f"margin[{name}]", "never applied" if math.isnan(v) else f"{v:.4g}",
+                 "least margin to its bounds (negative: violated, or overshot if soft)"]
+                for name, v in self.min_margins.items()]
+        return out
 
     def __str__(self) -> str:
-        width = max(map(len, METRIC_INFO))
-        values = {k: self.format(k) for k in METRIC_INFO}
-        vwidth = max(map(len, values.values()))
-        return "\n".join(f"{k.ljust(width)}  {v.ljust(vwidth)}  {METRIC_INFO[k][1]}"
-                         for k, v in values.items())
+        rows = self.rows()
+        width = max(len(r[0]) for r in rows)
+        vwidth = max(len(r[1]) for r in rows)
+        return "\n".join(f"{k.ljust(width)}  {v.ljust(vwidth)}  {d}" for k, v, d in rows)
 
 
 def duration_text(seconds: float) -> str:
@@ -169,7 +206,11 @@ def format_metric(name: str, value: Any, transient: float | None = None) -> str:
 def tube_times(time: np.ndarray, distance: np.ndarray, radius: float = TUBE
                ) -> tuple[float, float]:
     """(first time within ``radius``, time from which it stays within ``radius``)."""
-    inside = distance <= radius
+    return event_times(time, distance <= radius)
+
+
+def event_times(time: np.ndarray, inside: np.ndarray) -> tuple[float, float]:
+    """(first time ``inside`` holds, time from which it holds to the end); NaN: never."""
     first = float(time[np.argmax(inside)]) if inside.any() else math.nan
     if not inside[-1]:
         return first, math.nan
@@ -205,23 +246,45 @@ def steady(per_step: np.ndarray) -> np.ndarray:
     return per_step[1:] if per_step.shape[0] > 1 else per_step
 
 
-def compute_metrics(time: np.ndarray, error: np.ndarray, success: np.ndarray,
+def compute_metrics(time: np.ndarray, error: np.ndarray | None, success: np.ndarray,
                     fallbacks: int, step_time: np.ndarray, solve_time: np.ndarray,
                     build_time: np.ndarray, glue_time: np.ndarray, qp_iterations: np.ndarray,
-                    max_violation: float, transient: float) -> Metrics:
-    """Metrics from the arrays of a run (see :class:`Metrics`)."""
-    pos = np.hypot(error[:, 0], error[:, 1])
-    head = np.abs(error[:, 2])
-    after = time >= transient
-    first, stay = tube_times(time, pos)
+                    max_violation: float, transient: float, *,
+                    output_error: np.ndarray | None = None,
+                    output_names: Sequence[str] = (), band: dict[int, float] | None = None,
+                    margins: Margins | None = None) -> Metrics:
+    """Metrics from the arrays of a run (see :class:`Metrics`): ``error`` the planar
+    tracking error (None: no planar reference), ``output_error`` ``y - y_ref`` per step
+    (a Problem's run), ``band`` output indices and their tolerances, ``margins`` the
+    constraint margins."""
     steps = steady(step_time)
+    tracking: dict[str, Any] = dict.fromkeys(
+        ("rmse_position", "rmse_heading", "rmse_position_after", "rmse_heading_after",
+         "time_to_tube", "settling_time", "max_position_error", "max_heading_error",
+         "max_position_error_after", "final_position_error"))
+    if error is not None:
+        pos = np.hypot(error[:, 0], error[:, 1])
+        head = np.abs(error[:, 2])
+        after = time >= transient
+        first, stay = tube_times(time, pos)
+        tracking.update(
+            rmse_position=_rms(pos), rmse_heading=_rms(head),
+            rmse_position_after=_rms(pos[after]), rmse_heading_after=_rms(head[after]),
+            time_to_tube=first, settling_time=stay,
+            max_position_error=float(pos.max()), max_heading_error=float(head.max()),
+            max_position_error_after=float(pos[after].max()) if after.any() else math.nan,
+            final_position_error=float(pos[-1]))
+    output_rmse: dict[str, float] = {}
+    band_first = band_stay = None
+    if output_error is not None:
+        names = list(output_names) or [f"y{i}" for i in range(output_error.shape[1])]
+        output_rmse = {n: _rms(output_error[:, i]) for i, n in enumerate(names)}
+        if band:
+            tol = np.array(list(band.values()))
+            inside = (np.abs(output_error[:, list(band)]) <= tol).all(axis=1)
+            band_first, band_stay = event_times(time[:inside.size], inside)
     return Metrics(
-        rmse_position=_rms(pos), rmse_heading=_rms(head),
-        rmse_position_after=_rms(pos[after]), rmse_heading_after=_rms(head[after]),
-        transient=float(transient), time_to_tube=first, settling_time=stay,
-        max_position_error=float(pos.max()), max_heading_error=float(head.max()),
-        max_position_error_after=float(pos[after].max()) if after.any() else math.nan,
-        final_position_error=float(pos[-1]), max_violation=float(max_violation),
+        **tracking, transient=float(transient), max_violation=float(max_violation),
         solve_success_rate=float(np.mean(success)) if success.size else math.nan,
         fallbacks=int(fallbacks),
         setup_time=float(step_time[0]) if step_time.size else math.nan,
@@ -232,4 +295,7 @@ def compute_metrics(time: np.ndarray, error: np.ndarray, success: np.ndarray,
         build_time_median=float(np.median(steady(build_time))),
         glue_time_median=float(np.median(steady(glue_time))),
         qp_iterations_median=float(np.median(qp_iterations)),
+        soft_overshoot=margins.overshoot() if margins is not None else 0.0,
+        time_to_band=band_first, band_settling_time=band_stay,
+        output_rmse=output_rmse, min_margins=margins.least() if margins is not None else {},
     )

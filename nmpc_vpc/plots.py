@@ -28,12 +28,18 @@ class SimResult(Protocol):
     time: np.ndarray
     state: np.ndarray
     input: np.ndarray
-    reference: np.ndarray
-    reference_input: np.ndarray
-    error: np.ndarray
+    reference: np.ndarray | None
+    reference_input: np.ndarray | None
+    error: np.ndarray | None
     success: np.ndarray
     qp_iterations: np.ndarray
+    output: np.ndarray | None
+    output_reference: np.ndarray | None
+    limits: dict[str, Any]
     meta: dict[str, Any]
+
+    @property
+    def constraint_margins(self) -> Any: ...
 
 
 DPI = 100
@@ -134,7 +140,9 @@ def legend_outside(fig: Figure, axes: Any = None, ncols: int | None = None) -> N
 def describe(meta: Mapping[str, Any]) -> str:
     """What was run, in one line: model and reference, formulation, solver, horizons,
     weights and terminal cost."""
-    parts = [f"{str(meta.get('model', '?')).replace('_', ' ')} on {meta.get('reference', '?')}",
+    what = (f"{str(meta.get('model', '?')).replace('_', ' ')} on {meta.get('reference')}"
+            if meta.get("reference") else f"problem {meta.get('problem', '?')}")
+    parts = [what,
              _FORMULATIONS.get(meta.get("formulation"), str(meta.get("formulation", "?"))),
              str(meta.get("solver", "?")),
              f"N = {meta.get('horizon', '?')}, Nu = {meta.get('control_horizon', '?')}"]
@@ -165,10 +173,12 @@ def run_title(results: Sequence[SimResult], what: str, key: str) -> str:
 
 
 def file_prefix(meta: Mapping[str, Any]) -> str:
-    """``scenario_formulation_solver`` (a run without a scenario: ``model-reference``)."""
+    """``scenario_formulation_solver`` (a run without a scenario: ``model-reference``, or
+    the problem's name)."""
     scenario = meta.get("scenario")
     if not scenario or scenario == "custom":
-        scenario = f"{meta.get('model', 'model')}-{meta.get('reference', 'reference')}"
+        scenario = (f"{meta.get('model', 'model')}-{meta.get('reference')}"
+                    if meta.get("reference") else str(meta.get("problem") or "problem"))
     text = f"{scenario}_{meta.get('formulation')}_{meta.get('solver')}"
     return "".join(c if c.isalnum() or c in "-_." else "-" for c in text)
 
@@ -325,6 +335,7 @@ def path_figure(results: Sequence[SimResult], title: str) -> Figure:
     _overlaid(ax, results, lambda r: (r.state[:, 0], r.state[:, 1]))
     ax.plot(results[0].state[0, 0], results[0].state[0, 1], "o", ms=4, color="C3",
             label="start")
+    _obstacles(ax, results[0])
     ax.set_xlabel("x [m]")
     if elongated:
         ax.set_ylabel(f"y [m] (not to scale: {wx / wy:.0f} x stretched)" if wx > wy
@@ -336,6 +347,27 @@ def path_figure(results: Sequence[SimResult], title: str) -> Figure:
         ax.set_aspect("equal", adjustable="datalim")
     legend_outside(fig, ncols=min(len(results) + 2, 4))
     return fig
+
+
+def _obstacles(ax: Any, r: SimResult) -> None:
+    """The run's obstacles (``meta["obstacles"]``): a disc of the least distance; a
+    moving one at five times, each with the robot's position then, in the same shade."""
+    from matplotlib.patches import Circle
+
+    for i, o in enumerate(r.meta.get("obstacles") or []):
+        moving = any(o.get("velocity", (0, 0))) and o.get("frequency", 0)
+        times = np.linspace(r.time[0], r.time[-1], 5) if moving else [r.time[0]]
+        for j, t in enumerate(times):
+            swing = np.sin(o.get("frequency", 0.0) * (t - o.get("phase", 0.0)))
+            c = np.asarray(o["centre"]) + np.asarray(o.get("velocity", (0, 0))) * swing
+            shade = 0.15 + 0.6 * j / max(len(times) - 1, 1)
+            label = (f"obstacle {i}" + (" (moving; robot at the same times)" if moving
+                                         else "")) if j == 0 else None
+            ax.add_patch(Circle(c, o["radius"], color="C3" if not moving else "C4",
+                                alpha=shade if moving else 0.35, label=label, lw=0))
+            if moving:
+                k = int(np.argmin(np.abs(r.time - t)))
+                ax.plot(r.state[k, 0], r.state[k, 1], "o", ms=3, color="C4", alpha=shade)
 
 
 def steps_figure(results: Sequence[SimResult], title: str) -> Figure:
@@ -395,7 +427,132 @@ def paper_figures(result: SimResult, out_dir: str | Path | None = None,
     figs["heading_error"] = series_figure(
         [r], run_title([r], "Heading error", "heading_error"), "theta_e [rad]",
         lambda x: (x.time, x.error[:, 2]))
-    return _save(figs, out_dir, prefix or file_prefix(r.meta))
+    return save_figures(figs, out_dir, prefix or file_prefix(r.meta))
+
+
+def _grid(fig: Figure, n: int, cols: int = 2) -> list[Any]:
+    """``n`` axes in rows of ``cols``, sharing the time axis."""
+    cols = max(1, min(cols, n))
+    rows = -(-n // cols)
+    axes = fig.subplots(rows, cols, squeeze=False, sharex=True).ravel()
+    for ax in axes[n:]:
+        ax.set_visible(False)
+    for ax in axes[:n]:
+        ax.grid(True, alpha=0.3)
+    for ax in axes[max(0, n - cols):n]:
+        ax.set_xlabel("t [s]")
+    return list(axes[:n])
+
+
+def outputs_figure(r: SimResult, title: str) -> Figure:
+    """Each output of a Problem's run against its reference, one panel per output."""
+    names = list(r.meta.get("output_names") or [])
+    ny = r.output.shape[1]
+    names += [f"y{i}" for i in range(len(names), ny)]
+    fig = NotebookFigure(figsize=(9.0, 1.6 + 1.5 * -(-ny // 3)), dpi=DPI, layout="constrained")
+    set_title(fig, title)
+    t = r.time[:-1]
+    for i, ax in enumerate(_grid(fig, ny, 3)):
+        ax.plot(t, r.output_reference[:, i], "k--", lw=1.0, label="reference" if i == 0
+                else None)
+        ax.plot(t, r.output[:, i], color="C0", lw=1.3, label="output" if i == 0 else None)
+        ax.set_ylabel(names[i], fontsize=8)
+    legend_outside(fig, ncols=2)
+    return fig
+
+
+def inputs_figure(r: SimResult, title: str) -> Figure:
+    """Each input over time (held over the step) with its bounds."""
+    nu = r.input.shape[1]
+    fig = NotebookFigure(figsize=(9.0, 1.6 + 1.6 * -(-nu // 2)), dpi=DPI, layout="constrained")
+    set_title(fig, title)
+    lim = r.limits or {}
+    for i, ax in enumerate(_grid(fig, nu, 2)):
+        ax.step(r.time[:-1], r.input[:, i], where="post", color="C0", lw=1.3,
+                label="input" if i == 0 else None)
+        for key, style in (("w_lb", ":"), ("w_ub", ":")):
+            b = lim.get(key)
+            if b is not None and np.isfinite(b[i]) and r.meta.get("formulation") != "paper":
+                ax.axhline(float(b[i]), color="C3", ls=style, lw=1.0,
+                           label="bounds" if i == 0 and key == "w_lb" else None)
+        ax.set_ylabel(_input_label(r, i), fontsize=8)
+    legend_outside(fig, ncols=2)
+    return fig
+
+
+def margins_figure(r: SimResult, title: str) -> Figure | None:
+    """The least margin of each constraint group to its bounds over the run, one panel
+    each (below zero, shaded: violated, or a soft constraint's slack in use); None when
+    the run recorded no margins."""
+    m = r.constraint_margins
+    if m is None:
+        return None
+    groups = [j for j in range(len(m.names)) if np.isfinite(m.values[:, j]).any()]
+    if not groups:
+        return None
+    fig = NotebookFigure(figsize=(9.0, 1.6 + 1.5 * -(-len(groups) // 2)), dpi=DPI,
+                         layout="constrained")
+    set_title(fig, title)
+    t = r.time[:-1]
+    seen: set[str] = set()
+    for ax, j in zip(_grid(fig, len(groups), 2), groups, strict=True):
+        v = m.values[:, j]
+        kind = "soft" if m.soft[j] else "hard"
+        ax.plot(t, v, color="C1" if m.soft[j] else "C0", lw=1.2,
+                label=None if kind in seen else f"least margin ({kind})")
+        ax.axhline(0.0, color="k", lw=0.6, label=None if seen else "the bound")
+        ax.fill_between(t, np.minimum(v, 0.0), 0.0, where=v < 0, color="C3", alpha=0.4,
+                        label=None if "below" in seen else "beyond the bound")
+        seen.update((kind, "below"))
+        ax.set_ylabel("margin", fontsize=8)
+        least = np.nanmin(v)
+        ax.set_title(f"{m.names[j]} ({'soft' if m.soft[j] else 'hard'}; least {least:.3g})",
+                     fontsize=8)
+        if np.nanmax(v) > 0 and least >= 0:  # show the approach to the bound
+            ax.set_yscale("symlog", linthresh=max(1e-6, 1e-3 * float(np.nanmax(v))))
+    legend_outside(fig, ncols=4)
+    return fig
+
+
+def problem_figures(result: SimResult, out_dir: str | Path | None = None,
+                    prefix: str | None = None) -> dict[str, Figure | Path]:
+    """The figures of a Problem's run: outputs against their reference, inputs with
+    their bounds, constraint margins; the path (obstacles drawn) when the problem tracks
+    a planar reference (``result.reference``)."""
+    r = result
+    figs: dict[str, Figure] = {}
+    if r.reference is not None:
+        figs["path"] = path_figure([r], run_title([r], "Path and reference", "path"))
+    figs["outputs"] = outputs_figure(r, run_title([r], "Outputs and their reference",
+                                                  "outputs"))
+    figs["inputs"] = inputs_figure(r, run_title([r], "Inputs and their bounds", "inputs"))
+    margins = margins_figure(r, run_title([r], "Constraint margins (below 0: violated, "
+                                               "or a soft constraint's slack in use)",
+                                          "margins"))
+    if margins is not None:
+        figs["margins"] = margins
+    return save_figures(figs, out_dir, prefix or file_prefix(r.meta))
+
+
+def run_figures(result: SimResult, out_dir: str | Path | None = None,
+                prefix: str | None = None) -> dict[str, Figure | Path]:
+    """The figures of one run: the paper's for planar tracking (:func:`paper_figures`),
+    with the constraint margins when the run had constraints beyond its input limits;
+    :func:`problem_figures` for any other Problem."""
+    r = result
+    if r.error is None:
+        return problem_figures(r, out_dir, prefix)
+    figs = paper_figures(r, out_dir, prefix)
+    m = r.constraint_margins
+    if m is not None and any(n not in ("input bounds", "increment bounds", "input rows")
+                             for n in m.names):
+        margins = margins_figure(r, run_title([r], "Constraint margins (below 0: violated, "
+                                                   "or a soft constraint's slack in use)",
+                                              "margins"))
+        if margins is not None:
+            figs.update(save_figures({"margins": margins}, out_dir,
+                                     prefix or file_prefix(r.meta)))
+    return figs
 
 
 def _input_label(r: SimResult, i: int) -> str:
@@ -418,7 +575,7 @@ def comparison_figures(results: Sequence[SimResult], out_dir: str | Path | None 
             results, run_title(results, "Heading errors", "comparison_heading_error"),
             "theta_e [rad]", lambda x: (x.time, x.error[:, 2])),
     }
-    return _save(figs, out_dir, prefix)
+    return save_figures(figs, out_dir, prefix)
 
 
 def timing_figure(samples: Mapping[str, np.ndarray], title: str = "Per-step time") -> Figure:
@@ -436,8 +593,10 @@ def timing_figure(samples: Mapping[str, np.ndarray], title: str = "Per-step time
     return fig
 
 
-def _save(figs: dict[str, Figure], out_dir: str | Path | None, prefix: str
-          ) -> dict[str, Figure | Path]:
+def save_figures(figs: dict[str, Figure], out_dir: str | Path | None, prefix: str
+                 ) -> dict[str, Figure | Path]:
+    """The figures (``out_dir`` None), or written there as ``{prefix}_{key}.png`` and
+    their paths."""
     if out_dir is None:
         return dict(figs)
     out = Path(out_dir)

@@ -133,6 +133,9 @@ class Problem:
         ``R`` on the input increments ``Du`` (``nu x nu``, default 0).
     angle_outputs, terminal_angle_outputs : sequence of int
         Entries of ``y`` (``y_N``) that are angles: their residual is wrapped.
+    output_names : sequence of str, optional
+        Names of the entries of ``y``, for reports and plots (default: the model's state
+        and input names for the default outputs, ``y0, y1, ...`` otherwise).
     input_bounds, increment_bounds, state_bounds : magnitude or Bounds, optional
         Hard limits on ``u`` (default: the model's), on ``Du`` per step (default none)
         and on ``x`` (default none; soft with ``soft_state_bounds``).
@@ -182,6 +185,7 @@ class Problem:
     increment_weights: Any = None
     angle_outputs: Sequence[int] = ()
     terminal_angle_outputs: Sequence[int] = ()
+    output_names: Sequence[str] | None = None
     input_bounds: Any = None
     increment_bounds: Any = None
     state_bounds: Any = None
@@ -226,6 +230,18 @@ class Problem:
         """A hash identifying the problem, for caches of build functions."""
         return self.resolved.key
 
+    def output_function(self) -> ca.Function:
+        """``y(x, u, p)``: the stage outputs as a CasADi function (``p``: every
+        parameter, the groups in order)."""
+        m, r = self.model, self.resolved
+        return ca.Function("y", [m.x, m.u, r.p], [r.y], ["x", "u", "p"], ["y"])
+
+    def constraint_function(self, index: int) -> ca.Function:
+        """``h(x, u, p)`` of constraint ``index`` as a CasADi function."""
+        m, r = self.model, self.resolved
+        c = r.constraints[index]
+        return ca.Function(f"h_{c.name}", [m.x, m.u, r.p], [c.expr], ["x", "u", "p"], ["h"])
+
 
 # ---------------------------------------------------------------------------- resolving
 @dataclass(frozen=True, eq=False)
@@ -243,6 +259,7 @@ class Resolved:
     R: np.ndarray
     angles: tuple[int, ...]
     terminal_angles: tuple[int, ...]
+    output_names: tuple[str, ...]
     input_lb: np.ndarray
     input_ub: np.ndarray
     du_lb: np.ndarray
@@ -430,6 +447,15 @@ def _resolve(pb: Problem) -> Resolved:
                       "Problem.increment_weights", 0.0)
     if np.linalg.eigvalsh(R).min() < 0:
         raise ModelError("Problem.increment_weights must be positive semidefinite.")
+    if pb.output_names is not None:
+        names = tuple(str(n) for n in pb.output_names)
+        if len(names) != ny:
+            raise ModelError(f"Problem.output_names has {len(names)} names; the outputs have "
+                             f"{ny} entries.")
+    elif pb.outputs is None:
+        names = (*m.state_names, *m.input_names)
+    else:
+        names = tuple(f"y{i}" for i in range(ny))
     angles = _indices(pb.angle_outputs, ny, "Problem.angle_outputs")
     terminal_angles = _indices(pb.terminal_angle_outputs, nyN, "Problem.terminal_angle_outputs")
     # Strictly convex in the inputs: R > 0, or the outputs weigh every input.
@@ -498,7 +524,7 @@ def _resolve(pb: Problem) -> Resolved:
     report = None if pb.report is None else _column(pb.report, "Problem.report")
     key = _key(pb, N, Nu, dt, p, y, W, y_N, W_N, R, lo_u, hi_u, lo_du, hi_du, lo_x, hi_x,
                cons, sources, u_ref, report)
-    return Resolved(N, int(Nu), float(dt), p, y, W, y_N, W_N, R, angles, terminal_angles,
+    return Resolved(N, int(Nu), float(dt), p, y, W, y_N, W_N, R, angles, terminal_angles, names,
                     lo_u, hi_u, lo_du, hi_du, lo_x, hi_x, tuple(cons), sources, u_ref,
                     report if report is not None else ca.SX(0, 1), key)
 

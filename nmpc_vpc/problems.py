@@ -44,7 +44,8 @@ def cartpole_swingup(horizon: int = 20, dt: float = 0.05, model: Model | None = 
     W = dt * np.block([[Q, np.zeros((4, 1))], [np.zeros((1, 4)), R]])
     return Problem(m, horizon, dt=dt, outputs=ca.vertcat(m.x, m.u), weights=W,
                    terminal_outputs=m.x, terminal_weights=Q, angle_outputs=(1,),
-                   terminal_angle_outputs=(1,), name="cartpole-swingup")
+                   terminal_angle_outputs=(1,), output_names=(*m.state_names, *m.input_names),
+                   name="cartpole-swingup")
 
 
 @dataclass(frozen=True)
@@ -174,4 +175,5 @@ def quadrotor_circle(horizon: int = 20, dt: float = 0.05, tilt_max: float = 0.35
                    terminal_reference=ca.vertcat(pos, ca.DM.zeros(3), vel, ca.DM.zeros(3)),
                    angle_outputs=(5,), terminal_angle_outputs=(5,),
                    state_bounds=Bounds(lo, hi), input_reference=ca.DM([hover] * 4),
+                   output_names=(*m.state_names, *(f"{n} - hover" for n in m.input_names)),
                    name="quadrotor-circle")

@@ -9,6 +9,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import warnings
 from collections.abc import Callable
@@ -22,17 +23,23 @@ import numpy as np
 
 from .controller import NMPC
 from .errors import FileFormatError, LowSuccessWarning, ModelError
+from .margins import Margins, closed_loop_margins
 from .metrics import Metrics, compute_metrics, input_violation
-from .models import Model, tracking_error
+from .models import Model, tracking_error, wrap_angle
 from .npz import read_npz
+from .problem import Problem
 from .qp import QP
 from .scenarios import Scenario, get_scenario, same_setting
 
 PLANTS = ("auto", "exact", "rk4", "cvodes")
 SIM_ARRAYS = ("time", "state", "input", "reference", "reference_input", "error", "w", "w_prev",
-           "success", "qp_iterations", "sqp_iterations", "residual", "build_time",
-           "solve_time", "glue_time", "step_time", "fallback", "status", "check_time")
-_OPTIONAL = ("check_time",)  # absent from files written before it existed
+              "success", "qp_iterations", "sqp_iterations", "residual", "build_time",
+              "solve_time", "glue_time", "step_time", "fallback", "status", "check_time",
+              "output", "output_reference", "parameters", "margins")
+#: Arrays a result may lack: the planar tracking ones without a planar reference, the
+#: problem's without a Problem, and those absent from files written before they existed.
+_OPTIONAL = ("check_time", "reference", "reference_input", "error", "output",
+             "output_reference", "parameters", "margins")
 #: :func:`simulate` warns (:class:`~nmpc_vpc.errors.LowSuccessWarning`) at the end of a run
 #: in which a smaller fraction of the QPs was solved.
 WARN_BELOW = 0.9
@@ -50,11 +57,11 @@ class SimResult:
         Plant states.
     input : (K, nu) array
         Inputs applied (before input noise).
-    reference : (K+1, 5) array
-        ``x_r, y_r, theta_r, v_r, omega_r`` at the samples.
-    reference_input : (K+1, nu) array
+    reference : (K+1, 5) array or None
+        ``x_r, y_r, theta_r, v_r, omega_r`` at the samples (planar tracking only).
+    reference_input : (K+1, nu) array or None
         The model's reference input ``u_r``.
-    error : (K+1, 3) array
+    error : (K+1, 3) array or None
         Tracking error ``(x_e, y_e, theta_e)`` (eq. 3).
     w, w_prev : (K, nu) arrays
         The formulation's input and its previous value at each step (``u_e`` for the
@@ -71,6 +78,14 @@ class SimResult:
         Seconds per step (see :class:`nmpc_vpc.controller.StepInfo`).
     check_time : (K,) array
         The part of ``solve_time`` spent in our KKT check (of the step's last QP).
+    output, output_reference : (K, ny) arrays or None
+        With a :class:`~nmpc_vpc.Problem`: the stage output ``y(x_k, u_k, p_k)`` at each
+        step and its reference (names: ``meta["output_names"]``).
+    parameters : (K, n_p) array or None
+        The problem's parameters at each step (stage 0).
+    margins : (K, G) array or None
+        The least margin of each constraint group at each step (docs/formulation.md
+        §11.5; names and softness: ``meta["margins"]``, see :attr:`constraint_margins`).
     meta : dict
         Scenario, solver, formulation, horizons, options, seed, package versions.
     limits : dict
@@ -82,9 +97,9 @@ class SimResult:
     time: np.ndarray
     state: np.ndarray
     input: np.ndarray
-    reference: np.ndarray
-    reference_input: np.ndarray
-    error: np.ndarray
+    reference: np.ndarray | None
+    reference_input: np.ndarray | None
+    error: np.ndarray | None
     w: np.ndarray
     w_prev: np.ndarray
     success: np.ndarray
@@ -98,19 +113,50 @@ class SimResult:
     fallback: np.ndarray
     status: np.ndarray
     check_time: np.ndarray | None = None
+    output: np.ndarray | None = None
+    output_reference: np.ndarray | None = None
+    parameters: np.ndarray | None = None
+    margins: np.ndarray | None = None
     meta: dict[str, Any] = field(default_factory=dict)
     limits: dict[str, Any] = field(default_factory=dict)
     qps: list[QP] = field(default_factory=list)
 
+    @property
+    def constraint_margins(self) -> Margins | None:
+        """The :attr:`margins` with their names and softness (None: not recorded)."""
+        info = self.meta.get("margins")
+        if self.margins is None or not info:
+            return None
+        return Margins(tuple(g["name"] for g in info), tuple(bool(g["soft"]) for g in info),
+                       self.margins)
+
+    @property
+    def output_error(self) -> np.ndarray | None:
+        """``y - y_ref`` at each step, angle outputs wrapped (None without a Problem)."""
+        if self.output is None or self.output_reference is None:
+            return None
+        diff = self.output - self.output_reference
+        angles = list(self.meta.get("angle_outputs", []))
+        if angles:
+            diff[:, angles] = wrap_angle(diff[:, angles])
+        return diff
+
     @cached_property
     def metrics(self) -> Metrics:
         """Tracking, constraint, solver and timing metrics (see :class:`Metrics`)."""
-        viol = input_violation(self.w, self.w_prev, self.input, self.limits) \
-            if self.limits else 0.0
+        margins = self.constraint_margins
+        if margins is not None:
+            viol = margins.violation()
+        else:  # a file written before the margins were recorded
+            viol = input_violation(self.w, self.w_prev, self.input, self.limits) \
+                if self.limits else 0.0
+        names = self.meta.get("output_names") or []
+        band = {int(k): float(v) for k, v in (self.meta.get("band") or {}).items()}
         return compute_metrics(
             self.time, self.error, self.success, int(np.sum(self.fallback != "")),
             self.step_time, self.solve_time, self.build_time, self.glue_time,
-            self.qp_iterations, viol, float(self.meta.get("transient", 10.0)))
+            self.qp_iterations, viol, float(self.meta.get("transient", 10.0)),
+            output_error=self.output_error, output_names=names, band=band, margins=margins)
 
     @property
     def label(self) -> str:
@@ -120,10 +166,11 @@ class SimResult:
                 f"N={m.get('horizon', '?')}")
 
     def plot(self, out_dir: str | Path | None = None, **kwargs: Any):
-        """The paper-style figures (see :func:`nmpc_vpc.plots.paper_figures`)."""
-        from .plots import paper_figures
+        """The run's figures (see :func:`nmpc_vpc.plots.run_figures`): the paper's for
+        planar tracking, outputs, inputs and constraint margins for a Problem's run."""
+        from .plots import run_figures
 
-        return paper_figures(self, out_dir=out_dir, **kwargs)
+        return run_figures(self, out_dir=out_dir, **kwargs)
 
     def save(self, path: str | Path) -> Path:
         """Write the arrays and the metadata to an ``.npz`` file (no pickles)."""
@@ -170,7 +217,7 @@ class SimResult:
                 "SimResult.save, e.g. by 'nmpc-vpc run').", path, missing[0])
         _check_lengths(path, data)
         meta, limits = _load_meta(path, data["meta_json"])
-        return cls(**{k: data[k] for k in SIM_ARRAYS if data.get(k) is not None}, meta=meta,
+        return cls(**{k: data.get(k) for k in SIM_ARRAYS}, meta=meta,
                    limits=limits)
 
 
@@ -179,9 +226,10 @@ _FLOAT, _INT = "biuf", "iu"
 _KINDS = {**dict.fromkeys(SIM_ARRAYS, _FLOAT), "success": "b", "qp_iterations": _INT,
           "sqp_iterations": _INT, "fallback": "U", "status": "U"}
 #: Arrays of K + 1 samples (the others have one entry per step, K) and their columns:
-#: None for a vector, 0 for "as many as the input", -1 for "one or more".
+#: None for a vector, 0 for "as many as the input", -1 for "one or more", -2 for "any".
 _SAMPLED = {"time": None, "state": -1, "reference": 5, "reference_input": 0, "error": 3}
-_COLUMNS = {**dict.fromkeys(SIM_ARRAYS, None), **_SAMPLED, "input": -1, "w": 0, "w_prev": 0}
+_COLUMNS = {**dict.fromkeys(SIM_ARRAYS, None), **_SAMPLED, "input": -1, "w": 0, "w_prev": 0,
+            "output": -1, "output_reference": -1, "parameters": -2, "margins": -2}
 
 
 def _check_lengths(path: Path, data: dict[str, Any]) -> None:
@@ -207,10 +255,11 @@ def _check_lengths(path: Path, data: dict[str, Any]) -> None:
             ok, need = arr.shape == (rows,), f"{rows} entries ({per}) in one vector"
         else:
             ok = arr.ndim == 2 and arr.shape[0] == rows and (
-                arr.shape[1] == cols or (cols == -1 and arr.shape[1] >= 1))
-            need = f"{rows} rows ({per}) and " + (
-                "at least one column" if cols == -1 else f"{cols} columns"
-                + (" (as 'input')" if _COLUMNS[name] == 0 else ""))
+                arr.shape[1] == cols or (cols == -1 and arr.shape[1] >= 1) or cols == -2)
+            need = f"{rows} rows ({per})" + (
+                "" if cols == -2 else " and at least one column" if cols == -1
+                else f" and {cols} columns" + (" (as 'input')" if _COLUMNS[name] == 0
+                                               else ""))
         if not ok:
             raise fail(name, f"has shape {arr.shape} but 'time' has {samples} samples: it "
                        f"must have {need}")
@@ -357,12 +406,18 @@ def simulate(
     given.update(controller_options)
     if controller is None:
         opts = {**scenario.controller, **given}
-        controller = NMPC(scenario.model, scenario.reference, **opts)
+        if scenario.problem is not None:
+            controller = _problem_controller(scenario.problem, opts)
+        else:
+            controller = NMPC(scenario.model, scenario.reference, **opts)
     elif given:
         raise ModelError(f"simulate got a ready controller and controller options "
                          f"{sorted(given)}: configure the controller instead.")
     ctrl = controller
-    model, ref, dt = ctrl.model, ctrl.reference, ctrl.dt
+    model, dt = ctrl.model, ctrl.dt
+    ref = ctrl.reference if ctrl.reference is not None else (
+        scenario.reference if scenario is not None else None)
+    problem = ctrl.problem
     if scenario is not None and abs(scenario.dt - dt) > 1e-12 and "dt" not in given:
         raise ModelError(f"controller dt = {dt} differs from the scenario's {scenario.dt}.")
     x = np.asarray(scenario.x0 if x0 is None else x0, dtype=float).copy() \
@@ -388,6 +443,11 @@ def simulate(
     fallback = np.empty(K, dtype=object)
     status = np.empty(K, dtype=object)
     qps: list[QP] = []
+    # With a Problem, the stage parameters of each step: its parameters at stages 0 and 1
+    # (the times t_k and t_k+1) and the output reference at stage 0.
+    n_p = 0 if problem is None else int(problem.resolved.p.numel())
+    params = np.zeros((K, 2, n_p))
+    y_refs = None if problem is None else np.zeros((K, ctrl.parameters.size("y_ref")))
     states[0] = x
     w_prev = None
     u_prev = np.zeros(nu)
@@ -414,6 +474,10 @@ def simulate(
         times["check"][k] = r.check_time if r is not None else 0.0
         if record_qps:
             qps.append(ctrl.last_qp)
+        if problem is not None:
+            used = ctrl.last_parameters
+            params[k] = used[:2, :n_p]
+            y_refs[k] = ctrl.parameters.block(used, "y_ref")[0]
         u_apply = u if noise is None else u + noise * rng.standard_normal(nu)
         x = step_plant(x, u_apply)
         if disturbance is not None:
@@ -422,21 +486,33 @@ def simulate(
         states[k + 1] = x
         if on_step is not None:
             on_step(k, K)
-    refs = ref.sample(time)
-    pose = list(model.pose)
-    error = tracking_error(states[:, pose], refs[:, :3])
-    flat = ca.Function("flat", [v := ca.SX.sym("v"), w := ca.SX.sym("w")],
-                       [model.reference_input(v, w)]).map(K + 1)
-    u_ref = np.asarray(flat(refs[:, 3].reshape(1, -1), refs[:, 4].reshape(1, -1))).T
+    refs = error = u_ref = None
+    if ref is not None and model.pose is not None:  # planar tracking
+        refs = ref.sample(time)
+        error = tracking_error(states[:, list(model.pose)], refs[:, :3])
+        flat = ca.Function("flat", [v := ca.SX.sym("v"), w := ca.SX.sym("w")],
+                           [model.reference_input(v, w)]).map(K + 1)
+        u_ref = np.asarray(flat(refs[:, 3].reshape(1, -1), refs[:, 4].reshape(1, -1))).T
+    outputs = None
+    if problem is not None:
+        y = problem.output_function().map(K)
+        outputs = np.asarray(y(states[:-1].T, inputs.T, params[:, 0].T)).T.reshape(K, -1)
+    margins = closed_loop_margins(ctrl, states, inputs, ws, wps, error,
+                                  params[:, 0] if n_p else params[:, 0, :0],
+                                  params[:, 1] if n_p else params[:, 1, :0])
     from . import __version__
     paper_setup = scenario is not None and scenario.is_paper_setup(given, ctrl.formulation)
     meta = {
         "scenario": scenario.name if scenario is not None else "custom",
-        "model": model.name, "reference": ref.name, "solver": ctrl.solver_name,
+        "model": model.name, "reference": ref.name if ref is not None else None,
+        "problem": problem.name if problem is not None else None,
+        "solver": ctrl.solver_name,
         "solver_options": {k: v for k, v in ctrl.solver_options.items()},
         "formulation": ctrl.formulation, "horizon": ctrl.N, "control_horizon": ctrl.Nu,
-        "dt": dt, "duration": float(K * dt), "terminal_cost": _describe(ctrl.settings.terminal),
-        "terminal_scale": ctrl.settings.terminal_scale, "sqp_iters": ctrl.sqp_iters,
+        "dt": dt, "duration": float(K * dt),
+        "terminal_cost": _describe(ctrl.settings.terminal) if ctrl.settings else None,
+        "terminal_scale": ctrl.settings.terminal_scale if ctrl.settings else None,
+        "sqp_iters": ctrl.sqp_iters,
         "plant": plant, "seed": seed, "input_noise": None if noise is None else noise.tolist(),
         "transient": scenario.transient if scenario is not None else 10.0,
         "tuning": _tuning(scenario, given),
@@ -447,13 +523,38 @@ def simulate(
         "input_units": list(model.input_units),
         "nmpc_vpc": __version__,
         "compiled_step": ctrl.compiled_step,
+        "margins": [{"name": n, "soft": sf} for n, sf in zip(margins.names, margins.soft,
+                                                             strict=True)],
+        "band": {str(k): v for k, v in scenario.band.items()} if scenario is not None else {},
+        "obstacles": [dataclasses.asdict(o) for o in scenario.obstacles]
+        if scenario is not None else [],
     }
+    if problem is not None:
+        r = problem.resolved
+        meta.update(output_names=list(r.output_names), angle_outputs=list(r.angles),
+                    parameter_names=[str(r.p[i]) for i in range(n_p)])
     if K and success.mean() < WARN_BELOW:
         _warn_low_success(success, status, ctrl.solver_name)
     return SimResult(time, states, inputs, refs, u_ref, error, ws, wps, success, iters, sqp,
                      resid, times["build"], times["solve"], times["glue"], times["step"],
                      fallback.astype(str), status.astype(str), check_time=times["check"],
-                     meta=meta, limits=ctrl.input_limits, qps=qps)
+                     output=outputs, output_reference=y_refs,
+                     parameters=params[:, 0] if problem is not None else None,
+                     margins=margins.values, meta=meta, limits=ctrl.input_limits, qps=qps)
+
+
+def _problem_controller(problem: Problem, options: dict[str, Any]) -> NMPC:
+    """``NMPC(problem, ...)`` for a scenario that states its problem: the horizons among
+    ``options`` remake the problem, the rest must be runtime options."""
+    changes = {k: options.pop(k) for k in ("horizon", "control_horizon") if k in options}
+    if options.get("formulation") == "rti":  # what a Problem is solved by anyway
+        options.pop("formulation")
+    if changes:
+        if "horizon" in changes and "control_horizon" not in changes \
+                and problem.control_horizon in (None, problem.horizon):
+            changes["control_horizon"] = None  # N = Nu stays so
+        problem = dataclasses.replace(problem, **changes)
+    return NMPC(problem, **options)
 
 
 def _warn_low_success(success: np.ndarray, status: np.ndarray, solver: str) -> None:

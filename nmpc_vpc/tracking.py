@@ -197,6 +197,11 @@ def tracking_problem(settings: TrackingSettings, reference: Reference,
         state_out[i] = e[j]
     y_state = ca.vertcat(*state_out)
     u_ref = m.reference_input(p[3], p[4])
+    names = list(m.state_names)  # the path-frame error in place of the pose
+    for j, i in enumerate(pose):
+        names[i] = ("x_e", "y_e", "theta_e")[j]
+    if s.Ru is not None:
+        names += [f"{n} - {n}_r" for n in m.input_names]
     if s.Ru is not None:
         y = ca.vertcat(y_state, m.u - u_ref)
         W = ca.DM(np.block([[s.Q, np.zeros((nx, nu))], [np.zeros((nu, nx)), s.Ru]]))
@@ -230,7 +235,7 @@ def tracking_problem(settings: TrackingSettings, reference: Reference,
         m, s.N, dt=s.dt, control_horizon=s.Nu, outputs=y, weights=W,
         terminal_outputs=y_state, terminal_weights=W_N, increment_weights=s.R,
         angle_outputs=m.angle_states, terminal_angle_outputs=m.angle_states,
-        input_bounds=Bounds(s.input_lb, s.input_ub),
+        output_names=names, input_bounds=Bounds(s.input_lb, s.input_ub),
         increment_bounds=Bounds(s.du_lb, s.du_ub), state_bounds=state_bounds,
         soft_state_bounds=s.soft_states, soft_penalty=s.soft_penalty,
         parameters=[Parameters(p, function=block.function if block.function is not None

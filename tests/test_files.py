@@ -26,7 +26,9 @@ def small_qp() -> nv.QP:
 
 @pytest.fixture(scope="module")
 def sim_file(tmp_path_factory):
-    res = nv.simulate("paper-circle", solver="daqp", formulation="ltv", duration=1.0)
+    """A run with every array: a planar reference and a Problem (the obstacles)."""
+    res = nv.simulate("obstacles", solver="daqp", duration=1.0, codegen="buffer")
+    assert all(getattr(res, a) is not None for a in SIM_ARRAYS)
     return res.save(tmp_path_factory.mktemp("sim") / "run.npz")
 
 
@@ -103,7 +105,7 @@ def test_a_zip_without_the_arrays(tmp_path):
     assert_one_line(exc.value, path, "no array P and no array q")
     with pytest.raises(FileFormatError) as exc:
         nv.SimResult.load(path)
-    assert_one_line(exc.value, path, "no array 'time', 'state', 'input' and 16 more")
+    assert_one_line(exc.value, path, "no array 'time', 'state', 'input' and 13 more")
     assert exc.value.field == "time"
 
 

@@ -6,28 +6,42 @@ from __future__ import annotations
 import math
 
 import numpy as np
+import pytest
 
 import nmpc_vpc as nv
 from nmpc_vpc.cli import main
-from nmpc_vpc.metrics import METRIC_INFO, Metrics, compute_metrics
+from nmpc_vpc.metrics import METRIC_INFO, PER_NAME, Metrics, compute_metrics
 
 
-def metrics(step_time, error=None) -> Metrics:
+def metrics(step_time, error=None, **kw) -> Metrics:
     K = len(step_time)
     time = 0.1 * np.arange(K + 1)
     error = np.full((K + 1, 3), 0.5) if error is None else error
     z = np.zeros(K)
     return compute_metrics(time, error, np.ones(K, bool), 0, np.asarray(step_time), z, z, z,
-                           z, 0.0, 0.2)
+                           z, 0.0, 0.2, **kw)
 
 
 def test_every_metric_has_a_unit_and_a_definition():
-    fields = list(Metrics.__dataclass_fields__)
+    fields = [f for f in Metrics.__dataclass_fields__ if f not in PER_NAME]
     assert list(METRIC_INFO) == fields
-    text = str(metrics([1e-5, 2e-5, 3e-5]))
+    K = 3  # a run with a planar reference and a Problem's outputs: every metric applies
+    text = str(metrics([1e-5, 2e-5, 3e-5], output_error=np.full((K, 2), 0.01),
+                       output_names=("a", "b"), band={0: 0.1}))
     for name in fields:
         line = next(line for line in text.splitlines() if line.split()[0] == name)
         assert METRIC_INFO[name][1] in line
+    assert "rmse[a]" in text and "rmse[b]" in text
+
+
+def test_a_run_without_a_planar_reference_lists_no_tracking_metrics():
+    m = compute_metrics(
+        0.1 * np.arange(3), None, np.ones(2, bool), 0, np.ones(2), *([np.zeros(2)] * 4),
+        0.0, 0.2, output_error=np.array([[0.5], [0.05]]), output_names=["theta"],
+        band={0: 0.1})
+    assert m.rmse_position is None and "rmse_position" not in str(m)
+    assert m.time_to_band == pytest.approx(0.1) and m.band_settling_time == pytest.approx(0.1)
+    assert m.output_rmse["theta"] == pytest.approx(np.sqrt((0.25 + 0.0025) / 2))
 
 
 def test_an_event_that_never_happens_reads_never():

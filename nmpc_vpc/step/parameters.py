@@ -79,6 +79,18 @@ class StageParameters:
                              f"{', '.join(self.names) or 'none'}.")
         return self.blocks[name]
 
+    def size(self, name: str) -> int:
+        """The length of block ``name`` in one stage's vector."""
+        return self._block(name)[0].size
+
+    def columns(self, name: str) -> slice:
+        """Where block ``name`` sits in one stage's vector."""
+        return self._block(name)[1]
+
+    def block(self, matrix: np.ndarray, name: str) -> np.ndarray:
+        """Block ``name`` of a ``(N + 1, n_params)`` matrix of stage parameters (a view)."""
+        return matrix[:, self._block(name)[1]]
+
     def set(self, name: str, values: object) -> None:
         """Set block ``name`` for the next steps: ``(size,)`` for every stage, or
         ``(N + 1, size)`` one row per stage ``0..N``; kept until set again."""
