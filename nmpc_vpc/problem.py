@@ -202,7 +202,8 @@ class Problem:
     initial_guess: Callable | None = None
     vectorized: bool = False
     #: What StepInfo.error shows (an expression of x and p; default the stage-0 output
-    #: residual). For problems built by nmpc-vpc (the planar tracking problem).
+    #: residual y(x, u_prev, p) - y_ref with the input applied before the step). For
+    #: problems built by nmpc-vpc (the planar tracking problem).
     report: Any = None
     #: Resolved when the problem is made (see :meth:`_resolve`).
     resolved: Any = field(default=None, init=False, repr=False)

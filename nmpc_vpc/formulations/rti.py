@@ -17,6 +17,7 @@ from __future__ import annotations
 import casadi as ca
 import numpy as np
 
+from ..errors import ModelError
 from ..models.base import wrap_angle
 from ..problem import Problem
 from .base import Block, Formulation, Pieces
@@ -131,10 +132,15 @@ class RTIFormulation(Formulation):
     def initial_plan(self, x: np.ndarray, params: np.ndarray, u_prev: np.ndarray
                      ) -> tuple[np.ndarray, np.ndarray]:
         guess = self.problem.initial_guess
-        if guess is not None:
-            plan_x, plan_u = guess(x, params, u_prev)
-            return np.asarray(plan_x, dtype=float), np.asarray(plan_u, dtype=float)
         N, nx, nu = self.N, self.model.nx, self.model.nu
+        if guess is not None:
+            plan_x, plan_u = (np.asarray(a, dtype=float) for a in guess(x, params, u_prev))
+            if plan_x.shape != (N + 1, nx) or plan_u.shape != (N, nu) or not (
+                    np.isfinite(plan_x).all() and np.isfinite(plan_u).all()):
+                raise ModelError(f"Problem.initial_guess returned a plan of shapes "
+                                 f"{plan_x.shape} and {plan_u.shape}; it must give finite "
+                                 f"({N + 1}, {nx}) states and ({N}, {nu}) inputs.")
+            return plan_x, plan_u
         plan_x, plan_u = np.zeros((N + 1, nx)), np.zeros((N, nu))
         plan_x[0] = x
         for k in range(N):

@@ -114,8 +114,8 @@ class StageParameters:
         bad = np.argwhere(~np.isfinite(arr))
         if bad.size:
             k, i = bad[0]
-            raise ModelError(f"{name}[{k}, {i}] = {arr[k, i]!r}: stage parameters must be "
-                             "finite.")
+            raise ModelError(f"{name}[{k}, {i}] is {float(arr[k, i])}: stage parameters "
+                             "must be finite.")
         self.values[:, cols] = arr
 
     def refresh(self, t: float) -> None:
