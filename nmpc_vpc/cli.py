@@ -301,16 +301,30 @@ def cmd_bench(args: argparse.Namespace) -> int:
                     where.get("duration", "--duration"))
     repeat = int(cfg["repeat"])
     options = {"compiled_step": False} if cfg.get("python_step") else {}
-    configs = [RunConfig(sc, s, f, n, int(cfg["control_horizon"]), float(cfg["tol"]),
-                         bool(cfg["warm"]), r, int(cfg["seed"]), cfg.get("duration"),
-                         dict(options))
-               for sc in scenarios for f in formulations for n in horizons
+    configs = [RunConfig(sc, s, f, n, nu, float(cfg["tol"]), bool(cfg["warm"]), r,
+                         int(cfg["seed"]), cfg.get("duration"), dict(options))
+               for sc in scenarios
+               for f, n, nu in _bench_shapes(get_scenario(sc), formulations, horizons,
+                                             int(cfg["control_horizon"]), where)
                for s in solvers for r in range(repeat)]
     if args.update_readme:
         _bench_readme(args)
     if args.scheduler is not None:
         args.scheduler = check_scheduler(args.scheduler)
     return _bench_closed_loop(args, configs, _out_dir(args.out, "results/bench"))
+
+
+def _bench_shapes(sc: Any, formulations: list[str], horizons: list[int], nu: int,
+                  where: dict[str, str]) -> list[tuple[str, int, int]]:
+    """The (formulation, N, Nu) a scenario is benchmarked with: every combination for a
+    tracking scenario; for one that states its Problem, the real-time iteration only
+    and its own horizons unless --horizons / --control-horizon were given."""
+    if sc.problem is None:
+        return [(f, n, nu) for f in formulations for n in horizons]
+    own_n, own_nu = sc.problem.N, sc.problem.Nu
+    ns = horizons if "horizons" in where else [own_n]
+    return [("rti", n, min(nu, n) if "control_horizon" in where
+             else (n if own_nu == own_n else min(own_nu, n))) for n in ns]
 
 
 def _bench_closed_loop(args: argparse.Namespace, configs, out: Path) -> int:

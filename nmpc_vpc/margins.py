@@ -137,8 +137,10 @@ def closed_loop_margins(ctrl: NMPC, states: np.ndarray, inputs: np.ndarray, w: n
     K = inputs.shape[0]
     table = MarginTable(K)
     lim = ctrl.input_limits
-    table.add("input bounds", False, bound_margin(w, lim["w_lb"], lim["w_ub"]))
-    table.add("increment bounds", False, bound_margin(w - w_prev, lim["dw_lb"], lim["dw_ub"]))
+    for name, values, lo, hi in (("input bounds", w, lim["w_lb"], lim["w_ub"]),
+                                 ("increment bounds", w - w_prev, lim["dw_lb"], lim["dw_ub"])):
+        if np.isfinite(lo).any() or np.isfinite(hi).any():  # groups that bound something
+            table.add(name, False, bound_margin(values, lo, hi))
     if lim["rows"] is not None:
         table.add("input rows", False, row_margin(inputs, *lim["rows"]))
     if lim["state_lb"] is not None or lim["state_ub"] is not None:

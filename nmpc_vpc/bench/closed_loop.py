@@ -26,7 +26,8 @@ COLUMNS = (
     "qp_iterations_median", "qp_iterations_max",
     "residual_median", "residual_max", "solve_success_rate", "fallbacks",
     "rmse_position", "rmse_heading", "rmse_position_after", "time_to_tube", "settling_time",
-    "max_position_error_after", "max_violation", "worker",
+    "max_position_error_after", "max_violation", "soft_overshoot", "time_to_band",
+    "band_settling_time", "worker",
 )
 #: Columns that depend on the machine and its load (everything else is deterministic).
 TIMING_COLUMNS = (*(c for c in COLUMNS if c.endswith(("time_median", "time_p95", "time_max"))),
@@ -114,9 +115,12 @@ def run_config(config: RunConfig, worker: str | None = None) -> tuple[dict[str, 
     row["residual_max"] = float(np.max(res.residual)) if res.residual.size else math.nan
     for key in ("solve_success_rate", "fallbacks", "rmse_position", "rmse_heading",
                 "rmse_position_after", "time_to_tube", "settling_time",
-                "max_position_error_after", "max_violation"):
-        row[key] = getattr(m, key)
+                "max_position_error_after", "max_violation", "soft_overshoot", "time_to_band",
+                "band_settling_time"):
+        value = getattr(m, key)
+        row[key] = math.nan if value is None else value  # None: not this kind of run
     series = {"time": res.time, "step_time": res.step_time, "solve_time": res.solve_time,
-              "build_time": res.build_time, "glue_time": res.glue_time,
-              "position_error": np.hypot(res.error[:, 0], res.error[:, 1])}
+              "build_time": res.build_time, "glue_time": res.glue_time}
+    if res.error is not None:
+        series["position_error"] = np.hypot(res.error[:, 0], res.error[:, 1])
     return row, series

@@ -90,7 +90,8 @@ def _step_kind(r: Mapping[str, Any]) -> str:
 
 CLOSED_LOOP_HEADER = ["scenario", "formulation", "N", "solver", "mode", "step", "step med [us]",
                       "step p95 [us]", "build", "solve", "glue", "iters", "success",
-                      "fallbacks", "RMSE pos [m]", "settles in 1 cm at [s]", "max viol."]
+                      "fallbacks", "RMSE pos [m]", "settles at [s]", "max viol.",
+                      "soft overshoot"]
 
 
 def closed_loop_table(rows: Sequence[Mapping[str, Any]]) -> list[list[str]]:
@@ -107,9 +108,20 @@ def closed_loop_table(rows: Sequence[Mapping[str, Any]]) -> list[list[str]]:
                     us(r["step_time_p95"]), us(r["build_time_median"]),
                     us(r["solve_time_median"]), us(r["glue_time_median"]),
                     num(r["qp_iterations_median"], ".0f"), f"{r['solve_success_rate']:.1%}",
-                    r["fallbacks"], num(r["rmse_position"]), when(r["settling_time"]),
-                    num(r["max_violation"], ".1e")])
+                    r["fallbacks"], num(r["rmse_position"]), when(_settles(r)),
+                    num(r["max_violation"], ".1e"), num(r.get("soft_overshoot"), ".1e")])
     return out
+
+
+def _settles(r: Mapping[str, Any]) -> Any:
+    """When a run settles: in the 1 cm tube for planar tracking, in its scenario's band
+    for a problem without a planar reference."""
+    planar = r.get("rmse_position") is not None and not _nan(r.get("rmse_position"))
+    return r["settling_time"] if planar else r.get("band_settling_time")
+
+
+def _nan(value: Any) -> bool:
+    return isinstance(value, float) and math.isnan(value)
 
 
 def closed_loop_markdown(rows: Sequence[Mapping[str, Any]], machine: Mapping[str, Any],
@@ -121,9 +133,11 @@ def closed_loop_markdown(rows: Sequence[Mapping[str, Any]], machine: Mapping[str
              "setup_time column of results.csv; build: QP construction; solve: the solver "
              "call with our residual check; glue: the rest). Step: one compiled kernel call "
              "per step (DAQP, vpcdnn) or the Python path (see docs/nmpc.md). Success: QPs "
-             "our KKT check accepted at the tolerance. Settles in 1 cm at: the time from "
-             "which the position error stays within 1 cm to the end (never: it ends "
-             "outside).",
+             "our KKT check accepted at the tolerance. Settles at: the time from which the "
+             "position error stays within 1 cm to the end, or for a problem without a "
+             "planar reference its outputs within the scenario's band (never: it ends "
+             "outside). Max viol.: the largest violation of a hard constraint; soft "
+             "overshoot: of a soft one (docs/formulation.md §11.5).",
              "", markdown_table(closed_loop_table(rows), CLOSED_LOOP_HEADER), ""]
     parts += [f"![{p}]({p})" for p in plots]
     parts += ["", "## Machine", "", machine_markdown(machine), ""]
@@ -136,10 +150,10 @@ def head_to_head_markdown(rows: Sequence[Mapping[str, Any]], machine: Mapping[st
     table = [[r["scenario"], r["formulation"], r["horizon"], r["solver"], _step_kind(r),
               us(r["step_time_median"]), us(r["step_time_p95"]), us(r["solve_time_median"]),
               f"{r['solve_success_rate']:.1%}", r["fallbacks"], num(r["rmse_position"]),
-              when(r["settling_time"])] for r in rows if not r.get("error")]
+              when(_settles(r))] for r in rows if not r.get("error")]
     header = ["scenario", "formulation", "N", "solver", "step", "step median [us]",
               "step p95 [us]", "solve median [us]", "QPs solved", "fallbacks", "RMSE [m]",
-              "settles in 1 cm at [s]"]
+              "settles at [s]"]
     return "\n".join([f"Command: `{command}` ({machine['date']}, {machine['cpu']}, "
                       f"{machine['cores']} cores).", "", markdown_table(table, header)])
 
@@ -215,6 +229,8 @@ def tracking_figure(series: Mapping[str, Mapping[str, np.ndarray]], title: str) 
 
     fig, ax = _fig(title)
     for i, (label, s) in enumerate(series.items()):
+        if "position_error" not in s:  # a run without a planar reference
+            continue
         ax.semilogy(s["time"], np.maximum(s["position_error"], 1e-7), label=label,
                     color=f"C{i}", **STYLES[i % len(STYLES)])
     ax.axhline(0.01, color="k", ls=":", lw=0.8, label="1 cm")
