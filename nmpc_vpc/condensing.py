@@ -163,7 +163,7 @@ class Condensed:
                        if np.isfinite(b.lower[i]) or np.isfinite(b.upper[i])]
             sl = {}
             if b.soft and bounded:
-                s_b = ca.SX.sym(f"s_{b.name}", len(bounded))
+                s_b = ca.SX.sym("s", len(bounded))  # (names may not be identifiers)
                 sl = {i: s_b[j] for j, i in enumerate(bounded)}
                 slacks.append(s_b)
                 penalties.append((b.penalty, s_b))

@@ -241,7 +241,7 @@ class Problem:
         """``h(x, u, p)`` of constraint ``index`` as a CasADi function."""
         m, r = self.model, self.resolved
         c = r.constraints[index]
-        return ca.Function(f"h_{c.name}", [m.x, m.u, r.p], [c.expr], ["x", "u", "p"], ["h"])
+        return ca.Function(f"h{index}", [m.x, m.u, r.p], [c.expr], ["x", "u", "p"], ["h"])
 
 
 # ---------------------------------------------------------------------------- resolving

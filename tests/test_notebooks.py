@@ -15,11 +15,11 @@ from nbclient import NotebookClient
 NOTEBOOKS = sorted((Path(__file__).parent.parent / "notebooks").glob("*.ipynb"))
 #: How many figures each notebook shows (at least).
 FIGURES = {"01_reproducing_the_paper": 8, "02_swapping_solvers": 1,
-           "03_inside_the_networks": 3, "04_your_own_model": 1}
+           "03_inside_the_networks": 3, "04_your_own_model": 1, "05_general_problems": 7}
 
 
-def test_there_are_four_notebooks():
-    assert len(NOTEBOOKS) == 4
+def test_there_are_five_notebooks():
+    assert len(NOTEBOOKS) == 5
 
 
 @pytest.mark.parametrize("path", NOTEBOOKS, ids=[p.stem for p in NOTEBOOKS])

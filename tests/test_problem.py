@@ -172,6 +172,15 @@ def test_a_soft_constraint_with_an_exact_penalty_gives_the_hard_solution():
     assert iw.result.x[-1] > 1e-3
 
 
+def test_a_constraint_may_have_any_name():
+    """Names are for reports; CasADi's function names are not made of them."""
+    m = double_integrator()
+    pb = setpoint_problem(m, constraints=[nv.Constraint(m.x[0], upper=0.8, soft=True,
+                                                        name="p <= 0.8 (soft)")])
+    res = nv.simulate(controller=nv.NMPC(pb), x0=[0.0, 0.0], duration=1.0)
+    assert "p <= 0.8 (soft)" in res.metrics.min_margins
+
+
 def test_terminal_constraints_act_on_the_last_stage_only():
     m = double_integrator()
     pb = setpoint_problem(m, constraints=[nv.Constraint(m.x[0], upper=0.5,

@@ -99,7 +99,7 @@ class CasadiProblemRTI:
             """``lo <= expr <= hi`` per expression, with one slack per bounded entry."""
             nonlocal J
             bounded = [i for i in range(lo.shape[0]) if np.isfinite(lo[i]) or np.isfinite(hi[i])]
-            s = ca.SX.sym(f"s_{name}", len(bounded)) if soft and bounded else None
+            s = ca.SX.sym("s", len(bounded)) if soft and bounded else None
             if s is not None:
                 slacks.append(s)
                 J += penalty[0] * ca.sumsqr(s) + penalty[1] * ca.sum1(s)

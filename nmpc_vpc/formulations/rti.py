@@ -106,7 +106,7 @@ class RTIFormulation(Formulation):
             blocks.append(Block(Z[1:], list(range(1, N + 1)), r.state_lb, r.state_ub,
                                 pb.soft_state_bounds, tuple(pb.soft_penalty), "x"))
         for c in r.constraints:
-            H = ca.Function(f"h_{c.name}", [m.x, m.u, r.p],
+            H = ca.Function("h", [m.x, m.u, r.p],
                             [c.expr, ca.jacobian(c.expr, m.x), ca.jacobian(c.expr, m.u)])
             exprs, stages = [], []
             if c.stages in ("path", "all"):
