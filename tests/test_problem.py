@@ -134,6 +134,26 @@ def test_a_discrete_model_is_its_own_map():
         setpoint_problem(m, dt=0.2)
 
 
+def test_sqp_iterations_converge_to_the_nonlinear_solution():
+    """§3.3 on a Problem: full Gauss-Newton steps; their fixed point has no defects
+    (near upright; from far away full steps without globalization may cycle)."""
+    pb = problems.cartpole_swingup(horizon=10)
+    x = np.array([0.0, 0.3, 0.0, 0.0])
+    one = nv.NMPC(pb, sqp_iters=1)
+    many = nv.NMPC(pb, sqp_iters=15)
+    _, i1 = one.step(x, 0.0)
+    _, i15 = many.step(x, 0.0)
+    assert i15.sqp_iterations == 15 and i15.result.success
+    F = pb.model.discretize(0.05)
+
+    def defect(info):
+        X, U = info.predicted_states, info.predicted_inputs
+        return max(np.abs(np.asarray(F(X[k], U[k])).ravel() - X[k + 1]).max()
+                   for k in range(10))
+
+    assert defect(i15) < 1e-6 < defect(i1)
+
+
 def test_inputs_are_held_after_the_control_horizon():
     ctrl = nv.NMPC(setpoint_problem(control_horizon=3))
     _, info = ctrl.step(np.zeros(2), 0.0)
