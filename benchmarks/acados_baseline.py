@@ -358,7 +358,7 @@ def run_cartpole(steps: int, build_dir: Path, verbose: bool = False) -> dict:
         "final_state": X[-1].tolist(),
         "final_theta_wrapped": float(_wrap(X[-1, 1])),
         "max_abs_F": float(np.max(np.abs(U))),
-        "states": X.tolist(), "inputs": U[:, None].tolist(),
+        "state": X.tolist(), "input": U[:, None].tolist(),
         "notes": (
             "cartpole: acados NONLINEAR_LS with y = (p, atan2(sin th, cos th), v, omega, F), "
             "W = blockdiag(Q, R) (acados multiplies stages 0..N-1 by dt = nmpc-vpc's dt W), "
@@ -618,7 +618,7 @@ def run_obstacles(steps: int, build_dir: Path, verbose: bool = False,
         "time_stuck": float(longest * dt),
         "final_state": X[-1].tolist(),
         "terminal_obstacles": terminal_obstacles,
-        "states": X.tolist(), "inputs": U.tolist(),
+        "state": X.tolist(), "input": U.tolist(),
         "notes": (
             "obstacles: state augmented with the previous input, z = (x, y, theta, "
             "v_prev, omega_prev), input u = (v, omega); DISCRETE dynamics written out "
@@ -717,7 +717,7 @@ def main(argv=None) -> int:
         a.out.write_text(text + "\n")
     if not a.quiet:
         summary = {k: v for k, v in res.items() if k not in (
-            "step_time", "time_tot", "notes", "states", "inputs")}
+            "step_time", "time_tot", "notes", "state", "input")}
         print(json.dumps(summary, indent=1))
     return 0
 

@@ -319,7 +319,7 @@ def _source(spec: Any, name: str, size: int, N: int, time: ca.SX | None, what: s
     if spec is None:
         return StageParameterBlock(name, size, base)
     if isinstance(spec, ca.Function):
-        if spec.n_in() != 1 or spec.nnz_in(0) != 1 or spec.nnz_out(0) != size:
+        if spec.n_in() != 1 or spec.numel_in(0) != 1 or spec.numel_out(0) != size:
             raise ModelError(f"{what}: a CasADi function of time must map t (1) to {size} "
                              "values.")
         return StageParameterBlock(name, size, base, function=spec)

@@ -103,17 +103,19 @@ OBSTACLE_PENALTY = (1e5, 1e4)
 
 def robot_among_obstacles(horizon: int = 20, obstacles: Sequence[Obstacle] | None = None,
                           reference: Reference | None = None, model: Model | None = None,
-                          penalty: tuple[float, float] = OBSTACLE_PENALTY) -> Problem:
+                          penalty: tuple[float, float] = OBSTACLE_PENALTY,
+                          compiled: bool = True) -> Problem:
     """The paper's robot tracking a reference around circular obstacles (§11.6).
 
     The tracking problem of the ``"rti"`` formulation (:func:`nmpc_vpc.tracking.
     tracking_problem`: the path-frame error, the Riccati terminal cost) with
     ``N = Nu = horizon``, plus, per obstacle, the soft constraint
-    ``|p - c|^2 >= radius^2`` on the robot's position ``p`` at stages ``1..N``. The
-    centres ``c`` are the stage-parameter group ``"obstacles"``, compiled in as a
-    function of time (each obstacle's :meth:`Obstacle.position`); give fixed values
-    instead with ``NMPC.set_parameters(..., name="obstacles")`` on a problem made with
-    ``obstacles`` whose motion is zero.
+    ``|p - c|^2 >= radius^2`` on the robot's position ``p``, a path constraint (stages
+    ``1..N-1``; the state at stage 0 is measured). The centres ``c`` are the
+    stage-parameter group ``"obstacles"``: with ``compiled``, each obstacle's
+    :meth:`Obstacle.position` as a function of time compiled into the controller;
+    otherwise values (the centres at ``t = 0``) that ``NMPC.set_parameters(centres,
+    name="obstacles")`` changes before any step (``(2 n,)`` or one row per stage).
     """
     m = differential_drive() if model is None else model
     ref = figure8() if reference is None else reference
@@ -128,15 +130,19 @@ def robot_among_obstacles(horizon: int = 20, obstacles: Sequence[Obstacle] | Non
     settings = options.resolve(m, ref)
     t = ca.SX.sym("t")
     centres = ca.SX.sym("c", 2 * len(obs))
-    moving = ca.Function("obstacles_of_t", [t], [ca.vertcat(*[o.position(t) for o in obs])])
+    if compiled:
+        group = Parameters(centres, function=ca.Function(
+            "obstacles_of_t", [t], [ca.vertcat(*[o.position(t) for o in obs])]),
+            name="obstacles")
+    else:
+        group = Parameters(centres, values=np.concatenate([o.at([0.0])[0] for o in obs]),
+                           name="obstacles")
     px, py = m.x[m.pose[0]], m.x[m.pose[1]]
     constraints = [
         Constraint((px - centres[2 * i]) ** 2 + (py - centres[2 * i + 1]) ** 2,
                    lower=o.radius ** 2, soft=True, penalty=penalty, name=f"obstacle{i}")
         for i, o in enumerate(obs)]
-    return tracking_problem(settings, ref, [Parameters(centres, function=moving,
-                                                       name="obstacles")],
-                            constraints, name="robot-among-obstacles")
+    return tracking_problem(settings, ref, [group], constraints, name="robot-among-obstacles")
 
 
 def circle_in_air(radius: float = 1.0, height: float = 1.0, omega: float = 0.5):

@@ -358,6 +358,27 @@ def test_the_robot_clears_both_obstacles_and_comes_back():
     assert {"obstacle0", "obstacle1"} <= set(res.metrics.min_margins)
 
 
+def test_obstacle_centres_as_values_set_between_steps():
+    """The obstacles as a parameter group of values, moved by the loop."""
+    obstacle = problems.Obstacle((0.8, 0.0))
+    time = ca.SX.sym("t")
+    ref = nv.references.curve(0.1 * time, 0 * time, time)  # along the x axis
+    pb = problems.robot_among_obstacles(10, [obstacle], ref, compiled=False)
+    ctrl = nv.NMPC(pb)
+    assert ctrl.parameters.source("obstacles") == "values"
+    ends = {}
+    for centre in ((5.0, 5.0), (0.3, 0.0)):  # out of the way; on the path ahead
+        ctrl.reset()
+        ctrl.set_parameters(centre, name="obstacles")
+        x = np.zeros(3)
+        for k in range(15):
+            u, _ = ctrl.step(x, 0.1 * k)
+            x = pb.model.exact_step(x, u, 0.1)
+        ends[centre] = x
+    assert ends[(5.0, 5.0)][0] == pytest.approx(0.15, abs=1e-3)  # on the reference
+    assert np.hypot(*(ends[(0.3, 0.0)][:2] - [0.3, 0.0])) >= 0.25 - 1e-6  # held off
+
+
 def test_the_quadrotor_keeps_its_tilt_within_the_state_bounds():
     pb = problems.quadrotor_circle(horizon=4, dt=0.1)
     ctrl = nv.NMPC(pb, codegen="buffer")

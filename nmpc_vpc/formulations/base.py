@@ -128,7 +128,9 @@ class Formulation(abc.ABC):
         time ``t``, the others from ``given`` (that stage's slice of the build's input)."""
         parts, o = [], 0
         for b in self.blocks:
-            parts.append(b.function(t) if b.function is not None else given[o:o + b.size])
+            # A function's structural zeros are entries of the vector all the same.
+            parts.append(ca.densify(b.function(t)) if b.function is not None
+                         else given[o:o + b.size])
             o += b.size
         return ca.vertcat(*parts) if parts else ca.SX(0, 1)
 
