@@ -85,7 +85,9 @@ def shifted_warm_start(mem, bounds, n_held, nu, inputs, x, z, z_box):  # pragma:
     return duals
 
 
-@njit(cache=True, nogil=True)
+# Reassociation lets the row sums vectorize (1.5 us of a 17 us cart-pole step at N = 20);
+# no assumption about NaN or inf is made.
+@njit(cache=True, nogil=True, fastmath={"reassoc", "contract"})
 def predict(free, jac, d, out):  # pragma: no cover - compiled
     """``out = free + jac @ d``: a predicted trajectory (flat) from the decision ``d``,
     the condensed prediction of §3.1 (also the SQP relinearization of §3.3)."""
