@@ -22,6 +22,7 @@ difference of its states to nmpc-vpc + DAQP's).
     python benchmarks/general_step.py                  # writes results/general_step
     python benchmarks/general_step.py --update-readme  # and the table in benchmarks/README.md
     python benchmarks/general_step.py --rounds 1 --scenarios cartpole   # quick look
+    python benchmarks/general_step.py --tight           # nmpc-vpc alone, a light plant
 """
 
 from __future__ import annotations
@@ -170,6 +171,28 @@ def compare(name: str, rounds: int, acados: str | None) -> dict[str, Any]:
             "acados_notes": loops.get("acados SQP_RTI", {}).get("acados", {}).get("notes")}
 
 
+def tight(name: str, rounds: int) -> None:
+    """nmpc-vpc + DAQP's step time with nothing else in the loop but an RK4 call."""
+    sc = nv.scenarios.get_scenario(name)
+    ctrl = nv.NMPC(sc.problem, solver="daqp")
+    F = sc.model.discretize(sc.dt, "rk4", steps=10)
+    split = []
+    for _ in range(rounds):
+        ctrl.reset()
+        x = sc.x0.astype(float).copy()
+        for k in range(sc.steps):
+            t0 = time.perf_counter()
+            u, info = ctrl.step(x, k * sc.dt)
+            wall = time.perf_counter() - t0
+            if k:
+                split.append((wall, info.build_time, info.solve_time))
+            x = np.asarray(F(x, u)).ravel()
+    wall, build, solve = np.median(np.array(split), axis=0) * 1e6
+    print(f"{name}: nmpc-vpc + daqp step median {wall:.1f} us (build {build:.1f}, solve "
+          f"{solve:.1f}, the rest {wall - build - solve:.1f}); {rounds} x {sc.steps - 1} steps, "
+          f"{time.strftime('%Y-%m-%d %H:%M:%S UTC', time.gmtime())}")
+
+
 def table(results: list[dict[str, Any]]) -> str:
     rows = []
     for res in results:
@@ -193,7 +216,13 @@ def main() -> None:
     ap.add_argument("--out", default="results/general_step", help="output folder")
     ap.add_argument("--update-readme", action="store_true",
                     help="write the table into benchmarks/README.md")
+    ap.add_argument("--tight", action="store_true",
+                    help="only nmpc-vpc + daqp, stepping alone (the plant a CasADi RK4 call)")
     args = ap.parse_args()
+    if args.tight:
+        for name in args.scenarios.split(","):
+            tight(name, args.rounds)
+        return
     warnings.simplefilter("ignore", UserWarning)
     if args.setup_acados:
         subprocess.run([sys.executable, str(ACADOS_SCRIPT), "--setup"], check=True)
