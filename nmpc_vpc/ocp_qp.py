@@ -1,0 +1,220 @@
+"""The stage-structured QP of an optimal control problem (docs/formulation.md §12.1).
+
+An :class:`OcpQP` is the multiple-shooting QP of one control step: per stage ``k = 0..N``
+a state ``x_k`` (``nx``) and, for ``k < N``, an input ``u_k`` (``nu``)::
+
+    minimize    sum_{k<N} (1/2 [u;x]' [R_k S_k; S_k' Q_k] [u;x] + r_k'u + q_k'x)
+                + 1/2 x_N' Q_N x_N + q_N'x_N  +  slack penalties
+    subject to  x_{k+1} = A_k x_k + B_k u_k + b_k           (k = 0..N-1)
+                lbx_k <= x_k <= ubx_k,  lbu_k <= u_k <= ubu_k   (x_0: lbx_0 = ubx_0)
+                lg_k <= C_k x_k + D_k u_k <= ug_k            (D_N = 0)
+
+The sizes are the same at every stage (rows that do not apply have infinite bounds).
+A general row ``i`` of stage ``k`` may be soft (``soft[k, i]``): slacks ``sl, su >= 0``
+relax it, ``lg - sl <= C x + D u <= ug + su``, at the price
+``1/2 Z sl^2 + z sl + 1/2 Z su^2 + z su`` (``Z = Zs[k, i]``, ``z = zs[k, i]``): one slack
+per stage and entry, the structure stays stage-wise.
+
+Arrays are numpy, stage-major (``A[k]`` is ``A_k``): the layout the structured solvers
+(:mod:`nmpc_vpc.solvers.riccati`) read. :meth:`OcpQP.to_qp` assembles the same problem
+as a sparse :class:`~nmpc_vpc.QP` for any other solver, never dense.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.sparse as sp
+
+from .qp import QP
+
+#: The arrays of an OcpQP and their shapes in terms of N, nx, nu, ng.
+SHAPES = {
+    "A": ("N", "nx", "nx"), "B": ("N", "nx", "nu"), "b": ("N", "nx"),
+    "Q": ("N+1", "nx", "nx"), "S": ("N", "nu", "nx"), "R": ("N", "nu", "nu"),
+    "q": ("N+1", "nx"), "r": ("N", "nu"),
+    "lbx": ("N+1", "nx"), "ubx": ("N+1", "nx"), "lbu": ("N", "nu"), "ubu": ("N", "nu"),
+    "C": ("N+1", "ng", "nx"), "D": ("N", "ng", "nu"), "lg": ("N+1", "ng"),
+    "ug": ("N+1", "ng"), "soft": ("N+1", "ng"), "Zs": ("N+1", "ng"), "zs": ("N+1", "ng"),
+}
+
+
+@dataclass
+class OcpQP:
+    """A stage-structured QP (see the module docstring); sizes from the arrays."""
+
+    A: np.ndarray
+    B: np.ndarray
+    b: np.ndarray
+    Q: np.ndarray
+    S: np.ndarray
+    R: np.ndarray
+    q: np.ndarray
+    r: np.ndarray
+    lbx: np.ndarray
+    ubx: np.ndarray
+    lbu: np.ndarray
+    ubu: np.ndarray
+    C: np.ndarray
+    D: np.ndarray
+    lg: np.ndarray
+    ug: np.ndarray
+    soft: np.ndarray
+    Zs: np.ndarray
+    zs: np.ndarray
+
+    @classmethod
+    def zeros(cls, N: int, nx: int, nu: int, ng: int = 0) -> OcpQP:
+        """An OcpQP of these sizes: zero data, no bounds (infinite), no soft rows."""
+        sizes = {"N": N, "N+1": N + 1, "nx": nx, "nu": nu, "ng": ng}
+        arrays = {}
+        for name, shape in SHAPES.items():
+            dims = tuple(sizes[s] for s in shape)
+            if name in ("lbx", "lbu", "lg"):
+                arrays[name] = np.full(dims, -np.inf)
+            elif name in ("ubx", "ubu", "ug"):
+                arrays[name] = np.full(dims, np.inf)
+            elif name == "soft":
+                arrays[name] = np.zeros(dims, dtype=bool)
+            else:
+                arrays[name] = np.zeros(dims)
+        return cls(**arrays)
+
+    @property
+    def N(self) -> int:
+        """Stages (inputs ``u_0..u_{N-1}``, states ``x_0..x_N``)."""
+        return self.A.shape[0]
+
+    @property
+    def nx(self) -> int:
+        return self.A.shape[1]
+
+    @property
+    def nu(self) -> int:
+        return self.B.shape[2]
+
+    @property
+    def ng(self) -> int:
+        return self.C.shape[1]
+
+    def check(self) -> None:
+        """Shapes and values: a ``ValueError`` naming the array and index."""
+        sizes = {"N": self.N, "N+1": self.N + 1, "nx": self.nx, "nu": self.nu, "ng": self.ng}
+        for name, shape in SHAPES.items():
+            arr = getattr(self, name)
+            want = tuple(sizes[s] for s in shape)
+            if arr.shape != want:
+                raise ValueError(f"OcpQP.{name} has shape {arr.shape}; it must be {want}.")
+            if name in ("lbx", "ubx", "lbu", "ubu", "lg", "ug", "soft"):
+                continue
+            bad = np.argwhere(~np.isfinite(arr))
+            if bad.size:
+                raise ValueError(f"OcpQP.{name}{bad[0].tolist()} is not finite.")
+        for lo, hi in (("lbx", "ubx"), ("lbu", "ubu"), ("lg", "ug")):
+            a, b = getattr(self, lo), getattr(self, hi)
+            bad = np.argwhere(np.isnan(a) | np.isnan(b) | (a > b))
+            if bad.size:
+                raise ValueError(f"OcpQP.{lo}{bad[0].tolist()} exceeds {hi} (or is NaN).")
+
+    # ------------------------------------------------------------------ as a QP
+    def layout(self) -> dict[str, np.ndarray]:
+        """Indices of each stage's variables in :meth:`to_qp`'s vector: ``"x"``
+        ``(N + 1, nx)``, ``"u"`` ``(N, nu)``, ``"sl"``, ``"su"`` (one per soft row,
+        ``-1`` where a row is hard) ``(N + 1, ng)``."""
+        N, nx, nu = self.N, self.nx, self.nu
+        x = np.zeros((N + 1, nx), dtype=int)
+        u = np.zeros((N, nu), dtype=int)
+        o = 0
+        for k in range(N + 1):
+            x[k] = o + np.arange(nx)
+            o += nx
+            if k < N:
+                u[k] = o + np.arange(nu)
+                o += nu
+        sl = np.full((N + 1, self.ng), -1)
+        su = np.full((N + 1, self.ng), -1)
+        for k, i in zip(*np.nonzero(self.soft), strict=True):
+            sl[k, i], su[k, i] = o, o + 1
+            o += 2
+        return {"x": x, "u": u, "sl": sl, "su": su, "n": np.array(o)}
+
+    def to_qp(self) -> QP:
+        """The same problem as a sparse :class:`~nmpc_vpc.QP` (variables in the order of
+        :meth:`layout`; the dynamics as equality rows, the general rows as inequality
+        rows; never densified)."""
+        N, nx, ng = self.N, self.nx, self.ng
+        lay = self.layout()
+        n = int(lay["n"])
+        P, qv = _Triplets(), np.zeros(n)
+        lb, ub = np.full(n, -np.inf), np.full(n, np.inf)
+        for k in range(N + 1):
+            ix = lay["x"][k]
+            P.block(ix, ix, self.Q[k])
+            qv[ix] = self.q[k]
+            lb[ix], ub[ix] = self.lbx[k], self.ubx[k]
+            if k < N:
+                iu = lay["u"][k]
+                P.block(iu, iu, self.R[k])
+                P.block(iu, ix, self.S[k])
+                P.block(ix, iu, self.S[k].T)
+                qv[iu] = self.r[k]
+                lb[iu], ub[iu] = self.lbu[k], self.ubu[k]
+        for k, i in zip(*np.nonzero(self.soft), strict=True):
+            for j in (lay["sl"][k, i], lay["su"][k, i]):
+                P.add(j, j, self.Zs[k, i])
+                qv[j] = self.zs[k, i]
+                lb[j] = 0.0
+        Aeq, beq = _Triplets(), np.zeros(N * nx)
+        for k in range(N):  # A x_k + B u_k - x_{k+1} = -b_k
+            rows = np.arange(k * nx, (k + 1) * nx)
+            Aeq.block(rows, lay["x"][k], self.A[k])
+            Aeq.block(rows, lay["u"][k], self.B[k])
+            Aeq.block(rows, lay["x"][k + 1], -np.eye(nx))
+            beq[rows] = -self.b[k]
+        G, h = _Triplets(), []
+        for k in range(N + 1):
+            for i in range(ng):
+                for side, bound in ((1.0, self.ug[k, i]), (-1.0, -self.lg[k, i])):
+                    if not np.isfinite(bound):
+                        continue
+                    row = len(h)
+                    G.block([row], lay["x"][k], side * self.C[k, i][None, :])
+                    if k < N:
+                        G.block([row], lay["u"][k], side * self.D[k, i][None, :])
+                    if self.soft[k, i]:
+                        G.add(row, lay["su" if side > 0 else "sl"][k, i], -1.0)
+                    h.append(bound)
+        m = len(h)
+        return QP(P.matrix(n, n), qv, G.matrix(m, n) if m else None,
+                  np.array(h) if m else None, Aeq.matrix(N * nx, n), beq, lb, ub)
+
+    def solution_from(self, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``(x (N + 1, nx), u (N, nu))`` of a solution vector of :meth:`to_qp`."""
+        lay = self.layout()
+        return v[lay["x"]], v[lay["u"]]
+
+
+class _Triplets:
+    """Entries of a sparse matrix, gathered as (row, column, value)."""
+
+    def __init__(self) -> None:
+        self.rows: list[np.ndarray] = []
+        self.cols: list[np.ndarray] = []
+        self.vals: list[np.ndarray] = []
+
+    def add(self, i: int, j: int, v: float) -> None:
+        self.block([i], [j], np.array([[v]]))
+
+    def block(self, rows, cols, M: np.ndarray) -> None:
+        r, c = np.meshgrid(np.asarray(rows), np.asarray(cols), indexing="ij")
+        self.rows.append(r.ravel())
+        self.cols.append(c.ravel())
+        self.vals.append(np.asarray(M, dtype=float).ravel())
+
+    def matrix(self, m: int, n: int) -> sp.csc_matrix:
+        if not self.rows:
+            return sp.csc_matrix((m, n))
+        return sp.csc_matrix((np.concatenate(self.vals), (np.concatenate(self.rows),
+                                                          np.concatenate(self.cols))),
+                             shape=(m, n))
