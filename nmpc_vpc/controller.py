@@ -139,7 +139,7 @@ class NMPC:
         self.options, self.transcription = opts, f
         self.formulation, self.N, self.Nu, self.dt = f.name, f.N, f.Nu, f.dt
         self.condensed = c = BUILD_CACHE.get(f, opts.codegen_mode)
-        self.parameters = StageParameters(f, c)
+        self.parameters = StageParameters(f, c.parameter_input)
         self.memory = StepMemory(self.model.nu, f.nz, f.N, c.n_dec, c.n_rows)
         self.policy = FallbackPolicy(f)
         solver = make_solver(opts.solver, **(opts.solver_options or {}))

@@ -69,3 +69,63 @@ def test_an_ocp_qp_checks_its_arrays():
     qp.A[2, 1, 0] = np.nan
     with pytest.raises(ValueError, match=r"OcpQP.A\[2, 1, 0\] is not finite"):
         qp.check()
+
+
+def random_ocp_qp(rng, N, nx, nu, ng) -> OcpQP:
+    """A convex OcpQP with some infinite bounds and soft rows."""
+    o = OcpQP.zeros(N, nx, nu, ng)
+    o.A[:], o.B[:], o.b[:] = (rng.normal(size=a.shape) for a in (o.A, o.B, o.b))
+    for k in range(N + 1):
+        M = rng.normal(size=(nx + nu, nx + nu))
+        H = M @ M.T
+        o.Q[k], o.q[k] = H[:nx, :nx], rng.normal(size=nx)
+        if k < N:
+            o.R[k], o.S[k], o.r[k] = H[nx:, nx:], H[nx:, :nx], rng.normal(size=nu)
+    o.lbx[:] = np.where(rng.random(o.lbx.shape) < 0.5, -1.0, -np.inf)
+    o.ubx[:] = np.where(rng.random(o.ubx.shape) < 0.5, 1.0, np.inf)
+    o.lbx[0] = o.ubx[0] = rng.normal(size=nx)
+    o.lbu[:], o.ubu[:] = -2.0, np.where(rng.random(o.ubu.shape) < 0.5, 2.0, np.inf)
+    o.C[:], o.D[:] = rng.normal(size=o.C.shape), rng.normal(size=o.D.shape)
+    o.lg[:] = np.where(rng.random(o.lg.shape) < 0.6, -1.0, -np.inf)
+    o.ug[:] = np.where(rng.random(o.ug.shape) < 0.6, 1.0, np.inf)
+    o.soft[:] = rng.random(o.soft.shape) < 0.4
+    o.Zs[:], o.zs[:] = 3.0, 2.0
+    return o
+
+
+@pytest.mark.parametrize("seed", range(12))
+def test_the_stagewise_kkt_check_is_the_dense_one(seed):
+    """§12.3: ocp_kkt on the stages = dense_kkt on to_qp(), residuals and scales."""
+    from nmpc_vpc.kkt import dense_kkt
+    from nmpc_vpc.ocp_kkt import ocp_kkt
+
+    rng = np.random.default_rng(seed)
+    N, nx, nu, ng = (int(v) for v in (rng.integers(1, 5), rng.integers(1, 4),
+                                      rng.integers(1, 3), rng.integers(0, 3)))
+    o = random_ocp_qp(rng, N, nx, nu, ng)
+    qp, lay = o.to_qp(), o.layout()
+    v, y = rng.normal(size=qp.n), rng.normal(size=qp.m_eq)
+    z, zb = np.abs(rng.normal(size=qp.m_ineq)), rng.normal(size=qp.n)
+    if seed == 0:
+        zb[0] = np.nan  # a NaN multiplier certifies nothing
+    zu, zl, row = np.zeros((N + 1, ng)), np.zeros((N + 1, ng)), 0
+    for k in range(N + 1):
+        for i in range(ng):
+            for side, bound in ((zu, o.ug[k, i]), (zl, o.lg[k, i])):
+                if np.isfinite(bound):
+                    side[k, i], row = z[row], row + 1
+
+    def slack(vec, key):
+        return np.where(lay[key] >= 0, vec[np.maximum(lay[key], 0)], 0.0)
+
+    got = ocp_kkt(o.A, o.B, o.b, o.Q, o.S, o.R, o.q, o.r, o.lbx, o.ubx, o.lbu, o.ubu, o.C,
+                  o.D, o.lg, o.ug, o.soft, o.Zs, o.zs, v[lay["x"]], v[lay["u"]],
+                  slack(v, "sl"), slack(v, "su"), y.reshape(N, nx), zu, zl, zb[lay["x"]],
+                  zb[lay["u"]], slack(zb, "sl"), slack(zb, "su"))
+    d = qp.dense()
+    want = dense_kkt(d.P, d.q, d.G if d.G is not None else np.zeros((0, qp.n)),
+                     d.h if d.h is not None else np.zeros(0), d.A, d.b, d.lb, d.ub, v, y,
+                     z, zb)
+    np.testing.assert_allclose(got, want, rtol=1e-10, atol=1e-12)
+    if seed == 0:
+        assert got[1] == np.inf and got[3] == np.inf

@@ -11,15 +11,14 @@ parameters, its references), made of the blocks a formulation declares
 - its values, the defaults until the user sets others (:meth:`StageParameters.set`),
   written once into the build function's input and kept there.
 
-The matrix this class writes is a view of the build function's parameter input, so a
-step pays only for the callables it has.
+The matrix this class writes is a view of the build function's parameter input (the
+condensed QP) or of the structured step's, so a step pays only for the callables it has.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-from ..condensing import Condensed
 from ..errors import ModelError
 from ..formulations.base import Formulation, StageParameterBlock
 
@@ -31,8 +30,10 @@ class StageParameters:
     ----------
     formulation : Formulation
         The controller's transcribed problem (its blocks).
-    condensed : Condensed
-        Its build function: the parameter input is written in place.
+    buffer : ndarray
+        Where the values live, flat (``(N + 1) n_params``): the condensed build
+        function's parameter input (written in place, no copy per step), or an array of
+        the structured step's.
 
     Attributes
     ----------
@@ -42,12 +43,11 @@ class StageParameters:
         Whether some block is a Python callable (evaluated before every step).
     """
 
-    def __init__(self, formulation: Formulation, condensed: Condensed) -> None:
+    def __init__(self, formulation: Formulation, buffer: np.ndarray) -> None:
         f = self.formulation = formulation
         self.N, self.dt = f.N, f.dt
-        self.condensed = condensed
         n = f.n_params
-        self.values = condensed.parameter_input.reshape(self.N + 1, n)
+        self.values = buffer.reshape(self.N + 1, n)
         self.blocks: dict[str, tuple[StageParameterBlock, slice]] = {}
         o = 0
         for b in f.blocks:
