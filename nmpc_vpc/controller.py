@@ -32,6 +32,7 @@ from .condensing import BUILD_CACHE
 from .errors import ModelError
 from .formulations.base import Formulation
 from .formulations.error import ErrorFormulation
+from .formulations.ocp import OcpTranscription
 from .formulations.rti import RTIFormulation
 from .models import Model
 from .problem import Problem
@@ -56,6 +57,7 @@ from .step import (
     unsupported_reason,
 )
 from .step.parameters import StageParameters
+from .step.structured import StructuredStep
 from .tracking import tracking_problem
 
 
@@ -138,13 +140,22 @@ class NMPC:
                 f = ErrorFormulation(s, reference)
         self.options, self.transcription = opts, f
         self.formulation, self.N, self.Nu, self.dt = f.name, f.N, f.Nu, f.dt
-        self.condensed = c = BUILD_CACHE.get(f, opts.codegen_mode)
-        self.parameters = StageParameters(f, c.parameter_input)
-        self.memory = StepMemory(self.model.nu, f.nz, f.N, c.n_dec, c.n_rows)
         self.policy = FallbackPolicy(f)
         solver = make_solver(opts.solver, **(opts.solver_options or {}))
-        self._python = PythonStep(f, c, self.memory, self.policy, opts.sqp_iters, solver,
-                                  opts.warm_start, opts.reuse_workspace)
+        self.ocp: OcpTranscription | None = None
+        if opts.qp_form == "structured":  # §12: no build function, the stage functions
+            self.ocp = OcpTranscription(self.problem)
+            self.condensed = None
+            self.parameters = StageParameters(f, np.zeros((f.N + 1) * f.n_params))
+            self.memory = StepMemory(self.model.nu, f.nz, f.N, 0, 0)
+            self._python = StructuredStep(self.ocp, self.memory, self.policy,
+                                          self.parameters, solver, opts.sqp_iters)
+        else:
+            self.condensed = c = BUILD_CACHE.get(f, opts.codegen_mode)
+            self.parameters = StageParameters(f, c.parameter_input)
+            self.memory = StepMemory(self.model.nu, f.nz, f.N, c.n_dec, c.n_rows)
+            self._python = PythonStep(f, c, self.memory, self.policy, opts.sqp_iters, solver,
+                                      opts.warm_start, opts.reuse_workspace)
         self.solver_name, self.solver_options = opts.solver, dict(opts.solver_options or {})
         self._x_shape = (self.model.nx,)
         self._linearizes = f.linearizes
@@ -175,6 +186,11 @@ class NMPC:
         request = self.options.compiled_step
         if request is False:
             return "compiled_step=False"
+        if self.ocp is not None:
+            if request:
+                raise ModelError("compiled_step=True, but the structured QP has no compiled "
+                                 "step yet (qp_form='structured' runs the Python step).")
+            return "qp_form='structured' runs the Python step"
         reason = unsupported_reason(self.condensed, solver.name, solver.options,
                                     reuse_workspace)
         if reason is not None and request:
@@ -319,6 +335,7 @@ class NMPC:
             _check_state(x)
             self._first_step_state(x, t)
         self._has_qp = True
+        self._t_last = t
         if self.compiled_step_reason is None:
             cs = self._compiled or self._set_up_compiled_step(x, t)
             if cs is not None:
@@ -377,12 +394,20 @@ class NMPC:
     def last_parameters(self) -> np.ndarray | None:
         """The stage parameters the last step's QP was built with, ``(N + 1,
         n_params)`` (a copy; blocks: :attr:`parameters`), or None before the first."""
-        return self.condensed.output.params.copy() if self._has_qp else None
+        if not self._has_qp:
+            return None
+        if self.condensed is None:  # the stage functions computed them: again, here
+            return self.parameters.at(self._t_last)
+        return self.condensed.output.params.copy()
 
     @property
     def last_qp(self) -> QP | None:
         """A copy of the QP of the last step (for export), or None before the first."""
-        return self.condensed.output.qp.copy() if self._has_qp else None
+        if not self._has_qp:
+            return None
+        if self.condensed is None:  # the structured QP, assembled sparse
+            return self._python.qp.to_qp()
+        return self.condensed.output.qp.copy()
 
     def __repr__(self) -> str:
         what = self.problem.name if self.settings is None else self.model.name

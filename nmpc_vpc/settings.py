@@ -34,7 +34,9 @@ CODEGENS = ("auto", "jit", "buffer")
 #: The options that say how a problem is solved, not what it is: all that
 #: ``NMPC(problem, ...)`` takes with a :class:`~nmpc_vpc.Problem`.
 RUNTIME_OPTIONS = ("sqp_iters", "solver", "solver_options", "warm_start", "reuse_workspace",
-                   "codegen", "compiled_step")
+                   "codegen", "compiled_step", "qp_form")
+#: The QPs a real-time iteration can be solved as (docs/formulation.md §3, §12).
+QP_FORMS = ("condensed", "structured")
 #: Where a tracking option lives in a Problem (for the error that says so).
 PROBLEM_FIELDS = {"horizon": "horizon", "control_horizon": "control_horizon", "dt": "dt",
                   "Q": "weights", "R": "increment_weights", "Ru": "weights",
@@ -104,6 +106,11 @@ class ControllerOptions:
         Run each step as one compiled kernel call (:mod:`nmpc_vpc.step.compiled`; same
         results). None: whenever the configuration allows it; True: require it
         (ModelError with the reason otherwise); False: always the Python step.
+    qp_form : {"condensed", "structured"}
+        The QP of a step (``"rti"`` and Problems): the condensed one in the inputs
+        (§3.7), or the stage-structured multiple-shooting one (§12; the full control
+        horizon), for long horizons and the solvers that use the structure
+        (``"riccati"``; any other gets it assembled sparse).
     """
 
     formulation: str = "rti"
@@ -128,6 +135,7 @@ class ControllerOptions:
     reuse_workspace: bool = True
     codegen: str | None = None
     compiled_step: bool | None = None
+    qp_form: str = "condensed"
 
     def __post_init__(self) -> None:
         def fail(name: str, must: str) -> None:
@@ -165,6 +173,11 @@ class ControllerOptions:
         if self.compiled_step not in (None, True, False):
             fail("compiled_step", "use None (when possible), True (required) or False "
                                   "(the Python path)")
+        if self.qp_form not in QP_FORMS:
+            fail("qp_form", f"use one of {', '.join(QP_FORMS)}")
+        if self.qp_form == "structured" and self.formulation != "rti":
+            fail("qp_form", "the structured QP is the real-time iteration's: use "
+                            "formulation='rti' (or a Problem)")
         if self.codegen is not None and self.codegen not in CODEGENS:
             fail("codegen", f"use one of {', '.join(CODEGENS)}")
         if not isinstance(self.solver, str):

@@ -129,3 +129,29 @@ def test_the_stagewise_kkt_check_is_the_dense_one(seed):
     np.testing.assert_allclose(got, want, rtol=1e-10, atol=1e-12)
     if seed == 0:
         assert got[1] == np.inf and got[3] == np.inf
+
+
+@pytest.mark.parametrize(("name", "duration"), [("cartpole", 1.5), ("obstacles", 13.0)])
+def test_the_structured_step_runs_the_condensed_closed_loop(name, duration):
+    """§12.4: the same closed loop through the other QP (any solver gets it sparse);
+    the obstacles run includes passing the first obstacle."""
+    sc = nv.scenarios.get_scenario(name)
+    a = nv.simulate(sc, solver="daqp", duration=duration)
+    b = nv.simulate(sc, solver="clarabel", qp_form="structured", duration=duration,
+                    solver_options={"tol": 1e-9})
+    assert b.metrics.solve_success_rate == 1.0 and not b.meta["compiled_step"]
+    np.testing.assert_allclose(b.state, a.state, atol=1e-5)
+    assert b.margins is not None and b.output is not None  # parameters and outputs recorded
+
+
+def test_qp_form_is_checked():
+    sc = nv.scenarios.paper_circle()
+    with pytest.raises(ModelError, match="the structured QP is the real-time iteration's"):
+        nv.NMPC(sc.model, sc.reference, formulation="ltv", qp_form="structured")
+    with pytest.raises(ModelError, match="qp_form = 'sparse': use one of condensed, "
+                                         "structured"):
+        nv.NMPC(problems.cartpole_swingup(), qp_form="sparse")
+    ctrl = nv.NMPC(problems.cartpole_swingup(), qp_form="structured", solver="osqp")
+    _, info = ctrl.step(np.array([0.0, np.pi, 0.0, 0.0]), 0.0)
+    assert info.result.success and ctrl.last_qp.is_sparse
+    assert ctrl.last_parameters.shape == (21, 0 + ctrl.parameters.values.shape[1])

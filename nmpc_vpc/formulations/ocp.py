@@ -237,11 +237,11 @@ class OcpTranscription:
             iv = slice(nxm, nxm + nu)
             for k in range(N):
                 qp.B[k, iv] = np.eye(nu)  # v_{k+1} = u_k (deviation: dv = du)
-                qp.Q[k, iv, iv] += 2 * Rd
-                qp.R[k] += 2 * Rd
-                qp.S[k, :, iv] += -2 * Rd
+                qp.Q[k, iv, iv] = 2 * Rd  # (the v blocks are this loop's alone)
+                qp.S[k, :, iv] = -2 * Rd
+                qp.q[k, iv] = -2 * Rd @ gap[k]
+                qp.R[k] += 2 * Rd  # (on the stage function's, written above)
                 qp.r[k] += 2 * Rd @ gap[k]
-                qp.q[k, iv] += -2 * Rd @ gap[k]
             qp.lbx[0, iv] = qp.ubx[0, iv] = 0.0  # v_0 = u_prev exactly
             if self.n_inc:
                 for k in range(N):

@@ -1,0 +1,150 @@
+"""The control step on the stage-structured QP (docs/formulation.md §12.4).
+
+What it does is the step of §5 with the QP of §12.1 in place of the condensed one:
+shift the plan (:func:`.core.linearization_plan`), fill the :class:`~nmpc_vpc.ocp_qp.
+OcpQP` at it (:meth:`~nmpc_vpc.formulations.ocp.OcpTranscription.build`), solve it, check
+the answer with our residuals, and commit the new plan ``plan + (dx, du)``, or hand the
+step to the failure policy. The solver is any registered back-end: one that solves the
+structure itself (``"riccati"``) gets the OcpQP; any other gets it assembled sparse
+(:meth:`~nmpc_vpc.ocp_qp.OcpQP.to_qp`), and its verdict is the Solver's own check of
+that QP (the same residuals, §12.3).
+"""
+
+from __future__ import annotations
+
+from time import perf_counter
+
+import casadi as ca
+import numpy as np
+
+from ..formulations.ocp import OcpTranscription
+from ..models.base import wrap_angle
+from ..ocp_qp import OcpQP
+from ..qp import QP
+from ..solvers import QPResult, Solver
+from .core import commit, linearization_plan
+from .info import StepInfo
+from .memory import StepMemory
+from .parameters import StageParameters
+from .policy import FallbackPolicy
+
+
+class StructuredStep:
+    """The structured step of one controller.
+
+    Parameters
+    ----------
+    ocp : OcpTranscription
+        The problem's stage functions.
+    memory : StepMemory
+        The controller's memory (its plan in model coordinates; no warm start).
+    policy : FallbackPolicy
+        Its failure policy.
+    parameters : StageParameters
+        Its stage parameters (the values given; compiled-in blocks are computed inside
+        the stage functions).
+    solver : Solver
+        The QP solver.
+    sqp_iters : int
+        QPs per step.
+
+    Attributes
+    ----------
+    qp : OcpQP
+        The last step's QP (refilled in place every step).
+    last : QP or None
+        For a back-end that does not solve the structure: the last QP it was given (the
+        sparse assembly of :attr:`qp`).
+    """
+
+    def __init__(self, ocp: OcpTranscription, memory: StepMemory, policy: FallbackPolicy,
+                 parameters: StageParameters, solver: Solver, sqp_iters: int) -> None:
+        self.ocp, self.memory, self.policy, self.parameters = ocp, memory, policy, parameters
+        self.solver, self.sqp_iters = solver, sqp_iters
+        # The condensed step's switches, for the controller: no warm start here (the
+        # interior-point solver does not take one), the workspace is the solver's.
+        self.warm_start, self.reuse_workspace = False, True
+        m = ocp.model
+        N, nx, nu = ocp.N, m.nx, m.nu
+        self.qp = OcpQP.zeros(N, ocp.nx, nu, ocp.ng)
+        self.last: QP | None = None
+        self._plan_x, self._plan_u = np.zeros((N + 1) * nx), np.zeros(N * nu)
+        self._report = _report_function(ocp)
+        self._empty = np.zeros(0)
+
+    def solve(self) -> tuple[QPResult, np.ndarray | None, np.ndarray | None]:
+        """Solve :attr:`qp`: the result and, if it found a point, ``(dx, du)``."""
+        if getattr(self.solver.info, "structured", False):
+            result = self.solver.solve(self.qp)
+        else:
+            self.last = qp = self.qp.to_qp()
+            result = self.solver.solve(qp)
+        if result.x is None:
+            return result, None, None
+        dx, du = self.qp.solution_from(result.x)
+        return result, dx, du
+
+    def __call__(self, x: np.ndarray, t: float, t0: float) -> tuple[np.ndarray, StepInfo]:
+        """One step at ``x``, ``t`` (``t0``: its start on ``perf_counter``)."""
+        ocp, mem = self.ocp, self.memory
+        N, nx, nu = ocp.N, ocp.model.nx, ocp.model.nu
+        linearization_plan(mem.array, mem.bounds, N, self._plan_x, self._plan_u)
+        plan_x = self._plan_x.reshape(N + 1, nx)
+        plan_u = self._plan_u.reshape(N, nu)
+        given = self.parameters.values
+        error = self._report(x, mem.u_prev, t, given[0])  # with the input before the step
+        build_time = solve_time = 0.0
+        qp_iters = it = 0
+        result: QPResult | None = None
+        dx = du = None
+        for it in range(self.sqp_iters):
+            tb = perf_counter()
+            ocp.build(x, mem.u_prev, t, given, plan_x, plan_u, out=self.qp)
+            ts = perf_counter()
+            result, dx, du = self.solve()
+            te = perf_counter()
+            build_time += ts - tb
+            solve_time += te - ts
+            qp_iters += max(result.iterations, 0)
+            if not result.success:
+                break
+            if it + 1 < self.sqp_iters:  # full-step SQP: relinearize along the iterate
+                plan_x += dx[:, :nx]
+                plan_u += du
+        assert result is not None
+        fallback = None
+        if result.success:
+            z_plan, u_plan = plan_x + dx[:, :nx], plan_u + du
+            u = u_plan[0].copy()
+            commit(mem.array, mem.bounds, z_plan.ravel(), u_plan.ravel(), self._empty,
+                   self._empty, self._empty, False, u)
+        else:
+            z_plan, u_plan = plan_x.copy(), plan_u.copy()
+            u, fallback = self.policy.apply(mem, x, self.parameters.at(t)[0])
+        total = perf_counter() - t0
+        return u, StepInfo(t, u, result, fallback, build_time, solve_time,
+                           total - build_time - solve_time, total, qp_iters, it + 1,
+                           z_plan, u_plan, error)
+
+
+def _report_function(ocp: OcpTranscription):
+    """``(x, u_prev, t, given) -> report`` of the problem (what StepInfo.error shows)."""
+    r, m, f = ocp.problem.resolved, ocp.model, ocp.rti
+    x, u = ca.SX.sym("x", m.nx), ca.SX.sym("u", m.nu)
+    t, given = ca.SX.sym("t"), ca.SX.sym("given", ocp.n_params)
+    pv = f.stage_vector(t, given)
+    n_p, ny = int(r.p.numel()), int(r.y.numel())
+    p = pv[:n_p]
+    if r.report.numel():
+        rep = ca.substitute(r.report, ca.vertcat(m.x, r.p), ca.vertcat(x, p))
+    else:
+        y = ca.substitute(r.y, ca.vertcat(m.x, m.u, r.p), ca.vertcat(x, u, p))
+        diff = y - pv[n_p:n_p + ny]
+        rep = ca.vertcat(*[wrap_angle(diff[i]) if i in r.angles else diff[i]
+                           for i in range(ny)]) if ny else ca.SX(0, 1)
+    fn = ca.Function("report", [x, u, t, given], [rep])
+
+    def report(xv: np.ndarray, uv: np.ndarray, tv: float, gv: np.ndarray) -> np.ndarray:
+        return np.asarray(fn(xv, uv, tv, gv)).ravel()
+
+    return report
