@@ -97,6 +97,24 @@ def compile_library(fn: ca.Function) -> Path:
     return lib
 
 
+def load_function(fn: ca.Function) -> tuple[ca.Function, Path]:
+    """``fn`` as machine code from the cache (compiled on a miss), and its library; a
+    library that verifies but does not load is rebuilt once (see :func:`compile_library`).
+    """
+    for attempt in (1, 2):
+        library = compile_library(fn)
+        try:
+            return ca.external(fn.name(), str(library)), library
+        except RuntimeError as exc:
+            if attempt == 2:
+                raise ModelError(f"the compiled function {library} does not load: "
+                                 f"{str(exc).splitlines()[0]}") from exc
+            warnings.warn(f"nmpc-vpc: the cached function {library} does not load; "
+                          "rebuilding it.", RuntimeWarning, stacklevel=3)
+            remove_entry(library)
+    raise AssertionError  # pragma: no cover
+
+
 #: Instructions above which a function is compiled with ``-O1``: measured on a 135,000
 #: instruction build (a 12-state quadrotor, N = 10), gcc -O2 took 133 s and 1.6 GB,
 #: -O1 33 s and 1.0 GB, and the -O1 code ran 5 % slower (132 us against 126 us).

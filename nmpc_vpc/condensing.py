@@ -22,7 +22,6 @@ from __future__ import annotations
 
 import copy
 import os
-import warnings
 from collections import OrderedDict
 from dataclasses import dataclass
 from pathlib import Path
@@ -30,7 +29,7 @@ from pathlib import Path
 import casadi as ca
 import numpy as np
 
-from .codegen import cache_dir, compile_library, compiler, remove_entry
+from .codegen import cache_dir, compiler, load_function
 from .errors import ModelError
 from .formulations.base import Formulation
 from .notices import compiling
@@ -209,27 +208,11 @@ class Condensed:
             codegen = "jit" if compiler() is not None else "buffer"
         self.library: Path | None = None  # the compiled shared library ("jit")
         if codegen == "jit":
-            self.function = self._load_library(self.function)
+            self.function, self.library = load_function(self.function)
         elif codegen != "buffer":
             raise ModelError(f"codegen {codegen!r} is unknown; use 'auto', 'jit' or 'buffer'.")
         self.codegen = codegen
         self._setup_buffer()
-
-    def _load_library(self, fn: ca.Function) -> ca.Function:
-        """``fn`` as machine code from the cache (compiled on a miss); a library that
-        verifies but does not load is rebuilt once (see :func:`compile_library`)."""
-        for attempt in (1, 2):
-            self.library = compile_library(fn)
-            try:
-                return ca.external(fn.name(), str(self.library))
-            except RuntimeError as exc:
-                if attempt == 2:
-                    raise ModelError(f"the compiled build function {self.library} does not "
-                                     f"load: {str(exc).splitlines()[0]}") from exc
-                warnings.warn(f"nmpc-vpc: the cached build function {self.library} does "
-                              "not load; rebuilding it.", RuntimeWarning, stacklevel=3)
-                remove_entry(self.library)
-        raise AssertionError  # pragma: no cover
 
     # ------------------------------------------------------------------ evaluation
     def _setup_buffer(self) -> None:

@@ -149,7 +149,8 @@ class NMPC:
             self.parameters = StageParameters(f, np.zeros((f.N + 1) * f.n_params))
             self.memory = StepMemory(self.model.nu, f.nz, f.N, 0, 0)
             self._python = StructuredStep(self.ocp, self.memory, self.policy,
-                                          self.parameters, solver, opts.sqp_iters)
+                                          self.parameters, solver, opts.sqp_iters,
+                                          opts.codegen_mode)
         else:
             self.condensed = c = BUILD_CACHE.get(f, opts.codegen_mode)
             self.parameters = StageParameters(f, c.parameter_input)

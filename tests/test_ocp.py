@@ -155,3 +155,32 @@ def test_qp_form_is_checked():
     _, info = ctrl.step(np.array([0.0, np.pi, 0.0, 0.0]), 0.0)
     assert info.result.success and ctrl.last_qp.is_sparse
     assert ctrl.last_parameters.shape == (21, 0 + ctrl.parameters.values.shape[1])
+
+
+@pytest.mark.parametrize("name", list(CASES))
+@pytest.mark.parametrize("codegen", ["buffer", "jit"])
+def test_the_compiled_build_is_the_reference_build(name, codegen):
+    """§12.4: OcpBuild (the mapped stage function, the numba fill) writes what
+    OcpTranscription.build writes, at random plans, inputs and times."""
+    from nmpc_vpc.codegen import compiler
+    from nmpc_vpc.ocp_build import OcpBuild
+
+    if codegen == "jit" and compiler() is None:
+        pytest.skip("no C compiler")
+    pb = CASES[name][0]()
+    o = OcpTranscription(pb)
+    N, nx, nu = o.N, o.model.nx, o.model.nu
+    plan_x, plan_u = np.zeros((N + 1) * nx), np.zeros(N * nu)
+    given = np.zeros((N + 1) * o.n_params)
+    fast = OcpBuild(o, plan_x, plan_u, given, codegen)
+    rng = np.random.default_rng(3)
+    for _ in range(2):
+        plan_x[:], plan_u[:] = rng.normal(size=plan_x.size), 0.3 * rng.normal(size=plan_u.size)
+        x, u_prev, t = rng.normal(size=nx), 0.2 * rng.normal(size=nu), rng.uniform(0, 30)
+        want = o.build(x, u_prev, t, given.reshape(N + 1, -1), plan_x.reshape(N + 1, nx),
+                       plan_u.reshape(N, nu))
+        got = fast.build(x, u_prev, t, OcpQP.zeros(N, o.nx, nu, o.ng))
+        for key in ("A", "B", "b", "Q", "S", "R", "q", "r", "lbx", "ubx", "lbu", "ubu", "C",
+                    "D", "lg", "ug", "soft", "Zs", "zs"):
+            np.testing.assert_allclose(getattr(got, key), getattr(want, key), atol=1e-12,
+                                       err_msg=key)

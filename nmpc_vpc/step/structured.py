@@ -19,6 +19,7 @@ import numpy as np
 
 from ..formulations.ocp import OcpTranscription
 from ..models.base import wrap_angle
+from ..ocp_build import OcpBuild
 from ..ocp_qp import OcpQP
 from ..qp import QP
 from ..solvers import QPResult, Solver
@@ -47,6 +48,8 @@ class StructuredStep:
         The QP solver.
     sqp_iters : int
         QPs per step.
+    codegen : {"auto", "jit", "buffer"}
+        How the stage functions are evaluated (:class:`~nmpc_vpc.ocp_build.OcpBuild`).
 
     Attributes
     ----------
@@ -58,7 +61,8 @@ class StructuredStep:
     """
 
     def __init__(self, ocp: OcpTranscription, memory: StepMemory, policy: FallbackPolicy,
-                 parameters: StageParameters, solver: Solver, sqp_iters: int) -> None:
+                 parameters: StageParameters, solver: Solver, sqp_iters: int,
+                 codegen: str = "auto") -> None:
         self.ocp, self.memory, self.policy, self.parameters = ocp, memory, policy, parameters
         self.solver, self.sqp_iters = solver, sqp_iters
         # The condensed step's switches, for the controller: no warm start here (the
@@ -69,6 +73,9 @@ class StructuredStep:
         self.qp = OcpQP.zeros(N, ocp.nx, nu, ocp.ng)
         self.last: QP | None = None
         self._plan_x, self._plan_u = np.zeros((N + 1) * nx), np.zeros(N * nu)
+        # The compiled build, bound to the plan and the given parameters (no copies).
+        self.build = OcpBuild(ocp, self._plan_x, self._plan_u,
+                              parameters.values.reshape(-1), codegen)
         self._report = _report_function(ocp)
         self._empty = np.zeros(0)
 
@@ -99,7 +106,7 @@ class StructuredStep:
         dx = du = None
         for it in range(self.sqp_iters):
             tb = perf_counter()
-            ocp.build(x, mem.u_prev, t, given, plan_x, plan_u, out=self.qp)
+            self.build.build(x, mem.u_prev, t, self.qp)
             ts = perf_counter()
             result, dx, du = self.solve()
             te = perf_counter()
