@@ -22,12 +22,17 @@ as a sparse :class:`~nmpc_vpc.QP` for any other solver, never dense.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import scipy.sparse as sp
 
-from .qp import QP
+from .qp import QP, Residuals
+
+#: The layouts of the OcpQPs met so far, by sizes and soft pattern.
+_LAYOUTS: dict[tuple, dict[str, np.ndarray]] = {}
 
 #: The arrays of an OcpQP and their shapes in terms of N, nx, nu, ng.
 SHAPES = {
@@ -98,7 +103,7 @@ class OcpQP:
     def ng(self) -> int:
         return self.C.shape[1]
 
-    def check(self) -> None:
+    def validate(self) -> None:
         """Shapes and values: a ``ValueError`` naming the array and index."""
         sizes = {"N": self.N, "N+1": self.N + 1, "nx": self.nx, "nu": self.nu, "ng": self.ng}
         for name, shape in SHAPES.items():
@@ -118,10 +123,85 @@ class OcpQP:
                 raise ValueError(f"OcpQP.{lo}{bad[0].tolist()} exceeds {hi} (or is NaN).")
 
     # ------------------------------------------------------------------ as a QP
+    @property
+    def n(self) -> int:
+        """Variables of :meth:`to_qp` (states, inputs, slacks)."""
+        return int(self.layout()["n"])
+
+    def structure(self) -> tuple:
+        """What a solver workspace depends on: the sizes and which rows are soft."""
+        return ("ocp", self.N, self.nx, self.nu, self.ng, self.soft.tobytes())
+
+    def trivially_infeasible(self) -> str | None:
+        """Name the first bound that no point satisfies (``lb = +inf`` and the like),
+        or None (as :meth:`nmpc_vpc.QP.trivially_infeasible`)."""
+        for name, bad in (("lbx", np.inf), ("ubx", -np.inf), ("lbu", np.inf),
+                          ("ubu", -np.inf), ("lg", np.inf), ("ug", -np.inf)):
+            hit = np.argwhere(getattr(self, name) == bad)
+            if hit.size:
+                return f"OcpQP.{name}{hit[0].tolist()} = {bad}"
+        return None
+
+    def check(self, x: Any, y: Any = None, z: Any = None, z_box: Any = None
+              ) -> tuple[Residuals, float]:
+        """Our residuals and the objective of a point in :meth:`to_qp`'s layout and
+        conventions (what ``to_qp().check`` returns, computed stage by stage, §12.3)."""
+        from .ocp_kkt import ocp_kkt
+
+        n = self.n
+        if x is None or np.iscomplexobj(x) or np.shape(x) != (n,):
+            return Residuals.unavailable(), math.nan
+        lay = self.layout()
+        m_eq = self.N * self.nx
+        rows = self.row_sides()
+        v = np.asarray(x, dtype=np.float64)
+
+        def vec(a: Any, size: int) -> np.ndarray | None:
+            if a is None:
+                return np.zeros(size)
+            if np.iscomplexobj(a) or np.shape(a) != (size,):
+                return None
+            return np.asarray(a, dtype=np.float64)
+
+        yv, zv, zb = vec(y, m_eq), vec(z, len(rows[0])), vec(z_box, n)
+        if yv is None or zv is None or zb is None:
+            return Residuals.unavailable(), math.nan
+        zu, zl = np.zeros((self.N + 1, self.ng)), np.zeros((self.N + 1, self.ng))
+        for j, (k, i, side) in enumerate(zip(*rows, strict=True)):
+            (zu if side > 0 else zl)[k, i] = zv[j]
+
+        def pick(vals: np.ndarray, idx: np.ndarray) -> np.ndarray:
+            return np.where(idx >= 0, vals[np.maximum(idx, 0)], 0.0)
+
+        out = ocp_kkt(self.A, self.B, self.b, self.Q, self.S, self.R, self.q, self.r,
+                      self.lbx, self.ubx, self.lbu, self.ubu, self.C, self.D, self.lg,
+                      self.ug, self.soft, self.Zs, self.zs, v[lay["x"]], v[lay["u"]],
+                      pick(v, lay["sl"]), pick(v, lay["su"]), yv.reshape(self.N, self.nx),
+                      zu, zl, zb[lay["x"]], zb[lay["u"]], pick(zb, lay["sl"]),
+                      pick(zb, lay["su"]))
+        return Residuals(out[0], out[1], out[2], out[3], *out[5:]), out[4]
+
+    def row_sides(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The inequality rows of :meth:`to_qp`, in order: ``(stage, row, side)`` arrays,
+        side ``+1`` for ``C x + D u <= ug``, ``-1`` for ``lg <= C x + D u``."""
+        ks, ii, ss = [], [], []
+        for k in range(self.N + 1):
+            for i in range(self.ng):
+                for side, bound in ((1, self.ug[k, i]), (-1, self.lg[k, i])):
+                    if np.isfinite(bound):
+                        ks.append(k)
+                        ii.append(i)
+                        ss.append(side)
+        return np.array(ks, dtype=int), np.array(ii, dtype=int), np.array(ss, dtype=int)
+
     def layout(self) -> dict[str, np.ndarray]:
         """Indices of each stage's variables in :meth:`to_qp`'s vector: ``"x"``
         ``(N + 1, nx)``, ``"u"`` ``(N, nu)``, ``"sl"``, ``"su"`` (one per soft row,
         ``-1`` where a row is hard) ``(N + 1, ng)``."""
+        key = (self.N, self.nx, self.nu, self.ng, self.soft.tobytes())
+        cached = _LAYOUTS.get(key)
+        if cached is not None:
+            return cached
         N, nx, nu = self.N, self.nx, self.nu
         x = np.zeros((N + 1, nx), dtype=int)
         u = np.zeros((N, nu), dtype=int)
@@ -137,7 +217,11 @@ class OcpQP:
         for k, i in zip(*np.nonzero(self.soft), strict=True):
             sl[k, i], su[k, i] = o, o + 1
             o += 2
-        return {"x": x, "u": u, "sl": sl, "su": su, "n": np.array(o)}
+        out = {"x": x, "u": u, "sl": sl, "su": su, "n": np.array(o)}
+        if len(_LAYOUTS) > 64:
+            _LAYOUTS.clear()
+        _LAYOUTS[key] = out
+        return out
 
     def to_qp(self) -> QP:
         """The same problem as a sparse :class:`~nmpc_vpc.QP` (variables in the order of
@@ -173,7 +257,7 @@ class OcpQP:
             Aeq.block(rows, lay["x"][k + 1], -np.eye(nx))
             beq[rows] = -self.b[k]
         G, h = _Triplets(), []
-        for k in range(N + 1):
+        for k in range(N + 1):  # (the order of row_sides)
             for i in range(ng):
                 for side, bound in ((1.0, self.ug[k, i]), (-1.0, -self.lg[k, i])):
                     if not np.isfinite(bound):

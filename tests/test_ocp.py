@@ -43,7 +43,7 @@ def test_the_structured_qp_has_the_condensed_solution(name):
     params = ctrl.parameters.at(t)
     plan_x, plan_u = o.rti.initial_plan(x0, params, np.zeros(pb.model.nu))
     qp = o.build(x0, np.zeros(pb.model.nu), t, params, plan_x, plan_u)
-    qp.check()
+    qp.validate()
     res = nv.solve(qp.to_qp(), "clarabel", tol=1e-10)
     assert res.success
     dx, du = qp.solution_from(res.x)
@@ -61,14 +61,14 @@ def test_the_structured_qp_needs_the_full_control_horizon():
 
 def test_an_ocp_qp_checks_its_arrays():
     qp = OcpQP.zeros(3, 2, 1, 1)
-    qp.check()
+    qp.validate()
     qp.lbu[1, 0], qp.ubu[1, 0] = 1.0, 0.0
     with pytest.raises(ValueError, match=r"OcpQP.lbu\[1, 0\] exceeds ubu"):
-        qp.check()
+        qp.validate()
     qp = OcpQP.zeros(3, 2, 1, 1)
     qp.A[2, 1, 0] = np.nan
     with pytest.raises(ValueError, match=r"OcpQP.A\[2, 1, 0\] is not finite"):
-        qp.check()
+        qp.validate()
 
 
 def random_ocp_qp(rng, N, nx, nu, ng) -> OcpQP:
@@ -184,3 +184,20 @@ def test_the_compiled_build_is_the_reference_build(name, codegen):
                     "D", "lg", "ug", "soft", "Zs", "zs"):
             np.testing.assert_allclose(getattr(got, key), getattr(want, key), atol=1e-12,
                                        err_msg=key)
+
+
+@pytest.mark.parametrize("solver", ["clarabel", "osqp", "daqp"])
+def test_any_solver_takes_an_ocp_qp_assembled_sparse(solver):
+    """The registry handles the structured QP without densifying it; our verdict on it
+    is computed stage by stage and equals the check of the assembled QP."""
+    rng = np.random.default_rng(7)
+    o = random_ocp_qp(rng, 5, 3, 2, 1)
+    o.lg[:], o.ug[:] = -5.0, 5.0  # comfortably feasible
+    o.lbx[1:], o.ubx[1:] = -10.0, 10.0
+    res = nv.solve(o, solver, tol=1e-8)
+    assert res.success, res.status
+    qp = o.to_qp()
+    want, _ = qp.check(res.x, res.y, res.z, res.z_box)
+    got, _ = o.check(res.x, res.y, res.z, res.z_box)
+    np.testing.assert_allclose(got, want, rtol=1e-6, atol=1e-12)
+    assert o.check(np.full(qp.n, np.nan))[0].primal == np.inf

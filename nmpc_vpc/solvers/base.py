@@ -57,6 +57,9 @@ class SolverInfo:
         A neural-dynamic (ODE) solver.
     time_limit : bool
         Enforces ``time_limit`` itself; otherwise it is checked after the solve.
+    structured : bool
+        Solves stage-structured QPs (:class:`~nmpc_vpc.ocp_qp.OcpQP`) itself, and only
+        those; the others get an OcpQP assembled sparse (docs/formulation.md §12).
     convergent : bool
         Converges to the KKT point of every convex QP it accepts. False for faithful
         reproductions of published methods that cannot (the paper's eq. 35): from
@@ -78,6 +81,7 @@ class SolverInfo:
     neural: bool = False
     time_limit: bool = False
     convergent: bool = True
+    structured: bool = False
     description: str = ""
 
     @property

@@ -224,6 +224,8 @@ def checked_claim(qp: Any, result: QPResult) -> QPResult:
     certificate (:mod:`nmpc_vpc.certificates`), else it becomes ``numerical_error``."""
     from .. import certificates
 
+    if hasattr(qp, "to_qp"):  # a stage-structured QP: the certificate is general
+        qp = qp.to_qp()
     if result.status is Status.PRIMAL_INFEASIBLE:
         holds = certificates.primal_infeasible(qp)
         refuted = "no Farkas vector exists: the constraints are feasible"

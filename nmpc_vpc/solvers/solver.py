@@ -6,7 +6,8 @@ import traceback
 from time import perf_counter
 from typing import Any
 
-from ..errors import SolverOptionError
+from ..errors import ModelError, SolverOptionError
+from ..ocp_qp import OcpQP
 from ..qp import QP
 from .base import COMMON_OPTIONS, Backend, SolverInfo, SolverOptions
 from .registry import backend_class, solver_info
@@ -72,13 +73,15 @@ class Solver:
         """
         return self._backend_cls(self.options)
 
-    def solve(self, qp: QP, warm_start: Any = None) -> QPResult:
+    def solve(self, qp: QP | OcpQP, warm_start: Any = None) -> QPResult:
         """Solve ``qp``, reusing the workspace where the structure allows.
 
         Parameters
         ----------
-        qp : QP
-            The problem.
+        qp : QP or OcpQP
+            The problem (a stage-structured one goes to a structured back-end as it is,
+            to any other assembled sparse; the result's vectors are in
+            :meth:`OcpQP.to_qp`'s layout then).
         warm_start : array, WarmStart or QPResult, optional
             Primal start, or primal and duals (used where the back-end takes them).
 
@@ -87,6 +90,12 @@ class Solver:
         QPResult
             Never raises for a hard or infeasible problem: the status says what happened.
         """
+        if isinstance(qp, OcpQP) and not self.info.structured:
+            qp = qp.to_qp()  # the same problem, sparse, for a solver of general QPs
+        elif self.info.structured and not isinstance(qp, OcpQP):
+            raise ModelError(f"solver {self.name!r} solves stage-structured QPs (OcpQP, "
+                             "NMPC(..., qp_form='structured')); give it one, or choose "
+                             "another solver for this QP.")
         warm = WarmStart.coerce(warm_start, qp.n)
         reason = qp.trivially_infeasible()
         if reason is not None:

@@ -21,7 +21,6 @@ from ..formulations.ocp import OcpTranscription
 from ..models.base import wrap_angle
 from ..ocp_build import OcpBuild
 from ..ocp_qp import OcpQP
-from ..qp import QP
 from ..solvers import QPResult, Solver
 from .core import commit, linearization_plan
 from .info import StepInfo
@@ -55,9 +54,6 @@ class StructuredStep:
     ----------
     qp : OcpQP
         The last step's QP (refilled in place every step).
-    last : QP or None
-        For a back-end that does not solve the structure: the last QP it was given (the
-        sparse assembly of :attr:`qp`).
     """
 
     def __init__(self, ocp: OcpTranscription, memory: StepMemory, policy: FallbackPolicy,
@@ -71,7 +67,6 @@ class StructuredStep:
         m = ocp.model
         N, nx, nu = ocp.N, m.nx, m.nu
         self.qp = OcpQP.zeros(N, ocp.nx, nu, ocp.ng)
-        self.last: QP | None = None
         self._plan_x, self._plan_u = np.zeros((N + 1) * nx), np.zeros(N * nu)
         # The compiled build, bound to the plan and the given parameters (no copies).
         self.build = OcpBuild(ocp, self._plan_x, self._plan_u,
@@ -81,11 +76,7 @@ class StructuredStep:
 
     def solve(self) -> tuple[QPResult, np.ndarray | None, np.ndarray | None]:
         """Solve :attr:`qp`: the result and, if it found a point, ``(dx, du)``."""
-        if getattr(self.solver.info, "structured", False):
-            result = self.solver.solve(self.qp)
-        else:
-            self.last = qp = self.qp.to_qp()
-            result = self.solver.solve(qp)
+        result = self.solver.solve(self.qp)
         if result.x is None:
             return result, None, None
         dx, du = self.qp.solution_from(result.x)
