@@ -271,3 +271,42 @@ def ocp_kkt(A, B, b, Q, S, R, q, r, lbx, ubx, lbu, ubu, C, D, lg, ug, soft, Zs, 
 
 
 __all__ = ["all_finite", "ocp_kkt"]
+
+
+@njit(cache=True, nogil=True)
+def ocp_kkt_flat(A, B, b, Q, S, R, q, r, lbx, ubx, lbu, ubu, C, D, lg, ug, soft, Zs, zs,
+                 v, y, z, zb, xi, ui, sli, sui):  # pragma: no cover - compiled
+    """:func:`ocp_kkt` of a point given as :meth:`OcpQP.to_qp`'s vectors (``v``, ``y``,
+    ``z``, ``z_box``; ``xi``, ``ui``, ``sli``, ``sui``: :meth:`OcpQP.layout`), gathered
+    into stages here: the rows of ``z`` are the finite sides of the general rows, stage
+    by stage, the upper side first (to_qp's order)."""
+    N, nx = A.shape[0], A.shape[1]
+    nu, ng = B.shape[2], C.shape[1]
+    x, zx = np.empty((N + 1, nx)), np.empty((N + 1, nx))
+    u, zuu = np.empty((N, nu)), np.empty((N, nu))
+    sl, su = np.zeros((N + 1, ng)), np.zeros((N + 1, ng))
+    zsl, zsu = np.zeros((N + 1, ng)), np.zeros((N + 1, ng))
+    zu, zl = np.zeros((N + 1, ng)), np.zeros((N + 1, ng))
+    yy = np.empty((N, nx))
+    for k in range(N + 1):
+        for i in range(nx):
+            x[k, i], zx[k, i] = v[xi[k, i]], zb[xi[k, i]]
+            if k < N:
+                yy[k, i] = y[k * nx + i]
+        if k < N:
+            for i in range(nu):
+                u[k, i], zuu[k, i] = v[ui[k, i]], zb[ui[k, i]]
+    j = 0
+    for k in range(N + 1):
+        for i in range(ng):
+            if sli[k, i] >= 0:
+                sl[k, i], zsl[k, i] = v[sli[k, i]], zb[sli[k, i]]
+                su[k, i], zsu[k, i] = v[sui[k, i]], zb[sui[k, i]]
+            if math.isfinite(ug[k, i]):
+                zu[k, i] = z[j]
+                j += 1
+            if math.isfinite(lg[k, i]):
+                zl[k, i] = z[j]
+                j += 1
+    return ocp_kkt(A, B, b, Q, S, R, q, r, lbx, ubx, lbu, ubu, C, D, lg, ug, soft, Zs, zs,
+                   x, u, sl, su, yy, zu, zl, zx, zuu, zsl, zsu)

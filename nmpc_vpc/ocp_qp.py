@@ -128,6 +128,11 @@ class OcpQP:
         """Variables of :meth:`to_qp` (states, inputs, slacks)."""
         return int(self.layout()["n"])
 
+    @property
+    def m_ineq(self) -> int:
+        """Inequality rows of :meth:`to_qp` (the finite sides of the general rows)."""
+        return int(np.isfinite(self.ug).sum() + np.isfinite(self.lg).sum())
+
     def structure(self) -> tuple:
         """What a solver workspace depends on: the sizes and which rows are soft."""
         return ("ocp", self.N, self.nx, self.nu, self.ng, self.soft.tobytes())
@@ -137,24 +142,45 @@ class OcpQP:
         or None (as :meth:`nmpc_vpc.QP.trivially_infeasible`)."""
         for name, bad in (("lbx", np.inf), ("ubx", -np.inf), ("lbu", np.inf),
                           ("ubu", -np.inf), ("lg", np.inf), ("ug", -np.inf)):
-            hit = np.argwhere(getattr(self, name) == bad)
-            if hit.size:
-                return f"OcpQP.{name}{hit[0].tolist()} = {bad}"
+            arr = getattr(self, name)
+            if (arr == bad).any():
+                return f"OcpQP.{name}{np.argwhere(arr == bad)[0].tolist()} = {bad}"
         return None
+
+    def check_convexity(self) -> None:
+        """Raise :class:`~nmpc_vpc.errors.NotConvexError` unless every stage's Hessian
+        ``[R S; S' Q]`` (and the slacks' ``Zs``) is positive semidefinite: the convexity of
+        the whole QP, whose Hessian is block diagonal by stage, in ``O(N (nx + nu)^3)``."""
+        from .errors import NotConvexError
+
+        N, nx = self.N, self.nx
+        H = np.zeros((N + 1, nx + self.nu, nx + self.nu))
+        H[:, :nx, :nx] = self.Q
+        H[:N, nx:, nx:] = self.R
+        H[:N, nx:, :nx] = self.S
+        H[:N, :nx, nx:] = np.swapaxes(self.S, 1, 2)
+        low = np.linalg.eigvalsh(H)[:, 0]
+        scale = np.maximum(1.0, np.abs(H).max(axis=(1, 2)))
+        bad = np.flatnonzero(low < -1e-9 * scale)
+        if bad.size:
+            k = int(bad[0])
+            raise NotConvexError(f"OcpQP stage {k}: its Hessian [R S; S' Q] has the eigenvalue "
+                                 f"{low[k]:.3g} < 0, so the QP is not convex. Fix the stage "
+                                 "cost (add weight).", "Q", (k,))
+        if (self.Zs[self.soft] < 0.0).any():
+            k, i = np.argwhere(self.soft & (self.Zs < 0.0))[0]
+            raise NotConvexError(f"OcpQP.Zs[{k}, {i}] < 0: a soft row's quadratic penalty "
+                                 "must be nonnegative.", "Zs", (int(k), int(i)))
 
     def check(self, x: Any, y: Any = None, z: Any = None, z_box: Any = None
               ) -> tuple[Residuals, float]:
         """Our residuals and the objective of a point in :meth:`to_qp`'s layout and
         conventions (what ``to_qp().check`` returns, computed stage by stage, §12.3)."""
-        from .ocp_kkt import ocp_kkt
+        from .ocp_kkt import ocp_kkt_flat
 
-        n = self.n
-        if x is None or np.iscomplexobj(x) or np.shape(x) != (n,):
-            return Residuals.unavailable(), math.nan
         lay = self.layout()
-        m_eq = self.N * self.nx
-        rows = self.row_sides()
-        v = np.asarray(x, dtype=np.float64)
+        n, m_eq = int(lay["n"]), self.N * self.nx
+        m_in = self.m_ineq
 
         def vec(a: Any, size: int) -> np.ndarray | None:
             if a is None:
@@ -163,36 +189,21 @@ class OcpQP:
                 return None
             return np.asarray(a, dtype=np.float64)
 
-        yv, zv, zb = vec(y, m_eq), vec(z, len(rows[0])), vec(z_box, n)
-        if yv is None or zv is None or zb is None:
+        v, yv, zv, zb = vec(x, n), vec(y, m_eq), vec(z, m_in), vec(z_box, n)
+        if x is None or v is None or yv is None or zv is None or zb is None:
             return Residuals.unavailable(), math.nan
-        zu, zl = np.zeros((self.N + 1, self.ng)), np.zeros((self.N + 1, self.ng))
-        for j, (k, i, side) in enumerate(zip(*rows, strict=True)):
-            (zu if side > 0 else zl)[k, i] = zv[j]
-
-        def pick(vals: np.ndarray, idx: np.ndarray) -> np.ndarray:
-            return np.where(idx >= 0, vals[np.maximum(idx, 0)], 0.0)
-
-        out = ocp_kkt(self.A, self.B, self.b, self.Q, self.S, self.R, self.q, self.r,
-                      self.lbx, self.ubx, self.lbu, self.ubu, self.C, self.D, self.lg,
-                      self.ug, self.soft, self.Zs, self.zs, v[lay["x"]], v[lay["u"]],
-                      pick(v, lay["sl"]), pick(v, lay["su"]), yv.reshape(self.N, self.nx),
-                      zu, zl, zb[lay["x"]], zb[lay["u"]], pick(zb, lay["sl"]),
-                      pick(zb, lay["su"]))
+        out = ocp_kkt_flat(self.A, self.B, self.b, self.Q, self.S, self.R, self.q, self.r,
+                           self.lbx, self.ubx, self.lbu, self.ubu, self.C, self.D, self.lg,
+                           self.ug, self.soft, self.Zs, self.zs, v, yv, zv, zb, lay["x"],
+                           lay["u"], lay["sl"], lay["su"])
         return Residuals(out[0], out[1], out[2], out[3], *out[5:]), out[4]
 
     def row_sides(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """The inequality rows of :meth:`to_qp`, in order: ``(stage, row, side)`` arrays,
         side ``+1`` for ``C x + D u <= ug``, ``-1`` for ``lg <= C x + D u``."""
-        ks, ii, ss = [], [], []
-        for k in range(self.N + 1):
-            for i in range(self.ng):
-                for side, bound in ((1, self.ug[k, i]), (-1, self.lg[k, i])):
-                    if np.isfinite(bound):
-                        ks.append(k)
-                        ii.append(i)
-                        ss.append(side)
-        return np.array(ks, dtype=int), np.array(ii, dtype=int), np.array(ss, dtype=int)
+        finite = np.stack([np.isfinite(self.ug), np.isfinite(self.lg)], axis=-1)
+        k, i, which = np.nonzero(finite)  # stage-major, the upper side first (to_qp's order)
+        return k, i, 1 - 2 * which
 
     def layout(self) -> dict[str, np.ndarray]:
         """Indices of each stage's variables in :meth:`to_qp`'s vector: ``"x"``
@@ -223,10 +234,13 @@ class OcpQP:
         _LAYOUTS[key] = out
         return out
 
-    def to_qp(self) -> QP:
+    def to_qp(self, check_convexity: bool = True) -> QP:
         """The same problem as a sparse :class:`~nmpc_vpc.QP` (variables in the order of
         :meth:`layout`; the dynamics as equality rows, the general rows as inequality
-        rows; never densified)."""
+        rows; never densified). Its convexity is checked stage by stage
+        (:meth:`check_convexity`), not by a factorization of the whole Hessian."""
+        if check_convexity:
+            self.check_convexity()
         N, nx, ng = self.N, self.nx, self.ng
         lay = self.layout()
         n = int(lay["n"])
@@ -271,7 +285,8 @@ class OcpQP:
                     h.append(bound)
         m = len(h)
         return QP(P.matrix(n, n), qv, G.matrix(m, n) if m else None,
-                  np.array(h) if m else None, Aeq.matrix(N * nx, n), beq, lb, ub)
+                  np.array(h) if m else None, Aeq.matrix(N * nx, n), beq, lb, ub,
+                  check_convexity=False)
 
     def solution_from(self, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """``(x (N + 1, nx), u (N, nu))`` of a solution vector of :meth:`to_qp`."""

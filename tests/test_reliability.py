@@ -77,7 +77,8 @@ def test_an_empty_qp_is_an_error():
         nv.QP(np.zeros((0, 0)), [])
 
 
-@pytest.mark.parametrize("solver", nv.available_solvers())
+@pytest.mark.parametrize("solver", [s for s in nv.available_solvers()
+                                    if not nv.solver_info(s).structured])
 def test_shapes_are_checked_without_validation(solver):
     """validate=False skips the values, never the shapes: no kernel reads past h."""
     qp = nv.QP(np.eye(3), np.ones(3), np.ones((4, 3)), np.ones(2), validate=False)

@@ -24,7 +24,9 @@ from nmpc_vpc.testing import (
     unbounded_qp,
 )
 
-SOLVERS = [*nv.available_solvers(), "qpsolvers:clarabel"]
+#: The solvers of general QPs (the stage-structured ones: tests/test_structured_solvers.py).
+SOLVERS = [*(s for s in nv.available_solvers() if not nv.solver_info(s).structured),
+           "qpsolvers:clarabel"]
 REFERENCE = "clarabel"
 TOL = 1e-7
 # Residuals within TOL bound x - x* by O(sqrt(TOL / mu)) in theory (mu: smallest
@@ -379,7 +381,7 @@ def test_quiet_by_default(capfd, solver):
 def test_capability_table_is_complete():
     for name in nv.available_solvers():
         i = nv.solver_info(name)
-        assert i.name == name and i.kind and (i.sparse or i.dense)
+        assert i.name == name and i.kind and (i.sparse or i.dense or i.structured)
         assert i.version is not None
         assert isinstance(i.as_dict()["warm_start"], bool)
 

@@ -19,7 +19,9 @@ from .solver import DEFAULT_SOLVER
 COLUMNS = ("solver", "kind", "warm", "duals", "infeas.", "in-place", "matrices", "convergent")
 LEGEND = ("warm: takes a warm start (primal: the primal point only); duals: returns "
           "multipliers; infeas.: detects infeasibility; in-place: updates its workspace for "
-          "the next QP of the same structure (-: sets up anew at every solve); convergent: "
+          "the next QP of the same structure (-: sets up anew at every solve); matrices: what it "
+          "takes natively (stage-structured: the OcpQP of qp_form='structured' only); "
+          "convergent: "
           "solves every convex QP (no: a method as published, which cannot).")
 
 
@@ -43,7 +45,8 @@ def solver_rows(infos: Sequence[SolverInfo], markdown: bool = False,
         name = f"`{i.name}`" if markdown else i.name
         if i.name == DEFAULT_SOLVER:
             name += " (default)"
-        matrices = ", ".join(k for k, on in (("dense", i.dense), ("sparse", i.sparse)) if on)
+        matrices = ", ".join(k for k, on in (("dense", i.dense), ("sparse", i.sparse),
+                                             ("stage-structured", i.structured)) if on)
         row = [name, i.kind, _warm(i), _yes(i.duals), _yes(i.detects_infeasibility),
                _yes(i.stateful_update), matrices or "-",
                "yes" if i.convergent else "no"]

@@ -141,8 +141,18 @@ def _report_function(ocp: OcpTranscription):
         rep = ca.vertcat(*[wrap_angle(diff[i]) if i in r.angles else diff[i]
                            for i in range(ny)]) if ny else ca.SX(0, 1)
     fn = ca.Function("report", [x, u, t, given], [rep])
+    # Evaluated through Function.buffer(): arrays bound once, no conversions per call.
+    args = [np.zeros(m.nx), np.zeros(m.nu), np.zeros(1), np.zeros(ocp.n_params)]
+    out = np.zeros(int(rep.numel()))
+    buf, trigger = fn.buffer()
+    for i, a in enumerate(args):
+        buf.set_arg(i, memoryview(a))
+    buf.set_res(0, memoryview(out))
 
-    def report(xv: np.ndarray, uv: np.ndarray, tv: float, gv: np.ndarray) -> np.ndarray:
-        return np.asarray(fn(xv, uv, tv, gv)).ravel()
+    def report(xv: np.ndarray, uv: np.ndarray, tv: float, gv: np.ndarray,
+               _keep: object = buf) -> np.ndarray:  # (the buffer must outlive trigger)
+        args[0][:], args[1][:], args[2][0], args[3][:] = xv, uv, tv, gv
+        trigger()
+        return out.copy()
 
     return report

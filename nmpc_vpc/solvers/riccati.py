@@ -1,0 +1,124 @@
+"""``"riccati"``: our interior-point solver of stage-structured QPs (docs/formulation.md §12.2).
+
+It takes an :class:`~nmpc_vpc.ocp_qp.OcpQP` as it is (never assembled) and runs
+:func:`.riccati_kernels.solve_ipm`: Mehrotra's predictor-corrector on the barrier of
+every finite bound, each Newton system solved by one backward Riccati recursion, so an
+iteration costs ``O(N (nx + nu)^3)`` and the whole solve grows linearly with the
+horizon. The answer is returned in :meth:`OcpQP.to_qp`'s layout and qpsolvers' sign
+conventions, so that our stage-wise residual check (§12.3) judges it like any other.
+
+Like every interior-point method it ignores a warm start. It does not detect
+infeasibility: an infeasible QP ends at ``max_iter`` (and our verdict says so).
+"""
+
+from __future__ import annotations
+
+from typing import Any, ClassVar
+
+import numpy as np
+
+from ..errors import SolverOptionError
+from ..ocp_qp import OcpQP
+from . import riccati_kernels as kern
+from .base import Backend, RawSolution, SolverInfo
+from .registry import solver_info
+from .result import Status, WarmStart
+from .riccati_codegen import kernels_for
+
+_CLAIMS = {kern.SOLVED: (Status.SOLVED, "solved"),
+           kern.MAX_ITER: (Status.MAX_ITER, "maximum iterations"),
+           kern.NOT_CONVEX: (Status.NUMERICAL_ERROR,
+                             "a Riccati pivot is not positive: the QP is not strictly "
+                             "convex in the inputs along the dynamics"),
+           kern.NOT_FINITE: (Status.NUMERICAL_ERROR, "non-finite iterate"),
+           kern.WRONG_SIZES: (Status.NUMERICAL_ERROR, "kernels compiled for other sizes"),
+           kern.STALLED: (Status.NUMERICAL_ERROR, "a Riccati pivot was lost late in the "
+                          "iteration; the last iterate is returned")}
+
+
+#: The legal values of each option.
+METHODS = ("alm", "ipm")
+DUAL_STARTS = ("shift", "previous", "zero")
+
+
+class RiccatiBackend(Backend):
+    """The Riccati back-end (see the module docstring)."""
+
+    info: SolverInfo = solver_info("riccati")
+    DEFAULT_MAX_ITER: ClassVar[int] = 50
+    #: Newton steps the ALM gets before the IPM takes over: it takes one or two where
+    #: the last step's active set still holds, many small ones where a chain of coupled
+    #: bounds switches (a start far from the plan), which the IPM does in about ten.
+    ALM_STEPS: ClassVar[int] = 8
+
+    @classmethod
+    def native_options(cls) -> dict[str, str]:
+        return {"method": f"one of {METHODS}: the augmented-Lagrangian semismooth Newton "
+                          "method, falling back to the interior point one if it does not "
+                          "converge (default), or the interior point method alone",
+                "dual_start": f"one of {DUAL_STARTS}: the ALM's first multipliers, the last "
+                              "solve's shifted one stage (receding horizon, default), as "
+                              "they are, or zero",
+                "rho": "the ALM's first penalty (default 1e6)"}
+
+    def validate_native(self, native: dict[str, Any]) -> None:
+        for key, legal in (("method", METHODS), ("dual_start", DUAL_STARTS)):
+            if key in native and native[key] not in legal:
+                raise SolverOptionError(f"riccati option {key}={native[key]!r}: use one of "
+                                        f"{', '.join(map(repr, legal))}.")
+        rho = native.get("rho", 1e6)
+        if not (isinstance(rho, (int, float)) and 0.0 < rho < float("inf")):
+            raise SolverOptionError(f"riccati option rho={rho!r}: use a positive number.")
+        self._method = native.get("method", "alm")
+        self._dual_start = native.get("dual_start", "shift")
+        self._rho = float(rho)
+
+    def setup(self, qp: OcpQP) -> None:
+        if not isinstance(qp, OcpQP):
+            raise TypeError("the riccati back-end solves OcpQPs")
+        N, nx, nu, ng = qp.N, qp.nx, qp.nu, qp.ng
+        self._kern = kernels_for(nx, nu, ng)
+        self._ws = self._kern.workspace(N, nx, nu, ng)
+        self._qp = qp
+        self._solved_before = False  # whose multipliers could start the next solve
+
+    def update(self, qp: OcpQP) -> bool:
+        self._qp = qp  # the structure (sizes, soft rows) is the Solver's to compare
+        return True
+
+    def solve(self, warm: WarmStart | None) -> RawSolution:
+        qp, ws = self._qp, self._ws
+        tol = float(self.options.tol)
+        max_iter = int(self.options.max_iter or self.DEFAULT_MAX_ITER)
+        data = (qp.A, qp.B, qp.b, qp.Q, qp.S, qp.R, qp.q, qp.r, qp.lbx, qp.ubx, qp.lbu,
+                qp.ubu, qp.C, qp.D, qp.lg, qp.ug, qp.soft, qp.Zs, qp.zs, ws)
+        info: dict[str, Any] = {}
+        iters = 0
+        code = kern.MAX_ITER
+        if self._method == "alm":
+            start = self._dual_start if self._solved_before else "zero"
+            if start == "shift":
+                self._kern.shift_multipliers(ws.lam, qp.N)
+            code, iters, rho = self._kern.solve_alm(*data, tol, min(max_iter, self.ALM_STEPS),
+                                              self._rho, start != "zero")
+            info.update(method="alm", newton_steps=int(iters), rho=float(rho))
+        if code != kern.SOLVED:  # the ALM did not converge, or was not asked: the IPM
+            if self._method == "alm":
+                info["alm"] = _CLAIMS[code][1]
+            code, ipm_iters, mu = self._kern.solve_ipm(*data, tol, max_iter)
+            iters += ipm_iters
+            info.update(method=f"{info.get('method', '')}+ipm".lstrip("+"),
+                        ipm_iterations=int(ipm_iters), mu=float(mu))
+        self._solved_before = code == kern.SOLVED
+        claim, raw = _CLAIMS[code]
+        if code in (kern.NOT_CONVEX, kern.NOT_FINITE, kern.WRONG_SIZES):
+            return RawSolution(None, None, None, None, claim, raw, iters, info=info)
+        lay = qp.layout()
+        n = int(lay["n"])
+        x, y, z_box = np.empty(n), np.empty(qp.N * qp.nx), np.empty(n)
+        z = np.empty(qp.m_ineq)
+        self._kern.flat_solution(ws, qp.lbx, qp.ubx, qp.lg, qp.ug, qp.soft, qp.Zs, qp.zs,
+                                 lay["x"], lay["u"], lay["sl"], lay["su"], x, y, z, z_box,
+                                 qp.N)
+        return RawSolution(x, y, z if z.size else None, z_box, claim, raw, iters,
+                           info=info)

@@ -1,0 +1,862 @@
+"""The compiled kernel of the ``"riccati"`` solver (docs/formulation.md §12.2).
+
+A primal-dual interior-point method of Mehrotra's kind on a stage-structured QP
+(:class:`~nmpc_vpc.ocp_qp.OcpQP`), whose Newton systems are solved by a backward
+Riccati recursion over the stages: each iteration costs ``O(N (nx + nu)^3)``, never
+the ``O((N (nx + nu))^3)`` of a factorization of the whole KKT matrix.
+
+Every one-sided finite bound is an inequality ``a'v <= b`` with a slack ``t > 0`` and a
+multiplier ``lam > 0``; they live in flat "slot" arrays, two slots (lower, upper) per
+state entry, input entry, general row and soft slack (:func:`slot_offsets`). The soft
+rows' slack variables are eliminated stage by stage before the recursion (§12.2), so
+the recursion only sees states and inputs.
+
+Everything is allocated once, in :func:`workspace`; a solve allocates nothing.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import namedtuple
+
+import numpy as np
+
+from ..jit import njit
+
+#: Return codes of the solvers.
+SOLVED, MAX_ITER, NOT_CONVEX, NOT_FINITE, WRONG_SIZES, STALLED = 0, 1, 2, 3, 4, 5
+
+#: The sizes this copy of the kernels is compiled for: constants, so that every loop over
+#: a state, input or row has a bound known to the compiler (which unrolls and pipelines
+#: it). :func:`nmpc_vpc.solvers.riccati_codegen.kernels_for` writes the copy for given
+#: sizes; this template itself is never run (its drivers answer WRONG_SIZES).
+NX, NU, NG = -1, -1, -1  # @sizes
+
+#: Fraction of the step to the boundary taken (keeps the iterates interior).
+STEP_FRACTION = 0.995
+
+
+@njit(cache=True, nogil=True)
+def slot_offsets(N: int, nx: int, nu: int, ng: int) -> tuple[int, int, int, int, int]:
+    """Offsets of the state, input, general-row and slack-bound slots, and their count."""
+    ox = 0
+    ou = ox + (N + 1) * nx * 2
+    og = ou + N * nu * 2
+    os_ = og + (N + 1) * ng * 2
+    return ox, ou, og, os_, os_ + (N + 1) * ng * 2
+
+
+#: The arrays the solvers work in (:func:`workspace`), by name.
+Workspace = namedtuple("Workspace", (
+    "x u y sv dx du ynew dsv t lam dt dl rp ec act bnd sig w d zero Qt Rt St gx gu P p L Ls "
+    "ls e fx fu hs gs gv gv_step z0 PA L0 PB Rk h v"))
+
+
+def workspace(N: int, nx: int, nu: int, ng: int) -> Workspace:
+    """The arrays the solvers work in, for QPs of these sizes."""
+    M = slot_offsets(N, nx, nu, ng)[4]
+    z = np.zeros
+    return Workspace(
+        # iterate: states, inputs, dynamics multipliers, slack variables (N+1, ng, 2)
+        z((N + 1, nx)), z((N, nu)), z((N, nx)), z((N + 1, ng, 2)),
+        # step of each
+        z((N + 1, nx)), z((N, nu)), z((N, nx)), z((N + 1, ng, 2)),
+        # slots: t, lam, dt, dlam, r_p, corrector term, active (1/0), bound; the Newton
+        # system's weight (sigma) and right-hand side term (w); a'dv; zeros
+        z(M), z(M), z(M), z(M), z(M), z(M), z(M), z(M), z(M), z(M), z(M), z(M),
+        # the Newton LQ: Q~, R~, S~, gradients g_x, g_u
+        z((N + 1, nx, nx)), z((N, nu, nu)), z((N, nu, nx)), z((N + 1, nx)), z((N, nu)),
+        # Riccati: P, p, chol(R_k), L^-1 S_k, L^-1 r_k, dynamics defect e
+        z((N + 1, nx, nx)), z((N + 1, nx)), z((N, nu, nu)), z((N, nu, nx)), z((N, nu)),
+        z((N, nx)),
+        # per stage: f's gradient in x and u; soft slacks' eliminated Hessian and rhs
+        z((N + 1, nx)), z((N, nu)), z((N + 1, ng, 2)), z((N + 1, ng, 2)),
+        # general row values and steps; the stage-0 bound multiplier if x0 is fixed
+        z((N + 1, ng)), z((N + 1, ng)), z(nx),
+        # scratch: P A, chol(P_0), P B, R_k, two vectors
+        z((nx, nx)), z((nx, nx)), z((nx, nu)), z((nu, nu)), z(nx), z(nu),
+    )
+
+
+@njit(cache=True, nogil=True)
+def _cholesky(M, L, n):  # pragma: no cover - compiled
+    """Lower Cholesky factor of ``M[:n, :n]`` into ``L``; False if not positive
+    definite (or not finite)."""
+    for j in range(n):
+        s = M[j, j]
+        for k in range(j):
+            s -= L[j, k] * L[j, k]
+        if not s > 1e-300:
+            return False
+        d = math.sqrt(s)
+        L[j, j] = d
+        for i in range(j + 1, n):
+            v = M[i, j]
+            for k in range(j):
+                v -= L[i, k] * L[j, k]
+            L[i, j] = v / d
+        for i in range(j):
+            L[i, j] = 0.0
+    return True
+
+
+@njit(cache=True, nogil=True)
+def _lower_solve(L, v, n):  # pragma: no cover - compiled
+    """``v <- L^-1 v`` in place."""
+    for i in range(n):
+        s = v[i]
+        for k in range(i):
+            s -= L[i, k] * v[k]
+        v[i] = s / L[i, i]
+
+
+@njit(cache=True, nogil=True)
+def _upper_solve(L, v, n):  # pragma: no cover - compiled
+    """``v <- L^-T v`` in place."""
+    for i in range(n - 1, -1, -1):
+        s = v[i]
+        for k in range(i + 1, n):
+            s -= L[k, i] * v[k]
+        v[i] = s / L[i, i]
+
+
+@njit(cache=True, nogil=True)
+def _init_slots(lbx, ubx, lbu, ubu, lg, ug, soft, fix0, act, bnd, N):  # pragma: no cover - compiled
+    """Which slots exist (finite bounds; not x0's when it is fixed), in ``a'v <= b`` form."""
+    ox, ou, og, os_, M = slot_offsets(N, NX, NU, NG)
+    for j in range(M):
+        act[j] = 0.0
+        bnd[j] = 0.0
+    for k in range(N + 1):
+        for i in range(NX):
+            if k == 0 and fix0:
+                continue
+            j = ox + (k * NX + i) * 2
+            if math.isfinite(lbx[k, i]):
+                act[j], bnd[j] = 1.0, -lbx[k, i]
+            if math.isfinite(ubx[k, i]):
+                act[j + 1], bnd[j + 1] = 1.0, ubx[k, i]
+        for i in range(NG):
+            j = og + (k * NG + i) * 2
+            if math.isfinite(lg[k, i]):
+                act[j], bnd[j] = 1.0, -lg[k, i]
+                if soft[k, i]:
+                    act[os_ + (k * NG + i) * 2] = 1.0
+            if math.isfinite(ug[k, i]):
+                act[j + 1], bnd[j + 1] = 1.0, ug[k, i]
+                if soft[k, i]:
+                    act[os_ + (k * NG + i) * 2 + 1] = 1.0
+    for k in range(N):
+        for i in range(NU):
+            j = ou + (k * NU + i) * 2
+            if math.isfinite(lbu[k, i]):
+                act[j], bnd[j] = 1.0, -lbu[k, i]
+            if math.isfinite(ubu[k, i]):
+                act[j + 1], bnd[j + 1] = 1.0, ubu[k, i]
+
+
+@njit(cache=True, nogil=True)
+def _residuals(A, B, b, Q, S, R, q, r, C, D, Zs, zs, x, u, y, sv, t, lam, act, bnd,
+               rp, e, fx, fu, gv, z0, fix0, N):  # pragma: no cover - compiled
+    """Slot residuals ``r_p = a'v + t - b``, dynamics defects ``e = A x + B u + b -
+    x+``, f's gradient; returns ``(max |r_p|, max |e|, max stationarity, mu, slots)``."""
+    ox, ou, og, os_, _ = slot_offsets(N, NX, NU, NG)
+    rp_max = e_max = rd_max = 0.0
+    comp = 0.0
+    dscale = 1.0  # the largest gradient entry or multiplier (the dual residual's scale)
+    m = 0
+    for k in range(N + 1):
+        # f's gradient
+        for i in range(NX):
+            s = q[k, i]
+            for j in range(NX):
+                s += Q[k, i, j] * x[k, j]
+            if k < N:
+                for j in range(NU):
+                    s += S[k, j, i] * u[k, j]
+            fx[k, i] = s
+            dscale = max(dscale, abs(s))
+        if k < N:
+            for i in range(NU):
+                s = r[k, i]
+                for j in range(NU):
+                    s += R[k, i, j] * u[k, j]
+                for j in range(NX):
+                    s += S[k, i, j] * x[k, j]
+                fu[k, i] = s
+                dscale = max(dscale, abs(s))
+            for i in range(NX):
+                s = b[k, i]
+                for j in range(NX):
+                    s += A[k, i, j] * x[k, j]
+                for j in range(NU):
+                    s += B[k, i, j] * u[k, j]
+                e[k, i] = s - x[k + 1, i]
+                e_max = max(e_max, abs(e[k, i]))
+        # general rows
+        for i in range(NG):
+            s = 0.0
+            for j in range(NX):
+                s += C[k, i, j] * x[k, j]
+            if k < N:
+                for j in range(NU):
+                    s += D[k, i, j] * u[k, j]
+            gv[k, i] = s
+        # slots and stationarity of this stage's states
+        for i in range(NX):
+            rd = fx[k, i]
+            if k < N:
+                for j in range(NX):
+                    rd += A[k, j, i] * y[k, j]
+            if k > 0:
+                rd -= y[k - 1, i]
+            for j in range(NG):
+                gi = og + (k * NG + j) * 2
+                rd += C[k, j, i] * (lam[gi + 1] - lam[gi])
+            if k == 0 and fix0:
+                z0[i] = -rd  # the multiplier of x0's bound
+                continue
+            for side in range(2):
+                jj = ox + (k * NX + i) * 2 + side
+                if act[jj] > 0.0:
+                    sg = 2.0 * side - 1.0
+                    rp[jj] = sg * x[k, i] + t[jj] - bnd[jj]
+                    rp_max = max(rp_max, abs(rp[jj]))
+                    rd += sg * lam[jj]
+                    comp += lam[jj] * t[jj]
+                    m += 1
+            rd_max = max(rd_max, abs(rd))
+        if k < N:
+            for i in range(NU):
+                rd = fu[k, i]
+                for j in range(NX):
+                    rd += B[k, j, i] * y[k, j]
+                for j in range(NG):
+                    gi = og + (k * NG + j) * 2
+                    rd += D[k, j, i] * (lam[gi + 1] - lam[gi])
+                for side in range(2):
+                    jj = ou + (k * NU + i) * 2 + side
+                    if act[jj] > 0.0:
+                        sg = 2.0 * side - 1.0
+                        rp[jj] = sg * u[k, i] + t[jj] - bnd[jj]
+                        rp_max = max(rp_max, abs(rp[jj]))
+                        rd += sg * lam[jj]
+                        comp += lam[jj] * t[jj]
+                        m += 1
+                rd_max = max(rd_max, abs(rd))
+        for i in range(NG):
+            for side in range(2):
+                jj = og + (k * NG + i) * 2 + side
+                if act[jj] == 0.0:
+                    continue
+                sg = 2.0 * side - 1.0
+                js = os_ + (k * NG + i) * 2 + side
+                s_var = sv[k, i, side] if act[js] > 0.0 else 0.0
+                rp[jj] = sg * gv[k, i] - s_var + t[jj] - bnd[jj]
+                rp_max = max(rp_max, abs(rp[jj]))
+                comp += lam[jj] * t[jj]
+                m += 1
+                if act[js] > 0.0:
+                    rp[js] = -s_var + t[js]
+                    rp_max = max(rp_max, abs(rp[js]))
+                    comp += lam[js] * t[js]
+                    m += 1
+                    rd = Zs[k, i] * s_var + zs[k, i] - lam[jj] - lam[js]
+                    rd_max = max(rd_max, abs(rd))
+                    dscale = max(dscale, abs(zs[k, i]), lam[js])
+                dscale = max(dscale, lam[jj])
+    mu = comp / m if m > 0 else 0.0
+    return rp_max, e_max, rd_max, mu, m, dscale
+
+
+@njit(cache=True, nogil=True)
+def _newton_matrices(Q, S, R, C, D, Zs, act, sig, Qt, Rt, St, hs, N):  # pragma: no cover - compiled
+    """The Newton LQ's Hessian blocks: f's plus ``sig_j a_j a_j'`` of every slot, the soft
+    slacks eliminated (``hs``: each slack's own Hessian, kept for the right-hand side)."""
+    ox, ou, og, os_, _ = slot_offsets(N, NX, NU, NG)
+    for k in range(N + 1):
+        for i in range(NX):
+            for j in range(NX):
+                Qt[k, i, j] = Q[k, i, j]
+            jj = ox + (k * NX + i) * 2
+            Qt[k, i, i] += act[jj] * sig[jj] + act[jj + 1] * sig[jj + 1]
+        if k < N:
+            for i in range(NU):
+                for j in range(NU):
+                    Rt[k, i, j] = R[k, i, j]
+                for j in range(NX):
+                    St[k, i, j] = S[k, i, j]
+                jj = ou + (k * NU + i) * 2
+                Rt[k, i, i] += act[jj] * sig[jj] + act[jj + 1] * sig[jj + 1]
+        for i in range(NG):
+            sg_eff = 0.0
+            for side in range(2):
+                jj = og + (k * NG + i) * 2 + side
+                if act[jj] == 0.0:
+                    continue
+                js = os_ + (k * NG + i) * 2 + side
+                if act[js] > 0.0:  # eliminate the slack: sigma (1 - sigma / h)
+                    hh = Zs[k, i] + sig[jj] + sig[js]
+                    hs[k, i, side] = hh
+                    sg_eff += sig[jj] * (1.0 - sig[jj] / hh) if hh > 0.0 else 0.0
+                else:
+                    sg_eff += sig[jj]
+            if sg_eff == 0.0:
+                continue
+            for a in range(NX):
+                ca_ = sg_eff * C[k, i, a]
+                for c in range(NX):
+                    Qt[k, a, c] += ca_ * C[k, i, c]
+            if k < N:
+                for a in range(NU):
+                    da = sg_eff * D[k, i, a]
+                    for c in range(NU):
+                        Rt[k, a, c] += da * D[k, i, c]
+                    for c in range(NX):
+                        St[k, a, c] += da * C[k, i, c]
+
+
+@njit(cache=True, nogil=True)
+def _newton_rhs(C, D, Zs, zs, act, sig, w, sv, fx, fu, hs, gs, gx, gu, N
+                ):  # pragma: no cover - compiled
+    """The Newton LQ's gradients: f's plus ``w_j a_j`` of every slot, the soft slacks
+    eliminated (``gs``: each slack's own gradient, kept for its recovery)."""
+    ox, ou, og, os_, _ = slot_offsets(N, NX, NU, NG)
+    for k in range(N + 1):
+        for i in range(NX):
+            jj = ox + (k * NX + i) * 2
+            gx[k, i] = fx[k, i] + act[jj + 1] * w[jj + 1] - act[jj] * w[jj]
+        if k < N:
+            for i in range(NU):
+                jj = ou + (k * NU + i) * 2
+                gu[k, i] = fu[k, i] + act[jj + 1] * w[jj + 1] - act[jj] * w[jj]
+        for i in range(NG):
+            gam = 0.0
+            for side in range(2):
+                jj = og + (k * NG + i) * 2 + side
+                if act[jj] == 0.0:
+                    continue
+                wr = w[jj]
+                js = os_ + (k * NG + i) * 2 + side
+                if act[js] > 0.0:
+                    # the slack's gradient: f's plus its row's and its bound's terms
+                    g_s = Zs[k, i] * sv[k, i, side] + zs[k, i] - wr - w[js]
+                    gs[k, i, side] = g_s
+                    if hs[k, i, side] > 0.0:
+                        wr += sig[jj] * g_s / hs[k, i, side]
+                gam += (2.0 * side - 1.0) * wr
+            if gam == 0.0:
+                continue
+            for a in range(NX):
+                gx[k, a] += C[k, i, a] * gam
+            if k < N:
+                for a in range(NU):
+                    gu[k, a] += D[k, i, a] * gam
+
+
+@njit(cache=True, nogil=True)
+def _factor(A, B, Qt, Rt, St, P, L, Ls, PA, PB, Rk, N):  # pragma: no cover - compiled
+    """The backward Riccati recursion's matrices: ``P_k``, ``chol(R_k)``, ``L^-1 S_k``
+    (§12.2). False if some ``R_k`` is not positive definite. (The loops run with the
+    contiguous index innermost and independent sums, which the compiler pipelines.)"""
+    for i in range(NX):
+        for j in range(NX):
+            P[N, i, j] = Qt[N, i, j]
+    for k in range(N - 1, -1, -1):
+        Pk1, Ak, Bk = P[k + 1], A[k], B[k]
+        for i in range(NX):
+            for j in range(NX):
+                PA[i, j] = 0.0
+            for j in range(NU):
+                PB[i, j] = 0.0
+            for m in range(NX):
+                a = Pk1[i, m]
+                for j in range(NX):
+                    PA[i, j] += a * Ak[m, j]
+                for j in range(NU):
+                    PB[i, j] += a * Bk[m, j]
+        Lsk, Pk = Ls[k], P[k]
+        for i in range(NU):
+            for j in range(NU):
+                Rk[i, j] = Rt[k, i, j]
+            for j in range(NX):
+                Lsk[i, j] = St[k, i, j]  # S_k for now
+            for m in range(NX):
+                bmi = Bk[m, i]
+                for j in range(NU):
+                    Rk[i, j] += bmi * PB[m, j]
+                for j in range(NX):
+                    Lsk[i, j] += bmi * PA[m, j]
+        if not _cholesky(Rk, L[k], NU):
+            return False
+        Lk = L[k]
+        for i in range(NU):  # Ls <- L^-1 S_k, row by row
+            for m in range(i):
+                lim = Lk[i, m]
+                for j in range(NX):
+                    Lsk[i, j] -= lim * Lsk[m, j]
+            d = 1.0 / Lk[i, i]
+            for j in range(NX):
+                Lsk[i, j] *= d
+        for i in range(NX):
+            for j in range(NX):
+                Pk[i, j] = Qt[k, i, j]
+            for m in range(NX):
+                ami = Ak[m, i]
+                for j in range(NX):
+                    Pk[i, j] += ami * PA[m, j]
+            for m in range(NU):
+                lmi = Lsk[m, i]
+                for j in range(NX):
+                    Pk[i, j] -= lmi * Lsk[m, j]
+        for i in range(NX):  # exact symmetry, against drift over long horizons
+            for j in range(i + 1, NX):
+                sym = 0.5 * (Pk[i, j] + Pk[j, i])
+                Pk[i, j] = sym
+                Pk[j, i] = sym
+    return True
+
+
+@njit(cache=True, nogil=True)
+def _solve(A, B, P, p, L, Ls, ls, gx, gu, e, dx, du, ynew, L0, h, v, fix0, N
+           ):  # pragma: no cover - compiled
+    """The Riccati recursion's vectors and the forward pass: the Newton step ``(dx, du)``
+    and the new dynamics multipliers. False if a free ``x0``'s ``P_0`` is singular."""
+    for i in range(NX):
+        p[N, i] = gx[N, i]
+    for k in range(N - 1, -1, -1):
+        for i in range(NX):
+            s = p[k + 1, i]
+            for j in range(NX):
+                s += P[k + 1, i, j] * e[k, j]
+            h[i] = s
+        for i in range(NU):
+            s = gu[k, i]
+            for m in range(NX):
+                s += B[k, m, i] * h[m]
+            ls[k, i] = s
+        _lower_solve(L[k], ls[k], NU)
+        for i in range(NX):
+            s = gx[k, i]
+            for m in range(NX):
+                s += A[k, m, i] * h[m]
+            for m in range(NU):
+                s -= Ls[k, m, i] * ls[k, m]
+            p[k, i] = s
+    if fix0:
+        for i in range(NX):
+            dx[0, i] = 0.0
+    else:  # x0 free: P_0 dx_0 = -p_0
+        if not _cholesky(P[0], L0, NX):
+            return False
+        for i in range(NX):
+            dx[0, i] = -p[0, i]
+        _lower_solve(L0, dx[0], NX)
+        _upper_solve(L0, dx[0], NX)
+    for k in range(N):
+        for i in range(NU):
+            s = ls[k, i]
+            for j in range(NX):
+                s += Ls[k, i, j] * dx[k, j]
+            v[i] = s
+        _upper_solve(L[k], v, NU)
+        for i in range(NU):
+            du[k, i] = -v[i]
+        for i in range(NX):
+            s = e[k, i]
+            for j in range(NX):
+                s += A[k, i, j] * dx[k, j]
+            for j in range(NU):
+                s += B[k, i, j] * du[k, j]
+            dx[k + 1, i] = s
+        for i in range(NX):
+            s = p[k + 1, i]
+            for j in range(NX):
+                s += P[k + 1, i, j] * dx[k + 1, j]
+            ynew[k, i] = s
+    return True
+
+
+@njit(cache=True, nogil=True)
+def _directions(C, D, act, sig, dx, du, dsv, gs, hs, gv_step, d, N):  # pragma: no cover - compiled
+    """From the Riccati step ``(dx, du)``: the soft slacks' steps ``dsv`` and every slot's
+    ``d_j = a_j' dv``."""
+    ox, ou, og, os_, _ = slot_offsets(N, NX, NU, NG)
+    for k in range(N + 1):
+        for i in range(NX):
+            jj = ox + (k * NX + i) * 2
+            d[jj], d[jj + 1] = -dx[k, i], dx[k, i]
+        if k < N:
+            for i in range(NU):
+                jj = ou + (k * NU + i) * 2
+                d[jj], d[jj + 1] = -du[k, i], du[k, i]
+        for i in range(NG):
+            s = 0.0
+            for j in range(NX):
+                s += C[k, i, j] * dx[k, j]
+            if k < N:
+                for j in range(NU):
+                    s += D[k, i, j] * du[k, j]
+            gv_step[k, i] = s
+            for side in range(2):
+                jj = og + (k * NG + i) * 2 + side
+                js = os_ + (k * NG + i) * 2 + side
+                sg = 2.0 * side - 1.0
+                ds = 0.0
+                if act[jj] > 0.0 and act[js] > 0.0 and hs[k, i, side] > 0.0:
+                    ds = (-gs[k, i, side] + sg * sig[jj] * s) / hs[k, i, side]
+                dsv[k, i, side] = ds
+                d[js] = -ds
+                d[jj] = sg * s - ds
+
+
+@njit(cache=True, nogil=True)
+def _ipm_steps(act, t, lam, rp, ec, d, dt, dl):  # pragma: no cover - compiled
+    """The slots' ``dt`` and ``dlam`` of an interior-point step; returns the largest step
+    length in ``(0, 1]`` that keeps every ``t`` and ``lam`` nonnegative."""
+    alpha = 1.0
+    for j in range(t.shape[0]):
+        if act[j] == 0.0:
+            continue
+        dt[j] = -rp[j] - d[j]
+        dl[j] = -lam[j] - (ec[j] + lam[j] * dt[j]) / t[j]
+        if dt[j] < 0.0:
+            alpha = min(alpha, -t[j] / dt[j])
+        if dl[j] < 0.0:
+            alpha = min(alpha, -lam[j] / dl[j])
+    return alpha
+
+
+@njit(cache=True, nogil=True)
+def _start(lbx, ubx, lbu, ubu, lg, ug, soft, ws, N):  # pragma: no cover - compiled
+    """The slots of this QP, and the origin as the primal start (x0 at its value; for
+    an RTI step the origin is the shifted plan). Returns whether x0 is fixed."""
+    fix0 = True
+    for i in range(NX):
+        if not lbx[0, i] == ubx[0, i]:
+            fix0 = False
+    _init_slots(lbx, ubx, lbu, ubu, lg, ug, soft, fix0, ws.act, ws.bnd, N)
+    ws.x[:, :] = 0.0
+    ws.u[:, :] = 0.0
+    ws.y[:, :] = 0.0
+    ws.sv[:, :, :] = 0.0
+    if fix0:
+        for i in range(NX):
+            ws.x[0, i] = lbx[0, i]
+    return fix0
+
+
+@njit(cache=True, nogil=True)
+def _newton_step(A, B, Q, S, R, C, D, Zs, zs, ws, fix0, N, refactor):  # pragma: no cover - compiled
+    """One Newton LQ (weights ``ws.sig``, right-hand side ``ws.w``) solved by the
+    Riccati recursion (refactored or not): ``ws.dx, du, dsv, ynew, d``. False if a pivot
+    is not positive."""
+    if refactor:
+        _newton_matrices(Q, S, R, C, D, Zs, ws.act, ws.sig, ws.Qt, ws.Rt, ws.St, ws.hs, N)
+        if not _factor(A, B, ws.Qt, ws.Rt, ws.St, ws.P, ws.L, ws.Ls, ws.PA, ws.PB, ws.Rk, N):
+            return False
+    _newton_rhs(C, D, Zs, zs, ws.act, ws.sig, ws.w, ws.sv, ws.fx, ws.fu, ws.hs, ws.gs, ws.gx,
+                ws.gu, N)
+    if not _solve(A, B, ws.P, ws.p, ws.L, ws.Ls, ws.ls, ws.gx, ws.gu, ws.e, ws.dx, ws.du,
+                  ws.ynew, ws.L0, ws.h, ws.v, fix0, N):
+        return False
+    _directions(C, D, ws.act, ws.sig, ws.dx, ws.du, ws.dsv, ws.gs, ws.hs, ws.gv_step, ws.d, N)
+    return True
+
+
+@njit(cache=True, nogil=True)
+def _move(ws, alpha, N):  # pragma: no cover - compiled
+    """``v += alpha dv`` and ``y += alpha (y_new - y)``."""
+    for k in range(N + 1):
+        for i in range(NX):
+            ws.x[k, i] += alpha * ws.dx[k, i]
+        for i in range(NG):
+            for side in range(2):
+                ws.sv[k, i, side] += alpha * ws.dsv[k, i, side]
+    for k in range(N):
+        for i in range(NU):
+            ws.u[k, i] += alpha * ws.du[k, i]
+        for i in range(NX):
+            ws.y[k, i] += alpha * (ws.ynew[k, i] - ws.y[k, i])
+
+
+@njit(cache=True, nogil=True)
+def solve_ipm(A, B, b, Q, S, R, q, r, lbx, ubx, lbu, ubu, C, D, lg, ug, soft, Zs, zs,
+              ws, tol, max_iter):  # pragma: no cover - compiled
+    """Mehrotra's predictor-corrector interior-point method (§12.2) on the OcpQP given by
+    its arrays, in the workspace ``ws`` (:func:`workspace`).
+
+    Returns ``(code, iterations, mu)``: :data:`SOLVED` when every residual (stationarity,
+    dynamics, the slots' ``r_p``, the sum of the complementarity products) is below
+    ``tol``; :data:`MAX_ITER`, :data:`NOT_CONVEX` (a Riccati pivot was not positive) or
+    :data:`NOT_FINITE` otherwise. The point is left in ``ws``.
+    """
+    N = A.shape[0]
+    if A.shape[1] != NX or B.shape[2] != NU or C.shape[1] != NG:
+        return WRONG_SIZES, 0, 0.0
+    t, lam, rp, ec, act = ws.t, ws.lam, ws.rp, ws.ec, ws.act
+    M = t.shape[0]
+    fix0 = _start(lbx, ubx, lbu, ubu, lg, ug, soft, ws, N)
+    # the slots' slacks at their distance to the bound, at least 1; unit multipliers
+    _residuals(A, B, b, Q, S, R, q, r, C, D, Zs, zs, ws.x, ws.u, ws.y, ws.sv, ws.zero, lam,
+               act, ws.bnd, rp, ws.e, ws.fx, ws.fu, ws.gv, ws.z0, fix0, N)
+    for j in range(M):
+        t[j] = max(-rp[j], 1.0) if act[j] > 0.0 else 1.0
+        lam[j] = act[j]
+    mu = 0.0
+    it = 0
+    for it in range(max_iter + 1):
+        rp_max, e_max, rd_max, mu, m, dscale = _residuals(
+            A, B, b, Q, S, R, q, r, C, D, Zs, zs, ws.x, ws.u, ws.y, ws.sv, t, lam, act, ws.bnd,
+            rp, ws.e, ws.fx, ws.fu, ws.gv, ws.z0, fix0, N)
+        if not (math.isfinite(rp_max) and math.isfinite(e_max) and math.isfinite(rd_max)
+                and math.isfinite(mu)):
+            return NOT_FINITE, it, mu
+        # stationarity relative to its scale, as our check (§4.4); the sum of lam t, a
+        # part of the duality gap our check measures (§4.3), with a margin
+        if rp_max <= tol and e_max <= tol and rd_max <= tol * dscale and mu * m <= 0.1 * tol:
+            return SOLVED, it, mu
+        if it == max_iter:
+            break
+        for j in range(M):  # predictor (affine scaling)
+            ec[j] = 0.0
+            ws.sig[j] = lam[j] / t[j]
+            ws.w[j] = lam[j] * rp[j] / t[j]
+        if not _newton_step(A, B, Q, S, R, C, D, Zs, zs, ws, fix0, N, True):
+            # far into the iteration the barrier's weights can outgrow the arithmetic:
+            # the last iterate is returned, for our check to judge
+            return (STALLED if it > 0 else NOT_CONVEX), it, mu
+        alpha = _ipm_steps(act, t, lam, rp, ec, ws.d, ws.dt, ws.dl)
+        if m > 0:
+            mu_aff = 0.0
+            for j in range(M):
+                if act[j] > 0.0:
+                    mu_aff += (lam[j] + alpha * ws.dl[j]) * (t[j] + alpha * ws.dt[j])
+            mu_aff /= m
+            sigma = min((mu_aff / mu) ** 3, 1.0) if mu > 0.0 else 0.0
+            # corrector: Mehrotra's second-order term and the centring target
+            for j in range(M):
+                ec[j] = ws.dl[j] * ws.dt[j] - sigma * mu if act[j] > 0.0 else 0.0
+                ws.w[j] = (lam[j] * rp[j] - ec[j]) / t[j]
+            _newton_step(A, B, Q, S, R, C, D, Zs, zs, ws, fix0, N, False)
+            alpha = min(1.0, STEP_FRACTION * _ipm_steps(act, t, lam, rp, ec, ws.d, ws.dt,
+                                                         ws.dl))
+        _move(ws, alpha, N)
+        for j in range(M):
+            if act[j] > 0.0:
+                t[j] += alpha * ws.dt[j]
+                lam[j] += alpha * ws.dl[j]
+    return MAX_ITER, it, mu
+
+
+@njit(cache=True, nogil=True)
+def shift_multipliers(lam, N):  # pragma: no cover - compiled
+    """Move every slot's multiplier one stage earlier (the last stage keeps its own): the
+    receding-horizon start of the next step's multipliers."""
+    ox, ou, og, os_, _ = slot_offsets(N, NX, NU, NG)
+    for k in range(N):
+        for j in range(2 * NX):
+            lam[ox + k * 2 * NX + j] = lam[ox + (k + 1) * 2 * NX + j]
+        for j in range(2 * NG):
+            lam[og + k * 2 * NG + j] = lam[og + (k + 1) * 2 * NG + j]
+            lam[os_ + k * 2 * NG + j] = lam[os_ + (k + 1) * 2 * NG + j]
+    for k in range(N - 1):
+        for j in range(2 * NU):
+            lam[ou + k * 2 * NU + j] = lam[ou + (k + 1) * 2 * NU + j]
+
+
+@njit(cache=True, nogil=True)
+def _slope(fx, fu, Zs, zs, sv, dx, du, dsv, Q, S, R, soft, N):  # pragma: no cover - compiled
+    """``(dv' grad f(v), dv' H dv)`` of the step: the smooth part of the line search."""
+    c1 = c2 = 0.0
+    for k in range(N + 1):
+        for i in range(NX):
+            c1 += fx[k, i] * dx[k, i]
+            s = 0.0
+            for j in range(NX):
+                s += Q[k, i, j] * dx[k, j]
+            if k < N:
+                for j in range(NU):
+                    s += 2.0 * S[k, j, i] * du[k, j]
+            c2 += s * dx[k, i]
+        if k < N:
+            for i in range(NU):
+                c1 += fu[k, i] * du[k, i]
+                s = 0.0
+                for j in range(NU):
+                    s += R[k, i, j] * du[k, j]
+                c2 += s * du[k, i]
+        for i in range(NG):
+            if soft[k, i]:
+                for side in range(2):
+                    ds = dsv[k, i, side]
+                    c1 += (Zs[k, i] * sv[k, i, side] + zs[k, i]) * ds
+                    c2 += Zs[k, i] * ds * ds
+    return c1, c2
+
+
+@njit(cache=True, nogil=True)
+def _penalty_slope(alpha, act, rp, lam, d, rho):  # pragma: no cover - compiled
+    """The penalty's part of the line search's derivative at ``alpha``, and its slope."""
+    g = h = 0.0
+    for j in range(rp.shape[0]):
+        if act[j] > 0.0:
+            z = rp[j] + alpha * d[j] + lam[j] / rho
+            if z > 0.0:
+                g += rho * d[j] * z
+                h += rho * d[j] * d[j]
+    return g, h
+
+
+@njit(cache=True, nogil=True)
+def _line_search(c1, c2, act, rp, lam, d, rho):  # pragma: no cover - compiled
+    """The exact minimizer in ``[0, 1]`` of the augmented Lagrangian along the step: the
+    root of its piecewise-linear increasing derivative, by safeguarded Newton steps."""
+    g, h = _penalty_slope(1.0, act, rp, lam, d, rho)
+    if c1 + c2 + g <= 0.0:
+        return 1.0
+    lo, hi, alpha = 0.0, 1.0, 1.0
+    for _ in range(60):
+        g, h = _penalty_slope(alpha, act, rp, lam, d, rho)
+        der = c1 + alpha * c2 + g
+        if der > 0.0:
+            hi = alpha
+        else:
+            lo = alpha
+        slope = c2 + h
+        nxt = alpha - der / slope if slope > 0.0 else 0.5 * (lo + hi)
+        if not lo < nxt < hi:
+            nxt = 0.5 * (lo + hi)
+        if abs(nxt - alpha) <= 1e-14 * max(1.0, alpha) or hi - lo <= 1e-14:
+            return nxt
+        alpha = nxt
+    return lo
+
+
+@njit(cache=True, nogil=True)
+def solve_alm(A, B, b, Q, S, R, q, r, lbx, ubx, lbu, ubu, C, D, lg, ug, soft, Zs, zs,
+              ws, tol, max_iter, rho, warm):  # pragma: no cover - compiled
+    """Semismooth Newton on the augmented Lagrangian (§12.2) of the OcpQP given by its
+    arrays, in ``ws``; the multipliers start from ``ws.lam`` if ``warm``, else zero.
+
+    The dynamics are kept exactly (each Newton step is a Riccati-solved LQ); every slot
+    ``a'v <= b`` enters through ``rho/2 max(0, a'v - b + lam/rho)^2``. The inner
+    minimization is exact (a piecewise quadratic: it ends when a full step keeps the set
+    of active slots), the multipliers are then updated ``lam <- max(0, lam + rho (a'v -
+    b))``, and ``rho`` grows tenfold when the violation does not fall by four.
+
+    Returns ``(code, Newton steps, rho)``, as :func:`solve_ipm`.
+    """
+    N = A.shape[0]
+    if A.shape[1] != NX or B.shape[2] != NU or C.shape[1] != NG:
+        return WRONG_SIZES, 0, 0.0
+    lam, rp, act, sig, w = ws.lam, ws.rp, ws.act, ws.sig, ws.w
+    M = lam.shape[0]
+    fix0 = _start(lbx, ubx, lbu, ubu, lg, ug, soft, ws, N)
+    for j in range(M):
+        lam[j] = max(lam[j], 0.0) * act[j] if warm else 0.0
+        sig[j] = -1.0  # no pattern yet
+    newton = 0
+    last_full = False
+    refactor = True
+    viol_prev = math.inf
+    while newton <= max_iter:
+        rp_max, e_max, _, _, _, _ = _residuals(
+            A, B, b, Q, S, R, q, r, C, D, Zs, zs, ws.x, ws.u, ws.y, ws.sv, ws.zero, lam, act,
+            ws.bnd, rp, ws.e, ws.fx, ws.fu, ws.gv, ws.z0, fix0, N)
+        if not (math.isfinite(rp_max) and math.isfinite(e_max)):
+            return NOT_FINITE, newton, rho
+        changed = False
+        for j in range(M):
+            on = 0.0
+            if act[j] > 0.0 and rp[j] + lam[j] / rho > 0.0:
+                on = rho
+            if on != sig[j]:
+                changed = True
+            sig[j] = on
+            w[j] = (rho * rp[j] + lam[j]) if on > 0.0 else 0.0
+        if last_full and not changed:
+            # The inner minimizer (ws.y holds its dynamics multipliers): update the
+            # multipliers and stop when the violation and complementarity are small.
+            viol = comp = 0.0
+            for j in range(M):
+                if act[j] > 0.0:
+                    viol = max(viol, rp[j])
+                    comp += w[j] * abs(rp[j])  # (our duality gap counts lam x violation)
+                    lam[j] = w[j]
+            if viol <= tol and comp <= 0.1 * tol:
+                # stationarity with the new lam (and x0's bound multiplier): exact up to
+                # the linear algebra, which a stiff rho can spoil; else refine (one more
+                # Newton step on the same active set, not refactored)
+                _, _, rd_max, _, _, dscale = _residuals(
+                    A, B, b, Q, S, R, q, r, C, D, Zs, zs, ws.x, ws.u, ws.y, ws.sv, ws.zero,
+                    lam, act, ws.bnd, rp, ws.e, ws.fx, ws.fu, ws.gv, ws.z0, fix0, N)
+                if rd_max > tol * dscale:
+                    last_full = False
+                    continue
+                return SOLVED, newton, rho
+            if viol > 0.25 * viol_prev and rho < 1e10:
+                rho *= 10.0
+            viol_prev = viol
+            last_full = False  # a new inner problem (refactored only if the pattern moves)
+            continue
+        if newton == max_iter:
+            break
+        if changed:
+            refactor = True
+        if not _newton_step(A, B, Q, S, R, C, D, Zs, zs, ws, fix0, N, refactor):
+            return NOT_CONVEX, newton, rho
+        refactor = False
+        newton += 1
+        alpha = 1.0
+        if e_max <= 1e-3 * tol:  # on the dynamics already: the line search is valid
+            c1, c2 = _slope(ws.fx, ws.fu, Zs, zs, ws.sv, ws.dx, ws.du, ws.dsv, Q, S, R, soft, N)
+            alpha = _line_search(c1, c2, act, rp, lam, ws.d, rho)
+        _move(ws, alpha, N)
+        last_full = alpha == 1.0
+    return MAX_ITER, newton, rho
+
+
+@njit(cache=True, nogil=True)
+def flat_solution(ws, lbx, ubx, lg, ug, soft, Zs, zs, xi, ui, sli, sui, v, y, z, zb, N
+                  ):  # pragma: no cover - compiled
+    """The point in ``ws`` as :meth:`OcpQP.to_qp`'s vectors ``v, y, z, zb`` (its layout
+    ``xi, ui, sli, sui``; qpsolvers' signs: ``zb`` negative at a lower bound)."""
+    ox, ou, og, os_, _ = slot_offsets(N, NX, NU, NG)
+    lam, act = ws.lam, ws.act
+    fix0 = True
+    for i in range(NX):
+        if not lbx[0, i] == ubx[0, i]:
+            fix0 = False
+    for k in range(N + 1):
+        for i in range(NX):
+            j = ox + (k * NX + i) * 2
+            v[xi[k, i]] = ws.x[k, i]
+            zb[xi[k, i]] = ws.z0[i] if k == 0 and fix0 else lam[j + 1] - lam[j]
+            if k < N:
+                y[k * NX + i] = ws.y[k, i]
+        if k < N:
+            for i in range(NU):
+                j = ou + (k * NU + i) * 2
+                v[ui[k, i]] = ws.u[k, i]
+                zb[ui[k, i]] = lam[j + 1] - lam[j]
+    r = 0
+    for k in range(N + 1):
+        for i in range(NG):
+            j = og + (k * NG + i) * 2
+            if math.isfinite(ug[k, i]):
+                z[r] = lam[j + 1]
+                r += 1
+            if math.isfinite(lg[k, i]):
+                z[r] = lam[j]
+                r += 1
+            if not soft[k, i]:
+                continue
+            for side in range(2):
+                idx = sli[k, i] if side == 0 else sui[k, i]
+                js = os_ + (k * NG + i) * 2 + side
+                if act[js] > 0.0:
+                    v[idx], zb[idx] = ws.sv[k, i, side], -lam[js]
+                else:  # its side is unbounded, so it has no row: its own minimizer
+                    s = max(-zs[k, i] / Zs[k, i], 0.0) if Zs[k, i] > 0.0 else 0.0
+                    v[idx], zb[idx] = s, -(Zs[k, i] * s + zs[k, i])

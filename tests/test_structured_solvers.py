@@ -1,0 +1,149 @@
+"""The solvers of stage-structured QPs (docs/formulation.md §12.2), one suite for each.
+
+Each test runs for every solver whose ``SolverInfo.structured`` is set, and for the
+Riccati solver's methods apart, on :class:`~nmpc_vpc.ocp_qp.OcpQP` s; the reference is
+Clarabel on the same QP assembled sparse. Sizes are few on purpose: the Riccati kernels
+are compiled per (nx, nu, ng) (§12.2).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from test_ocp import random_ocp_qp
+
+import nmpc_vpc as nv
+from nmpc_vpc.errors import ModelError, SolverOptionError
+from nmpc_vpc.solvers.riccati_codegen import kernel_source, kernels_for
+
+STRUCTURED = [s for s in nv.available_solvers() if nv.solver_info(s).structured]
+#: (solver, native options): each structured solver, and the Riccati methods apart.
+CASES = [(s, {}) for s in STRUCTURED] + [("riccati", {"method": "ipm"})]
+IDS = [f"{s}-{o.get('method', 'default')}" for s, o in CASES]
+NX, NU, NG = 3, 2, 2
+
+
+def test_the_riccati_solver_is_registered_as_structured():
+    info = nv.solver_info("riccati")
+    assert "riccati" in STRUCTURED and info.structured and info.duals
+    assert not info.detects_infeasibility  # it says max_iter, our verdict says the rest
+
+
+@pytest.mark.parametrize(("solver", "opts"), CASES, ids=IDS)
+@pytest.mark.parametrize("seed", range(8))
+def test_random_ocp_qps_have_the_reference_solution(solver, opts, seed):
+    rng = np.random.default_rng(seed)
+    N = int(rng.integers(1, 9))
+    o = random_ocp_qp(rng, N, NX, NU, NG)
+    ref = nv.solve(o, "clarabel", tol=1e-9)
+    res = nv.solve(o, solver, tol=1e-9, **opts)
+    if not ref.success:  # infeasible draws: never "solved" (our verdict)
+        assert not res.success
+        return
+    assert res.success, (res.status, res.raw_status, res.info)
+    assert res.objective == pytest.approx(ref.objective, rel=1e-6, abs=1e-7)
+    np.testing.assert_allclose(res.x, ref.x, atol=1e-4)
+    # the multipliers are in to_qp's conventions: our check of the assembled QP agrees
+    want, _ = o.to_qp().check(res.x, res.y, res.z, res.z_box)
+    assert want.meets(1e-9)
+
+
+@pytest.mark.parametrize(("solver", "opts"), CASES, ids=IDS)
+def test_a_free_initial_state_and_one_sided_soft_rows(solver, opts):
+    """x0 with bounds but not fixed; soft rows with one infinite side (its slack has no
+    row) and a negative linear penalty (the slack's own minimizer is positive)."""
+    rng = np.random.default_rng(3)
+    o = random_ocp_qp(rng, 5, NX, NU, NG)
+    o.lbx[0], o.ubx[0] = -3.0, 3.0
+    o.lg[:, 0], o.ug[:, 0] = -1.0, np.inf
+    o.soft[:, 0] = True
+    o.zs[:, 0] = -0.5
+    o.lg[:, 1], o.ug[:, 1] = -5.0, 5.0
+    ref = nv.solve(o, "clarabel", tol=1e-9)
+    res = nv.solve(o, solver, tol=1e-9, **opts)
+    assert ref.success and res.success, (res.status, res.raw_status)
+    assert res.objective == pytest.approx(ref.objective, rel=1e-6, abs=1e-7)
+
+
+@pytest.mark.parametrize(("solver", "opts"), CASES, ids=IDS)
+def test_an_infeasible_ocp_qp_is_never_solved(solver, opts, capfd):
+    o = random_ocp_qp(np.random.default_rng(0), 4, NX, NU, NG)
+    o.lg[2, 0], o.ug[2, 0], o.soft[2, 0] = 1.0, 2.0, False
+    o.C[2, 0], o.D[2, 0] = 0.0, 0.0  # 1 <= 0 <= 2: no point
+    res = nv.solve(o, solver, max_iter=30, **opts)
+    assert not res.success and res.status is not nv.Status.SOLVED_INACCURATE
+    assert res.solve_time > 0.0 and res.check_time >= 0.0  # timings always recorded
+    out, err = capfd.readouterr()
+    assert out == "" and err == ""  # quiet
+
+
+@pytest.mark.parametrize(("solver", "opts"), CASES, ids=IDS)
+def test_a_non_convex_stage_is_refused(solver, opts):
+    o = random_ocp_qp(np.random.default_rng(1), 3, NX, NU, NG)
+    o.R[1] = -np.eye(NU)
+    with pytest.raises(nv.NotConvexError, match="OcpQP stage 1"):
+        o.check_convexity()
+    res = nv.solve(o, solver, **opts)
+    assert not res.success
+
+
+def test_a_structured_solver_refuses_a_dense_qp():
+    qp = nv.QP(np.eye(2), np.ones(2))
+    with pytest.raises(ModelError, match="solves stage-structured QPs"):
+        nv.solve(qp, "riccati")
+
+
+@pytest.mark.parametrize(("option", "value"), [("method", "newton"), ("dual_start", "warm"),
+                                               ("rho", -1.0), ("speed", 1)])
+def test_riccati_options_list_their_legal_values(option, value):
+    with pytest.raises(SolverOptionError, match=option):
+        nv.make_solver("riccati", **{option: value})
+
+
+def test_the_alm_hands_a_hard_qp_to_the_ipm():
+    """A start far from the solution (many coupled bounds switching) exhausts the ALM's
+    Newton steps; the IPM finishes (§12.2), and says so."""
+    o = random_ocp_qp(np.random.default_rng(5), 8, NX, NU, NG)
+    o.lbu[:], o.ubu[:] = -0.05, 0.05
+    o.b[:] *= 20.0
+    o.lbx[1:], o.ubx[1:] = -np.inf, np.inf
+    o.lg[:], o.ug[:] = -np.inf, np.inf
+    ref = nv.solve(o, "clarabel", tol=1e-9)
+    solver = nv.make_solver("riccati", tol=1e-9)
+    solver.new_backend()
+    res = solver.solve(o)
+    assert ref.success and res.success
+    assert res.info["method"] == "alm+ipm" and res.info["alm"] == "maximum iterations"
+    assert res.objective == pytest.approx(ref.objective, rel=1e-6)
+
+
+def test_the_shifted_multipliers_start_the_next_step():
+    """In a closed loop nearly every step is one Newton LQ (the shifted multipliers and
+    the plan are the start), and it equals the condensed loop with DAQP."""
+    sc = nv.scenarios.paper_figure8(tuning="tuned")
+    kw = dict(formulation="rti", horizon=15, control_horizon=15, duration=12.0)
+    a = nv.simulate(sc, solver="daqp", **kw)
+    b = nv.simulate(sc, solver="riccati", qp_form="structured",
+                    solver_options={"tol": 1e-9}, **kw)
+    assert b.metrics.solve_success_rate == 1.0
+    np.testing.assert_allclose(b.state, a.state, atol=1e-6)
+    assert np.median(b.qp_iterations) == 1
+
+
+def test_the_generated_kernels_are_rewritten_when_damaged(tmp_path, monkeypatch):
+    """A copy whose text is not the template's (damaged, or an older template) is
+    rewritten before it is imported (compiling is stubbed here: it is what every other
+    test of this file exercises)."""
+    from nmpc_vpc.solvers import riccati_codegen
+
+    monkeypatch.setenv("NMPC_VPC_CACHE", str(tmp_path))
+    monkeypatch.setattr(riccati_codegen, "_loaded", {})
+    monkeypatch.setattr(riccati_codegen, "_compile", lambda module, *sizes: None)
+    mod = kernels_for(NX, NU, NG)
+    path = next(tmp_path.rglob("riccati_*.py"))
+    assert path.read_text() == kernel_source(NX, NU, NG)
+    path.write_text("this is not python")
+    monkeypatch.setattr(riccati_codegen, "_loaded", {})
+    again = kernels_for(NX, NU, NG)
+    assert path.read_text() == kernel_source(NX, NU, NG)
+    assert (again.NX, again.NU, again.NG) == (mod.NX, mod.NU, mod.NG) == (NX, NU, NG)
