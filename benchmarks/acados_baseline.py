@@ -9,15 +9,23 @@ replaces the real one, so it must never be installed into the project's environm
     <venv>/bin/python benchmarks/acados_baseline.py --problem cartpole --steps 80 \\
         --out result.json
 
-Problems (nmpc-vpc's ``cartpole`` and ``obstacles`` scenarios, ``nmpc_vpc.problems``):
+Problems (nmpc-vpc's ``cartpole`` and ``obstacles`` scenarios, ``nmpc_vpc.problems``,
+and the paper's figure 8 as its ``"rti"`` formulation poses it):
 
-- ``cartpole``: acados' getting-started swing-up, N = 20, dt = 0.05, ERK (RK4, one
+- ``cartpole``: acados' getting-started swing-up, N = 20 (``--horizon``), dt = 0.05, ERK (RK4, one
   step), outputs ``(p, wrap(theta), v, omega, F)``, ``W = blockdiag(Q, R)`` (acados
   scales it by dt: nmpc-vpc's ``dt W``), terminal ``Q`` on the state.
 - ``obstacles``: the paper's robot on the figure 8 past two discs (one moving), N = Nu =
   20, dt = 0.1, the path-frame pose error, input increments through a state augmented
   with the previous input (discrete RK4 dynamics), nmpc-vpc's Riccati terminal weight
   (computed per step, set with ``cost_set``), soft distance constraints.
+- ``figure8``: ``paper_figure8(tuning="tuned")`` with ``formulation="rti"``, N = Nu = 20
+  (``--horizon``), dt = 0.1: the obstacle problem's cost and dynamics without obstacles,
+  with the scenario's hard increment bounds (``benchmarks/horizon_scaling.py`` runs it
+  over N).
+
+``--reuse-build`` loads a build of the same problem and N made by an earlier run (for
+repeated rounds); ``build_time`` is then the load's, ``reused_build`` says so.
 
 Per step the timed part is: the measured state into the stage-0 bounds, the stage
 parameters (and, for ``obstacles``, the terminal weight) into the solver, ``solve()``,
@@ -45,8 +53,8 @@ from pathlib import Path
 
 VENV = Path(os.environ.get("ACADOS_VENV", "/work/venv-acados"))
 PACKAGES = ("comma-deps-acados", "cython", "numpy", "scipy")
-PROBLEMS = ("cartpole", "obstacles")
-DEFAULT_STEPS = {"cartpole": 80, "obstacles": 500}
+PROBLEMS = ("cartpole", "obstacles", "figure8")
+DEFAULT_STEPS = {"cartpole": 80, "obstacles": 500, "figure8": 100}
 
 
 # ----------------------------------------------------------------------------- venv
@@ -150,6 +158,7 @@ def _prepare_acados() -> None:
 
 
 COND_N: int | None = None  # qp_solver_cond_N (None: acados' default, N)
+LAST_BUILD_REUSED = False  # whether the last _build only loaded a build
 
 
 def _solver_options(ocp, N: int, dt: float, integrator: str) -> None:
@@ -168,24 +177,46 @@ def _solver_options(ocp, N: int, dt: float, integrator: str) -> None:
     o.print_level = 0
 
 
-def _build(ocp, build_dir: Path, verbose: bool):
-    """Generate, compile and load the Cython solver; returns (solver, seconds)."""
+REUSE_BUILD = False  # --reuse-build: load a build of the same problem made earlier
+
+
+def _build_key(problem: str, N: int) -> str:
+    """What a build depends on: this file, the problem, N and the condensing horizon."""
+    h = hashlib.sha1(Path(__file__).read_bytes())
+    h.update(repr((problem, N, COND_N, sys.version)).encode())
+    return h.hexdigest()
+
+
+def _build(ocp, build_dir: Path, verbose: bool, key: str | None = None):
+    """Generate, compile and load the Cython solver; returns (solver, seconds).
+
+    With :data:`REUSE_BUILD` and a build in ``build_dir`` stamped with ``key`` (made by
+    an earlier run of the same problem), only loads it (the seconds are then the load's;
+    the caller reports ``reused_build``)."""
     from acados_template import AcadosOcpSolver
 
     t0 = time.perf_counter()
-    if build_dir.exists():
-        shutil.rmtree(build_dir)
-    build_dir.mkdir(parents=True)
     code = build_dir / "c_generated_code"
-    ocp.code_export_directory = str(code)
     json_file = str(build_dir / "acados_ocp.json")
-    cwd = os.getcwd()
-    os.chdir(build_dir)  # the template writes some files relative to the cwd
-    try:
-        AcadosOcpSolver.generate(ocp, json_file=json_file)
-        AcadosOcpSolver.build(str(code), with_cython=True, verbose=verbose)
-    finally:
-        os.chdir(cwd)
+    stamp = build_dir / "build_key"
+    global LAST_BUILD_REUSED
+    LAST_BUILD_REUSED = bool(REUSE_BUILD and key is not None and stamp.exists()
+                             and stamp.read_text() == key
+                             and sorted(code.glob("acados_ocp_solver_pyx*.so")))
+    if not LAST_BUILD_REUSED:
+        if build_dir.exists():
+            shutil.rmtree(build_dir)
+        build_dir.mkdir(parents=True)
+        ocp.code_export_directory = str(code)
+        cwd = os.getcwd()
+        os.chdir(build_dir)  # the template writes some files relative to the cwd
+        try:
+            AcadosOcpSolver.generate(ocp, json_file=json_file)
+            AcadosOcpSolver.build(str(code), with_cython=True, verbose=verbose)
+        finally:
+            os.chdir(cwd)
+        if key is not None:
+            stamp.write_text(key)
     so = sorted(code.glob("acados_ocp_solver_pyx*.so"))
     if not so:
         raise SystemExit(f"acados build failed: no acados_ocp_solver_pyx*.so in {code} "
@@ -256,13 +287,14 @@ def _rk4_np(f, x, u, dt, steps):
     return x
 
 
-def run_cartpole(steps: int, build_dir: Path, verbose: bool = False) -> dict:
+def run_cartpole(steps: int, build_dir: Path, verbose: bool = False,
+                 horizon: int | None = None) -> dict:
     import casadi as ca
     import numpy as np
     from acados_template import AcadosModel, AcadosOcp
 
     M, m, L, g = CP["M"], CP["m"], CP["l"], CP["g"]
-    dt, N = CP["dt"], CP["N"]
+    dt, N = CP["dt"], CP["N"] if horizon is None else int(horizon)
     x = ca.SX.sym("x", 4)
     u = ca.SX.sym("u", 1)
     xdot = ca.SX.sym("xdot", 4)
@@ -298,7 +330,7 @@ def run_cartpole(steps: int, build_dir: Path, verbose: bool = False) -> dict:
     ocp.constraints.x0 = x0
     _solver_options(ocp, N, dt, "ERK")
 
-    solver, build_time = _build(ocp, build_dir, verbose)
+    solver, build_time = _build(ocp, build_dir, verbose, _build_key("cartpole", N))
 
     # initial guess: x0 held (the model rolled out from x0 with u = 0: an equilibrium)
     for k in range(N + 1):
@@ -345,7 +377,7 @@ def run_cartpole(steps: int, build_dir: Path, verbose: bool = False) -> dict:
     med, p95 = _stats(step_time)
     return {
         "problem": "cartpole", "acados_version": _acados_version(), "N": N, "dt": dt,
-        "steps": K, "build_time": build_time,
+        "steps": K, "build_time": build_time, "reused_build": LAST_BUILD_REUSED,
         "step_time": step_time.tolist(), "step_median": med, "step_p95": p95,
         "first_step_time": float(step_time[0]),
         "solve_call_median": _stats(solve_time)[0],
@@ -360,7 +392,8 @@ def run_cartpole(steps: int, build_dir: Path, verbose: bool = False) -> dict:
         "max_abs_F": float(np.max(np.abs(U))),
         "state": X.tolist(), "input": U[:, None].tolist(),
         "notes": (
-            "cartpole: acados NONLINEAR_LS with y = (p, atan2(sin th, cos th), v, omega, F), "
+            f"cartpole (N = {N}, dt = {dt}): acados NONLINEAR_LS with "
+            "y = (p, atan2(sin th, cos th), v, omega, F), "
             "W = blockdiag(Q, R) (acados multiplies stages 0..N-1 by dt = nmpc-vpc's dt W), "
             "y_e = (p, atan2(sin th, cos th), v, omega), W_e = Q; acados' cost is 1/2 of "
             "nmpc-vpc's (0.5 r'Wr vs r'Wr), the same minimizer. ERK RK4 1 step, "
@@ -654,6 +687,194 @@ def run_obstacles(steps: int, build_dir: Path, verbose: bool = False,
     }
 
 
+# -------------------------------------------------------------------------- figure8
+#: nmpc-vpc's paper_figure8(tuning="tuned") as its "rti" formulation poses it with
+#: N = Nu (scenarios/paper.py: TUNED, PAPER_INCREMENTS; the model's input limits).
+F8 = dict(dt=0.1, N=20, v_max=0.5, w_max=1.0, dv_max=0.05, dw_max=0.2, Q=(10.0, 100.0, 1.0),
+          R=1.0, terminal_scale=3.0, x0=(0.3, 0.0, 0.7))
+
+
+def run_figure8(steps: int, build_dir: Path, verbose: bool = False,
+                horizon: int | None = None) -> dict:
+    """The paper's figure 8 with our tuning, N = Nu = ``horizon`` (default 20)."""
+    import casadi as ca
+    import numpy as np
+    from acados_template import AcadosModel, AcadosOcp
+
+    dt, N = F8["dt"], F8["N"] if horizon is None else int(horizon)
+    Qd = np.diag(F8["Q"])
+    Rd = F8["R"] * np.eye(2)
+    du_max = np.array([F8["dv_max"], F8["dw_max"]])
+
+    z = ca.SX.sym("z", 5)      # x, y, theta, v_prev, omega_prev
+    u = ca.SX.sym("u", 2)      # v, omega
+    p = ca.SX.sym("p", 3)      # x_r, y_r, theta_r
+
+    def f(s, w):
+        return ca.vertcat(w[0] * ca.cos(s[2]), w[0] * ca.sin(s[2]), w[1])
+
+    pose = z[0:3]
+    k1 = f(pose, u)
+    k2 = f(pose + 0.5 * dt * k1, u)
+    k3 = f(pose + 0.5 * dt * k2, u)
+    k4 = f(pose + dt * k3, u)
+    pose_next = pose + dt / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
+    dx, dy = z[0] - p[0], z[1] - p[1]
+    cr, sr = ca.cos(p[2]), ca.sin(p[2])
+    dth = z[2] - p[2]
+    e = ca.vertcat(cr * dx + sr * dy, -sr * dx + cr * dy, ca.atan2(ca.sin(dth), ca.cos(dth)))
+
+    model = AcadosModel()
+    model.name = "nvpc_figure8"
+    model.x, model.u, model.p = z, u, p
+    model.disc_dyn_expr = ca.vertcat(pose_next, u)
+    model.cost_y_expr = ca.vertcat(e, u - z[3:5])
+    model.cost_y_expr_e = e
+
+    ocp = AcadosOcp()
+    ocp.model = model
+    ocp.dims.N = N
+    ocp.parameter_values = np.zeros(3)
+    ocp.cost.cost_type = "NONLINEAR_LS"
+    ocp.cost.cost_type_e = "NONLINEAR_LS"
+    # acados: 0.5 dt y'W y at stages 0..N-1; nmpc-vpc: e'Qe + Du'R Du -> W = 2 W / dt
+    ocp.cost.W = 2.0 / dt * np.block([[Qd, np.zeros((3, 2))], [np.zeros((2, 3)), Rd]])
+    ocp.cost.W_e = 2.0 * (Qd + F8["terminal_scale"] * Qd)  # replaced every step
+    ocp.cost.yref = np.zeros(5)
+    ocp.cost.yref_e = np.zeros(3)
+    ocp.constraints.lbu = np.array([-F8["v_max"], -F8["w_max"]])
+    ocp.constraints.ubu = np.array([F8["v_max"], F8["w_max"]])
+    ocp.constraints.idxbu = np.array([0, 1])
+    # hard increment bounds |u_k - u_{k-1}| <= du_max at stages 0..N-1: C z + D u
+    ocp.constraints.C = np.hstack([np.zeros((2, 3)), -np.eye(2)])
+    ocp.constraints.D = np.eye(2)
+    ocp.constraints.lg = -du_max
+    ocp.constraints.ug = du_max
+    x0 = np.array(F8["x0"])
+    u_prev = np.zeros(2)
+    ocp.constraints.x0 = np.concatenate([x0, u_prev])
+    _solver_options(ocp, N, dt, "DISCRETE")
+
+    solver, build_time = _build(ocp, build_dir, verbose, _build_key("figure8", N))
+
+    K = steps
+    t_steps = dt * np.arange(K + 1)
+    t_grid = t_steps[:K, None] + dt * np.arange(N + 1)[None, :]
+    ref_grid = figure8(t_grid.ravel()).reshape(K, N + 1, 5)
+    params = np.ascontiguousarray(ref_grid[:, :, :3])
+    W_e = np.empty((K, 3, 3))
+    for j in range(K):
+        W_e[j] = 2.0 * _terminal(ref_grid[j, N, 3], ref_grid[j, N, 4], dt, Qd, Rd,
+                                 F8["terminal_scale"])
+    W_e = np.asfortranarray(W_e)
+
+    # initial guess (nmpc-vpc's reference_plan), as for obstacles
+    win = ref_grid[0]
+    plan = win[:, :3].copy()
+    plan[:, 2] = np.unwrap(win[:, 2])
+    start = x0.copy()
+    start[2] = plan[0, 2] + _wrap(start[2] - plan[0, 2])
+    plan[0] = start
+    u_ref = win[:N, 3:5]
+    for k in range(N + 1):
+        prev = u_prev if k == 0 else u_ref[k - 1]
+        solver.set(k, "x", np.concatenate([plan[k], prev]))
+    for k in range(N):
+        solver.set(k, "u", np.ascontiguousarray(u_ref[k]))
+
+    X = np.empty((K + 1, 3))
+    U = np.empty((K, 2))
+    X[0] = x0
+    step_time, set_time, solve_time, shift_time, time_tot = (np.empty(K) for _ in range(5))
+    status = []
+    xk = x0.copy()
+    zk = np.empty(5)
+    perf = time.perf_counter
+    for j in range(K):
+        zk[:3] = xk
+        zk[3:] = u_prev
+        pj = params[j]
+        t0 = perf()
+        solver.set(0, "lbx", zk)
+        solver.set(0, "ubx", zk)
+        for k in range(N + 1):
+            solver.set(k, "p", pj[k])
+        solver.cost_set(N, "W", W_e[j])
+        t1 = perf()
+        st = solver.solve()
+        t2 = perf()
+        uk = solver.get(0, "u")
+        _shift(solver, N)
+        t3 = perf()
+        step_time[j] = t3 - t0
+        set_time[j] = t1 - t0
+        solve_time[j] = t2 - t1
+        shift_time[j] = t3 - t2
+        time_tot[j] = solver.get_stats("time_tot")[0]
+        status.append(int(st))
+        U[j] = uk
+        u_prev = uk.copy()
+        xk = _unicycle_exact(xk, uk, dt)
+        X[j + 1] = xk
+
+    ref = figure8(t_steps)
+    pos_err = np.hypot(X[:, 0] - ref[:, 0], X[:, 1] - ref[:, 1])
+    du = np.diff(np.vstack([np.zeros((1, 2)), U]), axis=0)
+    med, p95 = _stats(step_time)
+    return {
+        "problem": "figure8", "acados_version": _acados_version(), "N": N, "dt": dt,
+        "steps": K, "build_time": build_time, "reused_build": LAST_BUILD_REUSED,
+        "step_time": step_time.tolist(), "step_median": med, "step_p95": p95,
+        "first_step_time": float(step_time[0]),
+        "set_median": _stats(set_time)[0], "solve_call_median": _stats(solve_time)[0],
+        "shift_median": _stats(shift_time)[0],
+        "time_tot_median": _stats(time_tot)[0], "time_tot": time_tot.tolist(),
+        "status_counts": {str(s): status.count(s) for s in sorted(set(status))},
+        "rmse_position": float(np.sqrt(np.mean(pos_err**2))),
+        "final_position_error": float(pos_err[-1]),
+        "max_increment_violation": float(np.max(np.abs(du) - du_max)),
+        "final_state": X[-1].tolist(),
+        "state": X.tolist(), "input": U.tolist(),
+        "notes": (
+            f"figure8 (N = Nu = {N}, dt = {dt}): nmpc-vpc's paper_figure8(tuning='tuned') "
+            "with formulation 'rti', horizon = control_horizon = N, i.e. "
+            "tracking_problem: state augmented with the previous input, z = (x, y, "
+            "theta, v_prev, omega_prev), u = (v, omega); DISCRETE dynamics one RK4 step of "
+            "the unicycle over dt (nmpc-vpc's rk4 discretization) plus (v_prev, "
+            "omega_prev)+ = u. NONLINEAR_LS y_k = (e_k, u_k - u_{k-1}), e = "
+            "(R(theta_r)^T (x - x_r, y - y_r), atan2(sin, cos)(theta - theta_r)), W = 2 "
+            "blockdiag(Q, R) / dt with Q = diag(10, 100, 1), R = I (acados' 0.5 dt y'Wy = "
+            "nmpc-vpc's e'Qe + Du'R Du). No Ru term (nmpc-vpc: Ru None). Terminal y_e = "
+            "e_N, W_e = 2 (Q + 3 P(t + N dt)), P the DARE of the path-frame error model at "
+            "the terminal reference (RK4-discretized, R = increment weight) by scipy's "
+            "solve_discrete_are (nmpc-vpc: 12 doubling iterations compiled into its "
+            "build, Q alone when |v_r| <= 1e-3, never the case here), tabulated before "
+            "the loop and set each step with cost_set (timed). Bounds: |v| <= 0.5, "
+            "|omega| <= 1 (the model's input limits, bounds on u at stages 0..N-1); hard "
+            "increment bounds |Dv| <= 0.05, |Domega| <= 0.2 as linear constraints C z + "
+            "D u at stages 0..N-1 (stage 0: Du_0 = u_0 - u_prev with u_prev pinned in "
+            "x_0, as nmpc-vpc's v_0 = u_prev); u_prev = 0 before the first step. No "
+            "state bounds (nmpc-vpc: none; its soft state bounds have nothing to "
+            "soften). Stage parameters p_k = (x_r, y_r, theta_r) at t + k dt, tabulated "
+            "before the loop, set each step (timed; nmpc-vpc evaluates its compiled "
+            "reference inside the step). Initial iterate: nmpc-vpc's reference plan. "
+            "Shift each step as for cartpole. PARTIAL_CONDENSING_HPIPM SPEED_ABS, "
+            "qp_solver_cond_N = N (no condensing) unless --cond-n, other options acados "
+            "defaults (qp_solver_iter_max 50, no QP warm start); nmpc-vpc's failure "
+            "policy (fallbacks) has no acados counterpart. Plant: exact unicycle step "
+            "(nmpc-vpc's plant for this model). Metrics over the K + 1 sampled states; "
+            "step/time_tot medians over steps 2..K."),
+    }
+
+
+def _terminal(v_r: float, w_r: float, dt: float, Q, R, scale: float):
+    """:func:`riccati_terminal` with the figure 8's terminal scale."""
+    import numpy as np
+    base = riccati_terminal(v_r, w_r, dt, Q, R)  # Q + OB scale * P, OB scale 3
+    P = (base - np.asarray(Q, float)) / OB["terminal_scale"]
+    return np.asarray(Q, float) + scale * P
+
+
 # ----------------------------------------------------------------------------- main
 def _in_acados_env() -> bool:
     return importlib.util.find_spec("acados") is not None
@@ -672,6 +893,11 @@ def main(argv=None) -> int:
                     "unless --quiet)")
     ap.add_argument("--build-dir", type=Path,
                     help="generated code folder (default /tmp/acados_build_<problem>)")
+    ap.add_argument("--horizon", type=int, help="N (= Nu) for cartpole and figure8 "
+                    "(default 20)")
+    ap.add_argument("--reuse-build", action="store_true",
+                    help="load the build in --build-dir if an earlier run of the same "
+                    "problem, N and this file made it (reported as reused_build)")
     ap.add_argument("--terminal-obstacles", action="store_true",
                     help="obstacles: also constrain the terminal stage N")
     ap.add_argument("--cond-n", type=int, help="HPIPM partial condensing horizon "
@@ -697,15 +923,22 @@ def main(argv=None) -> int:
     steps = a.steps if a.steps is not None else DEFAULT_STEPS[a.problem]
     if steps < 1:
         ap.error("--steps must be positive")
-    global COND_N
+    if a.horizon is not None and (a.horizon < 1 or a.problem == "obstacles"):
+        ap.error("--horizon: a positive N, for cartpole or figure8")
+    global COND_N, REUSE_BUILD
     COND_N = a.cond_n
-    build_dir = a.build_dir or Path(tempfile.gettempdir()) / f"acados_build_{a.problem}"
+    REUSE_BUILD = a.reuse_build
+    suffix = "" if a.horizon is None else f"_N{a.horizon}"
+    build_dir = a.build_dir or Path(tempfile.gettempdir()) / \
+        f"acados_build_{a.problem}{suffix}"
     # acados_template prints warnings (its CasADi version check) on stdout: keep stdout
     # for the result
     with contextlib.redirect_stdout(sys.stderr):
         _prepare_acados()
         if a.problem == "cartpole":
-            res = run_cartpole(steps, build_dir, a.verbose)
+            res = run_cartpole(steps, build_dir, a.verbose, a.horizon)
+        elif a.problem == "figure8":
+            res = run_figure8(steps, build_dir, a.verbose, a.horizon)
         else:
             res = run_obstacles(steps, build_dir, a.verbose, a.terminal_obstacles)
     res["qp_solver_cond_N"] = a.cond_n if a.cond_n is not None else res["N"]
