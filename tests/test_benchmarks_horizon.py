@@ -1,0 +1,60 @@
+"""benchmarks/horizon_scaling.py: its core at a tiny size, and its growth-exponent fit."""
+
+from __future__ import annotations
+
+import importlib.util
+import math
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+SCRIPT = Path(__file__).resolve().parents[1] / "benchmarks" / "horizon_scaling.py"
+
+
+@pytest.fixture(scope="module")
+def hs():
+    spec = importlib.util.spec_from_file_location("horizon_scaling", SCRIPT)
+    mod = importlib.util.module_from_spec(spec)
+    sys.modules["horizon_scaling"] = mod  # dataclasses look their module up there
+    try:
+        spec.loader.exec_module(mod)
+        yield mod
+    finally:
+        sys.modules.pop("horizon_scaling", None)
+
+
+def test_growth_exponent_of_a_power_law(hs):
+    N = np.array([3, 10, 20, 50, 100, 200])
+    assert hs.growth_exponent(N, 2e-6 * N ** 1.5) == pytest.approx(1.5, abs=1e-9)
+    # only 20 <= N <= 200 counts: a different law below 20 does not change it
+    t = np.where(N < 20, 1.0, 3e-5 * N ** 0.8)
+    assert hs.growth_exponent(N, t) == pytest.approx(0.8, abs=1e-9)
+    assert math.isnan(hs.growth_exponent([3, 10], [1.0, 2.0]))  # no two points in range
+    assert math.isnan(hs.growth_exponent([20, 50], [1.0, float("nan")]))
+
+
+def test_measure_tiny(hs):
+    res = hs.measure(problems=("figure8", "cartpole"), horizons=(3, 5),
+                     solvers=("clarabel", "no-such-solver"), rounds=1, steps=5, warmup=1,
+                     condensed_max_n=0, acados=None, fresh_cache=False,
+                     log=lambda *a, **k: None)
+    assert res["solvers_run"] == ["clarabel"]
+    assert [s["path"] for s in res["skipped"]] == ["structured + no-such-solver"]
+    rows = res["rows"]
+    assert {(r["problem"], r["N"], r["path"]) for r in rows} == {
+        (p, n, "structured + clarabel") for p in ("figure8", "cartpole") for n in (3, 5)}
+    for r in rows:
+        assert r["error"] is None and r["skipped"] is None
+        assert 0 < r["median_us"] <= r["p95_us"]
+        assert r["solve_median_us"] > 0 and r["build_median_us"] > 0
+        assert r["solved_fraction"] == 1.0
+        assert r["reference_path"] == "structured + clarabel"
+        assert r["max_state_difference"] == 0.0 and r["ratio_to_reference"] == 1.0
+        assert r["setup_s"] == pytest.approx(r["construct_s"] + r["first_step_s"])
+        assert len(r["step_time_us"]) == 5 - 1
+    assert set(res["exponents"]) == {"figure8", "cartpole"}
+    assert math.isnan(res["exponents"]["figure8"]["structured + clarabel"])  # N < 20 only
+    text = hs.tables(res)
+    assert "**figure8: median step [us]**" in text and "structured + clarabel" in text
