@@ -244,11 +244,12 @@ def measure(problems: Sequence[str] = PROBLEMS, horizons: Sequence[int] = HORIZO
             steps: int | dict[str, int] | None = None, warmup: int = 2,
             condensed_max_n: int = 20, acados: str | None = None,
             budget: float = 240.0, fresh_cache: bool = True,
-            log: Any = print) -> dict[str, Any]:
+            log: Any = print, checkpoint: Any = None) -> dict[str, Any]:
     """Run the sweep; returns ``{"rows": [...], "exponents": {...}, "skipped": [...]}``.
 
     ``steps``: closed-loop steps per round (one number, or per problem; None: the
-    defaults). ``acados``: the acados venv's python (None: no acados)."""
+    defaults). ``acados``: the acados venv's python (None: no acados). ``checkpoint``:
+    called with the rows so far after each (problem, N)."""
     solvers = list(solvers)
     skipped = []
     usable = []
@@ -337,6 +338,8 @@ def measure(problems: Sequence[str] = PROBLEMS, horizons: Sequence[int] = HORIZO
             summarize(live, warmup, log)
             for c in live.values():  # free the controllers of this N
                 c.pop("ctrl", None)
+            if checkpoint is not None:
+                checkpoint(rows)
     exponents = fit_exponents(rows)
     return {"rows": rows, "exponents": exponents, "skipped": skipped,
             "solvers_requested": solvers, "solvers_run": usable}
@@ -597,9 +600,17 @@ def main(argv: Sequence[str] | None = None) -> int:
                   "skipped")
     command = " ".join(["python benchmarks/horizon_scaling.py", *sys.argv[1:]]) \
         if argv is None else " ".join(["horizon_scaling.main", *argv])
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+
+    def checkpoint(rows):  # what has been measured so far, in case the run is stopped
+        write_json({"command": command, "partial": True, "rows": rows},
+                   out / "horizon_scaling.partial.json")
+
     t0 = time.perf_counter()
     res = measure(problems, horizons, solvers, args.rounds, args.steps, args.warmup,
-                  args.condensed_max_n, acados, args.budget, not args.keep_cache)
+                  args.condensed_max_n, acados, args.budget, not args.keep_cache,
+                  checkpoint=checkpoint)
     res["wall_s"] = time.perf_counter() - t0
     if acados is None:
         res["acados_status"] = "skipped: " + ("--no-acados" if args.no_acados
@@ -609,8 +620,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     text = tables(res)
     print(text)
     machine = machine_info()
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
+    (out / "horizon_scaling.partial.json").unlink(missing_ok=True)
     write_json({"machine": machine, "command": command, "utc": machine["date"],
                 "seeds": {"note": "no randomness: no noise, no disturbance; the closed "
                           "loops are deterministic up to floating point"},
