@@ -24,6 +24,7 @@ from .errors import (
 from .limits import Bounds
 from .metrics import Metrics
 from .models import Model
+from .ocp_qp import OcpQP
 from .problem import Constraint, Parameters, Problem
 from .qp import QP, Residuals
 from .settings import ControllerOptions
@@ -63,6 +64,7 @@ __all__ = [
     "NonFiniteError",
     "NotConvexError",
     "NotSymmetricError",
+    "OcpQP",
     "Parameters",
     "Problem",
     "QPResult",

@@ -48,8 +48,9 @@ class OcpBuild:
         self.ocp = ocp
         m, N, P = ocp.model, ocp.N, ocp.n_params
         nx, nu = m.nx, m.nu
-        X, U = ca.SX.sym("X", nx, N + 1), ca.SX.sym("U", nu, N)
-        T, G = ca.SX.sym("T", 1, N + 1), ca.SX.sym("G", P, N + 1)
+        # MX, so that the mapped stage function stays one call (SX would inline it N times)
+        X, U = ca.MX.sym("X", nx, N + 1), ca.MX.sym("U", nu, N)
+        T, G = ca.MX.sym("T", 1, N + 1), ca.MX.sym("G", P, N + 1)
         staged = ocp.stage.map(N, "serial")(X[:, :N], U, X[:, 1:], T[:, :N], G[:, :N])
         term = ocp.terminal(X[:, N], T[:, N], G[:, N])
         fn = ca.Function("ocp_horizon", [X, U, T, G], [*staged, *term],

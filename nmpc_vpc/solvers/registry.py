@@ -65,12 +65,13 @@ _BUILTINS = [
                 sparse=False, dense=True, time_limit=False,
                 description="ProxSuite ProxQP, dense backend"),
      ".proxsuite_backend:ProxSuiteBackend"),
-    (SolverInfo("riccati", "interior point, Riccati recursion", OWN_PACKAGE, None,
+    (SolverInfo("riccati", "Riccati: ALM Newton, interior point", OWN_PACKAGE, None,
                 warm_start=False, duals=True, detects_infeasibility=False,
                 stateful_update=True, sparse=False, dense=False, structured=True,
                 time_limit=False,
-                description="primal-dual interior point on the stage-structured QP, each "
-                            "Newton step one Riccati recursion (docs/formulation.md §12.2)"),
+                description="stage-structured QPs: augmented-Lagrangian semismooth Newton, "
+                            "falling back to a primal-dual interior point, each Newton step "
+                            "one Riccati recursion (docs/formulation.md §12.2)"),
      ".riccati:RiccatiBackend"),
     (SolverInfo("vpcdnn", "neural: corrected VPCDNN", OWN_PACKAGE, None,
                 warm_start=True, duals=True, detects_infeasibility=False,
