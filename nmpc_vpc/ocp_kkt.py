@@ -310,3 +310,28 @@ def ocp_kkt_flat(A, B, b, Q, S, R, q, r, lbx, ubx, lbu, ubu, C, D, lg, ug, soft,
                 j += 1
     return ocp_kkt(A, B, b, Q, S, R, q, r, lbx, ubx, lbu, ubu, C, D, lg, ug, soft, Zs, zs,
                    x, u, sl, su, yy, zu, zl, zx, zuu, zsl, zsu)
+
+
+@njit(cache=True, nogil=True)
+def bound_facts(lbx, ubx, lbu, ubu, lg, ug):  # pragma: no cover - compiled
+    """``(bad, m_ineq)`` of an OcpQP's bounds in one pass: ``bad`` is 1-6 for the first of
+    ``lbx, ubx, lbu, ubu, lg, ug`` with an entry no point satisfies (``+inf`` for a lower
+    bound, ``-inf`` for an upper one), 0 if none; ``m_ineq`` counts the finite sides of the
+    general rows (the inequality rows of ``to_qp``)."""
+    arrays = (lbx, ubx, lbu, ubu, lg, ug)
+    bad = 0
+    for which in range(6):
+        a = arrays[which]
+        wrong = math.inf if which % 2 == 0 else -math.inf
+        for v in a.flat:
+            if v == wrong:
+                bad = which + 1
+                break
+        if bad:
+            break
+    m = 0
+    for v in lg.flat:
+        m += math.isfinite(v)
+    for v in ug.flat:
+        m += math.isfinite(v)
+    return bad, m

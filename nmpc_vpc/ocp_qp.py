@@ -131,7 +131,9 @@ class OcpQP:
     @property
     def m_ineq(self) -> int:
         """Inequality rows of :meth:`to_qp` (the finite sides of the general rows)."""
-        return int(np.isfinite(self.ug).sum() + np.isfinite(self.lg).sum())
+        from .ocp_kkt import bound_facts
+
+        return int(bound_facts(self.lbx, self.ubx, self.lbu, self.ubu, self.lg, self.ug)[1])
 
     def structure(self) -> tuple:
         """What a solver workspace depends on: the sizes and which rows are soft."""
@@ -140,12 +142,14 @@ class OcpQP:
     def trivially_infeasible(self) -> str | None:
         """Name the first bound that no point satisfies (``lb = +inf`` and the like),
         or None (as :meth:`nmpc_vpc.QP.trivially_infeasible`)."""
-        for name, bad in (("lbx", np.inf), ("ubx", -np.inf), ("lbu", np.inf),
-                          ("ubu", -np.inf), ("lg", np.inf), ("ug", -np.inf)):
-            arr = getattr(self, name)
-            if (arr == bad).any():
-                return f"OcpQP.{name}{np.argwhere(arr == bad)[0].tolist()} = {bad}"
-        return None
+        from .ocp_kkt import bound_facts
+
+        which = bound_facts(self.lbx, self.ubx, self.lbu, self.ubu, self.lg, self.ug)[0]
+        if not which:
+            return None
+        name = ("lbx", "ubx", "lbu", "ubu", "lg", "ug")[which - 1]
+        bad = np.inf if which % 2 else -np.inf
+        return f"OcpQP.{name}{np.argwhere(getattr(self, name) == bad)[0].tolist()} = {bad}"
 
     def check_convexity(self) -> None:
         """Raise :class:`~nmpc_vpc.errors.NotConvexError` unless every stage's Hessian

@@ -79,6 +79,7 @@ class RiccatiBackend(Backend):
         N, nx, nu, ng = qp.N, qp.nx, qp.nu, qp.ng
         self._kern = kernels_for(nx, nu, ng)
         self._ws = self._kern.workspace(N, nx, nu, ng)
+        self._layout = qp.layout()  # fixed by the structure (the Solver compares it)
         self._qp = qp
         self._solved_before = False  # whose multipliers could start the next solve
 
@@ -87,38 +88,29 @@ class RiccatiBackend(Backend):
         return True
 
     def solve(self, warm: WarmStart | None) -> RawSolution:
-        qp, ws = self._qp, self._ws
-        tol = float(self.options.tol)
+        qp, ws, lay = self._qp, self._ws, self._layout
         max_iter = int(self.options.max_iter or self.DEFAULT_MAX_ITER)
-        data = (qp.A, qp.B, qp.b, qp.Q, qp.S, qp.R, qp.q, qp.r, qp.lbx, qp.ubx, qp.lbu,
-                qp.ubu, qp.C, qp.D, qp.lg, qp.ug, qp.soft, qp.Zs, qp.zs, ws)
-        info: dict[str, Any] = {}
-        iters = 0
-        code = kern.MAX_ITER
-        if self._method == "alm":
-            start = self._dual_start if self._solved_before else "zero"
-            if start == "shift":
-                self._kern.shift_multipliers(ws.lam, qp.N)
-            code, iters, rho = self._kern.solve_alm(*data, tol, min(max_iter, self.ALM_STEPS),
-                                              self._rho, start != "zero")
-            info.update(method="alm", newton_steps=int(iters), rho=float(rho))
-        if code != kern.SOLVED:  # the ALM did not converge, or was not asked: the IPM
-            if self._method == "alm":
-                info["alm"] = _CLAIMS[code][1]
-            code, ipm_iters, mu = self._kern.solve_ipm(*data, tol, max_iter)
-            iters += ipm_iters
-            info.update(method=f"{info.get('method', '')}+ipm".lstrip("+"),
-                        ipm_iterations=int(ipm_iters), mu=float(mu))
+        n = int(lay["n"])
+        x, y, z_box, z = np.empty(n), np.empty(qp.N * qp.nx), np.empty(n), np.empty(qp.m_ineq)
+        alm = self._method == "alm"
+        start = self._dual_start if self._solved_before else "zero"
+        code, alm_code, newton, ipm_iters, rho, mu = self._kern.solve(
+            qp.A, qp.B, qp.b, qp.Q, qp.S, qp.R, qp.q, qp.r, qp.lbx, qp.ubx, qp.lbu, qp.ubu,
+            qp.C, qp.D, qp.lg, qp.ug, qp.soft, qp.Zs, qp.zs, ws, float(self.options.tol),
+            max_iter, min(max_iter, self.ALM_STEPS) if alm else 0, self._rho,
+            alm and start == "shift", start != "zero", lay["x"], lay["u"], lay["sl"],
+            lay["su"], x, y, z, z_box)
         self._solved_before = code == kern.SOLVED
+        info: dict[str, Any] = {"method": "+".join(
+            m for m, ran in (("alm", alm), ("ipm", ipm_iters >= 0)) if ran)}
+        if alm:
+            info.update(newton_steps=int(newton), rho=float(rho))
+            if ipm_iters >= 0:
+                info["alm"] = _CLAIMS[alm_code][1]
+        if ipm_iters >= 0:
+            info.update(ipm_iterations=int(ipm_iters), mu=float(mu))
+        iters = int(newton) + max(int(ipm_iters), 0)
         claim, raw = _CLAIMS[code]
         if code in (kern.NOT_CONVEX, kern.NOT_FINITE, kern.WRONG_SIZES):
             return RawSolution(None, None, None, None, claim, raw, iters, info=info)
-        lay = qp.layout()
-        n = int(lay["n"])
-        x, y, z_box = np.empty(n), np.empty(qp.N * qp.nx), np.empty(n)
-        z = np.empty(qp.m_ineq)
-        self._kern.flat_solution(ws, qp.lbx, qp.ubx, qp.lg, qp.ug, qp.soft, qp.Zs, qp.zs,
-                                 lay["x"], lay["u"], lay["sl"], lay["su"], x, y, z, z_box,
-                                 qp.N)
-        return RawSolution(x, y, z if z.size else None, z_box, claim, raw, iters,
-                           info=info)
+        return RawSolution(x, y, z if z.size else None, z_box, claim, raw, iters, info=info)

@@ -84,22 +84,18 @@ def _import_and_compile(path: Path, name: str, key: tuple[int, int, int]) -> Mod
 
 
 def _compile(module: ModuleType, nx: int, nu: int, ng: int) -> None:
-    """Compile (or load from numba's cache) both drivers, on a one-stage QP."""
+    """Compile (or load from numba's cache) the kernels, on a one-stage QP."""
     from ..ocp_qp import OcpQP
 
     qp = OcpQP.zeros(1, nx, nu, ng)
     qp.R[0] = np.eye(nu)
     ws = module.workspace(1, nx, nu, ng)
-    data = (qp.A, qp.B, qp.b, qp.Q, qp.S, qp.R, qp.q, qp.r, qp.lbx, qp.ubx, qp.lbu, qp.ubu,
-            qp.C, qp.D, qp.lg, qp.ug, qp.soft, qp.Zs, qp.zs, ws)
-    module.solve_alm(*data, 1e-6, 1, 1e6, False)
-    module.solve_ipm(*data, 1e-6, 1)
-    module.shift_multipliers(ws.lam, 1)
     lay = qp.layout()
     n = int(lay["n"])
-    module.flat_solution(ws, qp.lbx, qp.ubx, qp.lg, qp.ug, qp.soft, qp.Zs, qp.zs, lay["x"],
-                         lay["u"], lay["sl"], lay["su"], np.empty(n), np.empty(nx),
-                         np.empty(2 * 2 * ng), np.empty(n), 1)
+    module.solve(qp.A, qp.B, qp.b, qp.Q, qp.S, qp.R, qp.q, qp.r, qp.lbx, qp.ubx, qp.lbu,
+                 qp.ubu, qp.C, qp.D, qp.lg, qp.ug, qp.soft, qp.Zs, qp.zs, ws, 1e-6, 1, 1,
+                 1e6, True, False, lay["x"], lay["u"], lay["sl"], lay["su"], np.empty(n),
+                 np.empty(nx), np.empty(0), np.empty(n))
 
 
 def _write_atomically(path: Path, text: str) -> None:

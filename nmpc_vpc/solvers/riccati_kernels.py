@@ -860,3 +860,31 @@ def flat_solution(ws, lbx, ubx, lg, ug, soft, Zs, zs, xi, ui, sli, sui, v, y, z,
                 else:  # its side is unbounded, so it has no row: its own minimizer
                     s = max(-zs[k, i] / Zs[k, i], 0.0) if Zs[k, i] > 0.0 else 0.0
                     v[idx], zb[idx] = s, -(Zs[k, i] * s + zs[k, i])
+
+
+@njit(cache=True, nogil=True)
+def solve(A, B, b, Q, S, R, q, r, lbx, ubx, lbu, ubu, C, D, lg, ug, soft, Zs, zs, ws, tol,
+          max_iter, alm_steps, rho, shift, warm, xi, ui, sli, sui, v, y, z, zb
+          ):  # pragma: no cover - compiled
+    """The solver in one call: the ALM (``alm_steps > 0``; its multipliers shifted one
+    stage first if ``shift``, used if ``warm``), then, if it did not converge, the IPM;
+    the point written as :meth:`OcpQP.to_qp`'s vectors (:func:`flat_solution`).
+
+    Returns ``(code, ALM code, Newton steps, IPM iterations, rho, mu)`` (an ALM code of
+    -1: not run; an IPM count of -1: not needed).
+    """
+    N = A.shape[0]
+    code, alm_code, newton, ipm_iters, mu = MAX_ITER, -1, 0, -1, 0.0
+    if alm_steps > 0:
+        if shift:
+            shift_multipliers(ws.lam, N)
+        alm_code, newton, rho = solve_alm(A, B, b, Q, S, R, q, r, lbx, ubx, lbu, ubu, C, D,
+                                          lg, ug, soft, Zs, zs, ws, tol, alm_steps, rho,
+                                          warm)
+        code = alm_code
+    if code != SOLVED:
+        code, ipm_iters, mu = solve_ipm(A, B, b, Q, S, R, q, r, lbx, ubx, lbu, ubu, C, D,
+                                        lg, ug, soft, Zs, zs, ws, tol, max_iter)
+    if code in (SOLVED, MAX_ITER, STALLED):
+        flat_solution(ws, lbx, ubx, lg, ug, soft, Zs, zs, xi, ui, sli, sui, v, y, z, zb, N)
+    return code, alm_code, newton, ipm_iters, rho, mu
