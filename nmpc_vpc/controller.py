@@ -38,7 +38,7 @@ from .models import Model
 from .problem import Problem
 from .qp import QP
 from .references import Reference
-from .settings import ControllerOptions
+from .settings import AUTO_STRUCTURED_FROM, ControllerOptions
 from .solvers import Solver, make_solver
 from .solvers.daqp_capi import LayoutError
 from .step import (
@@ -143,7 +143,8 @@ class NMPC:
         self.policy = FallbackPolicy(f)
         solver = make_solver(opts.solver, **(opts.solver_options or {}))
         self.ocp: OcpTranscription | None = None
-        if opts.qp_form == "structured":  # §12: no build function, the stage functions
+        self.qp_form = resolve_qp_form(opts.qp_form, solver.info.structured, f)
+        if self.qp_form == "structured":  # §12: no build function, the stage functions
             self.ocp = OcpTranscription(self.problem)
             self.condensed = None
             self.parameters = StageParameters(f, np.zeros((f.N + 1) * f.n_params))
@@ -173,10 +174,15 @@ class NMPC:
     def set_solver(self, solver: str, **options: Any) -> None:
         """Swap the QP solver (any registered name) in place; keeps the plan.
 
-        Raises (and keeps the current solver) for an unknown solver or option, or when
-        ``compiled_step=True`` and the new solver has no compiled step.
+        Raises (and keeps the current solver) for an unknown solver or option, when
+        ``compiled_step=True`` and the new solver has no compiled step, or for a solver of
+        stage-structured QPs in a controller of the condensed one.
         """
         new = make_solver(solver, **options)
+        if new.info.structured and self.ocp is None:
+            raise ModelError(f"solver {solver!r} solves stage-structured QPs only, and this "
+                             "controller builds the condensed QP: make one with "
+                             "qp_form='structured' (or 'auto').")
         reason = self._compiled_step_check(new, self.reuse_workspace)
         self._python.solver, self.solver_name, self.solver_options = new, solver, options
         self._use_compiled_step(reason)
@@ -442,3 +448,20 @@ def _time(t: Any) -> float:
 def _check_state(x: np.ndarray) -> None:
     if not math.isfinite(x.sum()):  # x.sum() is NaN/inf whenever an entry is
         raise ModelError(f"state {x!r} must be finite.")
+
+
+def resolve_qp_form(qp_form: str, structured_solver: bool, f: Formulation) -> str:
+    """The QP a controller builds: ``qp_form``, with ``"auto"`` resolved (see
+    :class:`~nmpc_vpc.settings.ControllerOptions`); a ModelError where the solver cannot
+    take the QP asked for."""
+    if qp_form == "auto":
+        long = f.name == "rti" and f.Nu == f.N >= AUTO_STRUCTURED_FROM
+        qp_form = "structured" if structured_solver or long else "condensed"
+    if qp_form == "condensed" and structured_solver:
+        raise ModelError("this solver solves stage-structured QPs only: use "
+                         "qp_form='structured' (or 'auto'), or another solver.")
+    if qp_form == "structured" and f.name != "rti":
+        raise ModelError(f"qp_form = 'structured' (this solver's): the structured QP is the "
+                         f"real-time iteration's, not {f.name!r}'s; use formulation='rti' "
+                         "(or a Problem).")
+    return qp_form

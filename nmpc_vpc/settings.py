@@ -36,7 +36,11 @@ CODEGENS = ("auto", "jit", "buffer")
 RUNTIME_OPTIONS = ("sqp_iters", "solver", "solver_options", "warm_start", "reuse_workspace",
                    "codegen", "compiled_step", "qp_form")
 #: The QPs a real-time iteration can be solved as (docs/formulation.md §3, §12).
-QP_FORMS = ("condensed", "structured")
+QP_FORMS = ("condensed", "structured", "auto")
+
+#: ``qp_form="auto"`` picks the structured QP from this horizon on (with ``Nu = N``): the
+#: condensed QP's symbolic build and dense factorization grow like N^2 and (N nu)^3.
+AUTO_STRUCTURED_FROM = 30
 #: Where a tracking option lives in a Problem (for the error that says so).
 PROBLEM_FIELDS = {"horizon": "horizon", "control_horizon": "control_horizon", "dt": "dt",
                   "Q": "weights", "R": "increment_weights", "Ru": "weights",
@@ -106,11 +110,13 @@ class ControllerOptions:
         Run each step as one compiled kernel call (:mod:`nmpc_vpc.step.compiled`; same
         results). None: whenever the configuration allows it; True: require it
         (ModelError with the reason otherwise); False: always the Python step.
-    qp_form : {"condensed", "structured"}
+    qp_form : {"condensed", "structured", "auto"}
         The QP of a step (``"rti"`` and Problems): the condensed one in the inputs
         (§3.7), or the stage-structured multiple-shooting one (§12; the full control
         horizon), for long horizons and the solvers that use the structure
-        (``"riccati"``; any other gets it assembled sparse).
+        (``"riccati"``; any other gets it assembled sparse). ``"auto"``: the structured
+        one for a solver of stage-structured QPs, or with ``Nu = N >=``
+        :data:`AUTO_STRUCTURED_FROM` under ``"rti"``; else the condensed one.
     """
 
     formulation: str = "rti"

@@ -147,3 +147,23 @@ def test_the_generated_kernels_are_rewritten_when_damaged(tmp_path, monkeypatch)
     again = kernels_for(NX, NU, NG)
     assert path.read_text() == kernel_source(NX, NU, NG)
     assert (again.NX, again.NU, again.NG) == (mod.NX, mod.NU, mod.NG) == (NX, NU, NG)
+
+
+def test_qp_form_auto_and_the_structured_solver_are_consistent():
+    sc = nv.scenarios.paper_figure8(tuning="tuned")
+    kw = {**sc.controller, "formulation": "rti"}
+    from nmpc_vpc.settings import AUTO_STRUCTURED_FROM
+
+    long = AUTO_STRUCTURED_FROM
+    ctrl = nv.NMPC(sc.model, sc.reference, **{**kw, "horizon": long,
+                                              "control_horizon": long}, qp_form="auto")
+    assert ctrl.qp_form == "structured"
+    ctrl = nv.NMPC(sc.model, sc.reference, **kw, qp_form="auto")  # N = 3, Nu = 2
+    assert ctrl.qp_form == "condensed"
+    with pytest.raises(ModelError, match="solves stage-structured QPs only"):
+        nv.NMPC(sc.model, sc.reference, **kw, solver="riccati", qp_form="condensed")
+    with pytest.raises(ModelError, match="solves stage-structured QPs only"):
+        ctrl.set_solver("riccati")
+    with pytest.raises(ModelError, match="the real-time iteration's"):
+        nv.NMPC(sc.model, sc.reference, **{**kw, "formulation": "ltv"}, solver="riccati",
+                qp_form="auto")

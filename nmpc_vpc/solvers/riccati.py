@@ -1,14 +1,22 @@
-"""``"riccati"``: our interior-point solver of stage-structured QPs (docs/formulation.md §12.2).
+"""``"riccati"``: our solver of stage-structured QPs (docs/formulation.md §12.2).
 
-It takes an :class:`~nmpc_vpc.ocp_qp.OcpQP` as it is (never assembled) and runs
-:func:`.riccati_kernels.solve_ipm`: Mehrotra's predictor-corrector on the barrier of
-every finite bound, each Newton system solved by one backward Riccati recursion, so an
-iteration costs ``O(N (nx + nu)^3)`` and the whole solve grows linearly with the
-horizon. The answer is returned in :meth:`OcpQP.to_qp`'s layout and qpsolvers' sign
-conventions, so that our stage-wise residual check (§12.3) judges it like any other.
+It takes an :class:`~nmpc_vpc.ocp_qp.OcpQP` as it is (never assembled) and solves it by
+Riccati recursions, each costing ``O(N (nx + nu)^3)``, so a solve grows linearly with the
+horizon (:func:`.riccati_kernels.solve`, compiled for the QP's sizes by
+:mod:`.riccati_codegen`):
 
-Like every interior-point method it ignores a warm start. It does not detect
-infeasibility: an infeasible QP ends at ``max_iter`` (and our verdict says so).
+- ``method="alm"`` (default): semismooth Newton on the augmented Lagrangian of the
+  bounds, the dynamics kept exact, its multipliers started from the last solve's shifted
+  one stage (``dual_start``); one Newton LQ per control step where the active set
+  holds. After :attr:`RiccatiBackend.ALM_STEPS` Newton steps without convergence the
+  interior-point method takes over (``info["method"] == "alm+ipm"``);
+- ``method="ipm"``: Mehrotra's predictor-corrector interior-point method alone.
+
+The answer is returned in :meth:`OcpQP.to_qp`'s layout and qpsolvers' sign conventions,
+so that our stage-wise residual check (§12.3) judges it like any other. It takes no warm
+start from the caller (the ALM's start is the origin, i.e. the plan, and its own last
+multipliers), and does not detect infeasibility: an infeasible QP ends at ``max_iter``
+(and our verdict says so).
 """
 
 from __future__ import annotations
