@@ -40,7 +40,9 @@ def kernel_source(nx: int, nu: int, ng: int) -> str:
     if SIZES_LINE not in text:  # pragma: no cover - a broken install
         raise RuntimeError(f"{riccati_kernels.__file__} lacks its sizes line {SIZES_LINE!r}")
     text = text.replace(SIZES_LINE, f"NX, NU, NG = {nx}, {nu}, {ng}  # generated")
-    return text.replace("from ..jit import njit", "from nmpc_vpc.jit import njit")
+    text = text.replace("from ..jit import njit", "from nmpc_vpc.jit import njit")
+    return text.replace("from .riccati_workspace import",
+                        "from nmpc_vpc.solvers.riccati_workspace import")
 
 
 def kernels_for(nx: int, nu: int, ng: int) -> ModuleType:

@@ -1,27 +1,32 @@
-"""The compiled kernel of the ``"riccati"`` solver (docs/formulation.md §12.2).
+"""The compiled kernels of the ``"riccati"`` solver (docs/formulation.md §12.2).
 
-A primal-dual interior-point method of Mehrotra's kind on a stage-structured QP
-(:class:`~nmpc_vpc.ocp_qp.OcpQP`), whose Newton systems are solved by a backward
-Riccati recursion over the stages: each iteration costs ``O(N (nx + nu)^3)``, never
-the ``O((N (nx + nu))^3)`` of a factorization of the whole KKT matrix.
+Two methods on a stage-structured QP (:class:`~nmpc_vpc.ocp_qp.OcpQP`) whose Newton
+systems are all solved by a backward Riccati recursion over the stages, each costing
+``O(N (nx + nu)^3)``, never the ``O((N (nx + nu))^3)`` of a factorization of the whole
+KKT matrix: :func:`solve_alm`, semismooth Newton on the augmented Lagrangian, and
+:func:`solve_ipm`, Mehrotra's primal-dual interior-point method; :func:`solve` runs the
+first and, if it does not converge, the second.
 
-Every one-sided finite bound is an inequality ``a'v <= b`` with a slack ``t > 0`` and a
-multiplier ``lam > 0``; they live in flat "slot" arrays, two slots (lower, upper) per
-state entry, input entry, general row and soft slack (:func:`slot_offsets`). The soft
-rows' slack variables are eliminated stage by stage before the recursion (§12.2), so
-the recursion only sees states and inputs.
+Every one-sided finite bound is an inequality ``a'v <= b`` (a "slot": two, lower and
+upper, per state entry, input entry, general row and soft slack; :func:`slot_offsets`).
+A method gives each slot a weight and a right-hand side term of the Newton LQ; the soft
+rows' slack variables are eliminated stage by stage before the recursion, so that it
+only sees states and inputs.
 
-Everything is allocated once, in :func:`workspace`; a solve allocates nothing.
+This file is a template: the sizes ``NX, NU, NG`` are filled in by
+:mod:`.riccati_codegen`, which compiles a copy per size. Everything is allocated once, in
+:func:`workspace`; a solve allocates nothing (but :func:`solve`'s output vectors, given).
 """
 
 from __future__ import annotations
 
 import math
-from collections import namedtuple
-
-import numpy as np
 
 from ..jit import njit
+from .riccati_workspace import Workspace, slot_offsets, workspace
+
+__all__ = ["Workspace", "flat_solution", "slot_offsets", "solve", "solve_alm", "solve_ipm",
+           "workspace"]
 
 #: Return codes of the solvers.
 SOLVED, MAX_ITER, NOT_CONVEX, NOT_FINITE, WRONG_SIZES, STALLED = 0, 1, 2, 3, 4, 5
@@ -34,48 +39,6 @@ NX, NU, NG = -1, -1, -1  # @sizes
 
 #: Fraction of the step to the boundary taken (keeps the iterates interior).
 STEP_FRACTION = 0.995
-
-
-@njit(cache=True, nogil=True)
-def slot_offsets(N: int, nx: int, nu: int, ng: int) -> tuple[int, int, int, int, int]:
-    """Offsets of the state, input, general-row and slack-bound slots, and their count."""
-    ox = 0
-    ou = ox + (N + 1) * nx * 2
-    og = ou + N * nu * 2
-    os_ = og + (N + 1) * ng * 2
-    return ox, ou, og, os_, os_ + (N + 1) * ng * 2
-
-
-#: The arrays the solvers work in (:func:`workspace`), by name.
-Workspace = namedtuple("Workspace", (
-    "x u y sv dx du ynew dsv t lam dt dl rp ec act bnd sig w d zero Qt Rt St gx gu P p L Ls "
-    "ls e fx fu hs gs gv gv_step z0 PA L0 PB Rk h v"))
-
-
-def workspace(N: int, nx: int, nu: int, ng: int) -> Workspace:
-    """The arrays the solvers work in, for QPs of these sizes."""
-    M = slot_offsets(N, nx, nu, ng)[4]
-    z = np.zeros
-    return Workspace(
-        # iterate: states, inputs, dynamics multipliers, slack variables (N+1, ng, 2)
-        z((N + 1, nx)), z((N, nu)), z((N, nx)), z((N + 1, ng, 2)),
-        # step of each
-        z((N + 1, nx)), z((N, nu)), z((N, nx)), z((N + 1, ng, 2)),
-        # slots: t, lam, dt, dlam, r_p, corrector term, active (1/0), bound; the Newton
-        # system's weight (sigma) and right-hand side term (w); a'dv; zeros
-        z(M), z(M), z(M), z(M), z(M), z(M), z(M), z(M), z(M), z(M), z(M), z(M),
-        # the Newton LQ: Q~, R~, S~, gradients g_x, g_u
-        z((N + 1, nx, nx)), z((N, nu, nu)), z((N, nu, nx)), z((N + 1, nx)), z((N, nu)),
-        # Riccati: P, p, chol(R_k), L^-1 S_k, L^-1 r_k, dynamics defect e
-        z((N + 1, nx, nx)), z((N + 1, nx)), z((N, nu, nu)), z((N, nu, nx)), z((N, nu)),
-        z((N, nx)),
-        # per stage: f's gradient in x and u; soft slacks' eliminated Hessian and rhs
-        z((N + 1, nx)), z((N, nu)), z((N + 1, ng, 2)), z((N + 1, ng, 2)),
-        # general row values and steps; the stage-0 bound multiplier if x0 is fixed
-        z((N + 1, ng)), z((N + 1, ng)), z(nx),
-        # scratch: P A, chol(P_0), P B, R_k, two vectors
-        z((nx, nx)), z((nx, nx)), z((nx, nu)), z((nu, nu)), z(nx), z(nu),
-    )
 
 
 @njit(cache=True, nogil=True)
