@@ -461,7 +461,7 @@ def resolve_qp_form(qp_form: str, structured_solver: bool, f: Formulation) -> st
         raise ModelError("this solver solves stage-structured QPs only: use "
                          "qp_form='structured' (or 'auto'), or another solver.")
     if qp_form == "structured" and f.name != "rti":
-        raise ModelError(f"qp_form = 'structured' (this solver's): the structured QP is the "
-                         f"real-time iteration's, not {f.name!r}'s; use formulation='rti' "
-                         "(or a Problem).")
+        raise ModelError(f"qp_form = 'structured' (asked for, or the only QP this solver "
+                         f"takes): the structured QP is the real-time iteration's, not "
+                         f"{f.name!r}'s; use formulation='rti' (or a Problem).")
     return qp_form

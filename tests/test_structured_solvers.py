@@ -167,3 +167,29 @@ def test_qp_form_auto_and_the_structured_solver_are_consistent():
     with pytest.raises(ModelError, match="the real-time iteration's"):
         nv.NMPC(sc.model, sc.reference, **{**kw, "formulation": "ltv"}, solver="riccati",
                 qp_form="auto")
+
+
+def test_the_alm_alone_solves_a_qp_near_its_start_and_its_duals_pass_our_check():
+    """Where the start's active set is the solution's (no bound active here), the ALM
+    ends alone in a few Newton LQs; its answer is verified by our residuals."""
+    o = random_ocp_qp(np.random.default_rng(2), 6, NX, NU, NG)
+    o.lbx[1:], o.ubx[1:] = -1e3, 1e3
+    o.lbu[:], o.ubu[:] = -1e3, 1e3
+    o.lg[:], o.ug[:] = -1e3, 1e3
+    res = nv.solve(o, "riccati", tol=1e-9)
+    assert res.success and res.info["method"] == "alm" and res.info["newton_steps"] <= 3
+    want, _ = o.to_qp().check(res.x, res.y, res.z, res.z_box)
+    assert want.meets(1e-9)
+
+
+@pytest.mark.parametrize("scale", [1e-4, 1e4])
+def test_a_badly_scaled_cost_is_still_solved_by_our_verdict(scale):
+    """The ALM's own stopping test is absolute; its answer goes to our scale-aware check
+    first, and to the interior-point method when it does not pass."""
+    o = random_ocp_qp(np.random.default_rng(2), 5, NX, NU, NG)
+    for name in ("Q", "S", "R", "q", "r", "Zs", "zs"):
+        setattr(o, name, getattr(o, name) * scale)
+    ref = nv.solve(o, "clarabel", tol=1e-9)
+    res = nv.solve(o, "riccati", tol=1e-9)
+    assert res.success, (res.status, res.info)
+    assert res.objective == pytest.approx(ref.objective, rel=1e-6)

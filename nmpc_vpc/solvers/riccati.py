@@ -21,6 +21,7 @@ multipliers), and does not detect infeasibility: an infeasible QP ends at ``max_
 
 from __future__ import annotations
 
+import numbers
 from typing import Any, ClassVar
 
 import numpy as np
@@ -37,11 +38,13 @@ _CLAIMS = {kern.SOLVED: (Status.SOLVED, "solved"),
            kern.MAX_ITER: (Status.MAX_ITER, "maximum iterations"),
            kern.NOT_CONVEX: (Status.NUMERICAL_ERROR,
                              "a Riccati pivot is not positive: the QP is not strictly "
-                             "convex in the inputs along the dynamics"),
+                             "convex in the inputs along the dynamics (or, for a free x0, "
+                             "in x0)"),
            kern.NOT_FINITE: (Status.NUMERICAL_ERROR, "non-finite iterate"),
            kern.WRONG_SIZES: (Status.NUMERICAL_ERROR, "kernels compiled for other sizes"),
            kern.STALLED: (Status.NUMERICAL_ERROR, "a Riccati pivot was lost late in the "
-                          "iteration; the last iterate is returned")}
+                          "iteration; the last iterate is returned"),
+           kern.REFUTED: (Status.NUMERICAL_ERROR, "its answer did not pass our KKT check")}
 
 
 #: The legal values of each option.
@@ -54,9 +57,10 @@ class RiccatiBackend(Backend):
 
     info: SolverInfo = solver_info("riccati")
     DEFAULT_MAX_ITER: ClassVar[int] = 50
-    #: Newton steps the ALM gets before the IPM takes over: it takes one or two where
-    #: the last step's active set still holds, many small ones where a chain of coupled
-    #: bounds switches (a start far from the plan), which the IPM does in about ten.
+    #: Newton steps the ALM gets before the IPM takes over: it takes one to three where
+    #: the last step's active set and multipliers still hold (a control loop), many from a
+    #: cold start with many active bounds (a random QP, a loop's first steps), which the
+    #: IPM does in about ten to forty iterations.
     ALM_STEPS: ClassVar[int] = 8
 
     @classmethod
@@ -75,7 +79,8 @@ class RiccatiBackend(Backend):
                 raise SolverOptionError(f"riccati option {key}={native[key]!r}: use one of "
                                         f"{', '.join(map(repr, legal))}.")
         rho = native.get("rho", 1e6)
-        if not (isinstance(rho, (int, float)) and 0.0 < rho < float("inf")):
+        if isinstance(rho, bool) or not (isinstance(rho, numbers.Real)
+                                         and 0.0 < rho < float("inf")):
             raise SolverOptionError(f"riccati option rho={rho!r}: use a positive number.")
         self._method = native.get("method", "alm")
         self._dual_start = native.get("dual_start", "shift")

@@ -15,7 +15,6 @@ from __future__ import annotations
 import hashlib
 import importlib.util
 import os
-import shutil
 import sys
 import tempfile
 import warnings
@@ -41,6 +40,7 @@ def kernel_source(nx: int, nu: int, ng: int) -> str:
         raise RuntimeError(f"{riccati_kernels.__file__} lacks its sizes line {SIZES_LINE!r}")
     text = text.replace(SIZES_LINE, f"NX, NU, NG = {nx}, {nu}, {ng}  # generated")
     text = text.replace("from ..jit import njit", "from nmpc_vpc.jit import njit")
+    text = text.replace("from ..ocp_kkt import", "from nmpc_vpc.ocp_kkt import")
     return text.replace("from .riccati_workspace import",
                         "from nmpc_vpc.solvers.riccati_workspace import")
 
@@ -56,7 +56,9 @@ def kernels_for(nx: int, nu: int, ng: int) -> ModuleType:
     if module is not None:
         return module
     text = kernel_source(*key)
-    digest = hashlib.sha256(text.encode()).hexdigest()[:16]
+    # the copy's machine code also holds what it imports (numba caches it with the copy)
+    deps = "".join(Path(m.__file__).read_text() for m in _compiled_dependencies())
+    digest = hashlib.sha256((text + deps).encode()).hexdigest()[:16]
     name = f"riccati_{key[0]}_{key[1]}_{key[2]}_{digest}"
     path = cache_dir() / "riccati" / f"{name}.py"
     if not path.is_file() or path.read_text(errors="replace") != text:
@@ -67,11 +69,20 @@ def kernels_for(nx: int, nu: int, ng: int) -> ModuleType:
         warnings.warn(f"the compiled riccati kernels in {path.parent} could not be loaded "
                       f"({type(exc).__name__}: {exc}); recompiling them.", RuntimeWarning,
                       stacklevel=2)
-        shutil.rmtree(path.parent / "__pycache__", ignore_errors=True)
+        for stale in (path.parent / "__pycache__").glob(f"{name}.*"):
+            stale.unlink(missing_ok=True)  # this copy's cache only (others may be in use)
         _write_atomically(path, text)
         module = _import_and_compile(path, name, key)
     _loaded[key] = module
     return module
+
+
+def _compiled_dependencies() -> list[ModuleType]:
+    """The modules whose compiled functions each copy of the kernels calls."""
+    from .. import kkt, ocp_kkt
+    from . import riccati_workspace
+
+    return [riccati_workspace, ocp_kkt, kkt]
 
 
 def _import_and_compile(path: Path, name: str, key: tuple[int, int, int]) -> ModuleType:

@@ -23,13 +23,14 @@ from __future__ import annotations
 import math
 
 from ..jit import njit
+from ..ocp_kkt import ocp_kkt_flat
 from .riccati_workspace import Workspace, slot_offsets, workspace
 
 __all__ = ["Workspace", "flat_solution", "slot_offsets", "solve", "solve_alm", "solve_ipm",
            "workspace"]
 
 #: Return codes of the solvers.
-SOLVED, MAX_ITER, NOT_CONVEX, NOT_FINITE, WRONG_SIZES, STALLED = 0, 1, 2, 3, 4, 5
+SOLVED, MAX_ITER, NOT_CONVEX, NOT_FINITE, WRONG_SIZES, STALLED, REFUTED = 0, 1, 2, 3, 4, 5, 6
 
 #: The sizes this copy of the kernels is compiled for: constants, so that every loop over
 #: a state, input or row has a bound known to the compiler (which unrolls and pipelines
@@ -697,6 +698,34 @@ def _line_search(c1, c2, act, rp, lam, d, rho):  # pragma: no cover - compiled
 
 
 @njit(cache=True, nogil=True)
+def _step_size(ws, N):  # pragma: no cover - compiled
+    """The largest entry of the last Newton step (states, inputs, slacks)."""
+    m = 0.0
+    for k in range(N + 1):
+        for i in range(NX):
+            m = max(m, abs(ws.dx[k, i]))
+        for i in range(NG):
+            m = max(m, abs(ws.dsv[k, i, 0]), abs(ws.dsv[k, i, 1]))
+        if k < N:
+            for i in range(NU):
+                m = max(m, abs(ws.du[k, i]))
+    return m
+
+
+@njit(cache=True, nogil=True)
+def _size(ws, N):  # pragma: no cover - compiled
+    """The largest entry of the point (states, inputs)."""
+    m = 0.0
+    for k in range(N + 1):
+        for i in range(NX):
+            m = max(m, abs(ws.x[k, i]))
+        if k < N:
+            for i in range(NU):
+                m = max(m, abs(ws.u[k, i]))
+    return m
+
+
+@njit(cache=True, nogil=True)
 def solve_alm(A, B, b, Q, S, R, q, r, lbx, ubx, lbu, ubu, C, D, lg, ug, soft, Zs, zs,
               ws, tol, max_iter, rho, warm):  # pragma: no cover - compiled
     """Semismooth Newton on the augmented Lagrangian (§12.2) of the OcpQP given by its
@@ -776,7 +805,10 @@ def solve_alm(A, B, b, Q, S, R, q, r, lbx, ubx, lbu, ubu, C, D, lg, ug, soft, Zs
             c1, c2 = _slope(ws.fx, ws.fu, Zs, zs, ws.sv, ws.dx, ws.du, ws.dsv, Q, S, R, soft, N)
             alpha = _line_search(c1, c2, act, rp, lam, ws.d, rho)
         _move(ws, alpha, N)
-        last_full = alpha == 1.0
+        # A full step (up to rounding), or one too small to move the point: the active set
+        # it was computed for is the inner minimizer's (else the line search would crawl
+        # at rounding level without ever updating the multipliers).
+        last_full = alpha >= 1.0 - 1e-9 or _step_size(ws, N) <= 1e-14 * (1.0 + _size(ws, N))
     return MAX_ITER, newton, rho
 
 
@@ -845,9 +877,18 @@ def solve(A, B, b, Q, S, R, q, r, lbx, ubx, lbu, ubu, C, D, lg, ug, soft, Zs, zs
                                           lg, ug, soft, Zs, zs, ws, tol, alm_steps, rho,
                                           warm)
         code = alm_code
+    if code == SOLVED:
+        # its own test is absolute; the verdict is ours (scale-aware, §4.4): an answer that
+        # would not pass it goes to the IPM instead
+        flat_solution(ws, lbx, ubx, lg, ug, soft, Zs, zs, xi, ui, sli, sui, v, y, z, zb, N)
+        res = ocp_kkt_flat(A, B, b, Q, S, R, q, r, lbx, ubx, lbu, ubu, C, D, lg, ug, soft, Zs,
+                           zs, v, y, z, zb, xi, ui, sli, sui)
+        if not (res[0] <= tol * res[5] and res[1] <= tol * res[6] and res[2] <= tol * res[7]
+                and res[3] <= tol * res[8]):
+            code = alm_code = REFUTED
     if code != SOLVED:
         code, ipm_iters, mu = solve_ipm(A, B, b, Q, S, R, q, r, lbx, ubx, lbu, ubu, C, D,
                                         lg, ug, soft, Zs, zs, ws, tol, max_iter)
-    if code in (SOLVED, MAX_ITER, STALLED):
+    if code in (SOLVED, MAX_ITER, STALLED) and ipm_iters >= 0:
         flat_solution(ws, lbx, ubx, lg, ug, soft, Zs, zs, xi, ui, sli, sui, v, y, z, zb, N)
     return code, alm_code, newton, ipm_iters, rho, mu
