@@ -29,6 +29,8 @@ from typing import Any
 import numpy as np
 import scipy.sparse as sp
 
+from .errors import NotConvexError
+from .ocp_kkt import bound_facts, ocp_kkt_flat
 from .qp import QP, Residuals
 
 #: The layouts of the OcpQPs met so far, by sizes and soft pattern.
@@ -131,8 +133,6 @@ class OcpQP:
     @property
     def m_ineq(self) -> int:
         """Inequality rows of :meth:`to_qp` (the finite sides of the general rows)."""
-        from .ocp_kkt import bound_facts
-
         return int(bound_facts(self.lbx, self.ubx, self.lbu, self.ubu, self.lg, self.ug)[1])
 
     def structure(self) -> tuple:
@@ -142,8 +142,6 @@ class OcpQP:
     def trivially_infeasible(self) -> str | None:
         """Name the first bound that no point satisfies (``lb = +inf`` and the like),
         or None (as :meth:`nmpc_vpc.QP.trivially_infeasible`)."""
-        from .ocp_kkt import bound_facts
-
         which = bound_facts(self.lbx, self.ubx, self.lbu, self.ubu, self.lg, self.ug)[0]
         if not which:
             return None
@@ -155,8 +153,6 @@ class OcpQP:
         """Raise :class:`~nmpc_vpc.errors.NotConvexError` unless every stage's Hessian
         ``[R S; S' Q]`` (and the slacks' ``Zs``) is positive semidefinite: the convexity of
         the whole QP, whose Hessian is block diagonal by stage, in ``O(N (nx + nu)^3)``."""
-        from .errors import NotConvexError
-
         N, nx = self.N, self.nx
         H = np.zeros((N + 1, nx + self.nu, nx + self.nu))
         H[:, :nx, :nx] = self.Q
@@ -180,8 +176,6 @@ class OcpQP:
               ) -> tuple[Residuals, float]:
         """Our residuals and the objective of a point in :meth:`to_qp`'s layout and
         conventions (what ``to_qp().check`` returns, computed stage by stage, §12.3)."""
-        from .ocp_kkt import ocp_kkt_flat
-
         lay = self.layout()
         n, m_eq = int(lay["n"]), self.N * self.nx
         m_in = self.m_ineq
