@@ -239,52 +239,44 @@ class OcpQP:
         (:meth:`check_convexity`), not by a factorization of the whole Hessian."""
         if check_convexity:
             self.check_convexity()
-        N, nx, ng = self.N, self.nx, self.ng
+        N, nx = self.N, self.nx
         lay = self.layout()
         n = int(lay["n"])
-        P, qv = _Triplets(), np.zeros(n)
-        lb, ub = np.full(n, -np.inf), np.full(n, np.inf)
-        for k in range(N + 1):
-            ix = lay["x"][k]
-            P.block(ix, ix, self.Q[k])
-            qv[ix] = self.q[k]
-            lb[ix], ub[ix] = self.lbx[k], self.ubx[k]
-            if k < N:
-                iu = lay["u"][k]
-                P.block(iu, iu, self.R[k])
-                P.block(iu, ix, self.S[k])
-                P.block(ix, iu, self.S[k].T)
-                qv[iu] = self.r[k]
-                lb[iu], ub[iu] = self.lbu[k], self.ubu[k]
-        for k, i in zip(*np.nonzero(self.soft), strict=True):
-            for j in (lay["sl"][k, i], lay["su"][k, i]):
-                P.add(j, j, self.Zs[k, i])
-                qv[j] = self.zs[k, i]
-                lb[j] = 0.0
-        Aeq, beq = _Triplets(), np.zeros(N * nx)
-        for k in range(N):  # A x_k + B u_k - x_{k+1} = -b_k
-            rows = np.arange(k * nx, (k + 1) * nx)
-            Aeq.block(rows, lay["x"][k], self.A[k])
-            Aeq.block(rows, lay["u"][k], self.B[k])
-            Aeq.block(rows, lay["x"][k + 1], -np.eye(nx))
-            beq[rows] = -self.b[k]
-        G, h = _Triplets(), []
-        for k in range(N + 1):  # (the order of row_sides)
-            for i in range(ng):
-                for side, bound in ((1.0, self.ug[k, i]), (-1.0, -self.lg[k, i])):
-                    if not np.isfinite(bound):
-                        continue
-                    row = len(h)
-                    G.block([row], lay["x"][k], side * self.C[k, i][None, :])
-                    if k < N:
-                        G.block([row], lay["u"][k], side * self.D[k, i][None, :])
-                    if self.soft[k, i]:
-                        G.add(row, lay["su" if side > 0 else "sl"][k, i], -1.0)
-                    h.append(bound)
-        m = len(h)
-        return QP(P.matrix(n, n), qv, G.matrix(m, n) if m else None,
-                  np.array(h) if m else None, Aeq.matrix(N * nx, n), beq, lb, ub,
-                  check_convexity=False)
+        ix, iu, sl, su = lay["x"], lay["u"], lay["sl"], lay["su"]
+        # Every block of every stage at once (broadcast row and column indices).
+        P = _Triplets()
+        P.blocks(ix[:, :, None], ix[:, None, :], self.Q)
+        P.blocks(iu[:, :, None], iu[:, None, :], self.R)
+        P.blocks(iu[:, :, None], ix[:N, None, :], self.S)
+        P.blocks(ix[:N, :, None], iu[:, None, :], np.swapaxes(self.S, 1, 2))
+        ks, ii = np.nonzero(self.soft)
+        for slack in (sl[ks, ii], su[ks, ii]):
+            P.blocks(slack, slack, self.Zs[ks, ii])
+        qv, lb, ub = np.zeros(n), np.full(n, -np.inf), np.full(n, np.inf)
+        qv[ix], lb[ix], ub[ix] = self.q, self.lbx, self.ubx
+        qv[iu], lb[iu], ub[iu] = self.r, self.lbu, self.ubu
+        for slack in (sl[ks, ii], su[ks, ii]):
+            qv[slack], lb[slack] = self.zs[ks, ii], 0.0
+        # A x_k + B u_k - x_{k+1} = -b_k, rows k nx .. (k + 1) nx - 1
+        rows = np.arange(N * nx).reshape(N, nx)
+        Aeq = _Triplets()
+        Aeq.blocks(rows[:, :, None], ix[:N, None, :], self.A)
+        Aeq.blocks(rows[:, :, None], iu[:, None, :], self.B)
+        Aeq.blocks(rows, ix[1:], np.full((N, nx), -1.0))
+        # the finite sides of the general rows, in row_sides' order
+        kr, ir, side = self.row_sides()
+        m = kr.size
+        h = np.where(side > 0, self.ug[kr, ir], -self.lg[kr, ir])
+        G = _Triplets()
+        r = np.arange(m)
+        G.blocks(r[:, None], ix[kr], side[:, None] * self.C[kr, ir])
+        st = kr < N  # (the terminal stage has no inputs)
+        G.blocks(r[st, None], iu[kr[st]], side[st, None] * self.D[kr[st], ir[st]])
+        soft = self.soft[kr, ir]
+        G.blocks(r[soft], np.where(side[soft] > 0, su[kr[soft], ir[soft]], sl[kr[soft], ir[soft]]),
+                 np.full(int(soft.sum()), -1.0))
+        return QP(P.matrix(n, n), qv, G.matrix(m, n) if m else None, h if m else None,
+                  Aeq.matrix(N * nx, n), -self.b.reshape(-1), lb, ub, check_convexity=False)
 
     def solution_from(self, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """``(x (N + 1, nx), u (N, nu))`` of a solution vector of :meth:`to_qp`."""
@@ -293,21 +285,19 @@ class OcpQP:
 
 
 class _Triplets:
-    """Entries of a sparse matrix, gathered as (row, column, value)."""
+    """Entries of a sparse matrix, gathered as (row, column, value) arrays."""
 
     def __init__(self) -> None:
         self.rows: list[np.ndarray] = []
         self.cols: list[np.ndarray] = []
         self.vals: list[np.ndarray] = []
 
-    def add(self, i: int, j: int, v: float) -> None:
-        self.block([i], [j], np.array([[v]]))
-
-    def block(self, rows, cols, M: np.ndarray) -> None:
-        r, c = np.meshgrid(np.asarray(rows), np.asarray(cols), indexing="ij")
+    def blocks(self, rows: np.ndarray, cols: np.ndarray, values: np.ndarray) -> None:
+        """``values`` at ``(rows, cols)``, all three broadcast to one shape."""
+        r, c, v = np.broadcast_arrays(rows, cols, np.asarray(values, dtype=float))
         self.rows.append(r.ravel())
         self.cols.append(c.ravel())
-        self.vals.append(np.asarray(M, dtype=float).ravel())
+        self.vals.append(v.ravel())
 
     def matrix(self, m: int, n: int) -> sp.csc_matrix:
         if not self.rows:
