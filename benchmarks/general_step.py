@@ -40,6 +40,7 @@ from typing import Any
 import numpy as np
 
 import nmpc_vpc as nv
+from nmpc_vpc.bench.acados_env import acados_python
 from nmpc_vpc.bench.machine import machine_info
 from nmpc_vpc.bench.problem_baseline import CasadiProblemRTI
 from nmpc_vpc.bench.report import markdown_table, write_json
@@ -94,14 +95,6 @@ def _longest_run(flags: np.ndarray) -> int:
         run = run + 1 if f else 0
         best = max(best, run)
     return best
-
-
-def acados_python() -> str | None:
-    """The acados venv's Python, or None when it is not set up."""
-    proc = subprocess.run([sys.executable, str(ACADOS_SCRIPT), "--python-path"],
-                          capture_output=True, text=True)
-    path = proc.stdout.strip()
-    return path if proc.returncode == 0 and path and Path(path).exists() else None
 
 
 def run_acados(python: str, scenario: str, steps: int) -> dict[str, Any] | None:
@@ -226,7 +219,7 @@ def main() -> None:
     warnings.simplefilter("ignore", UserWarning)
     if args.setup_acados:
         subprocess.run([sys.executable, str(ACADOS_SCRIPT), "--setup"], check=True)
-    acados = None if args.no_acados else acados_python()
+    acados = None if args.no_acados else acados_python(ACADOS_SCRIPT)
     if acados is None and not args.no_acados:
         print("acados: no venv (run with --setup-acados to create it); skipped")
     out = Path(args.out)

@@ -64,6 +64,7 @@ from typing import Any
 import numpy as np
 
 import nmpc_vpc as nv
+from nmpc_vpc.bench.acados_env import acados_python
 from nmpc_vpc.bench.machine import machine_info, package_versions
 from nmpc_vpc.bench.report import markdown_table, write_json
 from nmpc_vpc.condensing import BUILD_CACHE
@@ -201,14 +202,6 @@ def set_up(problem: str, N: int, path: Path_, cache: Path | None) -> dict[str, A
 
 
 # ---------------------------------------------------------------------- acados runs
-def acados_python() -> str | None:
-    """The acados venv's Python, or None when it is not set up."""
-    proc = subprocess.run([sys.executable, str(ACADOS_SCRIPT), "--python-path"],
-                          capture_output=True, text=True)
-    path = proc.stdout.strip()
-    return path if proc.returncode == 0 and path and Path(path).exists() else None
-
-
 def run_acados(python: str, problem: str, N: int, steps: int, build_root: Path,
                reuse: bool) -> dict[str, Any]:
     """One acados closed loop (a subprocess); ``{"error": ...}`` when it fails."""
@@ -594,7 +587,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     solvers = [s for s in args.solvers.split(",") if s]
     acados = None
     if not args.no_acados:
-        acados = acados_python()
+        acados = acados_python(ACADOS_SCRIPT)
         if acados is None:
             print("acados: no venv (python benchmarks/acados_baseline.py --setup creates it); "
                   "skipped")
