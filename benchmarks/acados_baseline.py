@@ -474,6 +474,60 @@ def _unicycle_exact(x, u, dt):
     return np.array([px + v * dt * c, py + v * dt * s, th + om * dt])
 
 
+def _unicycle_loop(solver, x0, u_prev, params, W_e, N: int, K: int, dt: float):
+    """``K`` closed-loop steps of the robot (obstacles, figure 8): per step the measured
+    state and previous input into the stage-0 bounds, the stage parameters and terminal
+    weight into the solver, ``solve()``, the input read and the iterate shifted (all
+    timed), then the exact unicycle plant. Returns ``(X, U, times, status)``."""
+    import numpy as np
+
+    X, U = np.empty((K + 1, 3)), np.empty((K, 2))
+    X[0] = x0
+    times = {k: np.empty(K) for k in ("step", "set", "solve", "shift", "time_tot")}
+    status = []
+    xk = np.array(x0, dtype=float)
+    zk = np.empty(5)
+    perf = time.perf_counter
+    for j in range(K):
+        zk[:3] = xk
+        zk[3:] = u_prev
+        pj = params[j]
+        t0 = perf()
+        solver.set(0, "lbx", zk)
+        solver.set(0, "ubx", zk)
+        for k in range(N + 1):
+            solver.set(k, "p", pj[k])
+        solver.cost_set(N, "W", W_e[j])
+        t1 = perf()
+        st = solver.solve()
+        t2 = perf()
+        uk = solver.get(0, "u")
+        _shift(solver, N)
+        t3 = perf()
+        times["step"][j], times["set"][j] = t3 - t0, t1 - t0
+        times["solve"][j], times["shift"][j] = t2 - t1, t3 - t2
+        times["time_tot"][j] = solver.get_stats("time_tot")[0]
+        status.append(int(st))
+        U[j] = uk
+        u_prev = uk.copy()
+        xk = _unicycle_exact(xk, uk, dt)
+        X[j + 1] = xk
+    return X, U, times, status
+
+
+def _timing_fields(times: dict, status: list) -> dict:
+    """The result's timing entries and status counts of :func:`_unicycle_loop`."""
+    med, p95 = _stats(times["step"])
+    return {"step_time": times["step"].tolist(), "step_median": med, "step_p95": p95,
+            "first_step_time": float(times["step"][0]),
+            "set_median": _stats(times["set"])[0],
+            "solve_call_median": _stats(times["solve"])[0],
+            "shift_median": _stats(times["shift"])[0],
+            "time_tot_median": _stats(times["time_tot"])[0],
+            "time_tot": times["time_tot"].tolist(),
+            "status_counts": {str(c): status.count(c) for c in sorted(set(status))}}
+
+
 def run_obstacles(steps: int, build_dir: Path, verbose: bool = False,
                   terminal_obstacles: bool = False) -> dict:
     import casadi as ca
@@ -582,44 +636,7 @@ def run_obstacles(steps: int, build_dir: Path, verbose: bool = False,
     for k in range(N):
         solver.set(k, "u", np.ascontiguousarray(u_ref[k]))
 
-    X = np.empty((K + 1, 3))
-    U = np.empty((K, 2))
-    X[0] = x0
-    step_time = np.empty(K)
-    set_time = np.empty(K)
-    solve_time = np.empty(K)
-    shift_time = np.empty(K)
-    time_tot = np.empty(K)
-    status = []
-    xk = x0.copy()
-    zk = np.empty(5)
-    perf = time.perf_counter
-    for j in range(K):
-        zk[:3] = xk
-        zk[3:] = u_prev
-        pj = params[j]
-        t0 = perf()
-        solver.set(0, "lbx", zk)
-        solver.set(0, "ubx", zk)
-        for k in range(N + 1):
-            solver.set(k, "p", pj[k])
-        solver.cost_set(N, "W", W_e[j])
-        t1 = perf()
-        st = solver.solve()
-        t2 = perf()
-        uk = solver.get(0, "u")
-        _shift(solver, N)
-        t3 = perf()
-        step_time[j] = t3 - t0
-        set_time[j] = t1 - t0
-        solve_time[j] = t2 - t1
-        shift_time[j] = t3 - t2
-        time_tot[j] = solver.get_stats("time_tot")[0]
-        status.append(int(st))
-        U[j] = uk
-        u_prev = uk.copy()
-        xk = _unicycle_exact(xk, uk, dt)
-        X[j + 1] = xk
+    X, U, times, status = _unicycle_loop(solver, x0, u_prev, params, W_e, N, K, dt)
 
     ref = figure8(t_steps)
     pos_err = np.hypot(X[:, 0] - ref[:, 0], X[:, 1] - ref[:, 1])
@@ -632,16 +649,10 @@ def run_obstacles(steps: int, build_dir: Path, verbose: bool = False,
         run = run + 1 if s_ else 0
         longest = max(longest, run)
     after = t_steps >= 10.0
-    med, p95 = _stats(step_time)
     return {
         "problem": "obstacles", "acados_version": _acados_version(), "N": N, "dt": dt,
         "steps": K, "build_time": build_time,
-        "step_time": step_time.tolist(), "step_median": med, "step_p95": p95,
-        "first_step_time": float(step_time[0]),
-        "set_median": _stats(set_time)[0], "solve_call_median": _stats(solve_time)[0],
-        "shift_median": _stats(shift_time)[0],
-        "time_tot_median": _stats(time_tot)[0], "time_tot": time_tot.tolist(),
-        "status_counts": {str(s): status.count(s) for s in sorted(set(status))},
+        **_timing_fields(times, status),
         "clearance": clear,
         "clearance_obstacle0": clear[0], "clearance_obstacle1": clear[1],
         "rmse_position": float(np.sqrt(np.mean(pos_err**2))),
@@ -782,54 +793,15 @@ def run_figure8(steps: int, build_dir: Path, verbose: bool = False,
     for k in range(N):
         solver.set(k, "u", np.ascontiguousarray(u_ref[k]))
 
-    X = np.empty((K + 1, 3))
-    U = np.empty((K, 2))
-    X[0] = x0
-    step_time, set_time, solve_time, shift_time, time_tot = (np.empty(K) for _ in range(5))
-    status = []
-    xk = x0.copy()
-    zk = np.empty(5)
-    perf = time.perf_counter
-    for j in range(K):
-        zk[:3] = xk
-        zk[3:] = u_prev
-        pj = params[j]
-        t0 = perf()
-        solver.set(0, "lbx", zk)
-        solver.set(0, "ubx", zk)
-        for k in range(N + 1):
-            solver.set(k, "p", pj[k])
-        solver.cost_set(N, "W", W_e[j])
-        t1 = perf()
-        st = solver.solve()
-        t2 = perf()
-        uk = solver.get(0, "u")
-        _shift(solver, N)
-        t3 = perf()
-        step_time[j] = t3 - t0
-        set_time[j] = t1 - t0
-        solve_time[j] = t2 - t1
-        shift_time[j] = t3 - t2
-        time_tot[j] = solver.get_stats("time_tot")[0]
-        status.append(int(st))
-        U[j] = uk
-        u_prev = uk.copy()
-        xk = _unicycle_exact(xk, uk, dt)
-        X[j + 1] = xk
+    X, U, times, status = _unicycle_loop(solver, x0, u_prev, params, W_e, N, K, dt)
 
     ref = figure8(t_steps)
     pos_err = np.hypot(X[:, 0] - ref[:, 0], X[:, 1] - ref[:, 1])
     du = np.diff(np.vstack([np.zeros((1, 2)), U]), axis=0)
-    med, p95 = _stats(step_time)
     return {
         "problem": "figure8", "acados_version": _acados_version(), "N": N, "dt": dt,
         "steps": K, "build_time": build_time, "reused_build": LAST_BUILD_REUSED,
-        "step_time": step_time.tolist(), "step_median": med, "step_p95": p95,
-        "first_step_time": float(step_time[0]),
-        "set_median": _stats(set_time)[0], "solve_call_median": _stats(solve_time)[0],
-        "shift_median": _stats(shift_time)[0],
-        "time_tot_median": _stats(time_tot)[0], "time_tot": time_tot.tolist(),
-        "status_counts": {str(s): status.count(s) for s in sorted(set(status))},
+        **_timing_fields(times, status),
         "rmse_position": float(np.sqrt(np.mean(pos_err**2))),
         "final_position_error": float(pos_err[-1]),
         "max_increment_violation": float(np.max(np.abs(du) - du_max)),
