@@ -7,6 +7,7 @@ Mobile Robot Using Varying-Parameter Convergent Differential Neural Network".
 __version__ = "0.1.0"
 
 from . import models, notices, references, scenarios
+from .batch import BatchStepInfo, ControllerBatch
 from .controller import NMPC
 from .errors import (
     BoundsOrderError,
@@ -29,6 +30,7 @@ from .problem import Constraint, Parameters, Problem
 from .qp import QP, Residuals
 from .settings import ControllerOptions
 from .simulate import SimResult, simulate
+from .simulate_batch import simulate_batch
 from .solvers import (
     DEFAULT_SOLVER,
     Backend,
@@ -52,9 +54,11 @@ __all__ = [
     "NMPC",
     "QP",
     "Backend",
+    "BatchStepInfo",
     "Bounds",
     "BoundsOrderError",
     "Constraint",
+    "ControllerBatch",
     "ControllerOptions",
     "FileFormatError",
     "LowSuccessWarning",
@@ -90,6 +94,7 @@ __all__ = [
     "register_solver",
     "scenarios",
     "simulate",
+    "simulate_batch",
     "solve",
     "solver_info",
 ]

@@ -56,6 +56,7 @@ from .step import (
     load_step_kernel,
     unsupported_reason,
 )
+from .step.compiled import ready as kernel_ready
 from .step.parameters import StageParameters
 from .step.structured import StructuredStep
 from .tracking import tracking_problem
@@ -205,11 +206,17 @@ class NMPC:
         return reason
 
     def _use_compiled_step(self, reason: str | None) -> None:
-        self._compiled = None
+        self._drop_compiled_step()
         self.compiled_step_reason: str | None = reason
         if reason is None:  # compile (or load) the kernel and the stage now, not in a step
             load_step_kernel()
             load_stage(self.solver.name)
+
+    def _drop_compiled_step(self) -> None:
+        """Forget the compiled step (the next step sets one up), and tell the memory
+        (which a batch's kernel asks, :func:`nmpc_vpc.step.compiled.ready`)."""
+        self._compiled = None
+        self.memory.kernel_ready = 0
 
     @property
     def sqp_iters(self) -> int:
@@ -263,7 +270,7 @@ class NMPC:
         if u0 is None or u0.shape != (nu,) or not np.isfinite(u0).all():
             raise ModelError(f"u0 = {given!r}: the previous input must be {nu} finite real "
                              "numbers.")
-        self.memory.clear(u0)
+        self.memory.clear(u0)  # kernel_ready included
         self._fresh = True  # no step since the reset: w_prev is not set
         self._has_qp = False
         self.solver.reset()
@@ -349,9 +356,34 @@ class NMPC:
                 done = cs(x, t, t0)
                 if done is not None:
                     return done
-                self._compiled = None  # the QP no longer fits the stage: set it up later
+                self._drop_compiled_step()  # the QP no longer fits the stage: later
         else:
             _check_state(x)
+        return self._python(x, t, t0)
+
+    @property
+    def kernel_step(self) -> CompiledStep | None:
+        """The compiled step when this controller's next step is nothing but its kernel
+        call (None otherwise: :meth:`step` has work to do first, a first step, a plan to
+        make, stage parameters from Python callables). For running many controllers'
+        kernels together (:class:`nmpc_vpc.batch.ControllerBatch`, whose kernel asks
+        the same question, :func:`nmpc_vpc.step.compiled.ready`), each then finished
+        by :meth:`finish_kernel_step`."""
+        cs = self._compiled
+        return cs if cs is not None and kernel_ready(cs.ctx) else None
+
+    def finish_kernel_step(self, compiled: CompiledStep, code: int, x: np.ndarray,
+                           t: float, t0: float, rec: np.ndarray
+                           ) -> tuple[np.ndarray, StepInfo]:
+        """The rest of a step whose kernel ran outside :meth:`step` (the
+        :attr:`kernel_step` ``compiled``, which returned ``code`` with record ``rec`` for
+        the state ``x`` at time ``t``; ``t0``: the step's start on ``perf_counter``):
+        what :meth:`step` returns for it, the failure policy's input included."""
+        self._t_last = t
+        done = compiled.finish(code, x, t, t0, rec)
+        if done is not None:
+            return done
+        self._drop_compiled_step()  # the QP no longer fits the stage: set it up later
         return self._python(x, t, t0)
 
     def _state(self, x: Any) -> np.ndarray:
@@ -395,6 +427,8 @@ class NMPC:
         except LayoutError as exc:
             self.compiled_step_reason = str(exc)
             return None
+        if not self._dynamic:  # its kernel alone may run the next steps (kernel_step)
+            self.memory.kernel_ready = self._compiled.id
         return self._compiled
 
     @property

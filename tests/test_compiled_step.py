@@ -19,6 +19,7 @@ import nmpc_vpc.testing
 from nmpc_vpc import codegen, jit
 from nmpc_vpc.solvers import daqp_capi
 from nmpc_vpc.step import STAGES, compiled
+from nmpc_vpc.step.layout import FLAG_KERNEL, MEM_FLAGS
 
 NUMBA_INSTALLED = importlib.util.find_spec("numba") is not None
 NUMBA_WANTED = NUMBA_INSTALLED and not os.environ.get("NMPC_VPC_NO_JIT")
@@ -86,7 +87,11 @@ def _same_steps(a, b, sc, steps=40, x0=None, swap=None):
         infos.append(ia)
         x = sc.model.exact_step(x, ua, 0.1)
     assert a.fallbacks == b.fallbacks
-    np.testing.assert_allclose(a.memory.array, b.memory.array, atol=1e-10)
+    # The same memory, but for the flag naming the compiled step (the Python step has none).
+    same = np.ones(a.memory.array.size, dtype=bool)
+    same[a.memory.bounds[MEM_FLAGS] + FLAG_KERNEL] = False
+    np.testing.assert_allclose(a.memory.array[same], b.memory.array[same], atol=1e-10)
+    assert b.memory.kernel_ready == 0  # a Python step never names a compiled step
     return infos
 
 

@@ -28,6 +28,7 @@ once; the arrays it points at are owned by the :class:`CompiledStep`, the build 
 from __future__ import annotations
 
 import ctypes
+import itertools
 import math
 from time import perf_counter
 
@@ -73,10 +74,13 @@ from .core import (
 )
 from .info import RecordStepInfo, StepInfo
 from .layout import (
+    FLAG_KERNEL,
+    FLAG_PLAN,
     FLAG_WARM,
     MEM_FLAGS,
     MEM_W_PREV,
     MEMORY_BLOCKS,
+    PLAN_SHIFT,
     REC_ERROR,
     REC_SCALARS,
     REC_U,
@@ -146,13 +150,17 @@ if HAVE_NUMBA:
     # the stage: its two entry points, its context, whether it reads the warm start,
     # the warm-start buffer (x | z | z_box)
     CTX_STAGE_UPDATE, CTX_STAGE_SOLVE, CTX_STAGE, CTX_STAGE_WARM, CTX_WARM_BUF,
+    # the step's id (CompiledStep.id), its record's length
+    CTX_ID, CTX_REC_LEN,
     # block offsets of the memory, then of the record (layout.Layout.bounds)
     CTX_MEM_BOUNDS,
-) = range(32)
+) = range(34)
 CTX_REC_BOUNDS = CTX_MEM_BOUNDS + len(MEMORY_BLOCKS) + 1
 CTX_LEN = CTX_REC_BOUNDS + len(RECORD_BLOCKS) + 1
 N_BUILD_IN, N_BUILD_OUT = len(BUILD_INPUTS), len(BUILD_OUTPUTS)
 PAR_TOL = 0
+#: Ids of compiled steps (:attr:`CompiledStep.id`), never reused in a process.
+_IDS = itertools.count(1)
 
 #: Kernel return codes.
 STEP_SOLVED, STEP_NOT_SOLVED, STEP_IMPOSSIBLE, STEP_RESTRUCTURED, STEP_BAD_STATE = range(5)
@@ -162,11 +170,25 @@ STEP_SIGNATURE = "int64(int64[::1], float64[::1], float64, float64[::1])"
 
 # ---------------------------------------------------------------- the kernel
 @njit(cache=True, nogil=True)
-def _now(ctx):  # pragma: no cover - compiled
+def now(ctx):  # pragma: no cover - compiled
     """Nanoseconds of the monotonic clock (``time.perf_counter``'s)."""
     call_int_int_ptr(ctx[CTX_CLOCK], _native.CLOCK_MONOTONIC, ctx[CTX_CLOCK_BUF])
     ts = i64_array(ctx[CTX_CLOCK_BUF], 2)
     return ts[0] * 1_000_000_000 + ts[1]
+
+
+@njit(cache=True, nogil=True)
+def ready(ctx):  # pragma: no cover - compiled
+    """Whether the step of context ``ctx`` may run the controller's next step by itself:
+    the memory says this step is the controller's current one (``kernel_ready`` holds
+    its id: set when the controller set it up, cleared when it drops it or resets), and
+    a linearizing formulation has a plan to shift (else the controller makes one first).
+    """
+    mem = f64_array(ctx[CTX_MEM], ctx[CTX_MEM_LEN])
+    flags = ctx[CTX_MEM_BOUNDS + MEM_FLAGS]
+    if mem[flags + FLAG_KERNEL] != ctx[CTX_ID]:
+        return False
+    return ctx[CTX_LINEARIZE] == 0 or mem[flags + FLAG_PLAN] == PLAN_SHIFT
 
 
 @njit(cache=True, nogil=True)
@@ -209,7 +231,7 @@ def step_kernel(ctx, x, t, rec):  # pragma: no cover - compiled
         warm_given = 1
     code, it = STEP_NOT_SOLVED, 0
     for it in range(ctx[CTX_SQP]):
-        ta = _now(ctx)
+        ta = now(ctx)
         if ctx[CTX_LINEARIZE]:  # along the shifted plan, then the last iterate
             if it == 0:
                 linearization_plan(mem, mb, N, plan_x, plan_u)
@@ -222,28 +244,28 @@ def step_kernel(ctx, x, t, rec):  # pragma: no cover - compiled
         # The generated SX code has no failing operation: its status is always 0.
         call_casadi(ctx[CTX_BUILD], ctx[CTX_BUILD_ARGS], ctx[CTX_BUILD_RESULTS],
                     ctx[CTX_BUILD_IW], ctx[CTX_BUILD_W])
-        tb = _now(ctx)
+        tb = now(ctx)
         sc[RS_T_BUILD] += (tb - ta) * 1e-9
         if first_impossible(h, lb, ub)[0] >= 0:  # no decision satisfies a row: no solve
-            sc[RS_T_SOLVE] += (_now(ctx) - tb) * 1e-9
+            sc[RS_T_SOLVE] += (now(ctx) - tb) * 1e-9
             code = STEP_IMPOSSIBLE
             break
         flag = call_i64_ptr_ptr(ctx[CTX_STAGE_UPDATE], ctx[CTX_STAGE], sc.ctypes.data)
-        t1 = _now(ctx)
+        t1 = now(ctx)
         if flag == STAGE_RESTRUCTURED:
             return STEP_RESTRUCTURED
         if flag == STAGE_UPDATED:
             call_i64_ptr_ptr_i64_ptr_ptr(ctx[CTX_STAGE_SOLVE], ctx[CTX_STAGE],
                                          warm.ctypes.data, warm_given, d.ctypes.data,
                                          sc.ctypes.data)
-        tc = _now(ctx)
+        tc = now(ctx)
         if sc[RS_FOUND] != 0.0:  # our check (§4)
             pri, du, gap, sg, obj, s_pri, s_du, s_gap, s_sg = dense_kkt(
                 P, q, G, h, G[:0], q[:0], lb, ub, d, q[:0], z, z_box)
         else:
             pri, du, gap, sg, obj = math.inf, math.inf, math.inf, math.inf, math.nan
             s_pri = s_du = s_gap = s_sg = 1.0
-        td = _now(ctx)
+        td = now(ctx)
         sc[RS_PRIMAL], sc[RS_DUAL], sc[RS_GAP], sc[RS_SIGN], sc[RS_OBJECTIVE] = (
             pri, du, gap, sg, obj)
         sc[RS_S_PRIMAL], sc[RS_S_DUAL], sc[RS_S_GAP], sc[RS_S_SIGN] = s_pri, s_du, s_gap, s_sg
@@ -341,6 +363,14 @@ class CompiledStep:
         The state and time of the first step (the solver is set up on its QP; the
         stage parameters are those in the build's input).
 
+    Attributes
+    ----------
+    ctx : ndarray of int64
+        The kernel's context (the ``CTX_*`` slots).
+    id : int
+        This step's number in the process; the memory's ``kernel_ready`` flag holds it
+        while this step may run the controller's next step by itself (:func:`ready`).
+
     Raises
     ------
     SetupFailed
@@ -403,6 +433,8 @@ class CompiledStep:
         ctx[CTX_STAGE_UPDATE:CTX_WARM_BUF + 1] = [
             cls.update_callback.address, cls.solve_callback.address,
             _addr(self.stage.context), cls.uses_warm_start, _addr(self._warm)]
+        self.id = next(_IDS)
+        ctx[CTX_ID], ctx[CTX_REC_LEN] = self.id, self._rec_len
         self.ctx = ctx
 
     def _first_warm_start(self, n_held: int) -> WarmStart | None:
@@ -429,7 +461,19 @@ class CompiledStep:
         those in the build's input). None: the QP no longer fits the stage (set the
         compiled step up again; let the Python step take this one)."""
         rec = np.zeros(self._rec_len)  # what a caller keeps is never overwritten
-        code = self.kernel(self.ctx, x, t, rec)
+        return self.finish(self.kernel(self.ctx, x, t, rec), x, t, t0, rec)
+
+    @property
+    def record_length(self) -> int:
+        """Length of a step's record (what the kernel's ``rec`` argument must have)."""
+        return self._rec_len
+
+    def finish(self, code: int, x: np.ndarray, t: float, t0: float, rec: np.ndarray
+               ) -> tuple[np.ndarray, StepInfo] | None:
+        """The rest of a step after the kernel returned ``code`` with record ``rec`` (zeros
+        before the call) at the state ``x``: its input and report, or the failure
+        policy's, or None (as :meth:`__call__`). A batch of controllers
+        (:mod:`nmpc_vpc.batch`) runs the kernels together and then this, per controller."""
         if code == STEP_SOLVED:
             u = rec[:self._nu]  # the record starts with u
             return u, RecordStepInfo(t, u, None, perf_counter() - t0, self, rec)
@@ -482,5 +526,5 @@ class CompiledStep:
                                s[RS_T_SETUP], s[RS_T_QP], s[RS_T_CHECK])
 
 
-__all__ = ["STEP_SIGNATURE", "CompiledStep", "SetupFailed", "load_step_kernel",
-           "step_kernel", "unsupported_reason"]
+__all__ = ["STEP_SIGNATURE", "CompiledStep", "SetupFailed", "load_step_kernel", "now",
+           "ready", "step_kernel", "unsupported_reason"]

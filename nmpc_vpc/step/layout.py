@@ -24,9 +24,11 @@ MEMORY_BLOCKS = ("w_prev", "u_prev", "plan_x", "plan_u", "last_d", "last_z", "la
 (MEM_W_PREV, MEM_U_PREV, MEM_PLAN_X, MEM_PLAN_U, MEM_LAST_D, MEM_LAST_Z, MEM_LAST_ZB,
  MEM_FLAGS) = range(8)
 
-#: Entries of the memory's flags block.
-FLAG_NAMES = ("plan_state", "plan_age", "has_warm", "has_duals")
-FLAG_PLAN, FLAG_AGE, FLAG_WARM, FLAG_DUALS = range(4)
+#: Entries of the memory's flags block. ``kernel_ready`` is the id of the compiled step
+#: that may run the controller's next step by itself (0: none; see
+#: :func:`nmpc_vpc.step.compiled.ready`).
+FLAG_NAMES = ("plan_state", "plan_age", "has_warm", "has_duals", "kernel_ready")
+FLAG_PLAN, FLAG_AGE, FLAG_WARM, FLAG_DUALS, FLAG_KERNEL = range(5)
 #: ``plan_state``: no plan; the last successful plan (shifted by one stage to linearize
 #: the next step); a plan to use as it is (the reference's, before a first step).
 PLAN_NONE, PLAN_SHIFT, PLAN_AS_IS = 0, 1, 2

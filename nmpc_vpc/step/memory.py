@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .layout import FLAG_AGE, FLAG_DUALS, FLAG_PLAN, FLAG_WARM, memory_layout
+from .layout import FLAG_AGE, FLAG_DUALS, FLAG_KERNEL, FLAG_PLAN, FLAG_WARM, memory_layout
 
 
 class StepMemory:
@@ -59,4 +59,6 @@ class StepMemory:
     plan_age = _flag(FLAG_AGE, "Steps since the last successful plan.")
     has_warm = _flag(FLAG_WARM, "Whether last_d holds the last step's solution.")
     has_duals = _flag(FLAG_DUALS, "Whether last_z / last_zb hold its multipliers.")
+    kernel_ready = _flag(FLAG_KERNEL, "The id of the compiled step that may run the next "
+                                      "step by itself, or 0 (cleared with the memory).")
     del _flag

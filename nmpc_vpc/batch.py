@@ -1,0 +1,287 @@
+"""Batched stepping: many independent controllers stepped by one call.
+
+>>> import numpy as np, nmpc_vpc as nv
+>>> sc = nv.scenarios.paper_figure8()
+>>> batch = nv.ControllerBatch.replicate(4, sc.model, sc.reference, **sc.controller,
+...                                      solver="vpcdnn")
+>>> U, info = batch.step(np.tile(sc.x0, (4, 1)), 0.0)
+>>> U.shape, bool(info.success.all())
+((4, 2), True)
+
+A fleet of robots, Monte Carlo runs, a sweep of parameters or initial states: the
+controllers of a batch share nothing but the compiled code. Each is an ordinary
+:class:`~nmpc_vpc.NMPC` with its own memory, build buffers and solver workspace, and a
+batch step gives each the step it would take alone (the same numbers, bit for bit, and
+the same failure policy). What the batch changes is how the steps run: every controller
+whose step is its compiled kernel alone (:attr:`NMPC.kernel_step`) runs in one call of
+:func:`nmpc_vpc.step.batched.batch_kernel`, spread over the machine's cores, with no
+Python between them; the others (a first step, a plan to remake, a controller without a
+compiled step, a QP that no longer fits its solver's workspace) take their step through
+:meth:`NMPC.step` as usual. docs/nmpc.md, "Batched stepping", says more.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator, Sequence
+from dataclasses import dataclass, field
+from time import perf_counter
+from typing import Any
+
+import numpy as np
+
+from .controller import NMPC
+from .errors import ModelError
+from .step import CompiledStep, StepInfo
+from .step.batched import STEP_NOT_READY, load_batch_kernel, max_threads, run_batch
+from .step.compiled import STEP_SOLVED
+from .step.info import RecordStepInfo
+
+
+@dataclass(eq=False)
+class BatchStepInfo:
+    """What one batch step did (``B`` controllers).
+
+    Attributes
+    ----------
+    t : (B,) array
+        Each controller's time.
+    success : (B,) bool array
+        Whether each controller's QP was solved (our residual check, as
+        :attr:`StepInfo.result`); False means its failure policy chose the input.
+    batched : (B,) bool array
+        Whether the controller's step ran in the batch kernel (else through
+        :meth:`NMPC.step`: a first step, a remade plan, no compiled step).
+    step_time : (B,) array
+        Seconds of each controller's own step (its kernel's time on its thread, or its
+        :meth:`NMPC.step`).
+    wall_time : float
+        Seconds of the whole batch call.
+    threads : int
+        Threads the kernels ran on.
+    """
+
+    t: np.ndarray
+    success: np.ndarray
+    batched: np.ndarray
+    step_time: np.ndarray
+    wall_time: float
+    threads: int
+    _steps: list[CompiledStep | None] = field(repr=False)
+    _records: np.ndarray = field(repr=False)
+    _inputs: np.ndarray = field(repr=False)
+    _infos: dict[int, StepInfo] = field(repr=False)
+
+    def __len__(self) -> int:
+        return self.t.shape[0]
+
+    def __getitem__(self, b: int) -> StepInfo:
+        """Controller ``b``'s :class:`~nmpc_vpc.StepInfo` (read from its record on first
+        access, as after a step alone)."""
+        if not -len(self) <= b < len(self):
+            raise IndexError(f"controller {b} of a batch of {len(self)}")
+        b %= len(self)
+        info = self._infos.get(b)
+        if info is None:  # a solved batched step: its report is its record
+            cs = self._steps[b]
+            assert cs is not None
+            info = RecordStepInfo(float(self.t[b]), self._inputs[b], None,
+                                  float(self.step_time[b]), cs, self._records[b])
+            self._infos[b] = info
+        return info
+
+    def __iter__(self) -> Iterator[StepInfo]:
+        return (self[b] for b in range(len(self)))
+
+    @property
+    def throughput(self) -> float:
+        """Control steps per second of this call: ``B / wall_time``."""
+        return len(self) / self.wall_time if self.wall_time > 0 else float("inf")
+
+
+class ControllerBatch:
+    """``B`` independent controllers stepped by one call (see the module docstring).
+
+    Parameters
+    ----------
+    controllers : sequence of NMPC
+        The controllers, all of the same state and input sizes (they may differ in
+        anything else: problem, parameters, solver, horizon). Each keeps being an
+        ordinary controller (its :attr:`NMPC.fallbacks`, :attr:`NMPC.last_qp`, ...).
+    threads : int, optional
+        Threads for the kernels (default: numba's, the number of cores).
+
+    Raises
+    ------
+    ModelError
+        No controllers, one given twice, or sizes that differ (naming the first
+        controller that differs).
+    """
+
+    def __init__(self, controllers: Sequence[NMPC], threads: int | None = None) -> None:
+        self.controllers = list(controllers)
+        if not self.controllers:
+            raise ModelError("ControllerBatch needs at least one controller.")
+        first = self.controllers[0]
+        seen: set[int] = set()
+        for b, c in enumerate(self.controllers):
+            if not isinstance(c, NMPC):
+                raise ModelError(f"controllers[{b}] is a {type(c).__name__}, not an NMPC.")
+            if id(c) in seen:
+                raise ModelError(f"controllers[{b}] is given twice: a controller has one "
+                                 "state; make a controller per member of the batch.")
+            seen.add(id(c))
+            if (c.model.nx, c.model.nu) != (first.model.nx, first.model.nu):
+                raise ModelError(
+                    f"controllers[{b}] has nx = {c.model.nx}, nu = {c.model.nu}, and "
+                    f"controllers[0] nx = {first.model.nx}, nu = {first.model.nu}: a batch "
+                    "steps controllers of one state and input size.")
+        self.nx, self.nu = first.model.nx, first.model.nu
+        self.threads = _threads(threads)
+        B = len(self.controllers)
+        # Per controller, the compiled step the batch kernel runs (None: none yet) and
+        # its context's address (0); a controller's kernel runs only while the memory
+        # says that step is its current one (nmpc_vpc.step.compiled.ready).
+        self._steps: list[CompiledStep | None] = [None] * B
+        self._ctxs = np.zeros(B, dtype=np.int64)
+        self._rec_len = self.nu
+        self._any_compiled = False
+        for b in range(B):
+            self._refresh(b)
+        if any(c.compiled_step for c in self.controllers):
+            load_batch_kernel()  # compile (or load) now, not in a step
+
+    @classmethod
+    def replicate(cls, size: int, *args: Any, threads: int | None = None,
+                  **options: Any) -> ControllerBatch:
+        """``size`` controllers ``NMPC(*args, **options)`` (they share the build
+        function, compiled once; each has buffers of its own)."""
+        if isinstance(size, bool) or not isinstance(size, int | np.integer) or size < 1:
+            raise ModelError(f"size = {size!r}: give the number of controllers, a positive "
+                             "integer.")
+        return cls([NMPC(*args, **options) for _ in range(int(size))], threads=threads)
+
+    def __len__(self) -> int:
+        return len(self.controllers)
+
+    def __getitem__(self, b: int) -> NMPC:
+        return self.controllers[b]
+
+    def __iter__(self) -> Iterator[NMPC]:
+        return iter(self.controllers)
+
+    def reset(self, u0: Any = None) -> None:
+        """:meth:`NMPC.reset` every controller (``u0``: one input for all, or one row
+        per controller)."""
+        rows = None if u0 is None else np.asarray(u0, dtype=float)
+        if rows is not None and rows.ndim == 2 and rows.shape[0] != len(self):
+            raise ModelError(f"u0 has {rows.shape[0]} rows for {len(self)} controllers.")
+        for b, c in enumerate(self.controllers):
+            c.reset(None if rows is None else rows[b] if rows.ndim == 2 else rows)
+
+    def step(self, X: Any, t: Any) -> tuple[np.ndarray, BatchStepInfo]:
+        """One step of every controller.
+
+        Parameters
+        ----------
+        X : (B, nx) array_like
+            Each controller's measured state.
+        t : float or (B,) array_like
+            The time of the step, one for all or one per controller.
+
+        Returns
+        -------
+        U : (B, nu) ndarray
+            Each controller's input, what its :meth:`NMPC.step` would return (finite and
+            within its limits: its failure policy's input when its QP is not solved).
+        info : BatchStepInfo
+            Per controller: success, whether it ran batched, its step time; ``info[b]``
+            is its :class:`~nmpc_vpc.StepInfo`.
+
+        Raises
+        ------
+        ModelError
+            ``X`` not ``(B, nx)`` finite real numbers (naming the first bad row), or
+            ``t`` not finite.
+        """
+        start = perf_counter()
+        X = self._states(X)
+        T = self._times(t)
+        records = np.zeros((len(self), self._rec_len))
+        if self._any_compiled:
+            codes, step_time = run_batch(self._ctxs, X, T, records, self.threads)
+        else:
+            codes, step_time = np.full(len(self), STEP_NOT_READY), np.zeros(len(self))
+        steps = list(self._steps)  # the steps that wrote the records
+        solved = codes == STEP_SOLVED
+        U = records[:, :self.nu].copy()  # a record starts with its input
+        success = solved.copy()
+        infos: dict[int, StepInfo] = {}
+        for b in np.flatnonzero(~solved).tolist():  # each as its own step would
+            c, t0 = self.controllers[b], perf_counter()
+            if codes[b] == STEP_NOT_READY:  # the whole step, Python's work first
+                U[b], info = c.step(X[b].copy(), float(T[b]))
+                step_time[b] = info.total_time
+            else:
+                U[b], info = c.finish_kernel_step(steps[b], int(codes[b]), X[b].copy(),
+                                                  float(T[b]), t0 - step_time[b], records[b])
+                step_time[b] += perf_counter() - t0
+            infos[b] = info
+            success[b] = info.result is not None and info.result.success
+            self._refresh(b)
+        return U, BatchStepInfo(T, success, codes != STEP_NOT_READY, step_time,
+                                perf_counter() - start, self.threads, steps, records, U,
+                                infos)
+
+    def _refresh(self, b: int) -> None:
+        """Take controller ``b``'s current compiled step into the batch (after a step
+        through Python, which may have set one up or dropped it)."""
+        cs = self.controllers[b].kernel_step
+        if cs is None or cs is self._steps[b]:
+            return
+        self._steps[b] = cs  # keeps its context alive while the batch points at it
+        self._ctxs[b] = cs.ctx.ctypes.data
+        self._rec_len = max(self._rec_len, cs.record_length)
+        self._any_compiled = True
+
+    def _states(self, X: Any) -> np.ndarray:
+        B, nx = len(self), self.nx
+        if np.iscomplexobj(X):
+            raise ModelError("X is complex: each row is a state of real numbers.")
+        try:
+            arr = np.array(X, dtype=float, order="C")
+        except (TypeError, ValueError) as exc:
+            raise ModelError(f"X: give a ({B}, {nx}) array of states.") from exc
+        if arr.shape != (B, nx):
+            raise ModelError(f"X has shape {arr.shape}; a batch of {B} controllers with "
+                             f"{nx} states takes ({B}, {nx}).")
+        bad = np.flatnonzero(~np.isfinite(arr).all(axis=1))
+        if bad.size:
+            raise ModelError(f"X[{bad[0]}] = {arr[bad[0]]!r}: every state must be finite "
+                             f"({bad.size} row(s) are not).")
+        return arr
+
+    def _times(self, t: Any) -> np.ndarray:
+        try:
+            T = np.broadcast_to(np.asarray(t, dtype=float), (len(self),)).copy()
+        except (TypeError, ValueError) as exc:
+            raise ModelError(f"t = {t!r}: give one time, or one per controller "
+                             f"({len(self)}).") from exc
+        if not np.isfinite(T).all():
+            raise ModelError(f"t[{np.flatnonzero(~np.isfinite(T))[0]}] is not finite.")
+        return T
+
+
+def _threads(threads: int | None) -> int:
+    available = max_threads()
+    if threads is None:
+        return available
+    if isinstance(threads, bool) or not isinstance(threads, int | np.integer) or threads < 1:
+        raise ModelError(f"threads = {threads!r}: give a positive integer (at most "
+                         f"{available} here).")
+    if threads > available:
+        raise ModelError(f"threads = {threads}: numba has {available} here "
+                         "(NUMBA_NUM_THREADS sets it).")
+    return int(threads)
+
+
+__all__ = ["BatchStepInfo", "ControllerBatch"]
