@@ -161,9 +161,12 @@ def test_warm_start_from_an_edited_previous_result(name):
     if prev.z_box is not None:
         prev.z_box[:] = 0.0
     res = s.solve(qps[1], warm_start=prev)
-    cold = nv.solve(qps[1], name, tol=TOL)
+    zeros = nv.WarmStart(np.zeros_like(prev.x), None, np.zeros_like(prev.z),
+                         None if prev.z_box is None else np.zeros_like(prev.z_box))
+    given = nv.solve(qps[1], name, tol=TOL, warm_start=zeros)
     assert res.success
-    assert res.iterations == cold.iterations  # zeros: the cold start exactly
+    assert res.iterations == given.iterations  # the edited arrays: zeros, exactly
+    np.testing.assert_array_equal(res.x, given.x)
 
 
 # --------------------------------------------------------------------------- paper variants

@@ -284,6 +284,8 @@ class VPCDNN:
             if warm.shape[0] != 0 and par[K.P_RESUME] != 0.0:
                 sc[K.S_TAU] = K.full_step_tau(gcode, par[K.P_LAMBDA0], par[K.P_KAPPA],
                                               par[K.P_EXPONENT], hstep)
+        floor_start = (warm.shape[0] != 0 and par[K.P_RESUME] != 0.0
+                       and par[K.P_WARM_FLOOR] != 0.0)
         tau, mu_k = sc[K.S_TAU], sc[K.S_MU]
         e, s, ida, db, Pd = self._eval(p, mu_k)
         evaluated_new = k0 == 0
@@ -293,7 +295,10 @@ class VPCDNN:
                 if adaptive:
                     emax = float(np.max(np.abs(e), initial=0.0))
                     cand = K.THETA * emax * emax
-                    new = max(mu, cand) if k == 0 else max(mu, min(mu_k, cand))
+                    if k == 0 and sc[K.S_RESMOOTHED] == 0.0:
+                        new = mu if floor_start else max(mu, cand)
+                    else:
+                        new = max(mu, min(mu_k, cand))
                     if new != mu_k:
                         mu_k = new
                         phi, ida, db = fischer_burmeister(p[n:n + mt], s, mu_k)
@@ -325,6 +330,13 @@ class VPCDNN:
                             break
                     t *= 0.5
                 if not accepted:
+                    if adaptive and mu_k <= mu and sc[K.S_RESMOOTHED] == 0.0:
+                        sc[K.S_RESMOOTHED] = 1.0  # smooth again from here, once
+                        emax = float(np.max(np.abs(e), initial=0.0))
+                        mu_k = max(mu, K.THETA * emax * emax)
+                        e, s, ida, db, Pd = self._eval(p, mu_k)
+                        evaluated_new = True
+                        continue
                     code = K.STALLED
                     break
                 p[:] = pt

@@ -97,6 +97,10 @@ class VPCDNNBackend(NeuralBackend):
         "smoothing": choice("adaptive", ("adaptive", "fixed"),
                             "mu continuation max(mu, min(mu_prev, 0.1 ||e||_inf^2)), or "
                             "mu fixed (§7.6)"),
+        "warm_smoothing": choice("floor", ("floor", "continuation"),
+                                 "a resumed warm start begins at mu itself (and smooths "
+                                 "again, once, if it stalls there), or begins the "
+                                 "continuation as a cold start does (§7.6)"),
         "activation": choice("linear", tuple(ACTIVATIONS),
                              "F of e' = -lambda F(e); power-sigmoid: e^3 outside [-1, 1]"),
         "backtrack": Option(True, boolean, "True or False",
@@ -118,6 +122,7 @@ class VPCDNNBackend(NeuralBackend):
         par[K.P_BACKTRACK] = float(s["backtrack"])
         par[K.P_ADAPTIVE] = float(s["smoothing"] == "adaptive")
         par[K.P_RESUME] = float(s["resume"])
+        par[K.P_WARM_FLOOR] = float(s["warm_smoothing"] == "floor")
         self.par = par
         mg, nu, nl = pk.gidx.size, pk.uidx.size, pk.lidx.size
         self.nv = pk.n + mg + nu + nl + pk.pe

@@ -34,9 +34,11 @@ from .core import (
     P_MU,
     P_RESUME,
     P_TOL,
+    P_WARM_FLOOR,
     RUNNING,
     S_BEST_K,
     S_MU,
+    S_RESMOOTHED,
     S_TAU,
     STALLED,
     THETA,
@@ -313,6 +315,9 @@ def vpcdnn_run(data, ints, buf, warm, rec, ctl):
         if warm.shape[0] != 0 and par[P_RESUME] != 0.0:
             sc[S_TAU] = full_step_tau(int(par[P_GAIN]), par[P_LAMBDA0], par[P_KAPPA],
                                       par[P_EXPONENT], hstep)
+    # A warm start near the solution starts its smoothing at the floor (§7.6): Newton on
+    # the unsmoothed map converges at once where the active set is right.
+    floor_start = warm.shape[0] != 0 and par[P_RESUME] != 0.0 and par[P_WARM_FLOOR] != 0.0
     tau = sc[S_TAU]
     mu_k = sc[S_MU]
     # One loop evaluates every point, so that the error evaluation is compiled once:
@@ -337,6 +342,16 @@ def vpcdnn_run(data, ints, buf, warm, rec, ctl):
                                > psi0 - ARMIJO * t * alpha * slope):
                 halvings += 1  # Armijo backtracking on ||Phi||
                 if halvings == MAX_HALVINGS:
+                    if adaptive and mu_k <= mu and sc[S_RESMOOTHED] == 0.0:
+                        # Stalled at a kink of the unsmoothed map: smooth again from
+                        # here, once per solve (§7.6).
+                        sc[S_RESMOOTHED] = 1.0
+                        now = norms(e)[1]  # at p, as last evaluated
+                        mu_k = max(mu, THETA * now * now)
+                        copy_into(pt, p)
+                        stepping = False
+                        fresh = True  # evaluate p again, then test and step as usual
+                        continue
                     code = STALLED
                     break
                 t *= 0.5
@@ -355,7 +370,10 @@ def vpcdnn_run(data, ints, buf, warm, rec, ctl):
         if stepping or fresh:
             if adaptive:  # smoothing continuation, at the point just reached
                 cand = THETA * emax * emax
-                new = max(mu, cand) if k == 0 else max(mu, min(mu_k, cand))
+                if k == 0 and sc[S_RESMOOTHED] == 0.0:
+                    new = mu if floor_start else max(mu, cand)
+                else:
+                    new = max(mu, min(mu_k, cand))
                 if new != mu_k:
                     mu_k = new
                     _fb_rows(p[n:n + mt], s, mu_k, e[n:n + mt], iDa, Db)
