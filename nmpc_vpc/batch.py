@@ -36,6 +36,9 @@ from .step.batched import STEP_NOT_READY, load_batch_kernel, max_threads, run_ba
 from .step.compiled import STEP_SOLVED
 from .step.info import RecordStepInfo
 
+#: Controllers per thread, at least, when the batch chooses its threads.
+PER_THREAD = 64
+
 
 @dataclass(eq=False)
 class BatchStepInfo:
@@ -108,7 +111,9 @@ class ControllerBatch:
         anything else: problem, parameters, solver, horizon). Each keeps being an
         ordinary controller (its :attr:`NMPC.fallbacks`, :attr:`NMPC.last_qp`, ...).
     threads : int, optional
-        Threads for the kernels (default: numba's, the number of cores).
+        Threads for the kernels. Default: one per :data:`PER_THREAD` controllers, at
+        most numba's (the number of cores): waking a thread costs more than a few
+        controllers' steps, and much more on a loaded machine.
 
     Raises
     ------
@@ -136,8 +141,9 @@ class ControllerBatch:
                     f"controllers[0] nx = {first.model.nx}, nu = {first.model.nu}: a batch "
                     "steps controllers of one state and input size.")
         self.nx, self.nu = first.model.nx, first.model.nu
-        self.threads = _threads(threads)
         B = len(self.controllers)
+        self.threads = threads if threads is not None else min(max_threads(),
+                                                                 max(1, B // PER_THREAD))
         # Per controller, the compiled step the batch kernel runs (None: none yet) and
         # its context's address (0); a controller's kernel runs only while the memory
         # says that step is its current one (nmpc_vpc.step.compiled.ready).
@@ -159,6 +165,15 @@ class ControllerBatch:
             raise ModelError(f"size = {size!r}: give the number of controllers, a positive "
                              "integer.")
         return cls([NMPC(*args, **options) for _ in range(int(size))], threads=threads)
+
+    @property
+    def threads(self) -> int:
+        """Threads the kernels run on (settable: a positive integer, at most numba's)."""
+        return self._threads
+
+    @threads.setter
+    def threads(self, value: int) -> None:
+        self._threads = _threads(value)
 
     def __len__(self) -> int:
         return len(self.controllers)
@@ -271,10 +286,8 @@ class ControllerBatch:
         return T
 
 
-def _threads(threads: int | None) -> int:
+def _threads(threads: int) -> int:
     available = max_threads()
-    if threads is None:
-        return available
     if isinstance(threads, bool) or not isinstance(threads, int | np.integer) or threads < 1:
         raise ModelError(f"threads = {threads!r}: give a positive integer (at most "
                          f"{available} here).")
@@ -284,4 +297,4 @@ def _threads(threads: int | None) -> int:
     return int(threads)
 
 
-__all__ = ["BatchStepInfo", "ControllerBatch"]
+__all__ = ["PER_THREAD", "BatchStepInfo", "ControllerBatch"]

@@ -217,3 +217,18 @@ def test_simulate_batch_bad_input():
         nv.simulate_batch(SC, controllers=[_make()], solver="daqp")
     with pytest.raises(nv.ModelError, match=r"x0 = .*give 3 finite numbers"):
         nv.simulate_batch(SC, x0=np.zeros((2, 4)))
+
+
+def test_threads_default_and_setting():
+    from nmpc_vpc.batch import PER_THREAD
+    from nmpc_vpc.step.batched import max_threads
+
+    small = nv.ControllerBatch([_make() for _ in range(3)])
+    assert small.threads == 1  # waking a thread costs more than three steps
+    assert PER_THREAD * max_threads() > 3
+    small.threads = max_threads()
+    assert small.threads == max_threads()
+    with pytest.raises(nv.ModelError, match="threads = 99"):
+        small.threads = 99
+    with pytest.raises(nv.ModelError, match="threads = True"):
+        small.threads = True

@@ -260,3 +260,17 @@ def save_figure(fig: Figure, path: Path) -> Path:
     """Write a PNG."""
     fig.savefig(path)
     return path
+
+
+def update_marked_section(path: Path, name: str, md: str, heading: str = "") -> None:
+    """Replace the text between ``<!-- name:begin -->`` and ``<!-- name:end -->`` in the
+    file ``path`` with ``md``; without the markers, append them under ``## heading``."""
+    begin, end = f"<!-- {name}:begin -->", f"<!-- {name}:end -->"
+    body = path.read_text()
+    block = f"{begin}\n{md}\n{end}"
+    if begin in body and end in body:
+        start, stop = body.index(begin), body.index(end) + len(end)
+        body = body[:start] + block + body[stop:]
+    else:
+        body = body.rstrip("\n") + f"\n\n## {heading or name}\n\n{block}\n"
+    path.write_text(body)
