@@ -22,6 +22,7 @@ update keeps the previous active set: the warm start of a stateful DAQP.
 from __future__ import annotations
 
 import ctypes
+import functools
 from typing import Any
 
 import numpy as np
@@ -94,6 +95,7 @@ class Workspace(ctypes.Structure):
                 ("rho_us", _P), ("w_ls", _P), ("w_us", _P), ("state", _I)]
 
 
+@functools.cache
 def _library() -> ctypes.CDLL:
     import daqp
 
@@ -110,11 +112,18 @@ def _library() -> ctypes.CDLL:
     return lib
 
 
-def check_version() -> None:
-    """Raise :class:`LayoutError` unless the installed DAQP has the mirrored layout."""
+@functools.cache
+def installed_version() -> str:
+    """The installed DAQP's version, read once per process (reading the package metadata
+    costs about 0.3 ms: every cold solve paid it three times)."""
     from importlib.metadata import version
 
-    v = version("daqp")
+    return version("daqp")
+
+
+def check_version() -> None:
+    """Raise :class:`LayoutError` unless the installed DAQP has the mirrored layout."""
+    v = installed_version()
     if not v.startswith(SUPPORTED_VERSIONS):
         raise LayoutError(f"daqp {v}: the C-structure mirror is DAQP "
                           f"{', '.join(s + 'x' for s in SUPPORTED_VERSIONS)}'s")
