@@ -22,6 +22,7 @@ compiled step, a QP that no longer fits its solver's workspace) take their step 
 
 from __future__ import annotations
 
+import math
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
 from time import perf_counter
@@ -260,6 +261,9 @@ class ControllerBatch:
 
     def _states(self, X: Any) -> np.ndarray:
         B, nx = len(self), self.nx
+        if (type(X) is np.ndarray and X.dtype == np.float64 and X.shape == (B, nx)
+                and X.flags.c_contiguous and np.isfinite(X).all()):
+            return X  # what a loop passes: read as it is (no step writes it)
         if np.iscomplexobj(X):
             raise ModelError("X is complex: each row is a state of real numbers.")
         try:
@@ -276,6 +280,8 @@ class ControllerBatch:
         return arr
 
     def _times(self, t: Any) -> np.ndarray:
+        if type(t) is float and math.isfinite(t):
+            return np.full(len(self), t)
         try:
             T = np.broadcast_to(np.asarray(t, dtype=float), (len(self),)).copy()
         except (TypeError, ValueError) as exc:

@@ -162,13 +162,18 @@ def test_demo_quick(tmp_path, capsys):
     first_run = next(i for i, line in enumerate(out) if line.strip().startswith("paper-"))
     assert out[first_run - 1].split()[:3] == ["scenario", "formulation", "solver"]
     assert "| paper claim | measured here | verdict | corrected alternative |" in out
-    # One definition and one number for the efficiency claim, with a verdict.
+    # The efficiency claim three ways (per step, cold, batched): one definition and one
+    # number each, with a verdict.
     claims = json.loads((tmp_path / "results.json").read_text())["claims"]
     eff = [c for c in claims if "more efficient" in c["claim"]]
-    assert len(eff) == 1 and eff[0]["verdict"].startswith(("holds", "does not hold",
-                                                           "undecided", "not measured"))
-    assert math.isfinite(eff[0]["ratio"]) and eff[0]["definition"] in report
-    assert report.count("more efficient") == 1
+    assert [c["claim"].split(": ")[-1] for c in eff] == [
+        "per control step", "cold solves", "many controllers (batched)"]
+    for c in eff:
+        assert c["verdict"].startswith(("holds", "does not hold", "undecided",
+                                        "not measured"))
+        assert math.isfinite(c["ratio"]) and c["definition"] in report
+    assert report.count("more efficient") == 3
+    assert "inputs equal to each controller alone: yes" in eff[2]["measured"]
     # "never", not nan or "-", for a tube never reached; units in the headers.
     assert "| never |" in report and "| nan |" not in report
     assert "settles in 1 cm at [s]" in report and "setup [ms]" in report

@@ -33,6 +33,7 @@ from ..plots import (
 from ..scenarios import paper_circle, paper_figure8, sinusoid_bicycle
 from ..simulate import SimResult, simulate
 from ..solvers import available_solvers, solver_info
+from .efficiency import TIE, batched_claim, cold_claim, efficiency_claim
 from .machine import machine_info, machine_markdown
 from .report import markdown_table, num, us, when, write_csv, write_json
 
@@ -47,9 +48,6 @@ ROW_KEYS = ("scenario", "formulation", "solver", "variant", "compiled_step",
 #: The console's line per run: its columns and their widths.
 CONSOLE = (("scenario", 22), ("formulation", 11), ("solver", 13), ("variant", 8),
            ("QPs solved", 10), ("RMSE [m]", 8), ("wall [s]", 8))
-#: Ratios of step times within this of 1 do not tell two solvers apart (one run, one
-#: machine: its noise).
-TIE = 0.1
 
 
 def _save(fig, path: Path) -> Path:
@@ -68,43 +66,6 @@ def _row(res: SimResult, variant: str) -> dict[str, Any]:
 
 def _console(*cells: Any) -> str:
     return "  " + " ".join(f"{c!s:{w}s}" for c, (_, w) in zip(cells, CONSOLE, strict=True))
-
-
-def _step_kind(res: SimResult) -> str:
-    return "compiled" if res.meta.get("compiled_step") else "Python"
-
-
-#: What the efficiency claim is measured as (one definition, for the demo and notebook 1).
-EFFICIENCY = ("the median time of a whole control step after the first (QP build, solve, "
-              "our KKT check, plan), the corrected VPCDNN against DAQP on the same closed "
-              "loop, both through the same step")
-
-
-def efficiency_claim(neural: SimResult, exact: SimResult) -> dict[str, Any]:
-    """The paper's "VPCDNN is more efficient than traditional numerical methods", as one
-    number and a verdict: :data:`EFFICIENCY`, the ratio ``neural / exact`` of the median
-    step times (below 1: the network is faster; within :data:`TIE` of 1: a tie)."""
-    a, b = neural.metrics.step_time_median, exact.metrics.step_time_median
-    ratio = a / b if b > 0 else math.nan
-    keys = ("scenario", "formulation", "horizon", "compiled_step")
-    differ = [k for k in keys if neural.meta.get(k) != exact.meta.get(k)]
-    ns, es = neural.meta["solver"], exact.meta["solver"]
-    m = neural.meta
-    measured = (f"median control step {us(a)} us ({ns}) vs {us(b)} us ({es}): ratio "
-                f"{ratio:.2f} ({_step_kind(neural)} step, {m.get('scenario')}, "
-                f"{m.get('formulation')} QP, N = {m.get('horizon')})")
-    if differ:
-        verdict = f"not measured: the runs differ in {', '.join(differ)}"
-    elif ratio < 1 - TIE:
-        verdict = f"holds: {ns} takes {ratio:.2f} of {es}'s time ({1 / ratio:.1f}x faster)"
-    elif ratio > 1 + TIE:
-        verdict = f"does not hold: {es} is {ratio:.1f}x faster"
-    else:
-        verdict = f"undecided: within {TIE:.0%} of each other"
-    return {"claim": "VPCDNN is more efficient than traditional numerical methods",
-            "measured": measured, "verdict": verdict, "ratio": ratio,
-            "definition": EFFICIENCY,
-            "alternative": "benchmarks/README.md: every solver, both steps, N = 3 and 20"}
 
 
 def w_rank() -> tuple[int, int]:
@@ -190,6 +151,12 @@ def run_demo(out: Path, quick: bool = False, command: str = "nmpc-vpc demo",
 
     rows = [_row(r, key[3]) for key, r in runs.items()]
     claims = _claims(runs, circle.name, fig8.name, tuned.name, neural)
+    if neural != "daqp":  # the efficiency claim, cold and batched (bench/efficiency.py)
+        echo("Efficiency, cold solves and many controllers:")
+        claims.append(cold_claim(count=20 if quick else 60, repeat=1 if quick else 3))
+        claims.append(batched_claim(size=16 if quick else 128, steps=5 if quick else 20))
+        for c in claims[-2:]:
+            echo(f"  {c['measured']}")
     machine = machine_info()
     write_json({"machine": machine, "command": command, "quick": quick, "rows": rows,
                 "claims": claims}, out / "results.json")
@@ -263,7 +230,8 @@ def _claims(runs, circle: str, fig8: str, tuned: str, neural: str) -> list[dict[
                         f"{num(v.rmse_position, '.4f')} vs {num(g.rmse_position, '.4f')} m)",
             "verdict": "holds (the corrected networks)" if faster else "does not hold",
             "alternative": "both networks as printed fail (0 % solved)"})
-    # One definition (EFFICIENCY), one pair of runs: the compiled step where both ran it.
+    # One definition (efficiency.EFFICIENCY), one pair of runs: the compiled step where
+    # both ran it.
     pair = [runs.get((fig8, "paper", s, "compiled")) for s in (neural, "daqp")]
     if None in pair:
         pair = [runs.get((fig8, "paper", s, "paper")) for s in (neural, "daqp")]
@@ -302,7 +270,7 @@ def _report(rows, claims, figures, out: Path, machine, command, quick, seconds) 
                "solve [us]": METRIC_INFO["solve_time_median"][1],
                "step [us]": METRIC_INFO["step_time_median"][1],
                "setup [ms]": METRIC_INFO["setup_time"][1]}
-    efficiency = next((c for c in claims if "definition" in c), None)
+    measured_as = [c for c in claims if "definition" in c]
     parts = [
         "# nmpc-vpc: the paper reproduced", "",
         f"Command: `{command}`{' (quick settings)' if quick else ''}; ran in {seconds:.0f} s.",
@@ -312,9 +280,11 @@ def _report(rows, claims, figures, out: Path, machine, command, quick, seconds) 
         "## Paper claims", "",
         markdown_table([[c["claim"], c["measured"], c["verdict"], c["alternative"]]
                         for c in claims], CLAIMS_HEADER), ""]
-    if efficiency is not None:
-        parts += [f"Efficiency is measured as {efficiency['definition']}; within "
-                  f"{TIE:.0%} the verdict is undecided (one run on one machine).", ""]
+    if measured_as:
+        parts += ["Efficiency is measured as:", ""]
+        parts += [f"- {c['claim'].split(': ')[-1]}: {c['definition']};" for c in measured_as]
+        parts += ["", f"within {TIE:.0%} of each other the verdict is undecided (one run on "
+                  "one machine).", ""]
     parts += ["## Runs", "", markdown_table(table, header), "", "Columns:", ""]
     parts += [f"- {k}: {v}" for k, v in columns.items()]
     parts += ["", "## Figures", ""]

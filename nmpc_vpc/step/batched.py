@@ -86,14 +86,20 @@ BATCH_SIGNATURE = ("int64(int64[::1], float64[:, ::1], float64[::1], float64[:, 
                    "int64[::1], float64[::1])")
 
 
+_LOADED: list = []  # the compiled batch kernel, once loaded (a dispatcher's
+# ``signatures`` costs about 10 us to read: not per step)
+
+
 def load_batch_kernel():
     """The batch kernel, compiled (or loaded from numba's disk cache) now: about 20 s on
     the first use on a machine, well under a second from the cache."""
-    load_step_kernel()
-    if not batch_kernel.signatures:
-        batch_kernel.compile(BATCH_SIGNATURE)
-        batch_kernel.disable_compile()
-    return batch_kernel
+    if not _LOADED:
+        load_step_kernel()
+        if not batch_kernel.signatures:
+            batch_kernel.compile(BATCH_SIGNATURE)
+            batch_kernel.disable_compile()
+        _LOADED.append(batch_kernel)
+    return _LOADED[0]
 
 
 def run_batch(ctxs: np.ndarray, X: np.ndarray, t: np.ndarray, recs: np.ndarray,
@@ -103,7 +109,10 @@ def run_batch(ctxs: np.ndarray, X: np.ndarray, t: np.ndarray, recs: np.ndarray,
     kernel = load_batch_kernel()
     codes = np.empty(ctxs.shape[0], dtype=np.int64)
     seconds = np.zeros(ctxs.shape[0])
-    before = get_num_threads()
+    before = get_num_threads()  # numba's count for this thread: restored after the call
+    if before == threads:
+        kernel(ctxs, X, t, recs, codes, seconds)
+        return codes, seconds
     set_num_threads(threads)
     try:
         kernel(ctxs, X, t, recs, codes, seconds)

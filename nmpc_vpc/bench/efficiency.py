@@ -1,0 +1,167 @@
+"""The paper's efficiency claim, measured three ways, each with a verdict.
+
+The paper ends on "VPCDNN is more efficient than traditional numerical methods". What
+that can mean, and how each is measured here (the corrected network ``vpcdnn`` against
+DAQP, the fastest classical back-end we have):
+
+- **per step** (:func:`efficiency_claim`): :data:`EFFICIENCY`, on the same closed loop;
+- **cold** (:func:`cold_claim`): one ``nv.solve`` per QP with no warm start and a fresh
+  workspace, the median whole call, on QPs of the paper's shape the loop never saw
+  (:func:`nmpc_vpc.testing.paper_qp_sequence`);
+- **batched** (:func:`batched_claim`): control steps per second of ``B`` controllers,
+  ``vpcdnn`` stepped together by :class:`~nmpc_vpc.ControllerBatch` against DAQP stepped
+  one controller at a time, each the compiled step.
+
+Each returns a row of the demo's claims table (``claim``, ``measured``, ``verdict``,
+``ratio``, ``definition``, ``alternative``); a ratio within :data:`TIE` of 1 is a tie.
+"""
+
+from __future__ import annotations
+
+import math
+from time import perf_counter
+from typing import Any
+
+import numpy as np
+
+from ..simulate import SimResult
+from .report import us
+
+#: Ratios within this of 1 do not tell two solvers apart (one run, one machine).
+TIE = 0.1
+#: The claim, as the paper states it.
+CLAIM = "VPCDNN is more efficient than traditional numerical methods"
+#: What the per-step claim is measured as (one definition, for the demo and notebook 1).
+EFFICIENCY = ("the median time of a whole control step after the first (QP build, solve, "
+              "our KKT check, plan), the corrected VPCDNN against DAQP on the same closed "
+              "loop, both through the same step")
+COLD = ("the median time of a whole cold nv.solve (workspace set-up, solve, our KKT check), "
+        "no warm start, on QPs of the paper's shape not seen by the loop")
+BATCHED = ("control steps per second of B controllers of the figure 8, vpcdnn stepped "
+           "together (nv.ControllerBatch, every core) against DAQP stepped one controller "
+           "at a time (the compiled step, from Python)")
+
+
+def verdict(ratio: float, neural: str, exact: str) -> str:
+    """The verdict on ``ratio = neural's time / exact's time`` (below 1: the network is
+    faster)."""
+    if not math.isfinite(ratio):
+        return "not measured"
+    if ratio < 1 - TIE:
+        return f"holds: {neural} takes {ratio:.2f} of {exact}'s time ({1 / ratio:.1f}x faster)"
+    if ratio > 1 + TIE:
+        return f"does not hold: {exact} is {ratio:.1f}x faster"
+    return f"undecided: within {TIE:.0%} of each other"
+
+
+def _step_kind(res: SimResult) -> str:
+    return "compiled" if res.meta.get("compiled_step") else "Python"
+
+
+def efficiency_claim(neural: SimResult, exact: SimResult) -> dict[str, Any]:
+    """Per step: :data:`EFFICIENCY`, the ratio ``neural / exact`` of the median step
+    times of two runs of the same loop."""
+    a, b = neural.metrics.step_time_median, exact.metrics.step_time_median
+    ratio = a / b if b > 0 else math.nan
+    keys = ("scenario", "formulation", "horizon", "compiled_step")
+    differ = [k for k in keys if neural.meta.get(k) != exact.meta.get(k)]
+    ns, es = neural.meta["solver"], exact.meta["solver"]
+    m = neural.meta
+    measured = (f"median control step {us(a)} us ({ns}) vs {us(b)} us ({es}): ratio "
+                f"{ratio:.2f} ({_step_kind(neural)} step, {m.get('scenario')}, "
+                f"{m.get('formulation')} QP, N = {m.get('horizon')})")
+    text = (f"not measured: the runs differ in {', '.join(differ)}" if differ
+            else verdict(ratio, ns, es))
+    return {"claim": f"{CLAIM}: per control step", "measured": measured, "verdict": text,
+            "ratio": ratio, "definition": EFFICIENCY,
+            "alternative": "benchmarks/README.md: every solver, both steps, N = 3 and 20"}
+
+
+def cold_claim(count: int = 60, repeat: int = 3, seed: int = 11, neural: str = "vpcdnn",
+               exact: str = "daqp") -> dict[str, Any]:
+    """Cold: :data:`COLD`, ``count`` QPs of ``paper_qp_sequence(seed=seed)``, each solver
+    ``repeat`` times, round-robin; the ratio of the medians, and the QPs each solved."""
+    import nmpc_vpc as nv
+    from nmpc_vpc.testing import paper_qp_sequence
+
+    qps = paper_qp_sequence(count, seed=seed)
+    times: dict[str, list[float]] = {neural: [], exact: []}
+    solved: dict[str, list[bool]] = {neural: [], exact: []}
+    steps: dict[str, list[int]] = {neural: [], exact: []}
+    for name in times:  # warm-up: kernels loaded, libraries opened
+        nv.solve(qps[0], name)
+    for _ in range(repeat):
+        for qp in qps:
+            for name in times:
+                t0 = perf_counter()
+                r = nv.solve(qp, name)
+                times[name].append(perf_counter() - t0)
+                solved[name].append(r.success)
+                steps[name].append(r.iterations)
+    a, b = float(np.median(times[neural])), float(np.median(times[exact]))
+    ratio = a / b
+    measured = (f"median cold nv.solve {us(a)} us ({neural}, {np.median(steps[neural]):.0f} "
+                f"network steps) vs {us(b)} us ({exact}, {np.median(steps[exact]):.0f} "
+                f"iterations): ratio {ratio:.2f}; solved {np.mean(solved[neural]):.0%} and "
+                f"{np.mean(solved[exact]):.0%} of {count} QPs x {repeat}")
+    return {"claim": f"{CLAIM}: cold solves", "measured": measured,
+            "verdict": verdict(ratio, neural, exact), "ratio": ratio, "definition": COLD,
+            "alternative": "benchmarks/neural_bench.py: random QPs too, every solver"}
+
+
+def batched_claim(size: int = 128, steps: int = 20, horizon: int = 3, seed: int = 0,
+                  neural: str = "vpcdnn", exact: str = "daqp") -> dict[str, Any]:
+    """Batched: :data:`BATCHED`, ``size`` controllers of the figure 8 (the paper's
+    formulation and weights, ``horizon``) for ``steps`` steps from seeded initial states;
+    the ratio of the times per control step (the first step, which sets the controllers
+    up, left out), and whether the batch gave every controller its own step's input."""
+    import nmpc_vpc as nv
+    from nmpc_vpc.scenarios import paper_figure8
+
+    sc = paper_figure8()
+    options = {**sc.controller, "horizon": horizon}
+    rng = np.random.default_rng(seed)
+    X0 = np.asarray(sc.x0, float) + rng.standard_normal((size, 3)) * [0.05, 0.05, 0.1]
+    together = nv.ControllerBatch.replicate(size, sc.model, sc.reference, **options,
+                                            solver=neural)
+    twins = nv.ControllerBatch.replicate(size, sc.model, sc.reference, **options,
+                                         solver=neural)
+    alone = nv.ControllerBatch.replicate(size, sc.model, sc.reference, **options,
+                                         solver=exact)
+    compiled = all(c.compiled_step for c in [*together, *alone])
+
+    def loop(step) -> tuple[float, np.ndarray]:
+        X, walls, inputs = X0.copy(), [], []
+        for k in range(steps):
+            t0 = perf_counter()
+            U = step(X, k * sc.dt)
+            walls.append(perf_counter() - t0)
+            inputs.append(U)
+            X = np.array([sc.model.exact_step(x, u, sc.dt) for x, u in zip(X, U, strict=True)])
+        return float(np.median(walls[1:])), np.array(inputs)
+
+    def one_by_one(ctrls):
+        def step(X, t):
+            return np.array([c.step(X[b], t)[0] for b, c in enumerate(ctrls)])
+        return step
+
+    t_batch, u_batch = loop(lambda X, t: together.step(X, t)[0])
+    t_alone, _ = loop(one_by_one(alone.controllers))
+    alone.reset()
+    t_exact_batch, _ = loop(lambda X, t: alone.step(X, t)[0])
+    _, u_twins = loop(one_by_one(twins.controllers))
+    same = bool(np.array_equal(u_batch, u_twins))
+    ratio = t_batch / t_alone
+    measured = (f"B = {size}: {size / t_batch:,.0f} control steps/s ({neural} batched, "
+                f"{together.threads} threads) vs {size / t_alone:,.0f} ({exact}, one at a "
+                f"time): {1 / ratio:.1f}x the throughput ({exact} batched: "
+                f"{size / t_exact_batch:,.0f}); inputs equal to each controller alone: "
+                f"{'yes' if same else 'NO'}"
+                + ("" if compiled else " (not all compiled steps: a C compiler is missing)"))
+    return {"claim": f"{CLAIM}: many controllers (batched)", "measured": measured,
+            "verdict": verdict(ratio, neural, exact), "ratio": ratio, "definition": BATCHED,
+            "alternative": "benchmarks/batch_throughput.py: B = 1024, DAQP batched too"}
+
+
+__all__ = ["BATCHED", "CLAIM", "COLD", "EFFICIENCY", "TIE", "batched_claim", "cold_claim",
+           "efficiency_claim", "verdict"]
