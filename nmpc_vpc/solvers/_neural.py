@@ -197,12 +197,12 @@ class Packed:
             self.gidx, self.uidx, self.lidx]).astype(np.int64)
         shapes = {"P": (n, n), "q": (n,), "G": (m, n), "h": (m,), "A": (pe, n), "b": (pe,),
                   "lb": (n,), "ub": (n,), "GT": (n, mg), "hk": (mg,)}
-        size = K.N_PAR + sum(int(np.prod(s)) for s in shapes.values())
+        size = K.N_PAR + sum(math.prod(s) for s in shapes.values())  # not np.prod: 5 us a call
         self.data = np.zeros(size)
         self.views: dict[str, np.ndarray] = {}
         o = K.N_PAR
         for name, shape in shapes.items():
-            k = int(np.prod(shape))
+            k = math.prod(shape)
             self.views[name] = self.data[o:o + k].reshape(shape)
             o += k
         if not self._refill(qp):  # pragma: no cover - the pattern is qp's own
