@@ -78,34 +78,45 @@ def efficiency_claim(neural: SimResult, exact: SimResult) -> dict[str, Any]:
 
 
 def cold_claim(count: int = 60, repeat: int = 3, seed: int = 11, neural: str = "vpcdnn",
-               exact: str = "daqp") -> dict[str, Any]:
+               exact: tuple[str, ...] = ("daqp", "qpsolvers:daqp")) -> dict[str, Any]:
     """Cold: :data:`COLD`, ``count`` QPs of ``paper_qp_sequence(seed=seed)``, each solver
-    ``repeat`` times, round-robin; the ratio of the medians, and the QPs each solved."""
+    ``repeat`` times, round-robin; the ratio of ``neural``'s median to the fastest of
+    ``exact`` (DAQP through our back-end and through qpsolvers, where installed), the
+    back-ends' own solve times (where the network loses), and the QPs each solved."""
     import nmpc_vpc as nv
     from nmpc_vpc.testing import paper_qp_sequence
 
+    have = set(nv.available_solvers(include_qpsolvers=True))
+    names = [neural, *(e for e in exact if e in have)]
     qps = paper_qp_sequence(count, seed=seed)
-    times: dict[str, list[float]] = {neural: [], exact: []}
-    solved: dict[str, list[bool]] = {neural: [], exact: []}
-    steps: dict[str, list[int]] = {neural: [], exact: []}
-    for name in times:  # warm-up: kernels loaded, libraries opened
+    calls: dict[str, list[float]] = {name: [] for name in names}
+    solves: dict[str, list[float]] = {name: [] for name in names}
+    solved: dict[str, list[bool]] = {name: [] for name in names}
+    steps: dict[str, list[int]] = {name: [] for name in names}
+    for name in names:  # warm-up: kernels loaded, libraries opened
         nv.solve(qps[0], name)
     for _ in range(repeat):
         for qp in qps:
-            for name in times:
+            for name in names:
                 t0 = perf_counter()
                 r = nv.solve(qp, name)
-                times[name].append(perf_counter() - t0)
+                calls[name].append(perf_counter() - t0)
+                solves[name].append(r.solve_time)
                 solved[name].append(r.success)
                 steps[name].append(r.iterations)
-    a, b = float(np.median(times[neural])), float(np.median(times[exact]))
-    ratio = a / b
-    measured = (f"median cold nv.solve {us(a)} us ({neural}, {np.median(steps[neural]):.0f} "
-                f"network steps) vs {us(b)} us ({exact}, {np.median(steps[exact]):.0f} "
-                f"iterations): ratio {ratio:.2f}; solved {np.mean(solved[neural]):.0%} and "
-                f"{np.mean(solved[exact]):.0%} of {count} QPs x {repeat}")
+    med = {name: float(np.median(v)) for name, v in calls.items()}
+    best = min(names[1:], key=med.__getitem__)
+    ratio = med[neural] / med[best]
+    def steps_of(name: str) -> str:
+        k = float(np.median(steps[name]))
+        return f"{k:.0f} steps" if k >= 0 else "steps not reported"
+
+    parts = [f"{name} {us(med[name])} us (its own solve {us(float(np.median(solves[name])))} "
+             f"us, {steps_of(name)}, {np.mean(solved[name]):.0%} solved)" for name in names]
+    measured = (f"median cold nv.solve on {count} QPs x {repeat}: " + "; ".join(parts)
+                + f": ratio {ratio:.2f} to {best}")
     return {"claim": f"{CLAIM}: cold solves", "measured": measured,
-            "verdict": verdict(ratio, neural, exact), "ratio": ratio, "definition": COLD,
+            "verdict": verdict(ratio, neural, best), "ratio": ratio, "definition": COLD,
             "alternative": "benchmarks/neural_bench.py: random QPs too, every solver"}
 
 
