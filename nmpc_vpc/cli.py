@@ -27,7 +27,7 @@ from .outputs import MANIFEST, OutputFolder
 
 DEFAULTS: dict[str, Any] = {
     "scenarios": "paper-circle,paper-figure8", "formulations": "ltv", "horizons": "3,20",
-    "control_horizon": 2, "tol": 1e-6, "repeat": 1, "seed": 0, "warm": True,
+    "control_horizon": 2, "tol": 1e-6, "repeat": 1, "seed": 0, "warm": True, "batch": 1,
 }
 #: The longest run the CLI accepts, in control steps (its arrays take ~300 bytes a step).
 MAX_STEPS = 10**7
@@ -267,7 +267,7 @@ def _resolve_bench(args: argparse.Namespace) -> tuple[dict[str, Any], dict[str, 
     out.update(suite)
     where = {k: f"suite file {args.suite}: {k} =" for k in suite}
     for key in ("solvers", "scenarios", "formulations", "horizons", "control_horizon", "tol",
-                "repeat", "seed", "duration", "warm", "python_step"):
+                "repeat", "seed", "duration", "warm", "python_step", "batch"):
         value = getattr(args, key, None)
         if value is not None:
             out[key] = value
@@ -302,7 +302,8 @@ def cmd_bench(args: argparse.Namespace) -> int:
     repeat = int(cfg["repeat"])
     options = {"compiled_step": False} if cfg.get("python_step") else {}
     configs = [RunConfig(sc, s, f, n, nu, float(cfg["tol"]), bool(cfg["warm"]), r,
-                         int(cfg["seed"]), cfg.get("duration"), dict(options))
+                         int(cfg["seed"]), cfg.get("duration"), dict(options),
+                         int(cfg["batch"]))
                for sc in scenarios
                for f, n, nu in _bench_shapes(get_scenario(sc), formulations, horizons,
                                              int(cfg["control_horizon"]), where)
@@ -635,6 +636,10 @@ def build_parser() -> argparse.ArgumentParser:
                         "that all solvers run the same glue; by default DAQP and vpcdnn "
                         "run the compiled step")
     p.add_argument("--repeat", type=positive(int), help="runs per configuration")
+    p.add_argument("--batch", type=positive(int), metavar="B",
+                   help="B controllers per configuration, stepped together "
+                        "(nv.ControllerBatch): the row is controller 0's run, and its "
+                        "throughput B control steps per batched call (default 1)")
     p.add_argument("--seed", type=positive(int, zero=True),
                    help="noise seed, >= 0 (recorded)")
     p.add_argument("--duration", type=positive(float),

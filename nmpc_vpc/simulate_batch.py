@@ -78,7 +78,9 @@ def simulate_batch(
     Returns
     -------
     list of SimResult
-        One per run, in order; each records its index in ``meta["batch"]``.
+        One per run, in order; ``meta["batch"]`` records its index, the batch's size and
+        threads, the median wall time of a batched step (the first, which sets the
+        controllers up, left out) and the throughput, ``B`` control steps per that time.
     """
     if isinstance(scenario, str):
         scenario = get_scenario(scenario)
@@ -108,13 +110,20 @@ def simulate_batch(
     if any(loop.K != K or loop.ctrl.dt != ctrls[0].dt for loop in loops):
         raise ModelError("simulate_batch: the runs differ in dt or length; a batch steps "
                          "every run at the same sample times.")
+    walls = np.zeros(K)
     for k in range(K):
         X = np.array([loop.x for loop in loops])
         U, info = batch.step(X, loops[0].time[k])
+        walls[k] = info.wall_time
         for b, loop in enumerate(loops):
             loop.record(k, U[b], info[b])
         if on_step is not None:
             on_step(k, K)
+    steady = walls[1:] if K > 1 else walls  # the first step sets the controllers up
+    wall = float(np.median(steady)) if K else float("nan")
+    for loop in loops:
+        loop.extra_meta["batch"].update(step_wall_median=wall,
+                                        throughput=B / wall if wall > 0 else float("nan"))
     return [loop.result() for loop in loops]
 
 

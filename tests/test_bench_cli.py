@@ -110,6 +110,24 @@ def test_bench_is_deterministic_except_timings(tmp_path):
     assert [non_timing(r) for r in a] == [non_timing(r) for r in b]
 
 
+def test_bench_batch_reports_throughput_and_the_same_run(tmp_path, capsys):
+    """--batch B: controller 0 of a batch runs the unbatched row's loop (every
+    deterministic column equal), and the row reports the batch's throughput."""
+    assert main(["bench", "--solvers", "daqp,vpcdnn", *QUICK, "--out",
+                 str(tmp_path / "one")]) == 0
+    assert main(["bench", "--solvers", "daqp,vpcdnn", *QUICK, "--batch", "3", "--out",
+                 str(tmp_path / "three")]) == 0
+    one = read_csv(tmp_path / "one" / "results.csv")[1]
+    three = read_csv(tmp_path / "three" / "results.csv")[1]
+    for a, b in zip(one, three, strict=True):
+        assert a["batch"] == "1" and b["batch"] == "3" and b["run_id"].endswith("/B3")
+        assert float(a["throughput"]) > 0 and float(b["throughput"]) > 0
+        same = {k for k in non_timing(a) if k not in ("batch", "run_id")}
+        assert {k: a[k] for k in same} == {k: b[k] for k in same}
+    out = capsys.readouterr().out
+    assert "(B = 3)" in out and "steps/s" in out and ", batched" in out
+
+
 def test_export_qps_then_qp_set_mode(tmp_path):
     qps = tmp_path / "qps"
     assert main(["export-qps", "paper-figure8", "--out", str(qps), "--duration", "3",

@@ -27,11 +27,11 @@ COLUMNS = (
     "residual_median", "residual_max", "solve_success_rate", "fallbacks",
     "rmse_position", "rmse_heading", "rmse_position_after", "time_to_tube", "settling_time",
     "max_position_error_after", "max_violation", "soft_overshoot", "time_to_band",
-    "band_settling_time", "worker",
+    "band_settling_time", "batch", "throughput", "worker",
 )
 #: Columns that depend on the machine and its load (everything else is deterministic).
 TIMING_COLUMNS = (*(c for c in COLUMNS if c.endswith(("time_median", "time_p95", "time_max"))),
-                  "setup_time", "worker")
+                  "setup_time", "throughput", "worker")
 
 
 @dataclass(frozen=True)
@@ -49,16 +49,28 @@ class RunConfig:
     seed: int = 0
     duration: float | None = None
     options: dict[str, Any] = field(default_factory=dict)
+    batch: int = 1
 
     @property
     def run_id(self) -> str:
         """A readable unique id."""
         return (f"{self.scenario}/{self.formulation}/{self.solver}/N{self.horizon}"
-                f"-Nu{self.control_horizon}/{'warm' if self.warm else 'cold'}/r{self.repeat}")
+                f"-Nu{self.control_horizon}/{'warm' if self.warm else 'cold'}/r{self.repeat}"
+                + (f"/B{self.batch}" if self.batch > 1 else ""))
 
     def as_dict(self) -> dict[str, Any]:
         """Plain dict (JSON-ready)."""
         return asdict(self)
+
+
+def batch_states(scenario: Any, size: int, seed: int) -> np.ndarray:
+    """Initial states of a batch: the scenario's for controller 0, then seeded ones
+    around it (5 cm in position, 0.05 in the other states)."""
+    x0 = np.asarray(scenario.x0, dtype=float)
+    rng = np.random.default_rng(seed)
+    X = x0 + 0.05 * rng.standard_normal((size, x0.size))
+    X[0] = x0
+    return X
 
 
 def _stats(a: np.ndarray) -> tuple[float, float]:
@@ -79,6 +91,7 @@ def run_config(config: RunConfig, worker: str | None = None) -> tuple[dict[str, 
     from ..metrics import steady
     from ..scenarios import get_scenario
     from ..simulate import simulate
+    from ..simulate_batch import simulate_batch
 
     row: dict[str, Any] = dict.fromkeys(COLUMNS, math.nan)
     row.update(run_id=config.run_id, scenario=config.scenario, solver=config.solver,
@@ -88,11 +101,18 @@ def run_config(config: RunConfig, worker: str | None = None) -> tuple[dict[str, 
                worker=worker or platform.node())
     try:
         sc = get_scenario(config.scenario)
-        res = simulate(sc, solver=config.solver, formulation=config.formulation,
-                       horizon=config.horizon, control_horizon=config.control_horizon,
-                       solver_options={"tol": config.tol}, duration=config.duration,
-                       seed=config.seed, warm_start=config.warm,
-                       reuse_workspace=config.warm, **config.options)
+        kw = dict(solver=config.solver, formulation=config.formulation,
+                  horizon=config.horizon, control_horizon=config.control_horizon,
+                  solver_options={"tol": config.tol}, duration=config.duration,
+                  warm_start=config.warm, reuse_workspace=config.warm, **config.options)
+        if config.batch > 1:  # controller 0 runs the row's loop; the rest, seeded around it
+            res = simulate_batch(sc, x0=batch_states(sc, config.batch, config.seed),
+                                 seeds=[config.seed + b for b in range(config.batch)],
+                                 **kw)[0]
+            throughput = res.meta["batch"]["throughput"]
+        else:
+            res = simulate(sc, seed=config.seed, **kw)
+            throughput = math.nan
     except Exception as exc:  # a broken configuration is a row, not a crashed benchmark
         row["error"] = f"{type(exc).__name__}: {exc}".splitlines()[0][:300]
         row["traceback"] = traceback.format_exc(limit=3)
@@ -103,6 +123,10 @@ def run_config(config: RunConfig, worker: str | None = None) -> tuple[dict[str, 
     row["setup_time"] = float(res.step_time[0])
     row["step_time_median"], row["step_time_p95"] = _stats(steady(res.step_time))
     row["step_time_max"] = float(steady(res.step_time).max())
+    row["batch"] = config.batch
+    row["throughput"] = (throughput if config.batch > 1
+                         else 1.0 / row["step_time_median"] if row["step_time_median"] > 0
+                         else math.nan)
     row["build_time_median"], row["build_time_p95"] = _stats(steady(res.build_time))
     row["solve_time_median"], row["solve_time_p95"] = _stats(steady(res.solve_time))
     row["glue_time_median"], row["glue_time_p95"] = _stats(steady(res.glue_time))

@@ -84,12 +84,14 @@ def write_json(obj: Any, path: Path) -> Path:
 
 
 def _step_kind(r: Mapping[str, Any]) -> str:
-    """How the controller ran its steps: one compiled kernel call, or the Python path."""
-    return "compiled" if r.get("compiled_step") is True else "Python"
+    """How the controller ran its steps: one compiled kernel call (batched with others),
+    or the Python path."""
+    kind = "compiled" if r.get("compiled_step") is True else "Python"
+    return kind + (", batched" if int(r.get("batch") or 1) > 1 else "")
 
 
 CLOSED_LOOP_HEADER = ["scenario", "formulation", "N", "solver", "mode", "step", "step med [us]",
-                      "step p95 [us]", "build", "solve", "glue", "iters", "success",
+                      "step p95 [us]", "steps/s", "build", "solve", "glue", "iters", "success",
                       "fallbacks", "RMSE pos [m]", "settles at [s]", "max viol.",
                       "soft overshoot"]
 
@@ -105,12 +107,21 @@ def closed_loop_table(rows: Sequence[Mapping[str, Any]]) -> list[list[str]]:
             continue
         out.append([r["scenario"], r["formulation"], r["horizon"], r["solver"],
                     "warm" if r["warm"] else "cold", _step_kind(r), us(r["step_time_median"]),
-                    us(r["step_time_p95"]), us(r["build_time_median"]),
+                    us(r["step_time_p95"]), _throughput(r), us(r["build_time_median"]),
                     us(r["solve_time_median"]), us(r["glue_time_median"]),
                     num(r["qp_iterations_median"], ".0f"), f"{r['solve_success_rate']:.1%}",
                     r["fallbacks"], num(r["rmse_position"]), when(_settles(r)),
                     num(r["max_violation"], ".1e"), num(r.get("soft_overshoot"), ".1e")])
     return out
+
+
+def _throughput(r: Mapping[str, Any]) -> str:
+    """Control steps per second, and the batch size when the run was batched."""
+    value = r.get("throughput")
+    if value is None or _nan(value):
+        return "-"
+    batch = int(r.get("batch") or 1)
+    return f"{value:,.0f}" + (f" (B = {batch})" if batch > 1 else "")
 
 
 def _settles(r: Mapping[str, Any]) -> Any:

@@ -40,13 +40,14 @@ else:  # pragma: no cover
 SCHEMA = {"scenarios": "scenario", "formulations": "formulation", "solvers": "solver",
           "horizons": "horizons", "control_horizon": "positive int", "repeat": "positive int",
           "seed": "non-negative int", "tol": "positive number", "duration": "positive number",
-          "warm": "bool", "python_step": "bool", "description": "text"}
+          "warm": "bool", "python_step": "bool", "batch": "positive int",
+          "description": "text"}
 KEYS = set(SCHEMA)
 LISTS = ("scenarios", "formulations", "horizons", "solvers")
 _EXAMPLES = {"scenarios": '["paper-circle"]', "formulations": '["ltv"]',
              "solvers": '["daqp", "osqp"]', "horizons": "[3, 20]", "control_horizon": "2",
              "repeat": "3", "seed": "0", "tol": "1e-6", "duration": "10.0", "warm": "true",
-             "python_step": "false", "description": '"what this suite measures"'}
+             "python_step": "false", "batch": "64", "description": '"what this suite measures"'}
 
 
 def legal_names(kind: str) -> list[str]:
