@@ -10,6 +10,7 @@ from . import models, notices, references, scenarios
 from .batch import BatchStepInfo, ControllerBatch
 from .controller import NMPC
 from .errors import (
+    BatchStepError,
     BoundsOrderError,
     FileFormatError,
     LowSuccessWarning,
@@ -54,6 +55,7 @@ __all__ = [
     "NMPC",
     "QP",
     "Backend",
+    "BatchStepError",
     "BatchStepInfo",
     "Bounds",
     "BoundsOrderError",

@@ -31,10 +31,10 @@ from typing import Any
 import numpy as np
 
 from .controller import NMPC
-from .errors import ModelError
+from .errors import BatchStepError, ModelError
 from .step import CompiledStep, StepInfo
 from .step.batched import STEP_NOT_READY, load_batch_kernel, max_threads, run_batch
-from .step.compiled import STEP_SOLVED
+from .step.compiled import STEP_RESTRUCTURED, STEP_SOLVED
 from .step.info import RecordStepInfo
 
 #: Controllers per thread, at least, when the batch chooses its threads.
@@ -124,12 +124,12 @@ class ControllerBatch:
     """
 
     def __init__(self, controllers: Sequence[NMPC], threads: int | None = None) -> None:
-        self.controllers = list(controllers)
-        if not self.controllers:
+        self._controllers = tuple(controllers)
+        if not self._controllers:
             raise ModelError("ControllerBatch needs at least one controller.")
-        first = self.controllers[0]
+        first = self._controllers[0]
         seen: set[int] = set()
-        for b, c in enumerate(self.controllers):
+        for b, c in enumerate(self._controllers):
             if not isinstance(c, NMPC):
                 raise ModelError(f"controllers[{b}] is a {type(c).__name__}, not an NMPC.")
             if id(c) in seen:
@@ -142,7 +142,7 @@ class ControllerBatch:
                     f"controllers[0] nx = {first.model.nx}, nu = {first.model.nu}: a batch "
                     "steps controllers of one state and input size.")
         self.nx, self.nu = first.model.nx, first.model.nu
-        B = len(self.controllers)
+        B = len(self._controllers)
         self.threads = threads if threads is not None else min(max_threads(),
                                                                  max(1, B // PER_THREAD))
         # Per controller, the compiled step the batch kernel runs (None: none yet) and
@@ -154,7 +154,7 @@ class ControllerBatch:
         self._any_compiled = False
         for b in range(B):
             self._refresh(b)
-        if any(c.compiled_step for c in self.controllers):
+        if any(c.compiled_step for c in self._controllers):
             load_batch_kernel()  # compile (or load) now, not in a step
 
     @classmethod
@@ -168,6 +168,11 @@ class ControllerBatch:
         return cls([NMPC(*args, **options) for _ in range(int(size))], threads=threads)
 
     @property
+    def controllers(self) -> tuple[NMPC, ...]:
+        """The controllers, in order (fixed: make another batch for other members)."""
+        return self._controllers
+
+    @property
     def threads(self) -> int:
         """Threads the kernels run on (settable: a positive integer, at most numba's)."""
         return self._threads
@@ -177,22 +182,32 @@ class ControllerBatch:
         self._threads = _threads(value)
 
     def __len__(self) -> int:
-        return len(self.controllers)
+        return len(self._controllers)
 
     def __getitem__(self, b: int) -> NMPC:
-        return self.controllers[b]
+        """Controller ``b``."""
+        return self._controllers[b]
 
     def __iter__(self) -> Iterator[NMPC]:
-        return iter(self.controllers)
+        return iter(self._controllers)
 
     def reset(self, u0: Any = None) -> None:
         """:meth:`NMPC.reset` every controller (``u0``: one input for all, or one row
         per controller)."""
-        rows = None if u0 is None else np.asarray(u0, dtype=float)
-        if rows is not None and rows.ndim == 2 and rows.shape[0] != len(self):
-            raise ModelError(f"u0 has {rows.shape[0]} rows for {len(self)} controllers.")
-        for b, c in enumerate(self.controllers):
-            c.reset(None if rows is None else rows[b] if rows.ndim == 2 else rows)
+        if u0 is None:
+            for c in self._controllers:
+                c.reset()
+            return
+        try:
+            rows = np.broadcast_to(np.asarray(u0, dtype=float), (len(self), self.nu))
+        except (TypeError, ValueError) as exc:
+            raise ModelError(f"u0 = {u0!r}: give {self.nu} inputs, or a ({len(self)}, "
+                             f"{self.nu}) array (one row per controller).") from exc
+        bad = np.flatnonzero(~np.isfinite(rows).all(axis=1))
+        if bad.size:  # checked before any controller is reset
+            raise ModelError(f"u0[{bad[0]}] = {rows[bad[0]]!r}: inputs must be finite.")
+        for b, c in enumerate(self._controllers):
+            c.reset(rows[b].copy())
 
     def step(self, X: Any, t: Any) -> tuple[np.ndarray, BatchStepInfo]:
         """One step of every controller.
@@ -218,6 +233,10 @@ class ControllerBatch:
         ModelError
             ``X`` not ``(B, nx)`` finite real numbers (naming the first bad row), or
             ``t`` not finite.
+        BatchStepError
+            Some controllers' steps raised (a reference or parameter callable, say): the
+            others took their step, and the error carries their inputs and the info. A
+            batch step is atomic per controller, not for the batch.
         """
         start = perf_counter()
         X = self._states(X)
@@ -232,26 +251,42 @@ class ControllerBatch:
         U = records[:, :self.nu].copy()  # a record starts with its input
         success = solved.copy()
         infos: dict[int, StepInfo] = {}
+        failed: dict[int, Exception] = {}
         for b in np.flatnonzero(~solved).tolist():  # each as its own step would
-            c, t0 = self.controllers[b], perf_counter()
-            if codes[b] == STEP_NOT_READY:  # the whole step, Python's work first
-                U[b], info = c.step(X[b].copy(), float(T[b]))
-                step_time[b] = info.total_time
-            else:
-                U[b], info = c.finish_kernel_step(steps[b], int(codes[b]), X[b].copy(),
-                                                  float(T[b]), t0 - step_time[b], records[b])
-                step_time[b] += perf_counter() - t0
+            c, t0 = self._controllers[b], perf_counter()
+            try:
+                if codes[b] == STEP_NOT_READY:  # the whole step, Python's work first
+                    U[b], info = c.step(X[b].copy(), float(T[b]))
+                    step_time[b] = info.total_time
+                else:
+                    U[b], info = c.finish_kernel_step(steps[b], int(codes[b]),
+                                                      X[b].copy(), float(T[b]),
+                                                      t0 - step_time[b], records[b])
+                    step_time[b] += perf_counter() - t0
+            except Exception as exc:  # the others still take their step
+                failed[b] = exc
+                U[b] = np.nan
+                continue
+            finally:
+                self._refresh(b)
             infos[b] = info
             success[b] = info.result is not None and info.result.success
-            self._refresh(b)
-        return U, BatchStepInfo(T, success, codes != STEP_NOT_READY, step_time,
-                                perf_counter() - start, self.threads, steps, records, U,
-                                infos)
+        # A kernel that found its QP restructured handed the step to Python.
+        batched = (codes != STEP_NOT_READY) & (codes != STEP_RESTRUCTURED)
+        out = BatchStepInfo(T, success, batched, step_time, perf_counter() - start,
+                            self.threads, steps, records, U, infos)
+        if failed:
+            b, exc = next(iter(failed.items()))
+            raise BatchStepError(
+                f"{len(failed)} of {len(self)} controllers raised in this batch step "
+                f"(controllers {sorted(failed)}); the others took their step. "
+                f"controllers[{b}]: {type(exc).__name__}: {exc}", failed, U, out) from exc
+        return U, out
 
     def _refresh(self, b: int) -> None:
         """Take controller ``b``'s current compiled step into the batch (after a step
         through Python, which may have set one up or dropped it)."""
-        cs = self.controllers[b].kernel_step
+        cs = self._controllers[b].kernel_step
         if cs is None or cs is self._steps[b]:
             return
         self._steps[b] = cs  # keeps its context alive while the batch points at it
@@ -262,7 +297,7 @@ class ControllerBatch:
     def _states(self, X: Any) -> np.ndarray:
         B, nx = len(self), self.nx
         if (type(X) is np.ndarray and X.dtype == np.float64 and X.shape == (B, nx)
-                and X.flags.c_contiguous and np.isfinite(X).all()):
+                and X.flags.c_contiguous and X.flags.writeable and np.isfinite(X).all()):
             return X  # what a loop passes: read as it is (no step writes it)
         if np.iscomplexobj(X):
             raise ModelError("X is complex: each row is a state of real numbers.")
@@ -282,8 +317,12 @@ class ControllerBatch:
     def _times(self, t: Any) -> np.ndarray:
         if type(t) is float and math.isfinite(t):
             return np.full(len(self), t)
+        given = np.asarray(t)
+        if given.dtype.kind not in "iuf":  # as NMPC.step: not a string, a bool, complex
+            raise ModelError(f"t = {t!r}: give a time in seconds (a real number), or one "
+                             f"per controller ({len(self)}).")
         try:
-            T = np.broadcast_to(np.asarray(t, dtype=float), (len(self),)).copy()
+            T = np.broadcast_to(given.astype(float), (len(self),)).copy()
         except (TypeError, ValueError) as exc:
             raise ModelError(f"t = {t!r}: give one time, or one per controller "
                              f"({len(self)}).") from exc

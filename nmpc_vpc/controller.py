@@ -375,10 +375,29 @@ class NMPC:
     def finish_kernel_step(self, compiled: CompiledStep, code: int, x: np.ndarray,
                            t: float, t0: float, rec: np.ndarray
                            ) -> tuple[np.ndarray, StepInfo]:
-        """The rest of a step whose kernel ran outside :meth:`step` (the
-        :attr:`kernel_step` ``compiled``, which returned ``code`` with record ``rec`` for
-        the state ``x`` at time ``t``; ``t0``: the step's start on ``perf_counter``):
-        what :meth:`step` returns for it, the failure policy's input included."""
+        """The rest of a step whose kernel ran outside :meth:`step`.
+
+        Parameters
+        ----------
+        compiled : CompiledStep
+            The :attr:`kernel_step` whose kernel ran.
+        code : int
+            The kernel's return code.
+        x : ndarray
+            The measured state it stepped from; ``t``: the step's time.
+        t0 : float
+            The step's start on ``perf_counter``.
+        rec : ndarray
+            The record the kernel wrote.
+
+        Returns
+        -------
+        u : ndarray
+            What :meth:`step` returns for this step (the failure policy's input when
+            the QP was not solved; the Python step's when the QP no longer fit the
+            solver's workspace).
+        info : StepInfo
+        """
         self._t_last = t
         done = compiled.finish(code, x, t, t0, rec)
         if done is not None:

@@ -86,6 +86,19 @@ class FileFormatError(NmpcVpcError, ValueError):
         self.field = field
 
 
+class BatchStepError(NmpcVpcError, RuntimeError):
+    """Some controllers of a batch step raised (:meth:`nmpc_vpc.ControllerBatch.step`).
+
+    The others took their step. Attributes: ``failed``, controller index -> its
+    exception; ``inputs``, the ``(B, nu)`` inputs (NaN rows for the failed); ``info``,
+    the :class:`~nmpc_vpc.BatchStepInfo` (``success`` False for the failed).
+    """
+
+    def __init__(self, message: str, failed: dict, inputs: object, info: object) -> None:
+        super().__init__(message)
+        self.failed, self.inputs, self.info = failed, inputs, info
+
+
 class LowSuccessWarning(RuntimeWarning):
     """A closed loop ran with too few QPs solved (:data:`nmpc_vpc.simulate.WARN_BELOW`):
     the other steps were driven by the failure policy, not by the controller's QP."""

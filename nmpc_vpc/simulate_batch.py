@@ -66,7 +66,7 @@ def simulate_batch(
     controllers : sequence of NMPC, optional
         Ready controllers, one per run (then no controller options may be given).
     threads : int, optional
-        Threads for the batched kernels (default: every core).
+        Threads for the batched kernels (default: one per 64 runs, at most the cores).
     duration, plant, input_noise, disturbance, record_qps
         As :func:`~nmpc_vpc.simulate`, for every run.
     on_step : callable, optional

@@ -232,3 +232,75 @@ def test_threads_default_and_setting():
         small.threads = 99
     with pytest.raises(nv.ModelError, match="threads = True"):
         small.threads = True
+
+
+def test_read_only_states_and_fixed_members():
+    batch = nv.ControllerBatch([_make(), _make()])
+    X = _states(2)
+    X.flags.writeable = False  # NMPC.step takes a read-only state; so does the batch
+    batch.step(X, 0.0)
+    U, info = batch.step(X, 0.1)
+    assert info.batched.all() and np.isfinite(U).all()
+    assert isinstance(batch.controllers, tuple)
+    with pytest.raises(AttributeError):
+        batch.controllers = [_make()]
+    with pytest.raises(nv.ModelError, match=r"t = '0\.1'"):
+        batch.step(_states(2), "0.1")
+    with pytest.raises(nv.ModelError, match="t = True"):
+        batch.step(_states(2), True)
+
+
+def test_reset_checks_every_row_first():
+    batch = nv.ControllerBatch([_make(), _make()])
+    X = _states(2)
+    batch.step(X, 0.0)
+    batch.step(X, 0.1)
+    with pytest.raises(nv.ModelError, match=r"u0\[1\]"):
+        batch.reset([[0.0, 0.0], [np.nan, 0.0]])
+    assert batch[0].kernel_step is not None  # nothing was reset
+    batch.reset([[0.1, 0.0], [0.0, 0.1]])
+    np.testing.assert_array_equal(batch[1].memory.u_prev, [0.0, 0.1])
+
+
+def test_a_raising_member_does_not_stop_the_others():
+    """A controller whose step raises (its reference, sampled from Python each step,
+    fails once): the others take their step, and the error says which and carries
+    their inputs."""
+    circle = nv.scenarios.paper_circle()
+    ref = nv.references.waypoints(circle.reference.sample(np.arange(0, 12, 0.5))[:, :2],
+                                  speed=0.3)
+    armed = {"on": False}
+    sample = ref.sample
+
+    def flaky_sample(*args, **kwargs):
+        if armed["on"]:
+            armed["on"] = False
+            raise RuntimeError("sensor dropout")
+        return sample(*args, **kwargs)
+
+    ref.sample = flaky_sample
+    opts = dict(codegen="jit", formulation="ltv", solver="daqp")
+    flaky = nv.NMPC(circle.model, ref, **opts)
+    assert flaky.parameters.dynamic  # its steps run in Python, never batched
+    others = [nv.NMPC(circle.model, circle.reference, **opts) for _ in range(2)]
+    twins = [nv.NMPC(circle.model, circle.reference, **opts) for _ in range(2)]
+    batch = nv.ControllerBatch([others[0], flaky, others[1]])
+    X = np.tile(np.asarray(circle.x0, float), (3, 1))
+    raised = 0
+    for k in range(6):
+        t = 0.1 * k
+        armed["on"] = k == 3
+        try:
+            U, info = batch.step(X, t)
+        except nv.BatchStepError as exc:
+            raised += 1
+            assert sorted(exc.failed) == [1] and "controllers [1]" in str(exc)
+            assert isinstance(exc.failed[1], RuntimeError)
+            U, info = exc.inputs, exc.info
+            assert np.isnan(U[1]).all() and not info.success[1]
+        for j, tw in zip((0, 2), twins, strict=True):
+            u, _ = tw.step(X[j].copy(), t)
+            np.testing.assert_array_equal(U[j], u)  # stepped once, as alone
+        X = np.array([circle.model.exact_step(X[b], np.nan_to_num(U[b]), circle.dt)
+                      for b in range(3)])
+    assert raised == 1

@@ -457,3 +457,60 @@ def test_structure_change_in_the_finite_pattern_falls_back_to_setup():
     h[0] = np.inf  # same shapes, one row fewer in Gt
     res = s.solve(nv.QP(qp.P, qp.q, qp.G, h, lb=qp.lb, ub=qp.ub))
     assert res.success and res.info["workspace"] == "setup"
+
+
+# --------------------------------------------------------------------------- warm smoothing
+def _perturbed_twin(seed, cfg, frac):
+    """A random QP, solved, and a perturbed twin warm-started from that solution (the
+    review's construction: q moved by ``frac`` of its largest entry, h by 0.2 frac)."""
+    rng = np.random.default_rng(seed)
+    base = random_qp(rng, **cfg)
+    prev = nv.solve(base, "vpcdnn")
+    q = base.q + frac * np.max(np.abs(base.q)) * rng.standard_normal(base.q.size)
+    h = None if base.h is None else base.h + frac * 0.2 * rng.standard_normal(
+        base.h.size) * np.isfinite(base.h)
+    qp = nv.QP(base.P, q, base.G, h, base.A, base.b, base.lb, base.ub)
+    return qp, nv.WarmStart(prev.x, prev.y, prev.z, prev.z_box)
+
+
+@pytest.mark.parametrize(("seed", "cfg"), [
+    (260, dict(n=20, m_ineq=40, cond=1e5)), (272, dict(n=20, m_ineq=40, cond=1e5)),
+    (497, dict(n=25, m_ineq=50, cond=1e6, infinite_fraction=0.2))])
+def test_warm_smoothing_floor_solves_what_the_continuation_solves(seed, cfg):
+    """These warm starts stalled at a kink after the unsmoothed first step; the run
+    then starts again from the warm start as the continuation does (§7.6)."""
+    qp, warm = _perturbed_twin(seed, cfg, 0.05)
+    cont = nv.solve(qp, "vpcdnn", tol=TOL, warm_start=warm, warm_smoothing="continuation")
+    floor = nv.solve(qp, "vpcdnn", tol=TOL, warm_start=warm)
+    assert cont.success and floor.success, (cont.status, floor.status)
+
+
+def test_warm_smoothing_floor_on_far_and_zero_warm_starts():
+    """A warm start of zeros (far from the solution) starts the continuation, and
+    solves; from a QP moved by half its q, the floor start solves every QP the
+    continuation solves."""
+    zeros_solved = far_cont = far_floor = 0
+    for seed in range(20):
+        qp = random_qp(seed, n=18, m_ineq=40, m_eq=2, cond=500.0)
+        zeros = nv.WarmStart(np.zeros(qp.n), np.zeros(qp.m_eq), np.zeros(qp.m_ineq),
+                             np.zeros(qp.n))
+        zeros_solved += nv.solve(qp, "vpcdnn", tol=TOL, warm_start=zeros).success
+        far, warm = _perturbed_twin(1000 + seed, dict(n=18, m_ineq=40, m_eq=2, cond=500.0),
+                                    0.5)
+        cont = nv.solve(far, "vpcdnn", tol=TOL, warm_start=warm,
+                        warm_smoothing="continuation").success
+        far_cont += cont
+        far_floor += cont and nv.solve(far, "vpcdnn", tol=TOL, warm_start=warm).success
+    assert zeros_solved == 20
+    assert far_cont >= 15 and far_floor == far_cont
+
+
+def test_warm_smoothing_floor_in_the_obstacles_loop():
+    """The shipped obstacles scenario, where the first version of the floor start
+    failed 3 QPs near t = 17 s (max_iter): every QP solved, in fewer steps than the
+    continuation's."""
+    floor = nv.simulate("obstacles", solver="vpcdnn", duration=20.0)
+    cont = nv.simulate("obstacles", solver="vpcdnn", duration=20.0,
+                       solver_options={"warm_smoothing": "continuation"})
+    assert floor.success.all() and cont.success.all()
+    assert floor.qp_iterations.mean() < cont.qp_iterations.mean()

@@ -9,8 +9,8 @@ DAQP, the fastest classical back-end we have):
   workspace, the median whole call, on QPs of the paper's shape the loop never saw
   (:func:`nmpc_vpc.testing.paper_qp_sequence`);
 - **batched** (:func:`batched_claim`): control steps per second of ``B`` controllers,
-  ``vpcdnn`` stepped together by :class:`~nmpc_vpc.ControllerBatch` against DAQP stepped
-  one controller at a time, each the compiled step.
+  ``vpcdnn`` against DAQP, both stepped together by :class:`~nmpc_vpc.ControllerBatch`
+  (and DAQP one controller at a time, for context).
 
 Each returns a row of the demo's claims table (``claim``, ``measured``, ``verdict``,
 ``ratio``, ``definition``, ``alternative``); a ratio within :data:`TIE` of 1 is a tie.
@@ -37,9 +37,10 @@ EFFICIENCY = ("the median time of a whole control step after the first (QP build
               "loop, both through the same step")
 COLD = ("the median time of a whole cold nv.solve (workspace set-up, solve, our KKT check), "
         "no warm start, on QPs of the paper's shape not seen by the loop")
-BATCHED = ("control steps per second of B controllers of the figure 8, vpcdnn stepped "
-           "together (nv.ControllerBatch, every core) against DAQP stepped one controller "
-           "at a time (the compiled step, from Python)")
+BATCHED = ("control steps per second of B controllers of the figure 8, vpcdnn against "
+           "DAQP, each batched (nv.ControllerBatch: one thread per 64 controllers, at most "
+           "the cores; the compiled step); DAQP stepped one controller at a time from Python "
+           "for context")
 
 
 def verdict(ratio: float, neural: str, exact: str) -> str:
@@ -124,8 +125,9 @@ def batched_claim(size: int = 128, steps: int = 20, horizon: int = 3, seed: int 
                   neural: str = "vpcdnn", exact: str = "daqp") -> dict[str, Any]:
     """Batched: :data:`BATCHED`, ``size`` controllers of the figure 8 (the paper's
     formulation and weights, ``horizon``) for ``steps`` steps from seeded initial states;
-    the ratio of the times per control step (the first step, which sets the controllers
-    up, left out), and whether the batch gave every controller its own step's input."""
+    the ratio of the batched times per control step (the first step, which sets the
+    controllers up, left out), and whether the batch gave every controller its own
+    step's input."""
     import nmpc_vpc as nv
     from nmpc_vpc.scenarios import paper_figure8
 
@@ -162,12 +164,12 @@ def batched_claim(size: int = 128, steps: int = 20, horizon: int = 3, seed: int 
     t_exact_batch, _ = loop(lambda X, t: alone.step(X, t)[0])
     _, u_twins = loop(one_by_one(twins.controllers))
     same = bool(np.array_equal(u_batch, u_twins))
-    ratio = t_batch / t_alone
-    measured = (f"B = {size}: {size / t_batch:,.0f} control steps/s ({neural} batched, "
-                f"{together.threads} threads) vs {size / t_alone:,.0f} ({exact}, one at a "
-                f"time): {1 / ratio:.1f}x the throughput ({exact} batched: "
-                f"{size / t_exact_batch:,.0f}); inputs equal to each controller alone: "
-                f"{'yes' if same else 'NO'}"
+    ratio = t_batch / t_exact_batch  # both batched: what batching gives goes to neither
+    measured = (f"B = {size}, {together.threads} thread(s): {size / t_batch:,.0f} control "
+                f"steps/s ({neural} batched) vs {size / t_exact_batch:,.0f} ({exact} "
+                f"batched); {exact} one controller at a time: {size / t_alone:,.0f} "
+                f"({t_alone / t_batch:.1f}x less than {neural} batched); inputs equal to "
+                f"each controller alone: {'yes' if same else 'NO'}"
                 + ("" if compiled else " (not all compiled steps: a C compiler is missing)"))
     return {"claim": f"{CLAIM}: many controllers (batched)", "measured": measured,
             "verdict": verdict(ratio, neural, exact), "ratio": ratio, "definition": BATCHED,

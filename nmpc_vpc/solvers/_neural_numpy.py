@@ -284,9 +284,13 @@ class VPCDNN:
             if warm.shape[0] != 0 and par[K.P_RESUME] != 0.0:
                 sc[K.S_TAU] = K.full_step_tau(gcode, par[K.P_LAMBDA0], par[K.P_KAPPA],
                                               par[K.P_EXPONENT], hstep)
-        floor_start = (warm.shape[0] != 0 and par[K.P_RESUME] != 0.0
-                       and par[K.P_WARM_FLOOR] != 0.0)
+        # The first step of a warm start unsmoothed; on a stall, again from the warm
+        # start as the continuation (the kernel's p0, tau0, mu0).
+        floor_start = (adaptive and k0 == 0 and warm.shape[0] != 0
+                       and par[K.P_RESUME] != 0.0 and par[K.P_WARM_FLOOR] != 0.0)
+        restarted = False
         tau, mu_k = sc[K.S_TAU], sc[K.S_MU]
+        tau0, mu0, p0 = tau, mu_k, p.copy()
         e, s, ida, db, Pd = self._eval(p, mu_k)
         evaluated_new = k0 == 0
         code = K.RUNNING
@@ -295,8 +299,16 @@ class VPCDNN:
                 if adaptive:
                     emax = float(np.max(np.abs(e), initial=0.0))
                     cand = K.THETA * emax * emax
-                    if k == 0 and sc[K.S_RESMOOTHED] == 0.0:
-                        new = mu if floor_start else max(mu, cand)
+                    if restarted:
+                        new, restarted = mu_k, False
+                    elif k == 0:
+                        new = max(mu, cand)
+                        if floor_start and new <= K.FLOOR_NEAR:
+                            mu0, new = new, mu
+                        else:
+                            floor_start = False
+                    elif k == 1 and floor_start:  # one unsmoothed step, then continuation
+                        new = max(mu, cand)
                     else:
                         new = max(mu, min(mu_k, cand))
                     if new != mu_k:
@@ -330,10 +342,11 @@ class VPCDNN:
                             break
                     t *= 0.5
                 if not accepted:
-                    if adaptive and mu_k <= mu and sc[K.S_RESMOOTHED] == 0.0:
-                        sc[K.S_RESMOOTHED] = 1.0  # smooth again from here, once
-                        emax = float(np.max(np.abs(e), initial=0.0))
-                        mu_k = max(mu, K.THETA * emax * emax)
+                    if floor_start and sc[K.S_RESMOOTHED] == 0.0:
+                        sc[K.S_RESMOOTHED] = 1.0  # again from the warm start, once
+                        floor_start, restarted = False, True
+                        mu_k, tau = mu0, tau0
+                        p[:] = p0
                         e, s, ida, db, Pd = self._eval(p, mu_k)
                         evaluated_new = True
                         continue

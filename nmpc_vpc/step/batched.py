@@ -11,6 +11,8 @@ the same data as its step alone: the results are identical, bit for bit
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 
 from .. import _native, kkt
@@ -86,11 +88,12 @@ BATCH_SIGNATURE = ("int64(int64[::1], float64[:, ::1], float64[::1], float64[:, 
                    "int64[::1], float64[::1])")
 
 
-_LOADED: list = []  # the compiled batch kernel, once loaded (a dispatcher's
-# ``signatures`` costs about 10 us to read: not per step)
+#: The compiled batch kernel, once loaded (a dispatcher's ``signatures`` costs about
+#: 10 us to read: not per step).
+_LOADED: list[Any] = []
 
 
-def load_batch_kernel():
+def load_batch_kernel() -> Any:
     """The batch kernel, compiled (or loaded from numba's disk cache) now: about 20 s on
     the first use on a machine, well under a second from the cache."""
     if not _LOADED:

@@ -470,10 +470,26 @@ class CompiledStep:
 
     def finish(self, code: int, x: np.ndarray, t: float, t0: float, rec: np.ndarray
                ) -> tuple[np.ndarray, StepInfo] | None:
-        """The rest of a step after the kernel returned ``code`` with record ``rec`` (zeros
-        before the call) at the state ``x``: its input and report, or the failure
-        policy's, or None (as :meth:`__call__`). A batch of controllers
-        (:mod:`nmpc_vpc.batch`) runs the kernels together and then this, per controller."""
+        """The rest of a step after the kernel ran (a batch of controllers,
+        :mod:`nmpc_vpc.batch`, runs the kernels together and then this, per controller).
+
+        Parameters
+        ----------
+        code : int
+            The kernel's return code (``STEP_*``).
+        x : ndarray
+            The state the kernel stepped from.
+        t, t0 : float
+            The step's time, and its start on ``perf_counter``.
+        rec : ndarray
+            The record the kernel wrote (zeros before the call).
+
+        Returns
+        -------
+        tuple of (ndarray, StepInfo) or None
+            The input and report (the failure policy's input when the QP was not
+            solved), or None when the QP no longer fits the stage (as :meth:`__call__`).
+        """
         if code == STEP_SOLVED:
             u = rec[:self._nu]  # the record starts with u
             return u, RecordStepInfo(t, u, None, perf_counter() - t0, self, rec)

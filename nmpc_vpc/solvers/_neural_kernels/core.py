@@ -83,6 +83,12 @@ I_HEAD = 6  # ints[:6] are the sizes
 
 #: Smoothing continuation of vpcdnn: mu_k = max(mu, min(mu_{k-1}, THETA ||e_k||_inf^2)).
 THETA = 0.1
+#: A warm start whose continuation would begin at most here (||e_0||_inf <= 10) takes its
+#: first step unsmoothed (§7.6); a farther one (a start of zeros on a QP with large q,
+#: say) starts the continuation. Measured: 1e-4 to 1 gave up most of the gain on the
+#: full-horizon figure 8 (9.2 to 5.3 network steps per QP against 2.3), no threshold
+#: lost 1 of 200 zero warm starts to max_iter.
+FLOOR_NEAR = 10.0
 #: Armijo constant and number of halvings of the optional backtracking on ||Phi||.
 ARMIJO = 1e-4
 MAX_HALVINGS = 30

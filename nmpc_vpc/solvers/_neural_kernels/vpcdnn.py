@@ -19,6 +19,7 @@ from .core import (
     ARMIJO,
     DIVERGED,
     FASTMATH,
+    FLOOR_NEAR,
     I_HEAD,
     MAX_HALVINGS,
     OPTIONS,
@@ -279,10 +280,10 @@ def vpcdnn_run(data, ints, buf, warm, rec, ctl):
     kbase = k0 if k0 == 0 else k0 + 1
     xo, yo, zo, zbo = out[:n], out[n:n + pe], out[n + pe:n + pe + m], out[n + pe + m:]
     nk = n + pe
-    work = np.empty(5 * nv + 6 * mt + 3 * mg + 3 * n + nk * (nk + 1))
-    e, e2, F, dp, pt = (work[:nv], work[nv:2 * nv], work[2 * nv:3 * nv],
-                        work[3 * nv:4 * nv], work[4 * nv:5 * nv])
-    o = 5 * nv
+    work = np.empty(6 * nv + 6 * mt + 3 * mg + 3 * n + nk * (nk + 1))
+    e, e2, F, dp, pt, p0 = (work[:nv], work[nv:2 * nv], work[2 * nv:3 * nv],
+                            work[3 * nv:4 * nv], work[4 * nv:5 * nv], work[5 * nv:6 * nv])
+    o = 6 * nv
     s, s2, iDa, iDa2, Db, Db2 = (work[o:o + mt], work[o + mt:o + 2 * mt],
                                  work[o + 2 * mt:o + 3 * mt], work[o + 3 * mt:o + 4 * mt],
                                  work[o + 4 * mt:o + 5 * mt], work[o + 5 * mt:o + 6 * mt])
@@ -315,11 +316,17 @@ def vpcdnn_run(data, ints, buf, warm, rec, ctl):
         if warm.shape[0] != 0 and par[P_RESUME] != 0.0:
             sc[S_TAU] = full_step_tau(int(par[P_GAIN]), par[P_LAMBDA0], par[P_KAPPA],
                                       par[P_EXPONENT], hstep)
-    # A warm start near the solution starts its smoothing at the floor (§7.6): Newton on
-    # the unsmoothed map converges at once where the active set is right.
-    floor_start = warm.shape[0] != 0 and par[P_RESUME] != 0.0 and par[P_WARM_FLOOR] != 0.0
-    tau = sc[S_TAU]
-    mu_k = sc[S_MU]
+    # A warm start near the solution (FLOOR_NEAR) takes its first step unsmoothed
+    # (§7.6): Newton on the unsmoothed map converges at once where the active set is
+    # right. Should that
+    # stall, the run starts again from the warm start as the continuation would (``p0``,
+    # ``tau0``, ``mu0``: that start), once; only within the first chunk, which has them.
+    floor_start = (adaptive and k0 == 0 and warm.shape[0] != 0 and par[P_RESUME] != 0.0
+                   and par[P_WARM_FLOOR] != 0.0)
+    restarted = False
+    tau = tau0 = sc[S_TAU]
+    mu_k = mu0 = sc[S_MU]
+    copy_into(p0, p)
     # One loop evaluates every point, so that the error evaluation is compiled once:
     # ``pt`` is the point to evaluate; ``stepping`` says it is a trial step from ``p``
     # (else it is ``p`` itself, at entry); ``fresh`` that an entry point is new (step
@@ -342,15 +349,16 @@ def vpcdnn_run(data, ints, buf, warm, rec, ctl):
                                > psi0 - ARMIJO * t * alpha * slope):
                 halvings += 1  # Armijo backtracking on ||Phi||
                 if halvings == MAX_HALVINGS:
-                    if adaptive and mu_k <= mu and sc[S_RESMOOTHED] == 0.0:
-                        # Stalled at a kink of the unsmoothed map: smooth again from
-                        # here, once per solve (§7.6).
+                    if floor_start and sc[S_RESMOOTHED] == 0.0:
+                        # The unsmoothed start stalled at a kink: start again from the
+                        # warm start, as the continuation (§7.6); its steps still count.
                         sc[S_RESMOOTHED] = 1.0
-                        now = norms(e)[1]  # at p, as last evaluated
-                        mu_k = max(mu, THETA * now * now)
-                        copy_into(pt, p)
+                        floor_start = False
+                        restarted = True
+                        mu_k, tau = mu0, tau0
+                        copy_into(pt, p0)
                         stepping = False
-                        fresh = True  # evaluate p again, then test and step as usual
+                        fresh = True  # evaluate the start, then test and step as usual
                         continue
                     code = STALLED
                     break
@@ -370,8 +378,20 @@ def vpcdnn_run(data, ints, buf, warm, rec, ctl):
         if stepping or fresh:
             if adaptive:  # smoothing continuation, at the point just reached
                 cand = THETA * emax * emax
-                if k == 0 and sc[S_RESMOOTHED] == 0.0:
-                    new = mu if floor_start else max(mu, cand)
+                if restarted:  # the continuation's start, as set at the stall
+                    new = mu_k
+                    restarted = False
+                elif k == 0:
+                    new = max(mu, cand)
+                    if floor_start and new <= FLOOR_NEAR:  # near: unsmoothed; keep the
+                        mu0 = new  # continuation's start for a restart
+                        new = mu
+                    else:  # cold, or a warm start far from the solution
+                        floor_start = False
+                elif k == 1 and floor_start:
+                    # One unsmoothed step is what a close warm start needs; from here
+                    # on, the continuation, as from any start (§7.6).
+                    new = max(mu, cand)
                 else:
                     new = max(mu, min(mu_k, cand))
                 if new != mu_k:
