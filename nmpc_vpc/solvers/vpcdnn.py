@@ -98,8 +98,9 @@ class VPCDNNBackend(NeuralBackend):
                             "mu continuation max(mu, min(mu_prev, 0.1 ||e||_inf^2)), or "
                             "mu fixed (§7.6)"),
         "warm_smoothing": choice("floor", ("floor", "continuation"),
-                                 "a resumed warm start begins at mu itself (and smooths "
-                                 "again, once, if it stalls there), or begins the "
+                                 "a resumed warm start near the solution takes its first "
+                                 "step at mu itself, then the continuation (a stall "
+                                 "restarts it as the continuation), or begins the "
                                  "continuation as a cold start does (§7.6)"),
         "activation": choice("linear", tuple(ACTIVATIONS),
                              "F of e' = -lambda F(e); power-sigmoid: e^3 outside [-1, 1]"),
