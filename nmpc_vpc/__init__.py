@@ -30,7 +30,8 @@ from .ocp_qp import OcpQP
 from .problem import Constraint, Parameters, Problem
 from .qp import QP, Residuals
 from .settings import ControllerOptions
-from .simulate import SimResult, simulate
+from .sim_result import SimResult
+from .simulate import simulate
 from .simulate_batch import simulate_batch
 from .solvers import (
     DEFAULT_SOLVER,

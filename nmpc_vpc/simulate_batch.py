@@ -24,7 +24,8 @@ from .batch import ControllerBatch
 from .controller import NMPC
 from .errors import ModelError
 from .scenarios import Scenario, get_scenario
-from .simulate import ClosedLoop, SimResult, controller_settings, make_controller
+from .sim_result import SimResult
+from .simulate import ClosedLoop, controller_settings, make_controller
 
 
 def simulate_batch(

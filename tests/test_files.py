@@ -17,7 +17,7 @@ import pytest
 
 import nmpc_vpc as nv
 from nmpc_vpc.errors import FileFormatError, NmpcVpcError
-from nmpc_vpc.simulate import SIM_ARRAYS
+from nmpc_vpc.sim_result import SIM_ARRAYS
 
 
 def small_qp() -> nv.QP:

@@ -31,7 +31,8 @@ from ..plots import (
     steps_figure,
 )
 from ..scenarios import paper_circle, paper_figure8, sinusoid_bicycle
-from ..simulate import SimResult, simulate
+from ..sim_result import SimResult
+from ..simulate import simulate
 from ..solvers import available_solvers, solver_info
 from .efficiency import TIE, batched_claim, cold_claim, efficiency_claim
 from .machine import machine_info, machine_markdown

@@ -24,7 +24,7 @@ from typing import Any
 
 import numpy as np
 
-from ..simulate import SimResult
+from ..sim_result import SimResult
 from .report import us
 
 #: Ratios within this of 1 do not tell two solvers apart (one run, one machine).
