@@ -168,8 +168,8 @@ def batched_claim(size: int = 128, steps: int = 20, horizon: int = 3, seed: int 
     measured = (f"B = {size}, {together.threads} thread(s): {size / t_batch:,.0f} control "
                 f"steps/s ({neural} batched) vs {size / t_exact_batch:,.0f} ({exact} "
                 f"batched); {exact} one controller at a time: {size / t_alone:,.0f} "
-                f"({t_alone / t_batch:.1f}x less than {neural} batched); inputs equal to "
-                f"each controller alone: {'yes' if same else 'NO'}"
+                f"({neural} batched: {t_alone / t_batch:.1f}x that); inputs equal to each "
+                f"controller alone: {'yes' if same else 'NO'}"
                 + ("" if compiled else " (not all compiled steps: a C compiler is missing)"))
     return {"claim": f"{CLAIM}: many controllers (batched)", "measured": measured,
             "verdict": verdict(ratio, neural, exact), "ratio": ratio, "definition": BATCHED,
