@@ -87,7 +87,9 @@ class BatchStepInfo:
         info = self._infos.get(b)
         if info is None:  # a solved batched step: its report is its record
             cs = self._steps[b]
-            assert cs is not None
+            if cs is None:
+                raise LookupError(f"controller {b} has no report: its step raised "
+                                  "(BatchStepError.failed)")
             info = RecordStepInfo(float(self.t[b]), self._inputs[b], None,
                                   float(self.step_time[b]), cs, self._records[b])
             self._infos[b] = info
@@ -266,6 +268,7 @@ class ControllerBatch:
             except Exception as exc:  # the others still take their step
                 failed[b] = exc
                 U[b] = np.nan
+                steps[b] = None  # no report
                 continue
             finally:
                 self._refresh(b)

@@ -298,6 +298,9 @@ def test_a_raising_member_does_not_stop_the_others():
             assert isinstance(exc.failed[1], RuntimeError)
             U, info = exc.inputs, exc.info
             assert np.isnan(U[1]).all() and not info.success[1]
+            with pytest.raises(LookupError, match="controller 1 has no report"):
+                info[1]
+            assert info[0].u is not None
         for j, tw in zip((0, 2), twins, strict=True):
             u, _ = tw.step(X[j].copy(), t)
             np.testing.assert_array_equal(U[j], u)  # stepped once, as alone
