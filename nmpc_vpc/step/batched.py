@@ -5,8 +5,9 @@ solver workspace: :class:`~.compiled.CompiledStep`), so the controllers of a bat
 independent and the kernel only runs :func:`~.compiled.step_kernel` for each of them,
 spread over numba's threads. A controller's step in a batch is the same machine code on
 the same data as its step alone: the results are identical, bit for bit
-(``tests/test_batch.py``). What the batch saves is the Python call per controller
-(about 1-2 us of a 4-10 us step) and the second core.
+(``tests/test_batch.py``). What the batch saves is the Python walk over the controllers
+(a thousand stepped one at a time from Python cost 20-28 us each, where one alone takes
+5-9 us: their objects have left the caches by their next turn) and the second core.
 """
 
 from __future__ import annotations
