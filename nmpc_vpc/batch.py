@@ -118,6 +118,11 @@ class ControllerBatch:
         most numba's (the number of cores): waking a thread costs more than a few
         controllers' steps, and much more on a loaded machine.
 
+    Notes
+    -----
+    A batch step has a fixed cost of about 20-30 us (checks, the record array, the
+    kernel's launch): batching pays from about 16 controllers.
+
     Raises
     ------
     ModelError

@@ -282,6 +282,9 @@ def cmd_bench(args: argparse.Namespace) -> int:
         raise UsageError("--update-readme writes the closed-loop head-to-head table; it does "
                          "not apply to --qp-set")
     cfg, where = _resolve_bench(args)
+    if args.qp_set and int(cfg.get("batch", 1)) > 1:
+        raise UsageError(f"{where.get('batch', '--batch')} {cfg['batch']}: batching steps "
+                         "controllers in the closed loop; it does not apply to --qp-set")
     solvers = check_names("solver", _names(cfg, "solvers", where) if "solvers" in cfg
                              else available_solvers())
     if args.qp_set:

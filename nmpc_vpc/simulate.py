@@ -10,6 +10,7 @@
 from __future__ import annotations
 
 import dataclasses
+import math
 import warnings
 from collections.abc import Callable
 from typing import Any
@@ -190,9 +191,13 @@ class ClosedLoop:
         if x.shape != (model.nx,) or not np.isfinite(x).all():
             raise ModelError(f"x0 = {x!r}: give {model.nx} finite numbers.")
         T = duration if duration is not None else scenario.duration if scenario else None
-        if T is None or T <= 0:
-            raise ModelError(f"duration = {T!r}: give a positive number of seconds.")
+        if (T is None or isinstance(T, bool) or not isinstance(T, int | float | np.number)
+                or not math.isfinite(T) or T <= 0):
+            raise ModelError(f"duration = {T!r}: give a positive, finite number of seconds.")
         self.K = K = round(T / dt)
+        if K < 1:
+            raise ModelError(f"duration = {T!r} is shorter than half a sample (dt = {dt}): "
+                             "give at least one control step.")
         self.plant, self.seed, self.record_qps = plant, seed, record_qps
         self.extra_meta = meta or {}
         self.step_plant = plant_stepper(model, dt, plant)
@@ -350,7 +355,7 @@ def _warn_low_success(success: np.ndarray, status: np.ndarray, solver: str) -> N
         f"of this run ({worst}); the other steps ran on the fallback. A QP counts as solved "
         "only when our residuals meet tol (docs/formulation.md §4.4): a back-end must return "
         "accurate multipliers and stop on that test (docs/solvers.md).",
-        LowSuccessWarning, stacklevel=3)
+        LowSuccessWarning, stacklevel=4)  # user -> simulate[_batch] -> result -> here
 
 
 #: Options that make a run's weights its own rather than its scenario's.

@@ -85,6 +85,12 @@ def simulate_batch(
     """
     if isinstance(scenario, str):
         scenario = get_scenario(scenario)
+    for wrong, right in (("seed", "seeds"), ("controller", "controllers")):
+        if wrong in controller_options:
+            raise ModelError(f"simulate_batch takes {right}= (one per run), not {wrong}=.")
+    if scenario is None and controllers is None:
+        raise ModelError("simulate_batch needs a scenario, or controllers with x0 and "
+                         "duration.")
     B = _batch_size(size, x0, seeds, parameters, controllers)
     given = controller_settings(**controller_options)
     if controllers is not None:
@@ -96,7 +102,12 @@ def simulate_batch(
         ctrls = [make_controller(scenario, None, given) for _ in range(B)]
     batch = ControllerBatch(ctrls, threads=threads)
     starts = _initial_states(x0, B)
-    run_seeds = list(range(B)) if seeds is None else [int(s) for s in seeds]
+    run_seeds = list(range(B)) if seeds is None else _seeds(seeds)
+    if parameters is not None:
+        for b, entry in enumerate(parameters):
+            if not isinstance(entry, Mapping):
+                raise ModelError(f"parameters[{b}] is a {type(entry).__name__}: give one "
+                                 "{block: values} mapping per run, e.g. {'y_ref': [...]}.")
     loops = []
     for b, ctrl in enumerate(ctrls):
         if parameters is not None:
@@ -125,7 +136,10 @@ def simulate_batch(
     for loop in loops:
         loop.extra_meta["batch"].update(step_wall_median=wall,
                                         throughput=B / wall if wall > 0 else float("nan"))
-    return [loop.result() for loop in loops]
+    results = []
+    for loop in loops:  # not a comprehension: its frame would move the warnings' location
+        results.append(loop.result())
+    return results
 
 
 def _batch_size(size: int | None, x0: Any, seeds: Sequence[int] | None,
@@ -142,7 +156,11 @@ def _batch_size(size: int | None, x0: Any, seeds: Sequence[int] | None,
     for name, seq in (("seeds", seeds), ("parameters", parameters),
                       ("controllers", controllers)):
         if seq is not None:
-            given[name] = len(seq)
+            try:
+                given[name] = len(seq)
+            except TypeError as exc:
+                raise ModelError(f"{name} = {seq!r}: give a sequence, one entry per run."
+                                 ) from exc
     if not given:
         raise ModelError("simulate_batch needs the runs: size, x0 of shape (B, nx), seeds, "
                          "parameters or controllers.")
@@ -158,10 +176,33 @@ def _batch_size(size: int | None, x0: Any, seeds: Sequence[int] | None,
 
 
 def _initial_states(x0: Any, B: int) -> list[Any]:
+    """Each run's initial state (None: the scenario's); a bad row is named."""
     if x0 is None:
         return [None] * B
-    arr = np.asarray(x0, dtype=float)
-    return [arr[b] for b in range(B)] if arr.ndim == 2 else [arr] * B
+    if np.iscomplexobj(x0):
+        raise ModelError("x0 is complex: an initial state is real numbers.")
+    try:
+        arr = np.asarray(x0, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise ModelError(f"x0 = {x0!r}: give one state (nx,) or one per run (B, nx).") from exc
+    if arr.ndim == 2:
+        bad = np.flatnonzero(~np.isfinite(arr).all(axis=1))
+        if bad.size:
+            raise ModelError(f"x0[{bad[0]}] = {arr[bad[0]]!r}: initial states must be finite.")
+        return [arr[b] for b in range(B)]
+    return [arr] * B
+
+
+def _seeds(seeds: Sequence[int]) -> list[int]:
+    """The runs' seeds: non-negative integers (numpy's generators take no others)."""
+    try:
+        values = list(seeds)
+    except TypeError as exc:
+        raise ModelError(f"seeds = {seeds!r}: give one non-negative integer per run.") from exc
+    for b, s in enumerate(values):
+        if isinstance(s, bool) or not isinstance(s, int | np.integer) or s < 0:
+            raise ModelError(f"seeds[{b}] = {s!r}: give a non-negative integer.")
+    return [int(s) for s in values]
 
 
 __all__ = ["simulate_batch"]

@@ -307,3 +307,29 @@ def test_a_raising_member_does_not_stop_the_others():
         X = np.array([circle.model.exact_step(X[b], np.nan_to_num(U[b]), circle.dt)
                       for b in range(3)])
     assert raised == 1
+
+
+def test_simulate_batch_names_what_is_wrong():
+    sc = nv.scenarios.paper_circle()
+    cases = [(dict(seed=3, size=2), "takes seeds="), (dict(seeds=[0.5]), r"seeds\[0\] = 0.5"),
+             (dict(seeds=3), "seeds = 3: give a sequence"),
+             (dict(parameters=[[1.0]]), r"parameters\[0\] is a list"),
+             (dict(x0=np.array([[0.0, 0, 0], [np.nan, 0, 0]])), r"x0\[1\]"),
+             (dict(x0=np.zeros((2, 3)) + 0j), "complex"),
+             (dict(size=2, duration=0.04), "shorter than half a sample"),
+             (dict(size=2, duration=float("nan")), "positive, finite")]
+    for kw, message in cases:
+        with pytest.raises(nv.ModelError, match=message):
+            nv.simulate_batch(sc, **kw)
+    with pytest.raises(nv.ModelError, match="needs a scenario"):
+        nv.simulate_batch(None, size=2)
+
+
+def test_low_success_warning_points_at_the_caller():
+    sc = nv.scenarios.paper_circle()
+    with pytest.warns(nv.LowSuccessWarning) as caught:
+        nv.simulate(sc, solver="vpcdnn-paper", formulation="ltv", duration=1.0)
+    assert caught[0].filename == __file__
+    with pytest.warns(nv.LowSuccessWarning) as caught:
+        nv.simulate_batch(sc, size=2, solver="vpcdnn-paper", formulation="ltv", duration=1.0)
+    assert caught[0].filename == __file__

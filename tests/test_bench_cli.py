@@ -125,7 +125,15 @@ def test_bench_batch_reports_throughput_and_the_same_run(tmp_path, capsys):
         same = {k for k in non_timing(a) if k not in ("batch", "run_id")}
         assert {k: a[k] for k in same} == {k: b[k] for k in same}
     out = capsys.readouterr().out
-    assert "(B = 3)" in out and "steps/s" in out and ", batched" in out
+    assert "(B = 3)" in out and "steps/s" in out
+    # The suite runs without C code generation: no compiled step, so nothing is "batched"
+    # in the kernel sense, and the label says so.
+    assert ", batched" not in out
+
+
+def test_bench_batch_with_a_qp_set_is_refused(tmp_path, capsys):
+    assert main(["bench", "--qp-set", str(tmp_path), "--batch", "4"]) == 2
+    assert "does not apply to --qp-set" in capsys.readouterr().err
 
 
 def test_export_qps_then_qp_set_mode(tmp_path):

@@ -44,3 +44,15 @@ def test_update_marked_section(tmp_path):
     update_marked_section(f, "x", "second")
     assert "second" in f.read_text() and "first" not in f.read_text()
     assert f.read_text().count("## Section") == 1
+
+
+def test_update_marked_section_refuses_damaged_markers(tmp_path):
+    from nmpc_vpc.bench.report import update_marked_section
+
+    f = tmp_path / "README.md"
+    for text in ("<!-- x:begin -->\nold\n## Other\nkeep\n",
+                 "<!-- x:end -->\n<!-- x:begin -->\n"):
+        f.write_text(text)
+        with pytest.raises(ValueError, match="must appear once each"):
+            update_marked_section(f, "x", "new")
+        assert f.read_text() == text  # untouched

@@ -97,7 +97,7 @@ def run_config(config: RunConfig, worker: str | None = None) -> tuple[dict[str, 
     row.update(run_id=config.run_id, scenario=config.scenario, solver=config.solver,
                formulation=config.formulation, horizon=config.horizon,
                control_horizon=config.control_horizon, tol=config.tol, warm=config.warm,
-               repeat=config.repeat, seed=config.seed, error="",
+               repeat=config.repeat, seed=config.seed, error="", batch=config.batch,
                worker=worker or platform.node())
     try:
         sc = get_scenario(config.scenario)

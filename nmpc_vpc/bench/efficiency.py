@@ -37,7 +37,8 @@ EFFICIENCY = ("the median time of a whole control step after the first (QP build
               "loop, both through the same step")
 COLD = ("the median time of a whole cold nv.solve (workspace set-up, solve, our KKT check), "
         "no warm start, on QPs of the paper's shape not seen by the loop")
-BATCHED = ("control steps per second of B controllers of the figure 8, vpcdnn against "
+BATCHED = ("control steps per second of B controllers of the figure 8 (the paper's QP), "
+           "vpcdnn against "
            "DAQP, each batched (nv.ControllerBatch: one thread per 64 controllers, at most "
            "the cores; the compiled step); DAQP stepped one controller at a time from Python "
            "for context")
@@ -89,6 +90,9 @@ def cold_claim(count: int = 60, repeat: int = 3, seed: int = 11, neural: str = "
 
     have = set(nv.available_solvers(include_qpsolvers=True))
     names = [neural, *(e for e in exact if e in have)]
+    if len(names) < 2 or neural not in have:
+        raise ValueError(f"cold_claim needs {neural} and one of {', '.join(exact)}; "
+                         f"installed: {', '.join(sorted(have))}")
     qps = paper_qp_sequence(count, seed=seed)
     calls: dict[str, list[float]] = {name: [] for name in names}
     solves: dict[str, list[float]] = {name: [] for name in names}
@@ -131,8 +135,11 @@ def batched_claim(size: int = 128, steps: int = 20, horizon: int = 3, seed: int 
     import nmpc_vpc as nv
     from nmpc_vpc.scenarios import paper_figure8
 
+    if steps < 2:
+        raise ValueError(f"steps = {steps}: batched_claim times the steps after the first "
+                         "(which sets the controllers up); give at least 2.")
     sc = paper_figure8()
-    options = {**sc.controller, "horizon": horizon}
+    options = {**sc.controller, "formulation": "paper", "horizon": horizon}
     rng = np.random.default_rng(seed)
     X0 = np.asarray(sc.x0, float) + rng.standard_normal((size, 3)) * [0.05, 0.05, 0.1]
     together = nv.ControllerBatch.replicate(size, sc.model, sc.reference, **options,

@@ -86,8 +86,9 @@ def write_json(obj: Any, path: Path) -> Path:
 def _step_kind(r: Mapping[str, Any]) -> str:
     """How the controller ran its steps: one compiled kernel call (batched with others),
     or the Python path."""
-    kind = "compiled" if r.get("compiled_step") is True else "Python"
-    return kind + (", batched" if int(r.get("batch") or 1) > 1 else "")
+    if r.get("compiled_step") is not True:
+        return "Python"  # batched or not: one controller after another
+    return "compiled" + (", batched" if int(r.get("batch") or 1) > 1 else "")
 
 
 CLOSED_LOOP_HEADER = ["scenario", "formulation", "N", "solver", "mode", "step", "step med [us]",
@@ -148,7 +149,11 @@ def closed_loop_markdown(rows: Sequence[Mapping[str, Any]], machine: Mapping[str
              "position error stays within 1 cm to the end, or for a problem without a "
              "planar reference its outputs within the scenario's band (never: it ends "
              "outside). Max viol.: the largest violation of a hard constraint; soft "
-             "overshoot: of a soft one (docs/formulation.md §11.5).",
+             "overshoot: of a soft one (docs/formulation.md §11.5). Steps/s: control steps "
+             "per second, one per median step, or with --batch B (compiled, batched: B "
+             "controllers stepped by one nv.ControllerBatch call) B per median batched "
+             "call; a batched row's step times are controller 0's own kernel, on its "
+             "thread.",
              "", markdown_table(closed_loop_table(rows), CLOSED_LOOP_HEADER), ""]
     parts += [f"![{p}]({p})" for p in plots]
     parts += ["", "## Machine", "", machine_markdown(machine), ""]
@@ -159,12 +164,12 @@ def head_to_head_markdown(rows: Sequence[Mapping[str, Any]], machine: Mapping[st
                           command: str) -> str:
     """The compact head-to-head table of the benchmark README."""
     table = [[r["scenario"], r["formulation"], r["horizon"], r["solver"], _step_kind(r),
-              us(r["step_time_median"]), us(r["step_time_p95"]), us(r["solve_time_median"]),
-              f"{r['solve_success_rate']:.1%}", r["fallbacks"], num(r["rmse_position"]),
-              when(_settles(r))] for r in rows if not r.get("error")]
+              us(r["step_time_median"]), us(r["step_time_p95"]), _throughput(r),
+              us(r["solve_time_median"]), f"{r['solve_success_rate']:.1%}", r["fallbacks"],
+              num(r["rmse_position"]), when(_settles(r))] for r in rows if not r.get("error")]
     header = ["scenario", "formulation", "N", "solver", "step", "step median [us]",
-              "step p95 [us]", "solve median [us]", "QPs solved", "fallbacks", "RMSE [m]",
-              "settles at [s]"]
+              "step p95 [us]", "steps/s", "solve median [us]", "QPs solved", "fallbacks",
+              "RMSE [m]", "settles at [s]"]
     return "\n".join([f"Command: `{command}` ({machine['date']}, {machine['cpu']}, "
                       f"{machine['cores']} cores).", "", markdown_table(table, header)])
 
@@ -279,9 +284,13 @@ def update_marked_section(path: Path, name: str, md: str, heading: str = "") -> 
     begin, end = f"<!-- {name}:begin -->", f"<!-- {name}:end -->"
     body = path.read_text()
     block = f"{begin}\n{md}\n{end}"
-    if begin in body and end in body:
+    counts = body.count(begin), body.count(end)
+    if counts == (1, 1) and body.index(begin) < body.index(end):
         start, stop = body.index(begin), body.index(end) + len(end)
         body = body[:start] + block + body[stop:]
+    elif counts != (0, 0):  # damaged markers: touching the file could lose text
+        raise ValueError(f"{path}: the markers {begin} and {end} must appear once each, in "
+                         f"that order (found {counts[0]} and {counts[1]}); fix them by hand.")
     else:
         body = body.rstrip("\n") + f"\n\n## {heading or name}\n\n{block}\n"
     path.write_text(body)

@@ -12,6 +12,7 @@ A suite file holds one ``[bench]`` table with any of the ``nmpc-vpc bench`` opti
     repeat = 1
     warm = true
     python_step = false  # true: every solver through the Python step (same glue)
+    batch = 1            # B > 1: B controllers per configuration, stepped together
 
 Options given on the command line override the file. Every key is checked against its
 type and range (:data:`SCHEMA`), names against the registries of scenarios, formulations
