@@ -43,13 +43,12 @@ import nmpc_vpc as nv
 from nmpc_vpc.bench.acados_env import acados_python
 from nmpc_vpc.bench.machine import machine_info
 from nmpc_vpc.bench.problem_baseline import CasadiProblemRTI
-from nmpc_vpc.bench.report import markdown_table, write_json
+from nmpc_vpc.bench.report import markdown_table, update_marked_section, write_json
 from nmpc_vpc.models import wrap_angle
 from nmpc_vpc.simulate import plant_stepper
 
 HERE = Path(__file__).resolve().parent
 REFERENCE = "nmpc-vpc + daqp"
-MARK_BEGIN, MARK_END = "<!-- general-step:begin -->", "<!-- general-step:end -->"
 ACADOS_SCRIPT = HERE / "acados_baseline.py"
 
 
@@ -242,15 +241,8 @@ def main() -> None:
                         for res in results)])
     (out / "general_step.md").write_text(md + "\n")
     if args.update_readme:
-        readme = HERE / "README.md"
-        body = readme.read_text()
-        block = f"{MARK_BEGIN}\n{md}\n{MARK_END}"
-        if MARK_BEGIN in body:
-            start, end = body.index(MARK_BEGIN), body.index(MARK_END) + len(MARK_END)
-            body = body[:start] + block + body[end:]
-        else:
-            body += f"\n## General problems: nmpc-vpc, CasADi RTI, acados\n\n{block}\n"
-        readme.write_text(body)
+        update_marked_section(HERE / "README.md", "general-step", md,
+                              heading="General problems: nmpc-vpc, CasADi RTI, acados")
     print(f"wrote {out / 'general_step.json'} and {out / 'general_step.md'}")
 
 

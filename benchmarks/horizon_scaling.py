@@ -66,14 +66,13 @@ import numpy as np
 import nmpc_vpc as nv
 from nmpc_vpc.bench.acados_env import acados_python
 from nmpc_vpc.bench.machine import machine_info, package_versions
-from nmpc_vpc.bench.report import markdown_table, write_json
+from nmpc_vpc.bench.report import markdown_table, update_marked_section, write_json
 from nmpc_vpc.condensing import BUILD_CACHE
 from nmpc_vpc.simulate import plant_stepper
 
 HERE = Path(__file__).resolve().parent
 ROOT = HERE.parent
 ACADOS_SCRIPT = HERE / "acados_baseline.py"
-MARK_BEGIN, MARK_END = "<!-- horizon-scaling:begin -->", "<!-- horizon-scaling:end -->"
 PROBLEMS = ("figure8", "cartpole")
 HORIZONS = (3, 10, 20, 50, 100, 200)
 SOLVERS = ("riccati", "clarabel", "osqp", "qpsolvers:piqp", "proxsuite")
@@ -531,20 +530,13 @@ def provenance() -> dict[str, Any]:
 
 
 def update_readme(md: str) -> None:
-    readme = HERE / "README.md"
-    body = readme.read_text()
-    block = f"{MARK_BEGIN}\n{md}\n{MARK_END}"
-    if MARK_BEGIN in body:
-        start, end = body.index(MARK_BEGIN), body.index(MARK_END) + len(MARK_END)
-        body = body[:start] + block + body[end:]
-    else:
-        body += ("\n## Long horizons\n\nControl-step time against the horizon N with the "
-                 "full control horizon, on the figure 8 (tuned, `rti`) and the cart-pole "
-                 "swing-up: the condensed QP (DAQP, compiled step) where its build is "
-                 "affordable, the stage-structured QP with each solver, and acados "
-                 "(`python benchmarks/horizon_scaling.py --update-readme`; the script's "
-                 f"docstring says what is measured).\n\n{block}\n")
-    readme.write_text(body)
+    update_marked_section(
+        HERE / "README.md", "horizon-scaling", md, heading="Long horizons",
+        intro="Control-step time against the horizon N with the full control horizon, on "
+              "the figure 8 (tuned, `rti`) and the cart-pole swing-up: the condensed QP "
+              "(DAQP, compiled step) where its build is affordable, the stage-structured QP "
+              "with each solver, and acados (`python benchmarks/horizon_scaling.py "
+              "--update-readme`; the script's docstring says what is measured).")
 
 
 def main(argv: Sequence[str] | None = None) -> int:

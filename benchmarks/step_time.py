@@ -30,7 +30,7 @@ import numpy as np
 import nmpc_vpc as nv
 from nmpc_vpc.bench.baselines import BASELINES, run_closed_loop
 from nmpc_vpc.bench.machine import machine_info, machine_markdown
-from nmpc_vpc.bench.report import markdown_table, write_json
+from nmpc_vpc.bench.report import markdown_table, update_marked_section, write_json
 
 #: (label, formulation, solver, compiled step): the compiled step is the default; the
 #: Python step (compiled_step=False) shows what it buys.
@@ -38,7 +38,6 @@ OURS = [("nmpc-vpc rti + daqp", "rti", "daqp", None), ("nmpc-vpc ltv + daqp", "l
         ("nmpc-vpc rti + vpcdnn", "rti", "vpcdnn", None),
         ("nmpc-vpc rti + daqp, Python step", "rti", "daqp", False)]
 REFERENCE = "nmpc-vpc rti + daqp"
-MARK_BEGIN, MARK_END = "<!-- step-time:begin -->", "<!-- step-time:end -->"
 
 
 def _controllers(N: int, with_baselines: bool):
@@ -206,10 +205,7 @@ def main() -> None:
         (here / "figures").mkdir(exist_ok=True)
         sweep_figure(pts, slope, here / "figures" / "step_time_vs_horizon.png")
         readme = here / "README.md"
-        text = readme.read_text()
-        head, rest = text.split(MARK_BEGIN)
-        _, tail = rest.split(MARK_END)
-        readme.write_text(head + MARK_BEGIN + "\n" + md + "\n" + MARK_END + tail)
+        update_marked_section(readme, "step-time", md, heading="Control-step time")
         print(f"updated {readme}")
 
 

@@ -432,13 +432,12 @@ def _bench_readme(args: argparse.Namespace) -> Path:
 
 
 def _update_readme(readme: Path, name: str, block: str) -> None:
-    """Write ``block`` between ``<!-- NAME:begin -->`` and ``<!-- NAME:end -->``."""
-    begin, end = f"<!-- {name}:begin -->", f"<!-- {name}:end -->"
-    text = readme.read_text(encoding="utf-8")
-    head, rest = text.split(begin)
-    _, tail = rest.split(end)
-    _write("--readme", readme, lambda p: p.write_text(f"{head}{begin}\n{block}\n{end}{tail}",
-                                                        encoding="utf-8"))
+    """Write ``block`` between ``<!-- NAME:begin -->`` and ``<!-- NAME:end -->`` (the
+    section :func:`_readme_section` checked)."""
+    from .bench.report import marked_section
+
+    text = marked_section(readme.read_text(encoding="utf-8"), name, block, where=str(readme))
+    _write("--readme", readme, lambda p: p.write_text(text, encoding="utf-8"))
     print(f"updated {readme}")
 
 

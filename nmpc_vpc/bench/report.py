@@ -278,19 +278,33 @@ def save_figure(fig: Figure, path: Path) -> Path:
     return path
 
 
-def update_marked_section(path: Path, name: str, md: str, heading: str = "") -> None:
-    """Replace the text between ``<!-- name:begin -->`` and ``<!-- name:end -->`` in the
-    file ``path`` with ``md``; without the markers, append them under ``## heading``."""
+def marked_section(text: str, name: str, md: str, heading: str = "", intro: str = "",
+                   where: str = "the text") -> str:
+    """``text`` with ``md`` between ``<!-- name:begin -->`` and ``<!-- name:end -->``;
+    without the markers, with them appended under ``## heading`` (and ``intro``).
+
+    Raises
+    ------
+    ValueError
+        The markers are damaged (not once each, in that order): rewriting could lose
+        text; ``where`` names the file in the message.
+    """
     begin, end = f"<!-- {name}:begin -->", f"<!-- {name}:end -->"
-    body = path.read_text()
     block = f"{begin}\n{md}\n{end}"
-    counts = body.count(begin), body.count(end)
-    if counts == (1, 1) and body.index(begin) < body.index(end):
-        start, stop = body.index(begin), body.index(end) + len(end)
-        body = body[:start] + block + body[stop:]
-    elif counts != (0, 0):  # damaged markers: touching the file could lose text
-        raise ValueError(f"{path}: the markers {begin} and {end} must appear once each, in "
+    counts = text.count(begin), text.count(end)
+    if counts == (1, 1) and text.index(begin) < text.index(end):
+        start, stop = text.index(begin), text.index(end) + len(end)
+        return text[:start] + block + text[stop:]
+    if counts != (0, 0):  # damaged markers: touching the file could lose text
+        raise ValueError(f"{where}: the markers {begin} and {end} must appear once each, in "
                          f"that order (found {counts[0]} and {counts[1]}); fix them by hand.")
-    else:
-        body = body.rstrip("\n") + f"\n\n## {heading or name}\n\n{block}\n"
-    path.write_text(body)
+    lead = f"{intro}\n\n" if intro else ""
+    return text.rstrip("\n") + f"\n\n## {heading or name}\n\n{lead}{block}\n"
+
+
+def update_marked_section(path: Path, name: str, md: str, heading: str = "",
+                          intro: str = "") -> None:
+    """:func:`marked_section` on the file ``path``, rewritten in place."""
+    text = path.read_text(encoding="utf-8")
+    path.write_text(marked_section(text, name, md, heading, intro, where=str(path)),
+                    encoding="utf-8")
