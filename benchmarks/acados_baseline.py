@@ -474,6 +474,25 @@ def _unicycle_exact(x, u, dt):
     return np.array([px + v * dt * c, py + v * dt * s, th + om * dt])
 
 
+def _reference_guess(solver, win, x0, u_prev, N: int) -> None:
+    """The first initial guess, nmpc-vpc's ``reference_plan``: the reference poses of the
+    window ``win`` (heading unwrapped), the measured state first (its heading nearest the
+    plan's), the reference inputs; the augmented state carries the previous input."""
+    import numpy as np
+
+    plan = win[:, :3].copy()
+    plan[:, 2] = np.unwrap(win[:, 2])
+    start = x0.copy()
+    start[2] = plan[0, 2] + _wrap(start[2] - plan[0, 2])
+    plan[0] = start
+    u_ref = win[:N, 3:5]
+    for k in range(N + 1):
+        prev = u_prev if k == 0 else u_ref[k - 1]
+        solver.set(k, "x", np.concatenate([plan[k], prev]))
+    for k in range(N):
+        solver.set(k, "u", np.ascontiguousarray(u_ref[k]))
+
+
 def _unicycle_loop(solver, x0, u_prev, params, W_e, N: int, K: int, dt: float):
     """``K`` closed-loop steps of the robot (obstacles, figure 8): per step the measured
     state and previous input into the stage-0 bounds, the stage parameters and terminal
@@ -621,20 +640,7 @@ def run_obstacles(steps: int, build_dir: Path, verbose: bool = False,
         W_e[j] = 2.0 * riccati_terminal(ref_grid[j, N, 3], ref_grid[j, N, 4], dt, Qd, Rd)
     W_e = np.asfortranarray(W_e)
 
-    # initial guess (nmpc-vpc's reference_plan): the reference poses, heading unwrapped,
-    # the measured state first (heading nearest the plan), the reference inputs
-    win = ref_grid[0]
-    plan = win[:, :3].copy()
-    plan[:, 2] = np.unwrap(win[:, 2])
-    start = x0.copy()
-    start[2] = plan[0, 2] + _wrap(start[2] - plan[0, 2])
-    plan[0] = start
-    u_ref = win[:N, 3:5]
-    for k in range(N + 1):
-        prev = u_prev if k == 0 else u_ref[k - 1]
-        solver.set(k, "x", np.concatenate([plan[k], prev]))
-    for k in range(N):
-        solver.set(k, "u", np.ascontiguousarray(u_ref[k]))
+    _reference_guess(solver, ref_grid[0], x0, u_prev, N)
 
     X, U, times, status = _unicycle_loop(solver, x0, u_prev, params, W_e, N, K, dt)
 
@@ -779,19 +785,7 @@ def run_figure8(steps: int, build_dir: Path, verbose: bool = False,
                                  F8["terminal_scale"])
     W_e = np.asfortranarray(W_e)
 
-    # initial guess (nmpc-vpc's reference_plan), as for obstacles
-    win = ref_grid[0]
-    plan = win[:, :3].copy()
-    plan[:, 2] = np.unwrap(win[:, 2])
-    start = x0.copy()
-    start[2] = plan[0, 2] + _wrap(start[2] - plan[0, 2])
-    plan[0] = start
-    u_ref = win[:N, 3:5]
-    for k in range(N + 1):
-        prev = u_prev if k == 0 else u_ref[k - 1]
-        solver.set(k, "x", np.concatenate([plan[k], prev]))
-    for k in range(N):
-        solver.set(k, "u", np.ascontiguousarray(u_ref[k]))
+    _reference_guess(solver, ref_grid[0], x0, u_prev, N)
 
     X, U, times, status = _unicycle_loop(solver, x0, u_prev, params, W_e, N, K, dt)
 
