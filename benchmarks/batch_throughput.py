@@ -25,12 +25,18 @@ from __future__ import annotations
 import argparse
 import sys
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
 
 import nmpc_vpc as nv
+from nmpc_vpc.bench.efficiency import (
+    spread_states,
+    stepped_one_at_a_time,
+    stepped_together,
+    timed_loops,
+)
 from nmpc_vpc.bench.machine import machine_info, machine_markdown
 from nmpc_vpc.bench.report import markdown_table, update_marked_section, write_json
 from nmpc_vpc.step.batched import max_threads
@@ -46,50 +52,13 @@ PATHS = [("daqp, sequential", "daqp", "sequential", None),
 REFERENCE = "daqp, sequential"
 
 
-def initial_states(sc: nv.scenarios.Scenario, size: int, seed: int) -> np.ndarray:
-    """``size`` initial states around the scenario's (5 cm, 0.1 rad), seeded."""
-    rng = np.random.default_rng(seed)
-    return np.asarray(sc.x0, float) + rng.standard_normal((size, 3)) * [0.05, 0.05, 0.1]
-
-
-def stepper(batch: nv.ControllerBatch, how: str
-            ) -> Callable[[np.ndarray, float], tuple[np.ndarray, np.ndarray]]:
-    """``step(X, t) -> (U, solved)`` for all controllers, batched or one at a time."""
-    if how == "batched":
-        def step(X: np.ndarray, t: float) -> tuple[np.ndarray, np.ndarray]:
-            U, info = batch.step(X, t)
-            return U, info.success
-
-        return step
-    ctrls = batch.controllers
-
-    def one_by_one(X: np.ndarray, t: float) -> tuple[np.ndarray, np.ndarray]:
-        U = np.empty((len(ctrls), batch.nu))
-        solved = np.empty(len(ctrls), dtype=bool)
-        for b, c in enumerate(ctrls):
-            U[b], info = c.step(X[b], t)
-            solved[b] = info.result is not None and info.result.success
-        return U, solved
-
-    return one_by_one
-
-
 def closed_loops(batch: nv.ControllerBatch, how: str, X0: np.ndarray, steps: int,
                  sc: nv.scenarios.Scenario) -> dict:
-    """Run ``steps`` steps of every controller from ``X0``: per-step wall times, the
-    inputs and the QPs solved."""
+    """Run ``steps`` steps of every controller from ``X0``, batched or one at a time:
+    per-step wall times, the inputs and the QPs solved."""
     batch.reset()
-    step = stepper(batch, how)
-    X = X0.copy()
-    walls, inputs, solved = [], [], []
-    for k in range(steps):
-        t0 = time.perf_counter()
-        U, ok = step(X, k * sc.dt)
-        walls.append(time.perf_counter() - t0)
-        inputs.append(U)
-        solved.append(ok)
-        X = np.array([sc.model.exact_step(x, u, sc.dt) for x, u in zip(X, U, strict=True)])
-    return {"walls": np.array(walls), "inputs": np.array(inputs), "solved": np.array(solved)}
+    step = stepped_together(batch) if how == "batched" else stepped_one_at_a_time(batch)
+    return timed_loops(step, X0, steps, sc)
 
 
 def measure(N: int, size: int, steps: int, rounds: int, seed: int) -> dict:
@@ -101,7 +70,7 @@ def measure(N: int, size: int, steps: int, rounds: int, seed: int) -> dict:
                                                     solver=solver)
                for solver in dict.fromkeys(p[1] for p in PATHS)}
     setup = time.perf_counter() - t0
-    X0 = initial_states(sc, size, seed)
+    X0 = spread_states(sc, size, seed)
     runs: dict[str, list[dict]] = {label: [] for label, *_ in PATHS}
     used = {label: "-" if how == "sequential" else
             (max_threads() if threads is None else threads)

@@ -19,6 +19,7 @@ Each returns a row of the demo's claims table (``claim``, ``measured``, ``verdic
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from time import perf_counter
 from typing import Any
 
@@ -125,6 +126,57 @@ def cold_claim(count: int = 60, repeat: int = 3, seed: int = 11, neural: str = "
             "alternative": "benchmarks/neural_bench.py: random QPs too, every solver"}
 
 
+#: A step of many controllers: ``step(X, t) -> (U, reports)``, ``(B, nx)`` states in;
+#: the reports (a BatchStepInfo, or one StepInfo per controller) are read after the clock.
+ManySteps = Callable[[np.ndarray, float], tuple[np.ndarray, Any]]
+
+
+def spread_states(scenario: Any, size: int, seed: int) -> np.ndarray:
+    """``size`` planar initial states around the scenario's (5 cm, 5 cm, 0.1 rad), seeded."""
+    rng = np.random.default_rng(seed)
+    return np.asarray(scenario.x0, float) + rng.standard_normal((size, 3)) * [0.05, 0.05, 0.1]
+
+
+def stepped_together(batch: Any) -> ManySteps:
+    """Every controller of ``batch`` (a :class:`~nmpc_vpc.ControllerBatch`) by one call."""
+    return batch.step
+
+
+def stepped_one_at_a_time(controllers: Any) -> ManySteps:
+    """Each controller by its own ``step`` call, in a Python loop."""
+    ctrls = list(controllers)
+
+    def step(X: np.ndarray, t: float) -> tuple[np.ndarray, list[Any]]:
+        U = np.empty((len(ctrls), ctrls[0].model.nu))
+        infos = []
+        for b, c in enumerate(ctrls):
+            U[b], info = c.step(X[b], t)
+            infos.append(info)
+        return U, infos
+
+    return step
+
+
+def timed_loops(step: ManySteps, X0: np.ndarray, steps: int, scenario: Any
+                ) -> dict[str, np.ndarray]:
+    """``steps`` closed-loop steps of every controller from ``X0`` (the exact planar
+    plant, not timed): the wall time of each step of all, the inputs and the QPs solved
+    (read from the reports after the clock stopped: a StepInfo assembles its result
+    when first asked, which a one-at-a-time loop would otherwise be charged for)."""
+    X = X0.copy()
+    walls, inputs, solved = [], [], []
+    for k in range(steps):
+        t0 = perf_counter()
+        U, reports = step(X, k * scenario.dt)
+        walls.append(perf_counter() - t0)
+        inputs.append(U)
+        solved.append(reports.success if hasattr(reports, "success") else np.array(
+            [i.result is not None and i.result.success for i in reports]))
+        X = np.array([scenario.model.exact_step(x, u, scenario.dt)
+                      for x, u in zip(X, U, strict=True)])
+    return {"walls": np.array(walls), "inputs": np.array(inputs), "solved": np.array(solved)}
+
+
 def batched_claim(size: int = 128, steps: int = 20, horizon: int = 3, seed: int = 0,
                   neural: str = "vpcdnn", exact: str = "daqp") -> dict[str, Any]:
     """Batched: :data:`BATCHED`, ``size`` controllers of the figure 8 (the paper's
@@ -140,8 +192,7 @@ def batched_claim(size: int = 128, steps: int = 20, horizon: int = 3, seed: int 
                          "(which sets the controllers up); give at least 2.")
     sc = paper_figure8()
     options = {**sc.controller, "formulation": "paper", "horizon": horizon}
-    rng = np.random.default_rng(seed)
-    X0 = np.asarray(sc.x0, float) + rng.standard_normal((size, 3)) * [0.05, 0.05, 0.1]
+    X0 = spread_states(sc, size, seed)
     together = nv.ControllerBatch.replicate(size, sc.model, sc.reference, **options,
                                             solver=neural)
     twins = nv.ControllerBatch.replicate(size, sc.model, sc.reference, **options,
@@ -150,26 +201,15 @@ def batched_claim(size: int = 128, steps: int = 20, horizon: int = 3, seed: int 
                                          solver=exact)
     compiled = all(c.compiled_step for c in [*together, *alone])
 
-    def loop(step) -> tuple[float, np.ndarray]:
-        X, walls, inputs = X0.copy(), [], []
-        for k in range(steps):
-            t0 = perf_counter()
-            U = step(X, k * sc.dt)
-            walls.append(perf_counter() - t0)
-            inputs.append(U)
-            X = np.array([sc.model.exact_step(x, u, sc.dt) for x, u in zip(X, U, strict=True)])
-        return float(np.median(walls[1:])), np.array(inputs)
+    def loop(step: ManySteps) -> tuple[float, np.ndarray]:
+        run = timed_loops(step, X0, steps, sc)
+        return float(np.median(run["walls"][1:])), run["inputs"]
 
-    def one_by_one(ctrls):
-        def step(X, t):
-            return np.array([c.step(X[b], t)[0] for b, c in enumerate(ctrls)])
-        return step
-
-    t_batch, u_batch = loop(lambda X, t: together.step(X, t)[0])
-    t_alone, _ = loop(one_by_one(alone.controllers))
+    t_batch, u_batch = loop(stepped_together(together))
+    t_alone, _ = loop(stepped_one_at_a_time(alone))
     alone.reset()
-    t_exact_batch, _ = loop(lambda X, t: alone.step(X, t)[0])
-    _, u_twins = loop(one_by_one(twins.controllers))
+    t_exact_batch, _ = loop(stepped_together(alone))
+    _, u_twins = loop(stepped_one_at_a_time(twins))
     same = bool(np.array_equal(u_batch, u_twins))
     ratio = t_batch / t_exact_batch  # both batched: what batching gives goes to neither
     measured = (f"B = {size}, {together.threads} thread(s): {size / t_batch:,.0f} control "
@@ -183,5 +223,6 @@ def batched_claim(size: int = 128, steps: int = 20, horizon: int = 3, seed: int 
             "alternative": "benchmarks/batch_throughput.py: B = 1024, DAQP batched too"}
 
 
-__all__ = ["BATCHED", "CLAIM", "COLD", "EFFICIENCY", "TIE", "batched_claim", "cold_claim",
-           "efficiency_claim", "verdict"]
+__all__ = ["BATCHED", "CLAIM", "COLD", "EFFICIENCY", "TIE", "ManySteps", "batched_claim",
+           "cold_claim", "efficiency_claim", "spread_states", "stepped_one_at_a_time",
+           "stepped_together", "timed_loops", "verdict"]
