@@ -6,7 +6,7 @@ independent and the kernel only runs :func:`~.compiled.step_kernel` for each of 
 spread over numba's threads. A controller's step in a batch is the same machine code on
 the same data as its step alone: the results are identical, bit for bit
 (``tests/test_batch.py``). What the batch saves is the Python walk over the controllers
-(a thousand stepped one at a time from Python cost 20-28 us each, where one alone takes
+(a thousand stepped one at a time from Python cost 14-20 us each, where one alone takes
 5-9 us: their objects have left the caches by their next turn) and the second core.
 """
 
