@@ -31,8 +31,9 @@ from pathlib import Path
 import numpy as np
 
 import nmpc_vpc as nv
+from nmpc_vpc.bench.closed_loop import batch_states
 from nmpc_vpc.bench.efficiency import (
-    spread_states,
+    PLANAR_SPREAD,
     stepped_one_at_a_time,
     stepped_together,
     timed_loops,
@@ -70,7 +71,7 @@ def measure(N: int, size: int, steps: int, rounds: int, seed: int) -> dict:
                                                     solver=solver)
                for solver in dict.fromkeys(p[1] for p in PATHS)}
     setup = time.perf_counter() - t0
-    X0 = spread_states(sc, size, seed)
+    X0 = batch_states(sc, size, seed, PLANAR_SPREAD, first_as_given=False)
     runs: dict[str, list[dict]] = {label: [] for label, *_ in PATHS}
     used = {label: "-" if how == "sequential" else
             (max_threads() if threads is None else threads)

@@ -63,13 +63,17 @@ class RunConfig:
         return asdict(self)
 
 
-def batch_states(scenario: Any, size: int, seed: int) -> np.ndarray:
-    """Initial states of a batch: the scenario's for controller 0, then seeded ones
-    around it (5 cm in position, 0.05 in the other states)."""
+def batch_states(scenario: Any, size: int, seed: int, spread: Any = 0.05,
+                 first_as_given: bool = True) -> np.ndarray:
+    """``size`` initial states, seeded, Gaussian around the scenario's with standard
+    deviation ``spread`` (one for all states, or one per state); with
+    ``first_as_given``, controller 0 starts from the scenario's own (a batched run's row
+    is then the unbatched run)."""
     x0 = np.asarray(scenario.x0, dtype=float)
     rng = np.random.default_rng(seed)
-    X = x0 + 0.05 * rng.standard_normal((size, x0.size))
-    X[0] = x0
+    X = x0 + rng.standard_normal((size, x0.size)) * np.asarray(spread, dtype=float)
+    if first_as_given:
+        X[0] = x0
     return X
 
 

@@ -26,6 +26,7 @@ from typing import Any
 import numpy as np
 
 from ..sim_result import SimResult
+from .closed_loop import batch_states
 from .report import us
 
 #: Ratios within this of 1 do not tell two solvers apart (one run, one machine).
@@ -131,10 +132,8 @@ def cold_claim(count: int = 60, repeat: int = 3, seed: int = 11, neural: str = "
 ManySteps = Callable[[np.ndarray, float], tuple[np.ndarray, Any]]
 
 
-def spread_states(scenario: Any, size: int, seed: int) -> np.ndarray:
-    """``size`` planar initial states around the scenario's (5 cm, 5 cm, 0.1 rad), seeded."""
-    rng = np.random.default_rng(seed)
-    return np.asarray(scenario.x0, float) + rng.standard_normal((size, 3)) * [0.05, 0.05, 0.1]
+#: The spread of a batch's planar initial states: 5 cm, 5 cm, 0.1 rad.
+PLANAR_SPREAD = (0.05, 0.05, 0.1)
 
 
 def stepped_together(batch: Any) -> ManySteps:
@@ -192,7 +191,7 @@ def batched_claim(size: int = 128, steps: int = 20, horizon: int = 3, seed: int 
                          "(which sets the controllers up); give at least 2.")
     sc = paper_figure8()
     options = {**sc.controller, "formulation": "paper", "horizon": horizon}
-    X0 = spread_states(sc, size, seed)
+    X0 = batch_states(sc, size, seed, PLANAR_SPREAD, first_as_given=False)
     together = nv.ControllerBatch.replicate(size, sc.model, sc.reference, **options,
                                             solver=neural)
     twins = nv.ControllerBatch.replicate(size, sc.model, sc.reference, **options,
@@ -223,6 +222,19 @@ def batched_claim(size: int = 128, steps: int = 20, horizon: int = 3, seed: int 
             "alternative": "benchmarks/batch_throughput.py: B = 1024, DAQP batched too"}
 
 
-__all__ = ["BATCHED", "CLAIM", "COLD", "EFFICIENCY", "TIE", "ManySteps", "batched_claim",
-           "cold_claim", "efficiency_claim", "spread_states", "stepped_one_at_a_time",
-           "stepped_together", "timed_loops", "verdict"]
+__all__ = [
+    "BATCHED",
+    "CLAIM",
+    "COLD",
+    "EFFICIENCY",
+    "PLANAR_SPREAD",
+    "TIE",
+    "ManySteps",
+    "batched_claim",
+    "cold_claim",
+    "efficiency_claim",
+    "stepped_one_at_a_time",
+    "stepped_together",
+    "timed_loops",
+    "verdict",
+]
