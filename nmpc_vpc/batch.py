@@ -30,6 +30,7 @@ from typing import Any
 
 import numpy as np
 
+from .checks import is_integer
 from .controller import NMPC
 from .errors import BatchStepError, ModelError
 from .step import CompiledStep, StepInfo
@@ -169,7 +170,7 @@ class ControllerBatch:
                   **options: Any) -> ControllerBatch:
         """``size`` controllers ``NMPC(*args, **options)`` (they share the build
         function, compiled once; each has buffers of its own)."""
-        if isinstance(size, bool) or not isinstance(size, int | np.integer) or size < 1:
+        if not is_integer(size) or size < 1:
             raise ModelError(f"size = {size!r}: give the number of controllers, a positive "
                              "integer.")
         return cls([NMPC(*args, **options) for _ in range(int(size))], threads=threads)
@@ -341,7 +342,7 @@ class ControllerBatch:
 
 def _threads(threads: int) -> int:
     available = max_threads()
-    if isinstance(threads, bool) or not isinstance(threads, int | np.integer) or threads < 1:
+    if not is_integer(threads) or threads < 1:
         raise ModelError(f"threads = {threads!r}: give a positive integer (at most "
                          f"{available} here).")
     if threads > available:

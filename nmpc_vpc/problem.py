@@ -32,6 +32,7 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
+from .checks import is_integer
 from .errors import ModelError
 from .formulations.base import StageParameterBlock
 from .limits import Bounds, bounds_pair, weight_matrix
@@ -396,11 +397,11 @@ def _resolve(pb: Problem) -> Resolved:
     if not isinstance(m, Model):
         raise ModelError("Problem.model must be a nmpc_vpc.models.Model.")
     N = pb.horizon
-    if not (isinstance(N, (int, np.integer)) and not isinstance(N, bool) and N >= 1):
+    if not (is_integer(N) and N >= 1):
         raise ModelError(f"Problem.horizon = {N!r}: it must be an integer >= 1.")
     N = int(N)
     Nu = N if pb.control_horizon is None else pb.control_horizon
-    if not (isinstance(Nu, (int, np.integer)) and not isinstance(Nu, bool) and 1 <= Nu <= N):
+    if not (is_integer(Nu) and 1 <= Nu <= N):
         raise ModelError(f"Problem.control_horizon = {pb.control_horizon!r}: it must be an "
                          f"integer in [1, horizon = {N}].")
     dt = m.dt if m.discrete else pb.dt

@@ -19,6 +19,7 @@ from typing import Any
 
 import numpy as np
 
+from .checks import is_integer, is_real
 from .errors import ModelError
 from .formulations import FORMULATIONS
 from .limits import Bounds, bounds_pair, weight_matrix
@@ -149,21 +150,21 @@ class ControllerOptions:
 
         if self.formulation not in FORMULATIONS:
             fail("formulation", f"use one of {', '.join(FORMULATIONS)}")
-        if not _is_int(self.horizon) or self.horizon < 1:
+        if not is_integer(self.horizon) or self.horizon < 1:
             fail("horizon", "it must be an integer >= 1")
         Nu = self.horizon if self.control_horizon is None else self.control_horizon
-        if not _is_int(Nu) or not 1 <= Nu <= self.horizon:
+        if not is_integer(Nu) or not 1 <= Nu <= self.horizon:
             fail("control_horizon", f"it must be an integer in [1, horizon = {self.horizon}]")
-        if not (_is_real(self.dt) and self.dt > 0 and np.isfinite(self.dt)):
+        if not (is_real(self.dt) and self.dt > 0 and np.isfinite(self.dt)):
             fail("dt", "the sampling period must be a positive finite number of seconds")
-        if not (_is_real(self.terminal_scale) and np.isfinite(self.terminal_scale)
+        if not (is_real(self.terminal_scale) and np.isfinite(self.terminal_scale)
                 and self.terminal_scale >= 0):
             fail("terminal_scale", "it must be a finite number >= 0")
         if isinstance(self.terminal_cost, str) and self.terminal_cost not in TERMINAL_COSTS:
             fail("terminal_cost", "use None, 'riccati' or a weight matrix")
         if self.discretization not in DISCRETIZATIONS:
             fail("discretization", f"use one of {', '.join(DISCRETIZATIONS)}")
-        if not _is_int(self.sqp_iters) or self.sqp_iters < 1:
+        if not is_integer(self.sqp_iters) or self.sqp_iters < 1:
             fail("sqp_iters", "it must be an integer >= 1")
         if self.sqp_iters > 1 and self.formulation != "rti":
             fail("sqp_iters", "more than one QP per step needs formulation='rti' (the "
@@ -280,17 +281,9 @@ class ControllerOptions:
             discretization="euler" if paper else self.discretization)
 
 
-def _is_int(v: Any) -> bool:
-    return isinstance(v, (int, np.integer)) and not isinstance(v, (bool, np.bool_))
-
-
-def _is_real(v: Any) -> bool:
-    return isinstance(v, (int, float, np.integer, np.floating)) and not isinstance(
-        v, (bool, np.bool_))
-
 
 def _reals(v: Any) -> bool:
     try:
-        return all(_is_real(e) for e in v)
+        return all(is_real(e) for e in v)
     except TypeError:
         return False

@@ -18,6 +18,7 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
+from .checks import is_real
 from .controller import NMPC
 from .errors import LowSuccessWarning, ModelError
 from .margins import closed_loop_margins
@@ -191,8 +192,7 @@ class ClosedLoop:
         if x.shape != (model.nx,) or not np.isfinite(x).all():
             raise ModelError(f"x0 = {x!r}: give {model.nx} finite numbers.")
         T = duration if duration is not None else scenario.duration if scenario else None
-        if (T is None or isinstance(T, bool) or not isinstance(T, int | float | np.number)
-                or not math.isfinite(T) or T <= 0):
+        if not (is_real(T) and math.isfinite(T) and T > 0):
             raise ModelError(f"duration = {T!r}: give a positive, finite number of seconds.")
         self.K = K = round(T / dt)
         if K < 1:

@@ -21,6 +21,7 @@ from typing import Any
 import numpy as np
 
 from .batch import ControllerBatch
+from .checks import is_integer
 from .controller import NMPC
 from .errors import ModelError
 from .scenarios import Scenario, get_scenario
@@ -148,7 +149,7 @@ def _batch_size(size: int | None, x0: Any, seeds: Sequence[int] | None,
     """``B`` from what varies per run; a ModelError naming the two that disagree."""
     given: dict[str, int] = {}
     if size is not None:
-        if isinstance(size, bool) or not isinstance(size, int | np.integer) or size < 1:
+        if not is_integer(size) or size < 1:
             raise ModelError(f"size = {size!r}: give the number of runs, a positive integer.")
         given["size"] = int(size)
     if x0 is not None and np.ndim(x0) == 2:
@@ -200,7 +201,7 @@ def _seeds(seeds: Sequence[int]) -> list[int]:
     except TypeError as exc:
         raise ModelError(f"seeds = {seeds!r}: give one non-negative integer per run.") from exc
     for b, s in enumerate(values):
-        if isinstance(s, bool) or not isinstance(s, int | np.integer) or s < 0:
+        if not is_integer(s) or s < 0:
             raise ModelError(f"seeds[{b}] = {s!r}: give a non-negative integer.")
     return [int(s) for s in values]
 

@@ -28,6 +28,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from ..checks import is_integer
 from ..errors import UsageError
 
 if sys.version_info >= (3, 11):
@@ -134,12 +135,12 @@ def check_value(where: str, key: str, value: Any) -> None:
                                  f"{', '.join(legal)}")
     elif kind == "horizons":
         if not isinstance(value, list) or not value or not all(
-                _is_int(v) and v >= 1 for v in value):
+                is_integer(v) and v >= 1 for v in value):
             raise UsageError(f"{where}: {shown} is not a non-empty list of positive integers; "
                              f"write {example}")
     elif kind.endswith(" int"):
         low = 1 if kind == "positive int" else 0
-        if not (_is_int(value) and value >= low):
+        if not (is_integer(value) and value >= low):
             raise UsageError(f"{where}: {shown} is not a {kind.replace('int', 'integer')}; "
                              f"write {example}")
     elif kind == "positive number":
@@ -153,10 +154,6 @@ def check_value(where: str, key: str, value: Any) -> None:
                              f"{key} = false")
     elif not isinstance(value, str):
         raise UsageError(f"{where}: {shown} is not text; write {example}")
-
-
-def _is_int(value: Any) -> bool:
-    return isinstance(value, int) and not isinstance(value, bool)
 
 
 def _toml(value: Any, width: int = 60) -> str:

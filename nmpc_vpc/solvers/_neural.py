@@ -24,6 +24,7 @@ from typing import Any, ClassVar
 
 import numpy as np
 
+from ..checks import is_real
 from ..errors import SolverOptionError
 from ..qp import QP
 from . import _neural_kernels as K
@@ -112,24 +113,19 @@ class NeuralTrace:
 
 
 # --------------------------------------------------------------------------- options
-def _is_real(v: Any) -> bool:
-    return isinstance(v, (int, float, np.integer, np.floating)) and not isinstance(
-        v, (bool, np.bool_))
-
-
 def positive(v: Any) -> bool:
     """A positive finite real."""
-    return _is_real(v) and math.isfinite(v) and v > 0
+    return is_real(v) and math.isfinite(v) and v > 0
 
 
 def nonnegative(v: Any) -> bool:
     """A nonnegative finite real."""
-    return _is_real(v) and math.isfinite(v) and v >= 0
+    return is_real(v) and math.isfinite(v) and v >= 0
 
 
 def positive_or_inf(v: Any) -> bool:
     """A positive real, ``inf`` allowed."""
-    return _is_real(v) and not math.isnan(v) and v > 0
+    return is_real(v) and not math.isnan(v) and v > 0
 
 
 def boolean(v: Any) -> bool:

@@ -17,6 +17,7 @@ from typing import Any, ClassVar
 
 import numpy as np
 
+from ..checks import is_integer
 from ..errors import SolverOptionError
 from ..qp import QP
 from .result import RawSolution, WarmStart
@@ -138,10 +139,7 @@ class SolverOptions:
         if not (isinstance(self.tol, (int, float)) and math.isfinite(self.tol) and self.tol > 0):
             raise SolverOptionError(f"tol = {self.tol!r}: it must be a positive finite number "
                                     "(absolute tolerance on the KKT residuals, e.g. 1e-6).")
-        if self.max_iter is not None and (
-            isinstance(self.max_iter, bool) or not isinstance(self.max_iter, (int, np.integer))
-            or self.max_iter < 1
-        ):
+        if self.max_iter is not None and (not is_integer(self.max_iter) or self.max_iter < 1):
             raise SolverOptionError(f"max_iter = {self.max_iter!r}: it must be a positive "
                                     "integer, or None for the solver's default.")
         if self.time_limit is not None and not (
