@@ -124,6 +124,7 @@ if HAVE_NUMBA:
 
     _f64_pointer = _pointer_intrinsic(types.float64, ir.DoubleType())
     _i64_pointer = _pointer_intrinsic(types.int64, ir.IntType(64))
+    _b1_pointer = _pointer_intrinsic(types.boolean, ir.IntType(8))  # numpy's bool: 1 byte
 
     @njit(cache=True, nogil=True)
     def f64_array(address, n):  # pragma: no cover - compiled
@@ -134,6 +135,19 @@ if HAVE_NUMBA:
     def i64_array(address, n):  # pragma: no cover - compiled
         """The ``n`` int64 at ``address``, as an array (no copy)."""
         return carray(_i64_pointer(address), (n,))
+
+    @njit(cache=True, nogil=True)
+    def b1_array(address, n):  # pragma: no cover - compiled
+        """The ``n`` booleans (numpy's one-byte bool) at ``address``, as an array."""
+        return carray(_b1_pointer(address), (n,))
+
+    @njit(cache=True, nogil=True)
+    def monotonic_ns(clock_gettime, timespec):  # pragma: no cover - compiled
+        """Nanoseconds of the monotonic clock (``time.perf_counter``'s), read through
+        the address of ``clock_gettime`` into the two int64 at ``timespec``."""
+        call_int_int_ptr(clock_gettime, CLOCK_MONOTONIC, timespec)
+        ts = i64_array(timespec, 2)
+        return ts[0] * 1_000_000_000 + ts[1]
 
     guard_caches(globals())
 

@@ -195,12 +195,10 @@ class NMPC:
         if request is False:
             return "compiled_step=False"
         if self.ocp is not None:
-            if request:
-                raise ModelError("compiled_step=True, but the structured QP has no compiled "
-                                 "step yet (qp_form='structured' runs the Python step).")
-            return "qp_form='structured' runs the Python step"
-        reason = unsupported_reason(self.condensed, solver.name, solver.options,
-                                    reuse_workspace)
+            reason = self._python.compiled_reason(solver)
+        else:
+            reason = unsupported_reason(self.condensed, solver.name, solver.options,
+                                        reuse_workspace)
         if reason is not None and request:
             raise ModelError(f"compiled_step=True, but {reason}.")
         return reason
@@ -208,7 +206,9 @@ class NMPC:
     def _use_compiled_step(self, reason: str | None) -> None:
         self._drop_compiled_step()
         self.compiled_step_reason: str | None = reason
-        if reason is None:  # compile (or load) the kernel and the stage now, not in a step
+        if self.ocp is not None:  # the structured step owns its compiled step
+            self._python.use_compiled(reason is None)
+        elif reason is None:  # compile (or load) the kernel and the stage now, not in a step
             load_step_kernel()
             load_stage(self.solver.name)
 
@@ -273,7 +273,10 @@ class NMPC:
         self.memory.clear(u0)  # kernel_ready included
         self._fresh = True  # no step since the reset: w_prev is not set
         self._has_qp = False
-        self.solver.reset()
+        if self.ocp is not None:
+            self._python.reset()  # its compiled step's multipliers too
+        else:
+            self.solver.reset()
         self._compiled = None
         self.policy.reset()
 
@@ -350,14 +353,14 @@ class NMPC:
             self._first_step_state(x, t)
         self._has_qp = True
         self._t_last = t
-        if self.compiled_step_reason is None:
+        if self.compiled_step_reason is None and self.ocp is None:
             cs = self._compiled or self._set_up_compiled_step(x, t)
             if cs is not None:
                 done = cs(x, t, t0)
                 if done is not None:
                     return done
                 self._drop_compiled_step()  # the QP no longer fits the stage: later
-        else:
+        elif self.compiled_step_reason is not None:  # (the compiled kernels check it)
             _check_state(x)
         return self._python(x, t, t0)
 

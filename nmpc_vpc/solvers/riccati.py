@@ -22,6 +22,7 @@ multipliers), and does not detect infeasibility: an infeasible QP ends at ``max_
 from __future__ import annotations
 
 import numbers
+from dataclasses import dataclass
 from typing import Any, ClassVar
 
 import numpy as np
@@ -95,35 +96,80 @@ class RiccatiBackend(Backend):
         self._layout = qp.layout()  # fixed by the structure (the Solver compares it)
         self._qp = qp
         self._solved_before = False  # whose multipliers could start the next solve
+        self._kkt = np.empty(9)  # our check of its answer (the Solver checks it again)
 
     def update(self, qp: OcpQP) -> bool:
         self._qp = qp  # the structure (sizes, soft rows) is the Solver's to compare
         return True
 
+    def settings(self) -> RiccatiSettings:
+        """What a call of the kernels takes of the options (the compiled structured step,
+        :mod:`nmpc_vpc.step.structured_compiled`, calls them itself)."""
+        max_iter = int(self.options.max_iter or self.DEFAULT_MAX_ITER)
+        alm = self._method == "alm"
+        return RiccatiSettings(float(self.options.tol), max_iter,
+                               min(max_iter, self.ALM_STEPS) if alm else 0, self._rho,
+                               alm and self._dual_start == "shift", self._dual_start != "zero")
+
     def solve(self, warm: WarmStart | None) -> RawSolution:
         qp, ws, lay = self._qp, self._ws, self._layout
-        max_iter = int(self.options.max_iter or self.DEFAULT_MAX_ITER)
+        st = self.settings()
         n = int(lay["n"])
-        x, y, z_box, z = np.empty(n), np.empty(qp.N * qp.nx), np.empty(n), np.empty(qp.m_ineq)
-        alm = self._method == "alm"
-        start = self._dual_start if self._solved_before else "zero"
+        x, y, z, z_box = np.empty(n), np.empty(qp.N * qp.nx), np.empty(qp.m_ineq), np.empty(n)
+        before = self._solved_before  # the multipliers start from the last solve's
         code, alm_code, newton, ipm_iters, rho, mu = self._kern.solve(
             qp.A, qp.B, qp.b, qp.Q, qp.S, qp.R, qp.q, qp.r, qp.lbx, qp.ubx, qp.lbu, qp.ubu,
-            qp.C, qp.D, qp.lg, qp.ug, qp.soft, qp.Zs, qp.zs, ws, float(self.options.tol),
-            max_iter, min(max_iter, self.ALM_STEPS) if alm else 0, self._rho,
-            alm and start == "shift", start != "zero", lay["x"], lay["u"], lay["sl"],
-            lay["su"], x, y, z, z_box)
+            qp.C, qp.D, qp.lg, qp.ug, qp.soft, qp.Zs, qp.zs, ws, st.tol, st.max_iter,
+            st.alm_steps, st.rho, before and st.shift, before and st.warm, lay["x"], lay["u"],
+            lay["sl"], lay["su"], x, y, z, z_box, self._kkt)
         self._solved_before = code == kern.SOLVED
-        info: dict[str, Any] = {"method": "+".join(
-            m for m, ran in (("alm", alm), ("ipm", ipm_iters >= 0)) if ran)}
-        if alm:
-            info.update(newton_steps=int(newton), rho=float(rho))
-            if ipm_iters >= 0:
-                info["alm"] = _CLAIMS[alm_code][1]
+        return raw_solution(code, alm_code, newton, ipm_iters, rho, mu, st.alm_steps > 0,
+                            x, y, z, z_box)
+
+
+@dataclass(frozen=True)
+class RiccatiSettings:
+    """The options as the kernels take them.
+
+    Attributes
+    ----------
+    tol : float
+        Tolerance of the methods' own stopping tests.
+    max_iter : int
+        Iterations of the interior-point method.
+    alm_steps : int
+        Newton steps of the ALM before the IPM takes over (0: the IPM alone).
+    rho : float
+        The ALM's first penalty.
+    shift, warm : bool
+        Whether the ALM's multipliers, after a solved QP, are shifted one stage and
+        whether they are used at all (``dual_start``); after anything else they start
+        from zero.
+    """
+
+    tol: float
+    max_iter: int
+    alm_steps: int
+    rho: float
+    shift: bool
+    warm: bool
+
+
+def raw_solution(code: int, alm_code: int, newton: int, ipm_iters: int, rho: float,
+                 mu: float, alm: bool, x: np.ndarray, y: np.ndarray, z: np.ndarray,
+                 z_box: np.ndarray) -> RawSolution:
+    """The back-end's answer from what :func:`.riccati_kernels.solve` returned (the point's
+    vectors ``x, y, z, z_box`` as it wrote them; ``alm``: whether the ALM ran)."""
+    info: dict[str, Any] = {"method": "+".join(
+        m for m, ran in (("alm", alm), ("ipm", ipm_iters >= 0)) if ran)}
+    if alm:
+        info.update(newton_steps=int(newton), rho=float(rho))
         if ipm_iters >= 0:
-            info.update(ipm_iterations=int(ipm_iters), mu=float(mu))
-        iters = int(newton) + max(int(ipm_iters), 0)
-        claim, raw = _CLAIMS[code]
-        if code in (kern.NOT_CONVEX, kern.NOT_FINITE, kern.WRONG_SIZES):
-            return RawSolution(None, None, None, None, claim, raw, iters, info=info)
-        return RawSolution(x, y, z if z.size else None, z_box, claim, raw, iters, info=info)
+            info["alm"] = _CLAIMS[int(alm_code)][1]
+    if ipm_iters >= 0:
+        info.update(ipm_iterations=int(ipm_iters), mu=float(mu))
+    iters = int(newton) + max(int(ipm_iters), 0)
+    claim, raw = _CLAIMS[int(code)]
+    if code in (kern.NOT_CONVEX, kern.NOT_FINITE, kern.WRONG_SIZES):
+        return RawSolution(None, None, None, None, claim, raw, iters, info=info)
+    return RawSolution(x, y, z if z.size else None, z_box, claim, raw, iters, info=info)

@@ -859,17 +859,22 @@ def flat_solution(ws, lbx, ubx, lg, ug, soft, Zs, zs, xi, ui, sli, sui, v, y, z,
 
 @njit(cache=True, nogil=True)
 def solve(A, B, b, Q, S, R, q, r, lbx, ubx, lbu, ubu, C, D, lg, ug, soft, Zs, zs, ws, tol,
-          max_iter, alm_steps, rho, shift, warm, xi, ui, sli, sui, v, y, z, zb
+          max_iter, alm_steps, rho, shift, warm, xi, ui, sli, sui, v, y, z, zb, kkt
           ):  # pragma: no cover - compiled
     """The solver in one call: the ALM (``alm_steps > 0``; its multipliers shifted one
     stage first if ``shift``, used if ``warm``), then, if it did not converge, the IPM;
-    the point written as :meth:`OcpQP.to_qp`'s vectors (:func:`flat_solution`).
+    the point written as :meth:`OcpQP.to_qp`'s vectors (:func:`flat_solution`), and our
+    residual check of it (:func:`~nmpc_vpc.ocp_kkt.ocp_kkt_flat`, the nine numbers of
+    :meth:`OcpQP.check <nmpc_vpc.ocp_qp.OcpQP.check>`) into ``kkt`` (infinite residuals
+    when no point was found).
 
     Returns ``(code, ALM code, Newton steps, IPM iterations, rho, mu)`` (an ALM code of
     -1: not run; an IPM count of -1: not needed).
     """
     N = A.shape[0]
     code, alm_code, newton, ipm_iters, mu = MAX_ITER, -1, 0, -1, 0.0
+    for i in range(9):
+        kkt[i] = math.inf if i < 4 else (math.nan if i == 4 else 1.0)
     if alm_steps > 0:
         if shift:
             shift_multipliers(ws.lam, N)
@@ -883,12 +888,20 @@ def solve(A, B, b, Q, S, R, q, r, lbx, ubx, lbu, ubu, C, D, lg, ug, soft, Zs, zs
         flat_solution(ws, lbx, ubx, lg, ug, soft, Zs, zs, xi, ui, sli, sui, v, y, z, zb, N)
         res = ocp_kkt_flat(A, B, b, Q, S, R, q, r, lbx, ubx, lbu, ubu, C, D, lg, ug, soft, Zs,
                            zs, v, y, z, zb, xi, ui, sli, sui)
-        if not (res[0] <= tol * res[5] and res[1] <= tol * res[6] and res[2] <= tol * res[7]
-                and res[3] <= tol * res[8]):
+        if res[0] <= tol * res[5] and res[1] <= tol * res[6] and res[2] <= tol * res[7] \
+                and res[3] <= tol * res[8]:
+            for i in range(9):
+                kkt[i] = res[i]
+        else:
             code = alm_code = REFUTED
     if code != SOLVED:
         code, ipm_iters, mu = solve_ipm(A, B, b, Q, S, R, q, r, lbx, ubx, lbu, ubu, C, D,
                                         lg, ug, soft, Zs, zs, ws, tol, max_iter)
-    if code in (SOLVED, MAX_ITER, STALLED) and ipm_iters >= 0:
-        flat_solution(ws, lbx, ubx, lg, ug, soft, Zs, zs, xi, ui, sli, sui, v, y, z, zb, N)
+        if code in (SOLVED, MAX_ITER, STALLED):
+            flat_solution(ws, lbx, ubx, lg, ug, soft, Zs, zs, xi, ui, sli, sui, v, y, z, zb,
+                          N)
+            res = ocp_kkt_flat(A, B, b, Q, S, R, q, r, lbx, ubx, lbu, ubu, C, D, lg, ug, soft,
+                               Zs, zs, v, y, z, zb, xi, ui, sli, sui)
+            for i in range(9):
+                kkt[i] = res[i]
     return code, alm_code, newton, ipm_iters, rho, mu

@@ -125,9 +125,9 @@ if HAVE_NUMBA:
         call_casadi,
         call_i64_ptr_ptr,
         call_i64_ptr_ptr_i64_ptr_ptr,
-        call_int_int_ptr,
         f64_array,
         i64_array,
+        monotonic_ns,
     )
 
 # ---------------------------------------------------------------- ctx slots
@@ -172,9 +172,7 @@ STEP_SIGNATURE = "int64(int64[::1], float64[::1], float64, float64[::1])"
 @njit(cache=True, nogil=True)
 def now(ctx):  # pragma: no cover - compiled
     """Nanoseconds of the monotonic clock (``time.perf_counter``'s)."""
-    call_int_int_ptr(ctx[CTX_CLOCK], _native.CLOCK_MONOTONIC, ctx[CTX_CLOCK_BUF])
-    ts = i64_array(ctx[CTX_CLOCK_BUF], 2)
-    return ts[0] * 1_000_000_000 + ts[1]
+    return monotonic_ns(ctx[CTX_CLOCK], ctx[CTX_CLOCK_BUF])
 
 
 @njit(cache=True, nogil=True)

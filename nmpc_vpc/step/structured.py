@@ -7,7 +7,9 @@ the answer with our residuals, and commit the new plan ``plan + (dx, du)``, or h
 step to the failure policy. The solver is any registered back-end: one that solves the
 structure itself (``"riccati"``) gets the OcpQP; any other gets it assembled sparse
 (:meth:`~nmpc_vpc.ocp_qp.OcpQP.to_qp`), and its verdict is the Solver's own check of
-that QP (the same residuals, §12.3).
+that QP (the same residuals, §12.3). With ``"riccati"`` and the horizon function
+compiled to C the whole step is one kernel call instead
+(:class:`~.structured_compiled.CompiledStructuredStep`, §12.5), with the same results.
 """
 
 from __future__ import annotations
@@ -27,6 +29,7 @@ from .info import StepInfo
 from .memory import StepMemory
 from .parameters import StageParameters
 from .policy import FallbackPolicy
+from .structured_compiled import CompiledStructuredStep, unsupported_reason
 
 
 class StructuredStep:
@@ -54,6 +57,8 @@ class StructuredStep:
     ----------
     qp : OcpQP
         The last step's QP (refilled in place every step).
+    compiled : CompiledStructuredStep or None
+        The compiled step, when :meth:`use_compiled` turned it on.
     """
 
     def __init__(self, ocp: OcpTranscription, memory: StepMemory, policy: FallbackPolicy,
@@ -71,8 +76,28 @@ class StructuredStep:
         # The compiled build, bound to the plan and the given parameters (no copies).
         self.build = OcpBuild(ocp, self._plan_x, self._plan_u,
                               parameters.values.reshape(-1), codegen)
-        self._report = _report_function(ocp)
+        self._report_fn = report_function(ocp)
+        self._report = _buffered(self._report_fn, ocp)
         self._empty = np.zeros(0)
+        self.compiled: CompiledStructuredStep | None = None
+
+    def compiled_reason(self, solver: Solver) -> str | None:
+        """Why steps with ``solver`` would not run compiled (None: they would)."""
+        return unsupported_reason(self.build, solver)
+
+    def use_compiled(self, on: bool) -> None:
+        """Run the steps compiled (set up now, for the current solver), or in Python."""
+        self.compiled = None
+        if on:
+            self.compiled = CompiledStructuredStep(
+                self.build, self._report_fn, self.qp, self.memory, self.policy,
+                self.parameters, self.solver, self.sqp_iters)
+
+    def reset(self) -> None:
+        """Forget the solver's state (the compiled step's too)."""
+        self.solver.reset()
+        if self.compiled is not None:
+            self.compiled.reset()
 
     def solve(self) -> tuple[QPResult, np.ndarray | None, np.ndarray | None]:
         """Solve :attr:`qp`: the result and, if it found a point, ``(dx, du)``."""
@@ -84,6 +109,8 @@ class StructuredStep:
 
     def __call__(self, x: np.ndarray, t: float, t0: float) -> tuple[np.ndarray, StepInfo]:
         """One step at ``x``, ``t`` (``t0``: its start on ``perf_counter``)."""
+        if self.compiled is not None:
+            return self.compiled(x, t, t0)
         ocp, mem = self.ocp, self.memory
         N, nx, nu = ocp.N, ocp.model.nx, ocp.model.nu
         linearization_plan(mem.array, mem.bounds, N, self._plan_x, self._plan_u)
@@ -125,7 +152,7 @@ class StructuredStep:
                            z_plan, u_plan, error)
 
 
-def _report_function(ocp: OcpTranscription):
+def report_function(ocp: OcpTranscription) -> ca.Function:
     """``(x, u_prev, t, given) -> report`` of the problem (what StepInfo.error shows)."""
     r, m, f = ocp.problem.resolved, ocp.model, ocp.rti
     x, u = ca.SX.sym("x", m.nx), ca.SX.sym("u", m.nu)
@@ -140,8 +167,14 @@ def _report_function(ocp: OcpTranscription):
         diff = y - pv[n_p:n_p + ny]
         rep = ca.vertcat(*[wrap_angle(diff[i]) if i in r.angles else diff[i]
                            for i in range(ny)]) if ny else ca.SX(0, 1)
-    fn = ca.Function("report", [x, u, t, given], [rep])
-    # Evaluated through Function.buffer(): arrays bound once, no conversions per call.
+    return ca.Function("report", [x, u, t, given], [ca.densify(rep)])  # one value each
+
+
+def _buffered(fn: ca.Function, ocp: OcpTranscription):
+    """:func:`report_function` as a Python callable, evaluated through
+    ``Function.buffer()``: arrays bound once, no conversions per call."""
+    m = ocp.model
+    rep = fn.sparsity_out(0)
     args = [np.zeros(m.nx), np.zeros(m.nu), np.zeros(1), np.zeros(ocp.n_params)]
     out = np.zeros(int(rep.numel()))
     buf, trigger = fn.buffer()

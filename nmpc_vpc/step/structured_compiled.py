@@ -1,0 +1,300 @@
+"""The compiled structured step: its set-up and its records (docs/formulation.md §12.5).
+
+:class:`CompiledStructuredStep` runs a structured controller's step with the
+``"riccati"`` solver as one call of :func:`.structured_kernel.structured_step`, compiled
+for the QP's sizes (:func:`kernel_for`), and wraps what it wrote in a
+:class:`~.info.RecordStepInfo`, as :class:`~.compiled.CompiledStep` does for the
+condensed QP. It computes what :class:`~.structured.StructuredStep` computes from Python
+(tested equal), without the Python between the pieces: about 100 us of a 180 us step at
+N = 50 on this project's machine.
+
+It needs (:func:`unsupported_reason` says which is missing): numba and the monotonic
+clock; the horizon function compiled to C (``codegen="auto"`` with a C compiler, or
+``"jit"``); the ``"riccati"`` solver without a ``time_limit`` (which the Python step
+checks after the fact).
+"""
+
+from __future__ import annotations
+
+import ctypes
+from pathlib import Path
+from time import perf_counter
+from types import ModuleType
+
+import casadi as ca
+import numpy as np
+
+from .. import _native, kkt, ocp_build, ocp_kkt
+from ..codegen import load_function
+from ..errors import ModelError
+from ..jit import HAVE_NUMBA
+from ..ocp_build import OcpBuild, ocp_constants
+from ..ocp_qp import SHAPES, OcpQP
+from ..qp import Residuals
+from ..sized import load_copy
+from ..solvers import QPResult, Solver
+from ..solvers.result import assemble_result, infeasible_result
+from ..solvers.riccati import RiccatiBackend, raw_solution
+from ..solvers.riccati_codegen import kernels_for
+from ..solvers.riccati_workspace import Workspace
+from . import core, layout, structured_kernel
+from .info import RecordStepInfo, StepInfo
+from .layout import (
+    RECORD_SCALARS,
+    RS_DUAL,
+    RS_FOUND,
+    RS_GAP,
+    RS_OBJECTIVE,
+    RS_PRIMAL,
+    RS_RAW,
+    RS_S_DUAL,
+    RS_S_GAP,
+    RS_S_PRIMAL,
+    RS_S_SIGN,
+    RS_SIGN,
+    RS_T_QP,
+    Layout,
+)
+from .memory import StepMemory
+from .parameters import StageParameters
+from .policy import FallbackPolicy
+from .structured_kernel import (
+    A_CONST,
+    A_IN,
+    A_LAYOUT,
+    A_OUT,
+    A_QP,
+    A_REP,
+    A_SOL,
+    A_WS,
+    ARRAY_KINDS,
+    C_ARRAYS,
+    C_CLOCK,
+    C_HORIZON,
+    C_MEM,
+    C_MEM_BOUNDS,
+    C_N,
+    C_REC_BOUNDS,
+    C_REPORT,
+    C_SQP,
+    CTX_LEN,
+    P_DT,
+    P_RHO,
+    P_SOLVED,
+    P_TOL,
+    RECORD_BLOCKS,
+    SCALARS,
+    SIGNATURE,
+    STEP_BAD_STATE,
+    STEP_IMPOSSIBLE,
+    STEP_RESTRUCTURED,
+    STEP_SOLVED,
+)
+
+#: The template's import of the riccati kernels, which each copy points at its sizes'.
+RICCATI_IMPORT = "from nmpc_vpc.solvers.riccati_kernels import (  # @riccati"
+
+#: The OcpQP's arrays in the kernel's order (structured_kernel.ARRAY_KINDS).
+QP_FIELDS = ("A", "B", "b", "Q", "S", "R", "q", "r", "lbx", "ubx", "lbu", "ubu", "C", "D",
+             "lg", "ug", "soft", "Zs", "zs")
+assert set(QP_FIELDS) == set(SHAPES)
+
+_loaded: dict[tuple[int, int, int], ModuleType] = {}
+_DTYPES = {"f": np.float64, "b": np.bool_, "i": np.int64}
+
+
+def kernel_source(riccati: ModuleType) -> str:
+    """The template's text importing the riccati kernels ``riccati`` (a sized copy)."""
+    text = Path(structured_kernel.__file__).read_text()
+    if RICCATI_IMPORT not in text:  # pragma: no cover - a broken install
+        raise RuntimeError(f"{structured_kernel.__file__} lacks {RICCATI_IMPORT!r}")
+    return text.replace(RICCATI_IMPORT, f"from {riccati.__name__} import (  # generated")
+
+
+def kernel_for(nx: int, nu: int, ng: int):
+    """The step kernel for QPs of ``nx`` states, ``nu`` inputs, ``ng`` rows per stage,
+    compiled (once per machine) or loaded from numba's cache."""
+    key = (int(nx), int(nu), int(ng))
+    module = _loaded.get(key)
+    if module is None:
+        text = kernel_source(kernels_for(*key))
+        deps = [ocp_build, ocp_kkt, kkt, core, layout, _native]
+        module = _loaded[key] = load_copy(
+            text, "structured_step", f"structured_step_{key[0]}_{key[1]}_{key[2]}", deps,
+            lambda copy: copy.structured_step.compile(SIGNATURE))
+    return module.structured_step
+
+
+def unsupported_reason(build: OcpBuild, solver: Solver) -> str | None:
+    """Why a structured controller with this build and solver cannot run the compiled
+    step (None: it can)."""
+    if not HAVE_NUMBA:
+        return "numba is unavailable (not installed, or NMPC_VPC_NO_JIT is set)"
+    if _native.CLOCK_MONOTONIC == 0 or not _native.clock_gettime_address():
+        return "this platform has no clock_gettime(CLOCK_MONOTONIC)"
+    if build.library is None:
+        return (f"the horizon function is not compiled to C (codegen={build.codegen!r}; "
+                "'auto' compiles it when a C compiler exists)")
+    if solver.name != "riccati":
+        return (f"solver {solver.name!r} has no compiled structured step (the one with "
+                "one: 'riccati')")
+    if solver.options.time_limit is not None:
+        return "a time_limit is checked by the Python step"
+    return None
+
+
+class _CFunction:
+    """A CasADi-generated C function's address, pointer arrays and work vectors."""
+
+    def __init__(self, library: Path, name: str, inputs: list[np.ndarray],
+                 outputs: list[np.ndarray]) -> None:
+        self.lib = ctypes.CDLL(str(library))
+        sizes = [ctypes.c_longlong() for _ in range(4)]
+        getattr(self.lib, f"{name}_work")(*[ctypes.byref(v) for v in sizes])
+        n_arg, n_res, n_iw, n_w = (v.value for v in sizes)
+        self.args = np.zeros(max(n_arg, len(inputs)), dtype=np.intp)
+        self.results = np.zeros(max(n_res, len(outputs)), dtype=np.intp)
+        self.args[:len(inputs)] = [a.ctypes.data for a in inputs]
+        self.results[:len(outputs)] = [a.ctypes.data for a in outputs]
+        self.iw = np.zeros(max(n_iw, 1), dtype=np.int64)
+        self.w = np.zeros(max(n_w, 1))
+        self.slots = [_native.address(getattr(self.lib, name)), self.args.ctypes.data,
+                      self.results.ctypes.data, self.iw.ctypes.data, self.w.ctypes.data]
+        self.keep = (inputs, outputs)  # what the pointers point at
+
+
+class CompiledStructuredStep:
+    """The compiled step of one structured controller (see the module docstring).
+
+    Parameters
+    ----------
+    build : OcpBuild
+        Its horizon function (compiled to C) and buffers, bound to its plan and given
+        stage parameters.
+    report : casadi.Function
+        ``(x, u_prev, t, given stage-0 parameters) -> report`` (:attr:`StepInfo.error`).
+    qp : OcpQP
+        The QP the kernel fills in place (the controller's ``last_qp``).
+    memory, policy, parameters
+        The controller's.
+    solver : Solver
+        ``"riccati"`` (its options; its own workspace is not used).
+    sqp_iters : int
+        QPs per step.
+    """
+
+    def __init__(self, build: OcpBuild, report: ca.Function, qp: OcpQP, memory: StepMemory,
+                 policy: FallbackPolicy, parameters: StageParameters, solver: Solver,
+                 sqp_iters: int) -> None:
+        ocp = build.ocp
+        N, nxm, nu = ocp.N, ocp.model.nx, ocp.model.nu
+        self.memory, self.policy, self.parameters, self.qp = memory, policy, parameters, qp
+        self.solver_name, self.tol = solver.name, float(solver.options.tol)
+        backend = solver.new_backend()
+        assert isinstance(backend, RiccatiBackend)  # unsupported_reason said so
+        self.settings = st = backend.settings()
+        self.kernel = kernel_for(qp.nx, qp.nu, qp.ng)
+        # The structure (which rows are soft, which sides finite) is the problem's: fill
+        # the QP once at any plan to read it.
+        build.build(np.zeros(nxm), memory.u_prev, 0.0, qp)
+        lay = qp.layout()
+        n, m, n_rep = int(lay["n"]), qp.m_ineq, int(report.nnz_out(0))
+        self.n_report = n_rep
+        self._nxm, self._nu, self._N = nxm, nu, N
+        # The report function, compiled like the horizon function.
+        _, library = load_function(report)
+        rep_in = [np.zeros(nxm), np.zeros(nu), np.zeros(1), np.zeros(ocp.n_params)]
+        rep_out = np.zeros(n_rep)
+        self._report = _CFunction(library, report.name(), rep_in, [rep_out])
+        assert build.library is not None  # unsupported_reason said so
+        self._horizon = _CFunction(build.library, build.function.name(), build.inputs,
+                                   build.outputs)
+        ws = kernels_for(qp.nx, qp.nu, qp.ng).workspace(N, qp.nx, qp.nu, qp.ng)
+        self._solution = [np.zeros(n), np.zeros(N * qp.nx), np.zeros(m), np.zeros(n),
+                          np.zeros(9)]
+        arrays = [getattr(qp, name) for name in QP_FIELDS]
+        arrays += [*ocp_constants(ocp), *build.outputs, *build.inputs, *rep_in, rep_out,
+                   *(np.ascontiguousarray(lay[k], dtype=np.int64) for k in
+                     ("x", "u", "sl", "su")), *self._solution,
+                   *(getattr(ws, f) for f in Workspace._fields)]
+        assert [len(arrays), A_CONST, A_OUT, A_IN, A_REP, A_LAYOUT, A_SOL, A_WS] == [
+            len(ARRAY_KINDS), A_QP + len(QP_FIELDS), A_CONST + 19, A_OUT + 15, A_IN + 4,
+            A_REP + 5, A_LAYOUT + 4, A_SOL + 5]
+        self._arrays = arrays  # the kernel's data: kept alive, never moved
+        self.layout = Layout(RECORD_BLOCKS, (nu, (N + 1) * nxm, N * nu, n, N * qp.nx, m, n,
+                                             n_rep, len(RECORD_SCALARS) + len(SCALARS)))
+        self._params = np.zeros(4)
+        self._params[[P_TOL, P_RHO, P_DT]] = st.tol, st.rho, ocp.dt
+        self._timespec = np.zeros(2, dtype=np.int64)
+        ctx = np.zeros(CTX_LEN, dtype=np.int64)
+        ctx[C_N:C_SQP] = [N, nxm, qp.nx, nu, ocp.n_params, n_rep, m]
+        ctx[C_SQP:C_CLOCK] = [sqp_iters, st.max_iter, st.alm_steps, st.shift, st.warm,
+                              self._params.ctypes.data]
+        ctx[C_CLOCK:C_HORIZON] = [_native.clock_gettime_address(), self._timespec.ctypes.data]
+        ctx[C_HORIZON:C_REPORT] = self._horizon.slots
+        ctx[C_REPORT:C_MEM] = self._report.slots
+        ctx[C_MEM:C_MEM_BOUNDS] = [memory.array.ctypes.data, memory.array.size]
+        ctx[C_MEM_BOUNDS:C_REC_BOUNDS] = memory.bounds
+        ctx[C_REC_BOUNDS:C_ARRAYS] = self.layout.bounds
+        for i, (a, kind) in enumerate(zip(arrays, ARRAY_KINDS, strict=True)):
+            if a.dtype != _DTYPES[kind[0]] or a.ndim != int(kind[1]) or \
+                    not a.flags.c_contiguous:  # pragma: no cover - a bug of this file
+                raise AssertionError(f"array {i}: {a.dtype} {a.shape}, not {kind}")
+            o = C_ARRAYS + 4 * i
+            ctx[o] = a.ctypes.data
+            ctx[o + 1:o + 4] = [*a.shape, 1, 1, 1][:3]
+        self.ctx = ctx
+
+    def reset(self) -> None:
+        """Start the solver's multipliers from zero again (a controller's reset)."""
+        self._params[P_SOLVED] = 0.0
+
+    def __call__(self, x: np.ndarray, t: float, t0: float) -> tuple[np.ndarray, StepInfo]:
+        """One step at ``x``, ``t`` (``t0``: its start on ``perf_counter``)."""
+        rec = np.zeros(self.layout.length)  # what a caller keeps is never overwritten
+        code = self.kernel(self.ctx, x, t, rec)
+        if code == STEP_SOLVED:
+            u = rec[:self._nu]  # the record starts with u
+            return u, RecordStepInfo(t, u, None, perf_counter() - t0, self, rec)
+        if code == STEP_BAD_STATE:
+            raise ModelError(f"state {x!r} must be finite.")
+        if code == STEP_RESTRUCTURED:  # pragma: no cover - fill's rules fix the structure
+            raise RuntimeError("the structured QP's rows changed between steps")
+        result = None
+        if code == STEP_IMPOSSIBLE:  # as the Solver answers it, without a solve
+            result = infeasible_result(self.qp.trivially_infeasible() or "", self.solver_name,
+                                       self.tol)
+        u, fallback = self.policy.apply(self.memory, x, self.parameters.at(t)[0])
+        return u, RecordStepInfo(t, u, fallback, perf_counter() - t0, self, rec, result)
+
+    # ------------------------------------------------------------------ records
+    def predictions(self, rec: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``(predicted_states, predicted_inputs)`` of a record (views)."""
+        return (self.layout.view(rec, "z_plan").reshape(self._N + 1, self._nxm),
+                self.layout.view(rec, "u_plan").reshape(self._N, self._nu))
+
+    def error(self, rec: np.ndarray) -> np.ndarray:
+        """The report of a record (a view)."""
+        return self.layout.view(rec, "error")
+
+    def scalar(self, rec: np.ndarray, index: int) -> float:
+        """The record's scalar ``index`` (``RS_*``)."""
+        return float(self.layout.view(rec, "scalars")[index])
+
+    def result(self, rec: np.ndarray) -> QPResult:
+        """The :class:`~nmpc_vpc.QPResult` of a record (its arrays are views)."""
+        v = self.layout.views(rec)
+        s = v["scalars"].tolist()
+        k = len(RECORD_SCALARS)
+        found = s[RS_FOUND] != 0.0
+        raw = raw_solution(int(s[RS_RAW]), int(s[k]), int(s[k + 1]), int(s[k + 2]), s[k + 3],
+                           s[k + 4], self.settings.alm_steps > 0, v["x"], v["y"], v["z"],
+                           v["z_box"])
+        raw.info["workspace"] = "compiled step"
+        assert found == (raw.x is not None)
+        residuals = Residuals(s[RS_PRIMAL], s[RS_DUAL], s[RS_GAP], s[RS_SIGN], s[RS_S_PRIMAL],
+                              s[RS_S_DUAL], s[RS_S_GAP], s[RS_S_SIGN])
+        # our check ran inside the solver's call (its verdict picks the ALM's answer or
+        # the IPM's), so its time is part of the solve's
+        return assemble_result(raw, self.solver_name, self.tol, residuals, s[RS_OBJECTIVE],
+                               0.0, s[RS_T_QP], 0.0)
