@@ -141,6 +141,29 @@ if HAVE_NUMBA:
         """The ``n`` booleans (numpy's one-byte bool) at ``address``, as an array."""
         return carray(_b1_pointer(address), (n,))
 
+    # Arrays of more dimensions made at once: ``f64_array(...).reshape(...)`` costs about
+    # 20 ns more per array (a runtime reshape), which a kernel that finds a hundred arrays
+    # this way pays at every call.
+    @njit(cache=True, nogil=True)
+    def f64_array2(address, n0, n1):  # pragma: no cover - compiled
+        """The ``(n0, n1)`` C-ordered doubles at ``address`` (no copy)."""
+        return carray(_f64_pointer(address), (n0, n1))
+
+    @njit(cache=True, nogil=True)
+    def f64_array3(address, n0, n1, n2):  # pragma: no cover - compiled
+        """The ``(n0, n1, n2)`` C-ordered doubles at ``address`` (no copy)."""
+        return carray(_f64_pointer(address), (n0, n1, n2))
+
+    @njit(cache=True, nogil=True)
+    def b1_array2(address, n0, n1):  # pragma: no cover - compiled
+        """The ``(n0, n1)`` C-ordered booleans at ``address`` (no copy)."""
+        return carray(_b1_pointer(address), (n0, n1))
+
+    @njit(cache=True, nogil=True)
+    def i64_array2(address, n0, n1):  # pragma: no cover - compiled
+        """The ``(n0, n1)`` C-ordered int64 at ``address`` (no copy)."""
+        return carray(_i64_pointer(address), (n0, n1))
+
     @njit(cache=True, nogil=True)
     def monotonic_ns(clock_gettime, timespec):  # pragma: no cover - compiled
         """Nanoseconds of the monotonic clock (``time.perf_counter``'s), read through

@@ -28,6 +28,12 @@ import numpy as np
 from .jit import njit
 from .kkt import SCALE_FLOOR, all_finite
 
+#: The sizes a copy of this file is compiled for (-1 here: read from the arrays). The
+#: ``"riccati"`` kernels check their answers with a copy whose sizes are constants
+#: (:func:`nmpc_vpc.solvers.riccati_codegen.ocp_kkt_source`): the same operations in the
+#: same order, so the same numbers, about twice as fast (its loops unrolled).
+NX, NU, NG = -1, -1, -1  # @sizes
+
 
 @njit(cache=True, nogil=True)
 def _finite2(a):  # pragma: no cover - compiled
@@ -68,8 +74,8 @@ def ocp_kkt(A, B, b, Q, S, R, q, r, lbx, ubx, lbu, ubu, C, D, lg, ug, soft, Zs, 
     """Residuals, objective and scales of an OcpQP at a point (see the module docstring):
     ``(primal, dual, gap, dual_sign, objective, primal_scale, dual_scale, gap_scale,
     sign_scale)``."""
-    N, nx = A.shape[0], A.shape[1]
-    nu, ng = B.shape[2], C.shape[1]
+    N = A.shape[0]
+    nx, nu, ng = (A.shape[1], B.shape[2], C.shape[1]) if NX < 0 else (NX, NU, NG)
     if not (_finite2(x) and _finite2(u) and _finite2(sl) and _finite2(su)):
         return (math.inf, math.inf, math.inf, math.inf, math.nan, 1.0, 1.0, 1.0, 1.0)
     duals_finite = (_finite2(y) and _finite2(zu) and _finite2(zl) and _finite2(zx)
@@ -280,8 +286,8 @@ def ocp_kkt_flat(A, B, b, Q, S, R, q, r, lbx, ubx, lbu, ubu, C, D, lg, ug, soft,
     ``z``, ``z_box``; ``xi``, ``ui``, ``sli``, ``sui``: :meth:`OcpQP.layout`), gathered
     into stages here: the rows of ``z`` are the finite sides of the general rows, stage
     by stage, the upper side first (to_qp's order)."""
-    N, nx = A.shape[0], A.shape[1]
-    nu, ng = B.shape[2], C.shape[1]
+    N = A.shape[0]
+    nx, nu, ng = (A.shape[1], B.shape[2], C.shape[1]) if NX < 0 else (NX, NU, NG)
     x, zx = np.empty((N + 1, nx)), np.empty((N + 1, nx))
     u, zuu = np.empty((N, nu)), np.empty((N, nu))
     sl, su = np.zeros((N + 1, ng)), np.zeros((N + 1, ng))

@@ -14,7 +14,7 @@ from test_ocp import random_ocp_qp
 
 import nmpc_vpc as nv
 from nmpc_vpc.errors import ModelError, SolverOptionError
-from nmpc_vpc.solvers.riccati_codegen import kernel_source, kernels_for
+from nmpc_vpc.solvers.riccati_codegen import kernel_source, kernels_for, ocp_kkt_source
 
 STRUCTURED = [s for s in nv.available_solvers() if nv.solver_info(s).structured]
 #: (solver, native options): each structured solver, and the Riccati methods apart.
@@ -141,11 +141,14 @@ def test_the_generated_kernels_are_rewritten_when_damaged(tmp_path, monkeypatch)
     monkeypatch.setattr(riccati_codegen, "_compile", lambda module, *sizes: None)
     mod = kernels_for(NX, NU, NG)
     path = next(tmp_path.rglob("riccati_*.py"))
-    assert path.read_text() == kernel_source(NX, NU, NG)
+    check = next(tmp_path.rglob("ocp_kkt_*.py"))  # our residual check, of these sizes
+    text = kernel_source(NX, NU, NG, f"nmpc_vpc_{check.stem}")
+    assert path.read_text() == text
+    assert check.read_text() == ocp_kkt_source(NX, NU, NG)
     path.write_text("this is not python")
     monkeypatch.setattr(riccati_codegen, "_loaded", {})
     again = kernels_for(NX, NU, NG)
-    assert path.read_text() == kernel_source(NX, NU, NG)
+    assert path.read_text() == text
     assert (again.NX, again.NU, again.NG) == (mod.NX, mod.NU, mod.NG) == (NX, NU, NG)
 
 

@@ -13,8 +13,9 @@ from types import ModuleType
 
 import numpy as np
 
+from .. import kkt, ocp_kkt
 from ..sized import load_copy
-from . import riccati_kernels
+from . import riccati_kernels, riccati_workspace
 
 #: The line of the template that holds the sizes.
 SIZES_LINE = "NX, NU, NG = -1, -1, -1  # @sizes"
@@ -22,14 +23,27 @@ SIZES_LINE = "NX, NU, NG = -1, -1, -1  # @sizes"
 _loaded: dict[tuple[int, int, int], ModuleType] = {}
 
 
-def kernel_source(nx: int, nu: int, ng: int) -> str:
-    """The template's text with these sizes (and absolute imports)."""
-    text = Path(riccati_kernels.__file__).read_text()
+def _sized(module: ModuleType, nx: int, nu: int, ng: int) -> str:
+    text = Path(module.__file__).read_text()
     if SIZES_LINE not in text:  # pragma: no cover - a broken install
-        raise RuntimeError(f"{riccati_kernels.__file__} lacks its sizes line {SIZES_LINE!r}")
-    text = text.replace(SIZES_LINE, f"NX, NU, NG = {nx}, {nu}, {ng}  # generated")
+        raise RuntimeError(f"{module.__file__} lacks its sizes line {SIZES_LINE!r}")
+    return text.replace(SIZES_LINE, f"NX, NU, NG = {nx}, {nu}, {ng}  # generated")
+
+
+def ocp_kkt_source(nx: int, nu: int, ng: int) -> str:
+    """:mod:`nmpc_vpc.ocp_kkt`'s text with these sizes (and absolute imports): our
+    residual check, as the kernels of these sizes call it."""
+    text = _sized(ocp_kkt, nx, nu, ng)
+    text = text.replace("from .jit import njit", "from nmpc_vpc.jit import njit")
+    return text.replace("from .kkt import", "from nmpc_vpc.kkt import")
+
+
+def kernel_source(nx: int, nu: int, ng: int, check: str = "nmpc_vpc.ocp_kkt") -> str:
+    """The template's text with these sizes (and absolute imports), checking its answers
+    with the module ``check`` (the sized copy of :mod:`nmpc_vpc.ocp_kkt`)."""
+    text = _sized(riccati_kernels, nx, nu, ng)
     text = text.replace("from ..jit import njit", "from nmpc_vpc.jit import njit")
-    text = text.replace("from ..ocp_kkt import", "from nmpc_vpc.ocp_kkt import")
+    text = text.replace("from ..ocp_kkt import", f"from {check} import")
     return text.replace("from .riccati_workspace import",
                         "from nmpc_vpc.solvers.riccati_workspace import")
 
@@ -43,18 +57,20 @@ def kernels_for(nx: int, nu: int, ng: int) -> ModuleType:
     key = (int(nx), int(nu), int(ng))
     module = _loaded.get(key)
     if module is None:
+        sizes = f"{key[0]}_{key[1]}_{key[2]}"
+        # (compiled with the kernels, which call it)
+        check = load_copy(ocp_kkt_source(*key), "riccati", f"ocp_kkt_{sizes}", [kkt],
+                          lambda copy: None)
         module = _loaded[key] = load_copy(
-            kernel_source(*key), "riccati", f"riccati_{key[0]}_{key[1]}_{key[2]}",
+            kernel_source(*key, check.__name__), "riccati", f"riccati_{sizes}",
             _compiled_dependencies(), lambda copy: _compile(copy, *key))
     return module
 
 
 def _compiled_dependencies() -> list[ModuleType]:
-    """The modules whose compiled functions each copy of the kernels calls."""
-    from .. import kkt, ocp_kkt
-    from . import riccati_workspace
-
-    return [riccati_workspace, ocp_kkt, kkt]
+    """The modules whose compiled functions each copy of the kernels calls (the check's
+    copy is named in its text)."""
+    return [riccati_workspace, kkt]
 
 
 def _compile(module: ModuleType, nx: int, nu: int, ng: int) -> None:

@@ -234,6 +234,64 @@ def _residuals(A, B, b, Q, S, R, q, r, C, D, Zs, zs, x, u, y, sv, t, lam, act, b
 
 
 @njit(cache=True, nogil=True)
+def _stationarity(A, B, C, D, Zs, zs, sv, fx, fu, y, lam, act, z0, fix0, N
+                  ):  # pragma: no cover - compiled
+    """:func:`_residuals`' stationarity (and x0's bound multiplier ``z0``) at the point it
+    last saw, with new multipliers: ``f``'s gradient ``fx``, ``fu`` is still that point's,
+    so only the multiplier terms are summed again, in the same order (the same numbers).
+    Returns ``(max stationarity, its scale)``."""
+    ox, ou, og, os_, _ = slot_offsets(N, NX, NU, NG)
+    rd_max = 0.0
+    dscale = 1.0
+    for k in range(N + 1):
+        for i in range(NX):
+            dscale = max(dscale, abs(fx[k, i]))
+            rd = fx[k, i]
+            if k < N:
+                for j in range(NX):
+                    rd += A[k, j, i] * y[k, j]
+            if k > 0:
+                rd -= y[k - 1, i]
+            for j in range(NG):
+                gi = og + (k * NG + j) * 2
+                rd += C[k, j, i] * (lam[gi + 1] - lam[gi])
+            if k == 0 and fix0:
+                z0[i] = -rd
+                continue
+            for side in range(2):
+                jj = ox + (k * NX + i) * 2 + side
+                if act[jj] > 0.0:
+                    rd += (2.0 * side - 1.0) * lam[jj]
+            rd_max = max(rd_max, abs(rd))
+        if k < N:
+            for i in range(NU):
+                dscale = max(dscale, abs(fu[k, i]))
+                rd = fu[k, i]
+                for j in range(NX):
+                    rd += B[k, j, i] * y[k, j]
+                for j in range(NG):
+                    gi = og + (k * NG + j) * 2
+                    rd += D[k, j, i] * (lam[gi + 1] - lam[gi])
+                for side in range(2):
+                    jj = ou + (k * NU + i) * 2 + side
+                    if act[jj] > 0.0:
+                        rd += (2.0 * side - 1.0) * lam[jj]
+                rd_max = max(rd_max, abs(rd))
+        for i in range(NG):
+            for side in range(2):
+                jj = og + (k * NG + i) * 2 + side
+                if act[jj] == 0.0:
+                    continue
+                js = os_ + (k * NG + i) * 2 + side
+                if act[js] > 0.0:
+                    rd = Zs[k, i] * sv[k, i, side] + zs[k, i] - lam[jj] - lam[js]
+                    rd_max = max(rd_max, abs(rd))
+                    dscale = max(dscale, abs(zs[k, i]), lam[js])
+                dscale = max(dscale, lam[jj])
+    return rd_max, dscale
+
+
+@njit(cache=True, nogil=True)
 def _newton_matrices(Q, S, R, C, D, Zs, act, sig, Qt, Rt, St, hs, N):  # pragma: no cover - compiled
     """The Newton LQ's Hessian blocks: f's plus ``sig_j a_j a_j'`` of every slot, the soft
     slacks eliminated (``hs``: each slack's own Hessian, kept for the right-hand side)."""
@@ -780,9 +838,8 @@ def solve_alm(A, B, b, Q, S, R, q, r, lbx, ubx, lbu, ubu, C, D, lg, ug, soft, Zs
                 # stationarity with the new lam (and x0's bound multiplier): exact up to
                 # the linear algebra, which a stiff rho can spoil; else refine (one more
                 # Newton step on the same active set, not refactored)
-                _, _, rd_max, _, _, dscale = _residuals(
-                    A, B, b, Q, S, R, q, r, C, D, Zs, zs, ws.x, ws.u, ws.y, ws.sv, ws.zero,
-                    lam, act, ws.bnd, rp, ws.e, ws.fx, ws.fu, ws.gv, ws.z0, fix0, N)
+                rd_max, dscale = _stationarity(A, B, C, D, Zs, zs, ws.sv, ws.fx, ws.fu,
+                                               ws.y, lam, act, ws.z0, fix0, N)
                 if rd_max > tol * dscale:
                     last_full = False
                     continue

@@ -26,9 +26,13 @@ import math
 
 from nmpc_vpc._native import (
     b1_array,
+    b1_array2,
     call_casadi,
     f64_array,
+    f64_array2,
+    f64_array3,
     i64_array,
+    i64_array2,
     monotonic_ns,
 )
 from nmpc_vpc.jit import njit
@@ -130,14 +134,13 @@ def _f1(ctx, i):  # pragma: no cover - compiled
 @njit(cache=True, nogil=True)
 def _f2(ctx, i):  # pragma: no cover - compiled
     o = C_ARRAYS + 4 * i
-    return f64_array(ctx[o], ctx[o + 1] * ctx[o + 2]).reshape((ctx[o + 1], ctx[o + 2]))
+    return f64_array2(ctx[o], ctx[o + 1], ctx[o + 2])
 
 
 @njit(cache=True, nogil=True)
 def _f3(ctx, i):  # pragma: no cover - compiled
     o = C_ARRAYS + 4 * i
-    n0, n1, n2 = ctx[o + 1], ctx[o + 2], ctx[o + 3]
-    return f64_array(ctx[o], n0 * n1 * n2).reshape((n0, n1, n2))
+    return f64_array3(ctx[o], ctx[o + 1], ctx[o + 2], ctx[o + 3])
 
 
 @njit(cache=True, nogil=True)
@@ -149,7 +152,7 @@ def _b1(ctx, i):  # pragma: no cover - compiled
 @njit(cache=True, nogil=True)
 def _b2(ctx, i):  # pragma: no cover - compiled
     o = C_ARRAYS + 4 * i
-    return b1_array(ctx[o], ctx[o + 1] * ctx[o + 2]).reshape((ctx[o + 1], ctx[o + 2]))
+    return b1_array2(ctx[o], ctx[o + 1], ctx[o + 2])
 
 
 @njit(cache=True, nogil=True)
@@ -161,7 +164,7 @@ def _i1(ctx, i):  # pragma: no cover - compiled
 @njit(cache=True, nogil=True)
 def _i2(ctx, i):  # pragma: no cover - compiled
     o = C_ARRAYS + 4 * i
-    return i64_array(ctx[o], ctx[o + 1] * ctx[o + 2]).reshape((ctx[o + 1], ctx[o + 2]))
+    return i64_array2(ctx[o], ctx[o + 1], ctx[o + 2])
 
 
 @njit(cache=True, nogil=True)

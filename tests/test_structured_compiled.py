@@ -1,0 +1,148 @@
+"""The compiled structured step (nmpc_vpc.step.structured_compiled, docs/formulation.md
+§12.5): one kernel call that computes what the Python structured step computes, bit for
+bit, through every path (solved, failed and handed to the failure policy, reset, solver
+swaps), and says why when it does not run.
+"""
+
+from __future__ import annotations
+
+import pickle
+
+import numpy as np
+import pytest
+
+import nmpc_vpc as nv
+from nmpc_vpc import codegen, jit
+from nmpc_vpc.errors import ModelError
+
+pytestmark = pytest.mark.skipif(codegen.compiler() is None or not jit.HAVE_NUMBA,
+                                reason="needs a C compiler and numba (not disabled)")
+
+SC = nv.scenarios.paper_figure8(tuning="tuned")
+#: The compiled step needs the horizon function in C ("jit").
+OPTIONS = {**SC.controller, "formulation": "rti", "horizon": 12, "control_horizon": 12,
+           "solver": "riccati", "qp_form": "structured", "codegen": "jit"}
+SAME = ("state", "input", "qp_iterations", "sqp_iterations", "residual", "success",
+        "error", "fallback", "status")
+
+
+@pytest.fixture(autouse=True)
+def _cache(tmp_path_factory, monkeypatch):
+    monkeypatch.setenv("NMPC_VPC_CACHE", str(tmp_path_factory.getbasetemp() / "cache"))
+
+
+def _make(**options) -> nv.NMPC:
+    return nv.NMPC(SC.model, SC.reference, **{**OPTIONS, **options})
+
+
+def _same_runs(a: nv.SimResult, b: nv.SimResult) -> None:
+    for name in SAME:
+        np.testing.assert_array_equal(getattr(a, name), getattr(b, name), err_msg=name)
+
+
+def test_the_compiled_step_is_the_python_step_bit_for_bit():
+    compiled, python = _make(), _make(compiled_step=False)
+    assert compiled.compiled_step and compiled.compiled_step_reason is None
+    assert not python.compiled_step
+    a = nv.simulate(SC, controller=compiled, duration=8.0)
+    b = nv.simulate(SC, controller=python, duration=8.0)
+    _same_runs(a, b)
+    assert a.metrics.solve_success_rate == 1.0
+    assert np.median(a.qp_iterations) == 1  # one Newton LQ per step, as in the Python step
+    np.testing.assert_array_equal(compiled.last_qp.P.toarray(), python.last_qp.P.toarray())
+
+
+def test_soft_rows_and_sqp_iterations_on_a_general_problem():
+    """The obstacles problem (soft nonlinear rows, their slacks in the answer's layout),
+    two QPs per step (the plan relinearized along the iterate inside the kernel)."""
+    sc = nv.scenarios.obstacles_scenario(horizon=15, duration=6.0)
+    runs = []
+    for compiled_step in (None, False):
+        ctrl = nv.NMPC(sc.problem, solver="riccati", qp_form="structured", codegen="jit",
+                       sqp_iters=2, compiled_step=compiled_step)
+        assert ctrl.compiled_step == (compiled_step is None)
+        runs.append(nv.simulate(sc, controller=ctrl))
+        assert ctrl.last_qp is not None
+    _same_runs(*runs)
+    assert (runs[0].sqp_iterations == 2).mean() > 0.5
+    assert runs[0].metrics.solve_success_rate == 1.0
+
+
+def test_a_qp_it_cannot_solve_goes_to_the_failure_policy_as_in_python():
+    """One IPM iteration solves nothing: every step is the policy's, within the bounds."""
+    opts = {"solver_options": {"max_iter": 1, "method": "ipm"}}
+    compiled, python = _make(**opts), _make(**opts, compiled_step=False)
+    assert compiled.compiled_step
+    with pytest.warns(nv.LowSuccessWarning):  # failing on purpose
+        a = nv.simulate(SC, controller=compiled, duration=3.0)
+    with pytest.warns(nv.LowSuccessWarning):
+        b = nv.simulate(SC, controller=python, duration=3.0)
+    _same_runs(a, b)
+    assert not a.success.any() and (a.fallback != "").all()
+    lim = compiled.input_limits
+    assert (a.input >= lim["w_lb"] - 1e-12).all() and (a.input <= lim["w_ub"] + 1e-12).all()
+    u, info = compiled.step(np.asarray(SC.x0, float), 0.0)
+    assert info.result.status is not nv.Status.SOLVED and info.fallback is not None
+    assert info.result.iterations == 1
+
+
+def test_it_says_why_it_does_not_run_and_refuses_a_request_it_cannot_meet():
+    assert "no compiled structured step" in _make(solver="clarabel").compiled_step_reason
+    assert "not compiled to C" in _make(codegen="buffer").compiled_step_reason
+    timed = _make(solver_options={"time_limit": 1.0})
+    assert "time_limit" in timed.compiled_step_reason
+    assert _make(compiled_step=False).compiled_step_reason == "compiled_step=False"
+    with pytest.raises(ModelError, match="compiled_step=True, but solver 'clarabel'"):
+        _make(solver="clarabel", compiled_step=True)
+
+
+def test_swapping_solvers_and_resetting_give_a_fresh_controllers_steps():
+    x0 = np.asarray(SC.x0, float)
+    ctrl = _make()
+    for k in range(5):
+        ctrl.step(x0, 0.1 * k)
+    ctrl.set_solver("clarabel")
+    assert not ctrl.compiled_step
+    ctrl.step(x0, 0.5)
+    ctrl.set_solver("riccati")
+    assert ctrl.compiled_step
+    ctrl.reset()  # the multipliers of the last solve are forgotten too
+    fresh = _make()
+    for k in range(6):
+        ua, ia = ctrl.step(x0 + 0.01 * k, 0.1 * k)
+        ub, ib = fresh.step(x0 + 0.01 * k, 0.1 * k)
+        np.testing.assert_array_equal(ua, ub)
+        assert ia.qp_iterations == ib.qp_iterations
+        np.testing.assert_array_equal(ia.result.x, ib.result.x)
+
+
+def test_a_bad_state_is_refused_before_anything_is_written():
+    ctrl = _make()
+    x0 = np.asarray(SC.x0, float)
+    ctrl.step(x0, 0.0)
+    before = ctrl.memory.array.copy()
+    with pytest.raises(ModelError, match="finite"):
+        ctrl.step(np.array([np.nan, 0.0, 0.0]), 0.1)
+    np.testing.assert_array_equal(ctrl.memory.array, before)
+
+
+def test_what_a_compiled_step_reports():
+    ctrl, python = _make(), _make(compiled_step=False)
+    x0 = np.asarray(SC.x0, float)
+    for k in range(3):
+        u, info = ctrl.step(x0, 0.1 * k)
+        _, ref = python.step(x0, 0.1 * k)
+    r, rr = info.result, ref.result
+    assert r.success and r.info["workspace"] == "compiled step"
+    assert {**r.info, "workspace": None} == {**rr.info, "workspace": None}  # method, steps
+    assert r.iterations == rr.iterations == info.qp_iterations
+    np.testing.assert_array_equal(r.residuals, rr.residuals)
+    for name in ("x", "y", "z", "z_box"):
+        np.testing.assert_array_equal(getattr(r, name), getattr(rr, name), err_msg=name)
+    assert r.objective == rr.objective
+    assert info.predicted_states.shape == (13, 3) and info.predicted_inputs.shape == (12, 2)
+    np.testing.assert_array_equal(info.error, ref.error)
+    assert 0.0 < info.build_time and 0.0 < info.solve_time < info.total_time
+    copy = pickle.loads(pickle.dumps(info))  # a plain StepInfo, its arrays copied
+    np.testing.assert_array_equal(copy.predicted_states, info.predicted_states)
+    np.testing.assert_array_equal(copy.u, u)
