@@ -83,6 +83,7 @@ def test_a_qp_it_cannot_solve_goes_to_the_failure_policy_as_in_python():
     assert (a.input >= lim["w_lb"] - 1e-12).all() and (a.input <= lim["w_ub"] + 1e-12).all()
     u, info = compiled.step(np.asarray(SC.x0, float), 0.0)
     assert info.result.status is not nv.Status.SOLVED and info.fallback is not None
+    assert ((u >= lim["w_lb"]) & (u <= lim["w_ub"])).all()
     assert info.result.iterations == 1
 
 
