@@ -365,6 +365,12 @@ class NMPC:
         return self._python(x, t, t0)
 
     @property
+    def structured_step(self) -> StructuredStep | None:
+        """The step of the stage-structured QP (``qp_form="structured"``; its
+        ``compiled`` attribute is the compiled step when it runs), or None."""
+        return self._python if self.ocp is not None else None
+
+    @property
     def kernel_step(self) -> CompiledStep | None:
         """The compiled step when this controller's next step is nothing but its kernel
         call (None otherwise: :meth:`step` has work to do first, a first step, a plan to

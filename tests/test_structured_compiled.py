@@ -147,3 +147,56 @@ def test_what_a_compiled_step_reports():
     copy = pickle.loads(pickle.dumps(info))  # a plain StepInfo, its arrays copied
     np.testing.assert_array_equal(copy.predicted_states, info.predicted_states)
     np.testing.assert_array_equal(copy.u, u)
+
+
+
+def _with_row(expr_of) -> nv.Problem:
+    """The figure 8 tracking problem with one hard row ``expr_of(px, py) >= -1`` (never
+    active where it is finite)."""
+    import casadi as ca
+
+    from nmpc_vpc.problem import Constraint
+    from nmpc_vpc.settings import ControllerOptions
+    from nmpc_vpc.tracking import tracking_problem
+
+    names = set(ControllerOptions.__dataclass_fields__) - {"solver", "qp_form", "codegen"}
+    settings = ControllerOptions(**{k: v for k, v in OPTIONS.items() if k in names}).resolve(
+        SC.model, SC.reference)
+    px, py = SC.model.x[0], SC.model.x[1]
+    row = Constraint(expr_of(ca, px, py), lower=-1.0, name="row")
+    return tracking_problem(settings, SC.reference, [], [row], name="figure8-with-a-row")
+
+
+def _run(problem: nv.Problem, compiled_step, duration: float) -> nv.SimResult:
+    ctrl = nv.NMPC(problem, solver="riccati", qp_form="structured", codegen="jit",
+                   compiled_step=compiled_step)
+    assert ctrl.compiled_step == (compiled_step is None)
+    return nv.simulate(SC, controller=ctrl, duration=duration)
+
+
+def test_a_step_made_for_other_rows_is_made_again():
+    """Which sides of the rows are finite is the problem's, except where a row's value is
+    not finite: here at the plan the step is first made at (the origin), so its first
+    step meets other rows, and the step is made again for them."""
+    problem = _with_row(lambda ca, px, py: ca.sqrt(px ** 2 + py ** 2 - 1e-12))
+    a, b = _run(problem, None, 4.0), _run(problem, False, 4.0)
+    _same_runs(a, b)
+    assert a.metrics.solve_success_rate == 1.0
+
+
+def test_rows_not_finite_at_some_plans_are_met_as_the_python_step_meets_them():
+    """A row whose value is not finite at some plans (the square root of a negative
+    number): the step is made again for each change of the rows, and it still equals the
+    Python step, whose check fails on those QPs as well (their data is not finite) and
+    hands them to the failure policy."""
+    problem = _with_row(lambda ca, px, py: ca.sqrt(px - 0.3))
+    ctrl = nv.NMPC(problem, solver="riccati", qp_form="structured", codegen="jit")
+    with pytest.warns(nv.LowSuccessWarning):
+        a = nv.simulate(SC, controller=ctrl, duration=6.0)
+    with pytest.warns(nv.LowSuccessWarning):
+        b = _run(problem, False, 6.0)
+    _same_runs(a, b)
+    assert ctrl.structured_step.compiled.rebinds >= 2
+    lim = ctrl.input_limits
+    assert np.isfinite(a.input).all()
+    assert ((a.input >= lim["w_lb"] - 1e-12) & (a.input <= lim["w_ub"] + 1e-12)).all()

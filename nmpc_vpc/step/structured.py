@@ -110,7 +110,9 @@ class StructuredStep:
     def __call__(self, x: np.ndarray, t: float, t0: float) -> tuple[np.ndarray, StepInfo]:
         """One step at ``x``, ``t`` (``t0``: its start on ``perf_counter``)."""
         if self.compiled is not None:
-            return self.compiled(x, t, t0)
+            done = self.compiled(x, t, t0)
+            if done is not None:
+                return done  # (else a row is not finite at this plan: the Python step's)
         ocp, mem = self.ocp, self.memory
         N, nx, nu = ocp.N, ocp.model.nx, ocp.model.nu
         linearization_plan(mem.array, mem.bounds, N, self._plan_x, self._plan_u)

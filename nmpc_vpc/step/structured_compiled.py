@@ -65,6 +65,7 @@ from .structured_kernel import (
     A_OUT,
     A_QP,
     A_REP,
+    A_ROWS,
     A_SOL,
     A_WS,
     ARRAY_KINDS,
@@ -181,54 +182,80 @@ class CompiledStructuredStep:
         ``"riccati"`` (its options; its own workspace is not used).
     sqp_iters : int
         QPs per step.
+
+    Attributes
+    ----------
+    ctx : ndarray of int64
+        The kernel's context (:mod:`.structured_kernel`).
+    rebinds : int
+        Steps that met other rows than the context was made for (a row's value not
+        finite at one of the two plans) and made it again.
     """
 
     def __init__(self, build: OcpBuild, report: ca.Function, qp: OcpQP, memory: StepMemory,
                  policy: FallbackPolicy, parameters: StageParameters, solver: Solver,
                  sqp_iters: int) -> None:
         ocp = build.ocp
-        N, nxm, nu = ocp.N, ocp.model.nx, ocp.model.nu
-        self.memory, self.policy, self.parameters, self.qp = memory, policy, parameters, qp
+        self.build, self.memory, self.policy, self.parameters, self.qp = (
+            build, memory, policy, parameters, qp)
         self.solver_name, self.tol = solver.name, float(solver.options.tol)
+        self._sqp_iters = sqp_iters
         backend = solver.new_backend()
         assert isinstance(backend, RiccatiBackend)  # unsupported_reason said so
-        self.settings = st = backend.settings()
+        self.settings = backend.settings()
+        self._riccati = kernels_for(qp.nx, qp.nu, qp.ng)
         self.kernel = kernel_for(qp.nx, qp.nu, qp.ng)
-        # The structure (which rows are soft, which sides finite) is the problem's: fill
-        # the QP once at any plan to read it.
-        build.build(np.zeros(nxm), memory.u_prev, 0.0, qp)
-        lay = qp.layout()
-        n, m, n_rep = int(lay["n"]), qp.m_ineq, int(report.nnz_out(0))
-        self.n_report = n_rep
-        self._nxm, self._nu, self._N = nxm, nu, N
+        self._nxm, self._nu, self._N = ocp.model.nx, ocp.model.nu, ocp.N
         # The report function, compiled like the horizon function.
         _, library = load_function(report)
-        rep_in = [np.zeros(nxm), np.zeros(nu), np.zeros(1), np.zeros(ocp.n_params)]
-        rep_out = np.zeros(n_rep)
-        self._report = _CFunction(library, report.name(), rep_in, [rep_out])
+        self._rep_in = [np.zeros(self._nxm), np.zeros(self._nu), np.zeros(1),
+                        np.zeros(ocp.n_params)]
+        self._rep_out = np.zeros(int(report.nnz_out(0)))
+        self._report = _CFunction(library, report.name(), self._rep_in, [self._rep_out])
         assert build.library is not None  # unsupported_reason said so
         self._horizon = _CFunction(build.library, build.function.name(), build.inputs,
                                    build.outputs)
-        ws = kernels_for(qp.nx, qp.nu, qp.ng).workspace(N, qp.nx, qp.nu, qp.ng)
-        self._solution = [np.zeros(n), np.zeros(N * qp.nx), np.zeros(m), np.zeros(n),
-                          np.zeros(9)]
+        self._constants = ocp_constants(ocp)
+        self._params = np.zeros(4)
+        self._params[[P_TOL, P_RHO, P_DT]] = self.settings.tol, self.settings.rho, ocp.dt
+        self._timespec = np.zeros(2, dtype=np.int64)
+        # The structure (which rows are soft, which of their sides finite) is the
+        # problem's (§12.4): read it from the QP filled at any plan.
+        build.build(np.zeros(self._nxm), memory.u_prev, 0.0, qp)
+        self._soft: np.ndarray | None = None
+        self.rebinds = 0
+        self._bind()
+
+    def _bind(self) -> None:
+        """Make :attr:`ctx` (and the arrays it points at) for the structure of
+        :attr:`qp` as it is filled now."""
+        qp, ocp, st, memory = self.qp, self.build.ocp, self.settings, self.memory
+        N, nxm, nu = self._N, self._nxm, self._nu
+        lay = qp.layout()
+        n, m, n_rep = int(lay["n"]), qp.m_ineq, self._rep_out.size
+        if self._soft is None or not np.array_equal(self._soft, qp.soft):
+            # other soft rows: a new workspace, as the Solver sets one up for the Python
+            # step (its multipliers start from zero); other finite sides keep it
+            self._ws = self._riccati.workspace(N, qp.nx, qp.nu, qp.ng)
+            self._params[P_SOLVED] = 0.0
+            self._soft = qp.soft.copy()
+        ws = self._ws
+        solution = [np.zeros(n), np.zeros(N * qp.nx), np.zeros(m), np.zeros(n), np.zeros(9)]
         arrays = [getattr(qp, name) for name in QP_FIELDS]
-        arrays += [*ocp_constants(ocp), *build.outputs, *build.inputs, *rep_in, rep_out,
-                   *(np.ascontiguousarray(lay[k], dtype=np.int64) for k in
-                     ("x", "u", "sl", "su")), *self._solution,
+        rows = [np.isfinite(qp.lg), np.isfinite(qp.ug), qp.soft.copy()]
+        arrays += [*self._constants, *self.build.outputs, *self.build.inputs, *self._rep_in,
+                   self._rep_out, *(np.ascontiguousarray(lay[k], dtype=np.int64) for k in
+                                    ("x", "u", "sl", "su")), *solution, *rows,
                    *(getattr(ws, f) for f in Workspace._fields)]
-        assert [len(arrays), A_CONST, A_OUT, A_IN, A_REP, A_LAYOUT, A_SOL, A_WS] == [
+        assert [len(arrays), A_CONST, A_OUT, A_IN, A_REP, A_LAYOUT, A_SOL, A_ROWS, A_WS] == [
             len(ARRAY_KINDS), A_QP + len(QP_FIELDS), A_CONST + 19, A_OUT + 15, A_IN + 4,
-            A_REP + 5, A_LAYOUT + 4, A_SOL + 5]
+            A_REP + 5, A_LAYOUT + 4, A_SOL + 5, A_ROWS + 3]
         self._arrays = arrays  # the kernel's data: kept alive, never moved
         self.layout = Layout(RECORD_BLOCKS, (nu, (N + 1) * nxm, N * nu, n, N * qp.nx, m, n,
                                              n_rep, len(RECORD_SCALARS) + len(SCALARS)))
-        self._params = np.zeros(4)
-        self._params[[P_TOL, P_RHO, P_DT]] = st.tol, st.rho, ocp.dt
-        self._timespec = np.zeros(2, dtype=np.int64)
         ctx = np.zeros(CTX_LEN, dtype=np.int64)
         ctx[C_N:C_SQP] = [N, nxm, qp.nx, nu, ocp.n_params, n_rep, m]
-        ctx[C_SQP:C_CLOCK] = [sqp_iters, st.max_iter, st.alm_steps, st.shift, st.warm,
+        ctx[C_SQP:C_CLOCK] = [self._sqp_iters, st.max_iter, st.alm_steps, st.shift, st.warm,
                               self._params.ctypes.data]
         ctx[C_CLOCK:C_HORIZON] = [_native.clock_gettime_address(), self._timespec.ctypes.data]
         ctx[C_HORIZON:C_REPORT] = self._horizon.slots
@@ -249,17 +276,28 @@ class CompiledStructuredStep:
         """Start the solver's multipliers from zero again (a controller's reset)."""
         self._params[P_SOLVED] = 0.0
 
-    def __call__(self, x: np.ndarray, t: float, t0: float) -> tuple[np.ndarray, StepInfo]:
-        """One step at ``x``, ``t`` (``t0``: its start on ``perf_counter``)."""
+    def __call__(self, x: np.ndarray, t: float, t0: float
+                 ) -> tuple[np.ndarray, StepInfo] | None:
+        """One step at ``x``, ``t`` (``t0``: its start on ``perf_counter``); None when the
+        QP's rows are not the ones the step was made for (only where a row's value is
+        not finite: the Python step takes that one)."""
         rec = np.zeros(self.layout.length)  # what a caller keeps is never overwritten
         code = self.kernel(self.ctx, x, t, rec)
+        if code == STEP_RESTRUCTURED:
+            # Made for the rows at a plan where some row's value was not finite, or is not
+            # now (the QP is filled at this step's plan): made again for these, and run
+            # again (the kernel wrote nothing but the QP and its scratch before it said so)
+            self.rebinds += 1
+            self._bind()
+            rec = np.zeros(self.layout.length)
+            code = self.kernel(self.ctx, x, t, rec)
+            if code == STEP_RESTRUCTURED:  # pragma: no cover - the same plan, the same rows
+                return None
         if code == STEP_SOLVED:
             u = rec[:self._nu]  # the record starts with u
             return u, RecordStepInfo(t, u, None, perf_counter() - t0, self, rec)
         if code == STEP_BAD_STATE:
             raise ModelError(f"state {x!r} must be finite.")
-        if code == STEP_RESTRUCTURED:  # pragma: no cover - fill's rules fix the structure
-            raise RuntimeError("the structured QP's rows changed between steps")
         result = None
         if code == STEP_IMPOSSIBLE:  # as the Solver answers it, without a solve
             result = infeasible_result(self.qp.trivially_infeasible() or "", self.solver_name,

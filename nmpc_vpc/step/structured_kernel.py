@@ -74,8 +74,7 @@ from nmpc_vpc.step.layout import (
 # ---------------------------------------------------------------- ctx
 (
     # sizes: horizon, model states, QP states (with the previous input), inputs, given
-    # parameters per stage, the report's size, the inequality rows of to_qp (fixed by
-    # the problem: which sides of the rows are finite)
+    # parameters per stage, the report's size, the inequality rows of to_qp
     C_N, C_NXM, C_NX, C_NU, C_NP, C_NREP, C_M,
     # QPs per step; the solver's iterations, ALM steps, shift / use its multipliers
     # after a solved QP (RiccatiSettings)
@@ -106,14 +105,17 @@ C_ARRAYS = C_REC_BOUNDS + len(RECORD_BLOCKS) + 1
 #: The arrays, in ctx order, with their kinds (f: float64, b: bool, i: int64; then the
 #: dimensions): the OcpQP's fields; fill's constants (ocp_build.ocp_constants); the
 #: horizon function's outputs and inputs; the report function's inputs and output; the
-#: layout; the answer's vectors and our residuals of it; the riccati workspace's fields.
+#: layout; the answer's vectors and our residuals of it; the structure the layout was
+#: made for (which sides of the rows are finite, which rows are soft); the riccati
+#: workspace's fields.
 ARRAY_KINDS = (
     "f3 f3 f2 f3 f3 f3 f2 f2 f2 f2 f2 f2 f3 f3 f2 f2 b2 f2 f2 "
     "f1 f1 f1 f1 b1 i1 f1 f1 f1 b1 f2 b1 f1 f1 b1 f2 f2 f1 f1 "
-    + "f1 " * 15 + "f1 " * 4 + "f1 " * 5 + "i2 " * 4 + "f1 " * 5 +
+    + "f1 " * 15 + "f1 " * 4 + "f1 " * 5 + "i2 " * 4 + "f1 " * 5 + "b2 " * 3 +
     "f2 f2 f2 f3 f2 f2 f2 f3 " + "f1 " * 12 + "f3 f3 f3 f2 f2 f3 f2 f3 f3 f2 f2 f2 f2 f3 f3 "
     "f2 f2 f1 f2 f2 f2 f2 f1 f1").split()
-A_QP, A_CONST, A_OUT, A_IN, A_REP, A_LAYOUT, A_SOL, A_WS = 0, 19, 38, 53, 57, 62, 66, 71
+A_QP, A_CONST, A_OUT, A_IN, A_REP, A_LAYOUT, A_SOL, A_ROWS, A_WS = (0, 19, 38, 53, 57, 62, 66,
+                                                                   71, 74)
 CTX_LEN = C_ARRAYS + 4 * len(ARRAY_KINDS)
 
 #: Scalars after the common ones: the riccati kernels' return values.
@@ -186,6 +188,17 @@ def _workspace(ctx):  # pragma: no cover - compiled
 
 
 @njit(cache=True, nogil=True)
+def _same_structure(lg, ug, soft, finite_lg, finite_ug, soft0):  # pragma: no cover
+    """Whether the rows' finite sides and soft rows are those the layout was made for."""
+    for k in range(lg.shape[0]):
+        for i in range(lg.shape[1]):
+            if (math.isfinite(lg[k, i]) != finite_lg[k, i]
+                    or math.isfinite(ug[k, i]) != finite_ug[k, i] or soft[k, i] != soft0[k, i]):
+                return False
+    return True
+
+
+@njit(cache=True, nogil=True)
 def _now(ctx):  # pragma: no cover - compiled
     return monotonic_ns(ctx[C_CLOCK], ctx[C_CLOCK_BUF])
 
@@ -253,10 +266,10 @@ def structured_step(ctx, x, t, rec):  # pragma: no cover - compiled
              A, B, b, Q, S, R, q, r, lbx, ubx, lbu, ubu, C, D, lg, ug, soft, Zs, zs)
         tb = _now(ctx)
         sc[RS_T_BUILD] += (tb - ta) * 1e-9
-        bad, m = bound_facts(lbx, ubx, lbu, ubu, lg, ug)
-        if m != ctx[C_M]:  # not the rows the layout was made for (never, by fill's rules)
-            return STEP_RESTRUCTURED
-        if bad != 0:  # no point satisfies a bound
+        if not _same_structure(lg, ug, soft, _b2(ctx, A_ROWS), _b2(ctx, A_ROWS + 1),
+                               _b2(ctx, A_ROWS + 2)):
+            return STEP_RESTRUCTURED  # (a row not finite at this plan, or at the last)
+        if bound_facts(lbx, ubx, lbu, ubu, lg, ug)[0] != 0:  # no point satisfies a bound
             code = STEP_IMPOSSIBLE
             break
         before = par[P_SOLVED] != 0.0
