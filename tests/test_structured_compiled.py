@@ -151,8 +151,9 @@ def test_what_a_compiled_step_reports():
 
 
 def _with_row(expr_of) -> nv.Problem:
-    """The figure 8 tracking problem with one hard row ``expr_of(px, py) >= -1`` (never
-    active where it is finite)."""
+    """The figure 8 tracking problem with a hard row ``expr_of(px, py) >= -1`` (never
+    active where it is finite) and ``px >= -100``, in place of the increment bounds (two
+    rows, as the other tests' QPs: the same compiled kernels)."""
     import casadi as ca
 
     from nmpc_vpc.problem import Constraint
@@ -160,11 +161,14 @@ def _with_row(expr_of) -> nv.Problem:
     from nmpc_vpc.tracking import tracking_problem
 
     names = set(ControllerOptions.__dataclass_fields__) - {"solver", "qp_form", "codegen"}
-    settings = ControllerOptions(**{k: v for k, v in OPTIONS.items() if k in names}).resolve(
-        SC.model, SC.reference)
+    kw = {k: v for k, v in OPTIONS.items() if k in names}
+    settings = ControllerOptions(**{**kw, "increment_bounds": None}).resolve(SC.model,
+                                                                              SC.reference)
     px, py = SC.model.x[0], SC.model.x[1]
-    row = Constraint(expr_of(ca, px, py), lower=-1.0, name="row")
-    return tracking_problem(settings, SC.reference, [], [row], name="figure8-with-a-row")
+    rows = [Constraint(expr_of(ca, px, py), lower=-1.0, name="row"),
+            Constraint(px, lower=-100.0, name="far")]
+    problem = tracking_problem(settings, SC.reference, [], rows, name="figure8-with-a-row")
+    return problem
 
 
 def _run(problem: nv.Problem, compiled_step, duration: float) -> nv.SimResult:
@@ -189,7 +193,7 @@ def test_rows_not_finite_at_some_plans_are_met_as_the_python_step_meets_them():
     number): the step is made again for each change of the rows, and it still equals the
     Python step, whose check fails on those QPs as well (their data is not finite) and
     hands them to the failure policy."""
-    problem = _with_row(lambda ca, px, py: ca.sqrt(px - 0.3))
+    problem = _with_row(lambda ca, px, py: ca.sqrt(py - 0.3))
     ctrl = nv.NMPC(problem, solver="riccati", qp_form="structured", codegen="jit")
     with pytest.warns(nv.LowSuccessWarning):
         a = nv.simulate(SC, controller=ctrl, duration=6.0)
@@ -197,6 +201,7 @@ def test_rows_not_finite_at_some_plans_are_met_as_the_python_step_meets_them():
         b = _run(problem, False, 6.0)
     _same_runs(a, b)
     assert ctrl.structured_step.compiled.rebinds >= 2
-    lim = ctrl.input_limits
-    assert np.isfinite(a.input).all()
-    assert ((a.input >= lim["w_lb"] - 1e-12) & (a.input <= lim["w_ub"] + 1e-12)).all()
+    assert np.isfinite(a.input).all() and a.metrics.max_violation <= 1e-6  # solved: tol
+    lim, fell = ctrl.input_limits, a.fallback != ""
+    assert fell.any()  # the policy's inputs: within the bounds exactly
+    assert ((a.input[fell] >= lim["w_lb"]) & (a.input[fell] <= lim["w_ub"])).all()
