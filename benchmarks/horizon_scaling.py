@@ -17,7 +17,10 @@ Paths (each a controller configuration):
 - ``structured + <solver>``: ``qp_form="structured"`` with each of ``--solvers`` that is
   registered (default riccati, clarabel, osqp, qpsolvers:piqp, proxsuite; a solver not
   registered is skipped with a message; those without the stage structure get the QP
-  assembled sparse by the solver registry);
+  assembled sparse by the solver registry); ``structured + riccati`` runs the compiled
+  structured step (one kernel call per step, docs/formulation.md §12.5);
+- ``structured + riccati, Python step`` (with ``--python-step``): the same with
+  ``compiled_step=False``, what the compiled step saves;
 - ``acados SQP_RTI``: partial condensing HPIPM, SPEED_ABS, through its Cython interface in
   a venv of its own (``benchmarks/acados_baseline.py --problem ... --horizon N``; its
   JSON's notes state every difference to nmpc-vpc's problem); skipped with a message when
@@ -80,6 +83,7 @@ DEFAULT_STEPS = {"figure8": 100, "cartpole": 80}
 CONDENSED = "condensed + daqp"
 STRUCTURED_REFERENCE = "structured + clarabel"
 ACADOS = "acados SQP_RTI"
+PYTHON_RICCATI = "structured + riccati, Python step"
 FIT_RANGE = (20, 200)
 SETUP_LIMIT_S = 30.0  # issue 13: set-up plus compilation within 30 s for any N <= 200
 
@@ -91,6 +95,7 @@ class Path_:
     label: str
     qp_form: str | None = None  # None: acados
     solver: str | None = None
+    compiled_step: bool | None = None  # False: the Python step (NMPC's option)
 
     @property
     def acados(self) -> bool:
@@ -133,8 +138,10 @@ def make_controller(problem: str, N: int, path: Path_) -> nv.NMPC:
     if problem == "figure8":
         return nv.NMPC(sc.model, sc.reference, **{
             **sc.controller, "formulation": "rti", "horizon": N, "control_horizon": N,
-            "solver": path.solver, "qp_form": path.qp_form})
-    return nv.NMPC(sc.problem, solver=path.solver, qp_form=path.qp_form)
+            "solver": path.solver, "qp_form": path.qp_form,
+            "compiled_step": path.compiled_step})
+    return nv.NMPC(sc.problem, solver=path.solver, qp_form=path.qp_form,
+                   compiled_step=path.compiled_step)
 
 
 def solver_registered(name: str) -> bool:
@@ -223,9 +230,12 @@ def run_acados(python: str, problem: str, N: int, steps: int, build_root: Path,
 
 
 # ----------------------------------------------------------------------- the sweep
-def paths_for(solvers: Sequence[str], condensed: bool, acados: bool) -> list[Path_]:
+def paths_for(solvers: Sequence[str], condensed: bool, acados: bool,
+              python_step: bool = False) -> list[Path_]:
     out = [Path_(CONDENSED, "condensed", "daqp")] if condensed else []
     out += [Path_(f"structured + {s}", "structured", s) for s in solvers]
+    if python_step and "riccati" in solvers:  # what the compiled structured step saves
+        out.append(Path_(PYTHON_RICCATI, "structured", "riccati", compiled_step=False))
     if acados:
         out.append(Path_(ACADOS))
     return out
@@ -236,7 +246,8 @@ def measure(problems: Sequence[str] = PROBLEMS, horizons: Sequence[int] = HORIZO
             steps: int | dict[str, int] | None = None, warmup: int = 2,
             condensed_max_n: int = 20, acados: str | None = None,
             budget: float = 240.0, fresh_cache: bool = True,
-            log: Any = print, checkpoint: Any = None) -> dict[str, Any]:
+            log: Any = print, checkpoint: Any = None,
+            python_step: bool = False) -> dict[str, Any]:
     """Run the sweep; returns ``{"rows": [...], "exponents": {...}, "skipped": [...]}``.
 
     ``steps``: closed-loop steps per round (one number, or per problem; None: the
@@ -258,7 +269,8 @@ def measure(problems: Sequence[str] = PROBLEMS, horizons: Sequence[int] = HORIZO
             else steps or DEFAULT_STEPS[problem]
         if n_steps <= warmup:
             raise SystemExit(f"--steps {n_steps} must exceed --warmup {warmup}")
-        paths = paths_for(usable, condensed_max_n >= min(horizons), acados is not None)
+        paths = paths_for(usable, condensed_max_n >= min(horizons), acados is not None,
+                          python_step)
         # warm-up: what one process loads once (numba kernels, back-end imports)
         for path in paths:
             if not path.acados and (path.qp_form == "structured" or
@@ -280,7 +292,8 @@ def measure(problems: Sequence[str] = PROBLEMS, horizons: Sequence[int] = HORIZO
                 if path.acados:
                     live[path.label] = {"row": row, "path": path, "runs": []}
                     continue
-                cache = work / f"{problem}-{path.solver}-{path.qp_form}-N{N}" \
+                cache = work / f"{problem}-{path.solver}-{path.qp_form}-" \
+                    f"{path.compiled_step}-N{N}" \
                     if fresh_cache else None
                 s = set_up(problem, N, path, cache)
                 if s["error"]:
@@ -554,6 +567,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--budget", type=float, default=240.0,
                     help="seconds: a path whose round takes longer is not run at larger N")
     ap.add_argument("--no-acados", action="store_true", help="skip acados")
+    ap.add_argument("--python-step", action="store_true",
+                    help="also run riccati's structured step in Python (compiled_step=False)")
     ap.add_argument("--keep-cache", action="store_true",
                     help="use the default code cache (set-up times then may be cache hits)")
     ap.add_argument("--quick", action="store_true",
@@ -595,7 +610,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     t0 = time.perf_counter()
     res = measure(problems, horizons, solvers, args.rounds, args.steps, args.warmup,
                   args.condensed_max_n, acados, args.budget, not args.keep_cache,
-                  checkpoint=checkpoint)
+                  checkpoint=checkpoint, python_step=args.python_step)
     res["wall_s"] = time.perf_counter() - t0
     if acados is None:
         res["acados_status"] = "skipped: " + ("--no-acados" if args.no_acados

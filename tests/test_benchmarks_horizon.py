@@ -58,3 +58,15 @@ def test_measure_tiny(hs):
     assert math.isnan(res["exponents"]["figure8"]["structured + clarabel"])  # N < 20 only
     text = hs.tables(res)
     assert "**figure8: median step [us]**" in text and "structured + clarabel" in text
+
+
+def test_the_python_step_path_is_riccatis_structured_step_without_the_kernel(hs):
+    paths = hs.paths_for(["riccati", "clarabel"], False, False, python_step=True)
+    assert [p.label for p in paths] == ["structured + riccati", "structured + clarabel",
+                                        hs.PYTHON_RICCATI]
+    assert paths[-1].compiled_step is False and paths[0].compiled_step is None
+    assert hs.PYTHON_RICCATI not in [p.label for p in hs.paths_for(["clarabel"], False,
+                                                                   False, True)]
+    ctrl = hs.make_controller("cartpole", 5, paths[-1])
+    assert ctrl.solver.name == "riccati" and not ctrl.compiled_step
+    assert ctrl.compiled_step_reason == "compiled_step=False"
