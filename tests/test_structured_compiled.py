@@ -205,3 +205,32 @@ def test_rows_not_finite_at_some_plans_are_met_as_the_python_step_meets_them():
     lim, fell = ctrl.input_limits, a.fallback != ""
     assert fell.any()  # the policy's inputs: within the bounds exactly
     assert ((a.input[fell] >= lim["w_lb"]) & (a.input[fell] <= lim["w_ub"])).all()
+
+
+def test_stage_parameters_set_between_steps_reach_the_kernel():
+    """Given stage parameters (the obstacles' centres as values) are read by the kernel
+    where the Python step reads them: set between steps, both steps see the same."""
+    from nmpc_vpc.problems import robot_among_obstacles
+
+    sc = nv.scenarios.obstacles_scenario(horizon=10)
+    problem = robot_among_obstacles(10, compiled=False)
+    pair = [nv.NMPC(problem, solver="riccati", qp_form="structured", codegen="jit",
+                    compiled_step=c) for c in (None, False, None)]
+    pair, unchanged = pair[:2], pair[2]  # (the third is never set: the QP must differ)
+    assert pair[0].compiled_step and not pair[1].compiled_step
+    params = pair[0].parameters
+    centres = params.values[0, params.columns("obstacles")].copy()  # two: (x, y) each
+    x = np.asarray(sc.x0, float)
+    for k in range(12):
+        if k == 6:
+            for ctrl in pair:
+                ctrl.set_parameters(centres + np.array([0.05, -0.05, 0.1, 0.0]),
+                                    name="obstacles")
+        (ua, ia), (ub, ib) = (ctrl.step(x, 0.1 * k) for ctrl in pair)
+        unchanged.step(x, 0.1 * k)
+        np.testing.assert_array_equal(ua, ub)
+        np.testing.assert_array_equal(ia.predicted_states, ib.predicted_states)
+        assert ia.result.info["workspace"] == "compiled step"
+        moved = not np.array_equal(pair[0].last_qp.h, unchanged.last_qp.h)
+        assert moved == (k >= 6)
+        x = x + 0.1 * np.array([ua[0] * np.cos(x[2]), ua[0] * np.sin(x[2]), ua[1]])
