@@ -225,3 +225,13 @@ def clock_gettime_address() -> int:
         return address(libc.clock_gettime)
     except (OSError, AttributeError):  # pragma: no cover - not a POSIX C library
         return 0
+
+
+def kernels_unavailable() -> str | None:
+    """Why the compiled steps' kernels, which call C by address and time themselves with
+    the monotonic clock, cannot run here (None: they can)."""
+    if not HAVE_NUMBA:
+        return "numba is unavailable (not installed, or NMPC_VPC_NO_JIT is set)"
+    if CLOCK_MONOTONIC == 0 or not clock_gettime_address():
+        return "this platform has no clock_gettime(CLOCK_MONOTONIC)"
+    return None

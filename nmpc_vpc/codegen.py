@@ -27,7 +27,9 @@ import warnings
 from pathlib import Path
 
 import casadi as ca
+import numpy as np
 
+from . import _native
 from .errors import ModelError
 from .notices import compiling
 
@@ -156,3 +158,45 @@ def remove_entry(lib: Path) -> None:
             shutil.rmtree(path, ignore_errors=True)
         else:
             path.unlink(missing_ok=True)
+
+
+class CFunction:
+    """A compiled CasADi function that kernels call by address: its entry point, and the
+    argument and result pointer arrays and work vectors of its C API, bound once to
+    arrays that never move.
+
+    Parameters
+    ----------
+    library : Path
+        The shared library (:func:`load_function`).
+    name : str
+        The function's name in it.
+    inputs, outputs : list of ndarray
+        Contiguous float64 arrays its inputs are read from and its outputs written to
+        (one per input and output; kept alive here).
+
+    Attributes
+    ----------
+    slots : list of int
+        What a kernel's context holds, in :func:`nmpc_vpc._native.call_casadi`'s order:
+        the function's address, those of its ``arg`` and ``res`` pointer arrays, of ``iw``
+        and of ``w``.
+    """
+
+    def __init__(self, library: Path, name: str, inputs: list[np.ndarray],
+                 outputs: list[np.ndarray]) -> None:
+        import ctypes
+
+        self.library = ctypes.CDLL(str(library))
+        sizes = [ctypes.c_longlong() for _ in range(4)]
+        getattr(self.library, f"{name}_work")(*[ctypes.byref(v) for v in sizes])
+        n_arg, n_res, n_iw, n_w = (v.value for v in sizes)
+        self.args = np.zeros(max(n_arg, len(inputs)), dtype=np.intp)
+        self.results = np.zeros(max(n_res, len(outputs)), dtype=np.intp)
+        self.args[:len(inputs)] = [a.ctypes.data for a in inputs]
+        self.results[:len(outputs)] = [a.ctypes.data for a in outputs]
+        self.iw = np.zeros(max(n_iw, 1), dtype=np.int64)
+        self.w = np.zeros(max(n_w, 1))
+        self.slots = [_native.address(getattr(self.library, name)), self.args.ctypes.data,
+                      self.results.ctypes.data, self.iw.ctypes.data, self.w.ctypes.data]
+        self.arrays = (inputs, outputs)  # what the pointers point at

@@ -238,8 +238,9 @@ def _stationarity(A, B, C, D, Zs, zs, sv, fx, fu, y, lam, act, z0, fix0, N
                   ):  # pragma: no cover - compiled
     """:func:`_residuals`' stationarity (and x0's bound multiplier ``z0``) at the point it
     last saw, with new multipliers: ``f``'s gradient ``fx``, ``fu`` is still that point's,
-    so only the multiplier terms are summed again, in the same order (the same numbers).
-    Returns ``(max stationarity, its scale)``."""
+    so only the multiplier terms are summed again, in the same order (the same numbers:
+    a change to one of the two sums is a change to both). Returns ``(max stationarity,
+    its scale)``."""
     ox, ou, og, os_, _ = slot_offsets(N, NX, NU, NG)
     rd_max = 0.0
     dscale = 1.0

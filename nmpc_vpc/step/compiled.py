@@ -27,7 +27,6 @@ once; the arrays it points at are owned by the :class:`CompiledStep`, the build 
 
 from __future__ import annotations
 
-import ctypes
 import itertools
 import math
 from time import perf_counter
@@ -35,6 +34,7 @@ from time import perf_counter
 import numpy as np
 
 from .. import _native, kkt
+from ..codegen import CFunction
 from ..condensing import (
     BUILD_INPUTS,
     BUILD_OUTPUTS,
@@ -315,10 +315,9 @@ def unsupported_reason(condensed: Condensed, solver: str, options: SolverOptions
                        reuse_workspace: bool) -> str | None:
     """Why a controller with this build function and solver cannot run the compiled
     step (None: it can)."""
-    if not HAVE_NUMBA:
-        return "numba is unavailable (not installed, or NMPC_VPC_NO_JIT is set)"
-    if _native.CLOCK_MONOTONIC == 0 or not _native.clock_gettime_address():
-        return "this platform has no clock_gettime(CLOCK_MONOTONIC)"
+    reason = _native.kernels_unavailable()
+    if reason is not None:
+        return reason
     if condensed.library is None:
         return (f"the build function is not compiled to C (codegen="
                 f"{condensed.codegen!r}; 'auto' compiles it when a C compiler exists)")
@@ -384,18 +383,8 @@ class CompiledStep:
         self.solver, self.tol = solver, options.tol
         self.condensed, self.memory, self.policy = c, memory, policy
         self._nu = nu
-        lib = ctypes.CDLL(str(c.library))
-        name = c.function.name()
-        sizes = [ctypes.c_longlong() for _ in range(4)]
-        getattr(lib, f"{name}_work")(*[ctypes.byref(v) for v in sizes])
-        n_arg, n_res, n_iw, n_w = (v.value for v in sizes)
-        self._lib = lib
-        self._args = np.zeros(max(n_arg, N_BUILD_IN), dtype=np.intp)
-        self._results = np.zeros(max(n_res, N_BUILD_OUT), dtype=np.intp)
-        self._args[:len(c.inputs)] = [_addr(a) for a in c.inputs]
-        self._results[:len(c.outputs)] = [_addr(a) for a in c.outputs]
-        self._iw = np.zeros(max(n_iw, 1), dtype=np.int64)
-        self._w = np.zeros(max(n_w, 1))
+        assert len(c.inputs) == N_BUILD_IN and len(c.outputs) == N_BUILD_OUT
+        self._build = CFunction(c.library, c.function.name(), c.inputs, c.outputs)
         self._timespec = np.zeros(2, dtype=np.int64)
         self._params = np.array([self.tol])
         self._warm = np.zeros(2 * nd + m)
@@ -406,9 +395,8 @@ class CompiledStep:
         heading = -1 if problem.heading is None else problem.heading
         ctx = np.zeros(CTX_LEN, dtype=np.int64)
         ctx[CTX_BUILD:CTX_PARAMS + 1] = [
-            _native.address(getattr(lib, name)), _addr(self._args), _addr(self._results),
-            _addr(self._iw), _addr(self._w), _native.clock_gettime_address(),
-            _addr(self._timespec), _addr(self._params)]
+            *self._build.slots, _native.clock_gettime_address(), _addr(self._timespec),
+            _addr(self._params)]
         ctx[CTX_LB], ctx[CTX_UB] = _addr(c.lb), _addr(c.ub)
         ctx[CTX_PARAMS0] = _addr(c.outputs[OUT_PARAMS])
         ctx[CTX_NX:CTX_INPUTS + 1] = [nx, nu, nz, N, problem.Nu, nd, m, problem.n_report,

@@ -16,7 +16,6 @@ checks after the fact).
 
 from __future__ import annotations
 
-import ctypes
 from pathlib import Path
 from time import perf_counter
 from types import ModuleType
@@ -25,9 +24,8 @@ import casadi as ca
 import numpy as np
 
 from .. import _native, kkt, ocp_build, ocp_kkt
-from ..codegen import load_function
+from ..codegen import CFunction, load_function
 from ..errors import ModelError
-from ..jit import HAVE_NUMBA
 from ..ocp_build import OcpBuild, ocp_constants
 from ..ocp_qp import SHAPES, OcpQP
 from ..qp import Residuals
@@ -129,10 +127,9 @@ def kernel_for(nx: int, nu: int, ng: int):
 def unsupported_reason(build: OcpBuild, solver: Solver) -> str | None:
     """Why a structured controller with this build and solver cannot run the compiled
     step (None: it can)."""
-    if not HAVE_NUMBA:
-        return "numba is unavailable (not installed, or NMPC_VPC_NO_JIT is set)"
-    if _native.CLOCK_MONOTONIC == 0 or not _native.clock_gettime_address():
-        return "this platform has no clock_gettime(CLOCK_MONOTONIC)"
+    reason = _native.kernels_unavailable()
+    if reason is not None:
+        return reason
     if build.library is None:
         return (f"the horizon function is not compiled to C (codegen={build.codegen!r}; "
                 "'auto' compiles it when a C compiler exists)")
@@ -142,26 +139,6 @@ def unsupported_reason(build: OcpBuild, solver: Solver) -> str | None:
     if solver.options.time_limit is not None:
         return "a time_limit is checked by the Python step"
     return None
-
-
-class _CFunction:
-    """A CasADi-generated C function's address, pointer arrays and work vectors."""
-
-    def __init__(self, library: Path, name: str, inputs: list[np.ndarray],
-                 outputs: list[np.ndarray]) -> None:
-        self.lib = ctypes.CDLL(str(library))
-        sizes = [ctypes.c_longlong() for _ in range(4)]
-        getattr(self.lib, f"{name}_work")(*[ctypes.byref(v) for v in sizes])
-        n_arg, n_res, n_iw, n_w = (v.value for v in sizes)
-        self.args = np.zeros(max(n_arg, len(inputs)), dtype=np.intp)
-        self.results = np.zeros(max(n_res, len(outputs)), dtype=np.intp)
-        self.args[:len(inputs)] = [a.ctypes.data for a in inputs]
-        self.results[:len(outputs)] = [a.ctypes.data for a in outputs]
-        self.iw = np.zeros(max(n_iw, 1), dtype=np.int64)
-        self.w = np.zeros(max(n_w, 1))
-        self.slots = [_native.address(getattr(self.lib, name)), self.args.ctypes.data,
-                      self.results.ctypes.data, self.iw.ctypes.data, self.w.ctypes.data]
-        self.keep = (inputs, outputs)  # what the pointers point at
 
 
 class CompiledStructuredStep:
@@ -211,9 +188,9 @@ class CompiledStructuredStep:
         self._rep_in = [np.zeros(self._nxm), np.zeros(self._nu), np.zeros(1),
                         np.zeros(ocp.n_params)]
         self._rep_out = np.zeros(int(report.nnz_out(0)))
-        self._report = _CFunction(library, report.name(), self._rep_in, [self._rep_out])
+        self._report = CFunction(library, report.name(), self._rep_in, [self._rep_out])
         assert build.library is not None  # unsupported_reason said so
-        self._horizon = _CFunction(build.library, build.function.name(), build.inputs,
+        self._horizon = CFunction(build.library, build.function.name(), build.inputs,
                                    build.outputs)
         self._constants = ocp_constants(ocp)
         self._params = np.zeros(4)
