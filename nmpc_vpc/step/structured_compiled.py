@@ -5,8 +5,8 @@
 for the QP's sizes (:func:`kernel_for`), and wraps what it wrote in a
 :class:`~.info.RecordStepInfo`, as :class:`~.compiled.CompiledStep` does for the
 condensed QP. It computes what :class:`~.structured.StructuredStep` computes from Python
-(tested equal), without the Python between the pieces: about 100 us of a 180 us step at
-N = 50 on this project's machine.
+(tested equal), without the Python between the pieces: 2-3x faster on the figure 8
+from N = 20 to 200 (``benchmarks/README.md``, "Long horizons").
 
 It needs (:func:`unsupported_reason` says which is missing): numba and the monotonic
 clock; the horizon function compiled to C (``codegen="auto"`` with a C compiler, or
