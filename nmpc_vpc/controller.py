@@ -512,10 +512,12 @@ def _check_state(x: np.ndarray) -> None:
         raise ModelError(f"state {x!r} must be finite.")
 
 
-def resolve_qp_form(qp_form: str, structured_solver: bool, f: Formulation) -> str:
-    """The QP a controller builds: ``qp_form``, with ``"auto"`` resolved (see
+def resolve_qp_form(qp_form: str | None, structured_solver: bool, f: Formulation) -> str:
+    """The QP a controller builds: ``qp_form``, with None and ``"auto"`` resolved (see
     :class:`~nmpc_vpc.settings.ControllerOptions`); a ModelError where the solver cannot
     take the QP asked for."""
+    if qp_form is None:  # the QP the solver takes
+        qp_form = "structured" if structured_solver else "condensed"
     if qp_form == "auto":
         long = f.name == "rti" and f.Nu == f.N >= AUTO_STRUCTURED_FROM
         qp_form = "structured" if structured_solver or long else "condensed"

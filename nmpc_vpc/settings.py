@@ -111,13 +111,16 @@ class ControllerOptions:
         Run each step as one compiled kernel call (:mod:`nmpc_vpc.step.compiled`; same
         results). None: whenever the configuration allows it; True: require it
         (ModelError with the reason otherwise); False: always the Python step.
-    qp_form : {"condensed", "structured", "auto"}
+    qp_form : {"condensed", "structured", "auto"}, optional
         The QP of a step (``"rti"`` and Problems): the condensed one in the inputs
         (§3.7), or the stage-structured multiple-shooting one (§12; the full control
         horizon), for long horizons and the solvers that use the structure
         (``"riccati"``; any other gets it assembled sparse). ``"auto"``: the structured
         one for a solver of stage-structured QPs, or with ``Nu = N >=``
-        :data:`AUTO_STRUCTURED_FROM` under ``"rti"``; else the condensed one.
+        :data:`AUTO_STRUCTURED_FROM` under ``"rti"``; else the condensed one. None
+        (default): the QP the solver takes, the structured one for a solver of
+        stage-structured QPs, else the condensed one (so that swapping the solver's
+        name is enough).
     """
 
     formulation: str = "rti"
@@ -142,7 +145,7 @@ class ControllerOptions:
     reuse_workspace: bool = True
     codegen: str | None = None
     compiled_step: bool | None = None
-    qp_form: str = "condensed"
+    qp_form: str | None = None
 
     def __post_init__(self) -> None:
         def fail(name: str, must: str) -> None:
@@ -180,8 +183,9 @@ class ControllerOptions:
         if self.compiled_step not in (None, True, False):
             fail("compiled_step", "use None (when possible), True (required) or False "
                                   "(the Python path)")
-        if self.qp_form not in QP_FORMS:
-            fail("qp_form", f"use one of {', '.join(QP_FORMS)}")
+        if self.qp_form is not None and self.qp_form not in QP_FORMS:
+            fail("qp_form", f"use one of {', '.join(QP_FORMS)}, or None (the QP the "
+                            "solver takes)")
         if self.qp_form == "structured" and self.formulation != "rti":
             fail("qp_form", "the structured QP is the real-time iteration's: use "
                             "formulation='rti' (or a Problem)")

@@ -163,6 +163,13 @@ def test_qp_form_auto_and_the_structured_solver_are_consistent():
     assert ctrl.qp_form == "structured"
     ctrl = nv.NMPC(sc.model, sc.reference, **kw, qp_form="auto")  # N = 3, Nu = 2
     assert ctrl.qp_form == "condensed"
+    # no qp_form: the QP the solver takes (swapping the solver's name is enough)
+    assert nv.NMPC(sc.model, sc.reference, **kw).qp_form == "condensed"
+    ctrl_r = nv.NMPC(sc.model, sc.reference, **{**kw, "horizon": 5, "control_horizon": 5},
+                     solver="riccati")
+    assert ctrl_r.qp_form == "structured" and ctrl_r.structured_step is not None
+    with pytest.raises(ModelError, match="qp_form"):
+        nv.NMPC(sc.model, sc.reference, **kw, qp_form="sparse")
     with pytest.raises(ModelError, match="solves stage-structured QPs only"):
         nv.NMPC(sc.model, sc.reference, **kw, solver="riccati", qp_form="condensed")
     with pytest.raises(ModelError, match="solves stage-structured QPs only"):
