@@ -112,7 +112,7 @@ class StructuredStep:
         if self.compiled is not None:
             done = self.compiled(x, t, t0)
             if done is not None:
-                return done  # (else a row is not finite at this plan: the Python step's)
+                return done  # (None: the rows still differ once made again; never seen)
         ocp, mem = self.ocp, self.memory
         N, nx, nu = ocp.N, ocp.model.nx, ocp.model.nu
         linearization_plan(mem.array, mem.bounds, N, self._plan_x, self._plan_u)

@@ -26,7 +26,7 @@ import numpy as np
 from .. import _native, kkt, ocp_build, ocp_kkt
 from ..codegen import CFunction, load_function
 from ..errors import ModelError
-from ..ocp_build import OcpBuild, ocp_constants
+from ..ocp_build import OcpBuild
 from ..ocp_qp import SHAPES, OcpQP
 from ..qp import Residuals
 from ..sized import load_copy
@@ -192,7 +192,6 @@ class CompiledStructuredStep:
         assert build.library is not None  # unsupported_reason said so
         self._horizon = CFunction(build.library, build.function.name(), build.inputs,
                                    build.outputs)
-        self._constants = ocp_constants(ocp)
         self._params = np.zeros(4)
         self._params[[P_TOL, P_RHO, P_DT]] = self.settings.tol, self.settings.rho, ocp.dt
         self._timespec = np.zeros(2, dtype=np.int64)
@@ -220,7 +219,7 @@ class CompiledStructuredStep:
         solution = [np.zeros(n), np.zeros(N * qp.nx), np.zeros(m), np.zeros(n), np.zeros(9)]
         arrays = [getattr(qp, name) for name in QP_FIELDS]
         rows = [np.isfinite(qp.lg), np.isfinite(qp.ug), qp.soft.copy()]
-        arrays += [*self._constants, *self.build.outputs, *self.build.inputs, *self._rep_in,
+        arrays += [*self.build.constants, *self.build.outputs, *self.build.inputs, *self._rep_in,
                    self._rep_out, *(np.ascontiguousarray(lay[k], dtype=np.int64) for k in
                                     ("x", "u", "sl", "su")), *solution, *rows,
                    *(getattr(ws, f) for f in Workspace._fields)]
