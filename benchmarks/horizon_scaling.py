@@ -13,12 +13,14 @@ Paths (each a controller configuration):
 
 - ``condensed + daqp``: the condensed QP, compiled step (``codegen="auto"``), only for
   N <= ``--condensed-max-n`` (default 20): its symbolic build grows like N^2 (N = 50 takes
-  minutes to compile);
+  minutes to compile); ``condensed + <solver>`` likewise for each other of
+  ``--condensed-solvers`` (``vpcdnn``, say: the dense network beside the one on stages);
 - ``structured + <solver>``: ``qp_form="structured"`` with each of ``--solvers`` that is
-  registered (default riccati, clarabel, osqp, qpsolvers:piqp, proxsuite; a solver not
-  registered is skipped with a message; those without the stage structure get the QP
-  assembled sparse by the solver registry); ``structured + riccati`` runs the compiled
-  structured step (one kernel call per step, docs/formulation.md §12.5);
+  registered (default riccati, vpcdnn, clarabel, osqp, qpsolvers:piqp, proxsuite; a
+  solver not registered is skipped with a message; those without the stage structure get
+  the QP assembled sparse by the solver registry); ``structured + riccati`` and
+  ``structured + vpcdnn`` (the neural network, its steps Riccati recursions, §12.7) run
+  the compiled structured step (one kernel call per step, docs/formulation.md §12.5);
 - ``structured + riccati, Python step`` (with ``--python-step``): the same with
   ``compiled_step=False``, what the compiled step saves;
 - ``acados SQP_RTI``: partial condensing HPIPM, SPEED_ABS, through its Cython interface in
@@ -78,7 +80,7 @@ ROOT = HERE.parent
 ACADOS_SCRIPT = HERE / "acados_baseline.py"
 PROBLEMS = ("figure8", "cartpole")
 HORIZONS = (3, 10, 20, 50, 100, 200)
-SOLVERS = ("riccati", "clarabel", "osqp", "qpsolvers:piqp", "proxsuite")
+SOLVERS = ("riccati", "vpcdnn", "clarabel", "osqp", "qpsolvers:piqp", "proxsuite")
 DEFAULT_STEPS = {"figure8": 100, "cartpole": 80}
 CONDENSED = "condensed + daqp"
 STRUCTURED_REFERENCE = "structured + clarabel"
@@ -231,8 +233,10 @@ def run_acados(python: str, problem: str, N: int, steps: int, build_root: Path,
 
 # ----------------------------------------------------------------------- the sweep
 def paths_for(solvers: Sequence[str], condensed: bool, acados: bool,
-              python_step: bool = False) -> list[Path_]:
-    out = [Path_(CONDENSED, "condensed", "daqp")] if condensed else []
+              python_step: bool = False, condensed_solvers: Sequence[str] = ("daqp",)
+              ) -> list[Path_]:
+    out = [Path_(f"condensed + {s}", "condensed", s) for s in condensed_solvers] \
+        if condensed else []
     out += [Path_(f"structured + {s}", "structured", s) for s in solvers]
     if python_step and "riccati" in solvers:  # what the compiled structured step saves
         out.append(Path_(PYTHON_RICCATI, "structured", "riccati", compiled_step=False))
@@ -247,7 +251,8 @@ def measure(problems: Sequence[str] = PROBLEMS, horizons: Sequence[int] = HORIZO
             condensed_max_n: int = 20, acados: str | None = None,
             budget: float = 240.0, fresh_cache: bool = True,
             log: Any = print, checkpoint: Any = None,
-            python_step: bool = False) -> dict[str, Any]:
+            python_step: bool = False, condensed_solvers: Sequence[str] = ("daqp",)
+            ) -> dict[str, Any]:
     """Run the sweep; returns ``{"rows": [...], "exponents": {...}, "skipped": [...]}``.
 
     ``steps``: closed-loop steps per round (one number, or per problem; None: the
@@ -270,7 +275,7 @@ def measure(problems: Sequence[str] = PROBLEMS, horizons: Sequence[int] = HORIZO
         if n_steps <= warmup:
             raise SystemExit(f"--steps {n_steps} must exceed --warmup {warmup}")
         paths = paths_for(usable, condensed_max_n >= min(horizons), acados is not None,
-                          python_step)
+                          python_step, condensed_solvers)
         # warm-up: what one process loads once (numba kernels, back-end imports)
         for path in paths:
             if not path.acados and (path.qp_form == "structured" or
@@ -283,7 +288,7 @@ def measure(problems: Sequence[str] = PROBLEMS, horizons: Sequence[int] = HORIZO
                 row = {"problem": problem, "N": N, "path": path.label, "steps": n_steps,
                        "warmup": warmup, "rounds": rounds, "error": None, "skipped": None}
                 rows.append(row)
-                if path.label == CONDENSED and N > condensed_max_n:
+                if path.qp_form == "condensed" and N > condensed_max_n:
                     row["skipped"] = f"N > --condensed-max-n {condensed_max_n}"
                     continue
                 if path.label in too_slow:
@@ -559,7 +564,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--solvers", default=",".join(SOLVERS),
                     help="structured-QP solvers (unregistered ones are skipped)")
     ap.add_argument("--condensed-max-n", type=int, default=20,
-                    help="largest N of condensed + daqp (N = 50 compiles for minutes)")
+                    help="largest N of the condensed paths (N = 50 compiles for minutes)")
+    ap.add_argument("--condensed-solvers", default="daqp",
+                    help="solvers of the condensed QP (daqp first: the reference path)")
     ap.add_argument("--rounds", type=int, default=3, help="rounds (round-robin)")
     ap.add_argument("--steps", type=int, help="closed-loop steps per round (default: "
                     "figure8 100, cartpole 80)")
@@ -610,7 +617,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     t0 = time.perf_counter()
     res = measure(problems, horizons, solvers, args.rounds, args.steps, args.warmup,
                   args.condensed_max_n, acados, args.budget, not args.keep_cache,
-                  checkpoint=checkpoint, python_step=args.python_step)
+                  checkpoint=checkpoint, python_step=args.python_step,
+                  condensed_solvers=[s for s in args.condensed_solvers.split(",") if s])
     res["wall_s"] = time.perf_counter() - t0
     if acados is None:
         res["acados_status"] = "skipped: " + ("--no-acados" if args.no_acados
@@ -626,6 +634,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                           "loops are deterministic up to floating point"},
                 "provenance": provenance(),
                 "options": {"problems": problems, "horizons": horizons, "solvers": solvers,
+                            "condensed_solvers": args.condensed_solvers,
                             "condensed_max_n": args.condensed_max_n, "rounds": args.rounds,
                             "steps": args.steps or DEFAULT_STEPS, "warmup": args.warmup,
                             "budget_s": args.budget, "fresh_cache": not args.keep_cache,
@@ -638,7 +647,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     for r in res["rows"]:
         if r.get("error"):
             notes.append(f"{r['problem']} N = {r['N']} {r['path']}: {r['error']}.")
-        elif r.get("skipped") and r["path"] != CONDENSED:
+        elif r.get("skipped") and not r["path"].startswith("condensed + "):
             notes.append(f"{r['problem']} N = {r['N']} {r['path']}: skipped, {r['skipped']}.")
     steps_note = args.steps or ", ".join(f"{k} {v}" for k, v in DEFAULT_STEPS.items()
                                          if k in problems)
@@ -648,7 +657,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         f"{res['acados_status']}).", "",
         f"{args.rounds} round(s) round-robin over the paths at each N, {steps_note} steps "
         f"per closed loop, the first {args.warmup} excluded; medians and p95 pooled over "
-        f"the rounds. skip: not run (condensed + daqp above N = {args.condensed_max_n}, "
+        f"the rounds. skip: not run (condensed paths above N = {args.condensed_max_n}, "
         "or a path over the time budget). Exponent: least squares of log t on log N over "
         f"N = {FIT_RANGE[0]}..{FIT_RANGE[1]}.", "",
         f"![step time vs N]({os.path.relpath(fig_path, HERE)})", "", text,

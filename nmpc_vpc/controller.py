@@ -144,7 +144,7 @@ class NMPC:
         self.policy = FallbackPolicy(f)
         solver = make_solver(opts.solver, **(opts.solver_options or {}))
         self.ocp: OcpTranscription | None = None
-        self.qp_form = resolve_qp_form(opts.qp_form, solver.info.structured, f)
+        self.qp_form = resolve_qp_form(opts.qp_form, solver.info.structured_only, f)
         if self.qp_form == "structured":  # §12: no build function, the stage functions
             self.ocp = OcpTranscription(self.problem)
             self.condensed = None
@@ -180,7 +180,7 @@ class NMPC:
         stage-structured QPs in a controller of the condensed one.
         """
         new = make_solver(solver, **options)
-        if new.info.structured and self.ocp is None:
+        if new.info.structured_only and self.ocp is None:
             raise ModelError(f"solver {solver!r} solves stage-structured QPs only, and this "
                              "controller builds the condensed QP: make one with "
                              "qp_form='structured' (or 'auto').")
@@ -512,16 +512,16 @@ def _check_state(x: np.ndarray) -> None:
         raise ModelError(f"state {x!r} must be finite.")
 
 
-def resolve_qp_form(qp_form: str | None, structured_solver: bool, f: Formulation) -> str:
+def resolve_qp_form(qp_form: str | None, structured_only: bool, f: Formulation) -> str:
     """The QP a controller builds: ``qp_form``, with None and ``"auto"`` resolved (see
     :class:`~nmpc_vpc.settings.ControllerOptions`); a ModelError where the solver cannot
     take the QP asked for."""
     if qp_form is None:  # the QP the solver takes
-        qp_form = "structured" if structured_solver else "condensed"
+        qp_form = "structured" if structured_only else "condensed"
     if qp_form == "auto":
         long = f.name == "rti" and f.Nu == f.N >= AUTO_STRUCTURED_FROM
-        qp_form = "structured" if structured_solver or long else "condensed"
-    if qp_form == "condensed" and structured_solver:
+        qp_form = "structured" if structured_only or long else "condensed"
+    if qp_form == "condensed" and structured_only:
         raise ModelError("this solver solves stage-structured QPs only: use "
                          "qp_form='structured' (or 'auto'), or another solver.")
     if qp_form == "structured" and f.name != "rti":

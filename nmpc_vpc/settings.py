@@ -115,12 +115,12 @@ class ControllerOptions:
         The QP of a step (``"rti"`` and Problems): the condensed one in the inputs
         (§3.7), or the stage-structured multiple-shooting one (§12; the full control
         horizon), for long horizons and the solvers that use the structure
-        (``"riccati"``; any other gets it assembled sparse). ``"auto"``: the structured
-        one for a solver of stage-structured QPs, or with ``Nu = N >=``
-        :data:`AUTO_STRUCTURED_FROM` under ``"rti"``; else the condensed one. None
-        (default): the QP the solver takes, the structured one for a solver of
-        stage-structured QPs, else the condensed one (so that swapping the solver's
-        name is enough).
+        (``"riccati"``, and ``"vpcdnn"``, whose steps are then Riccati recursions, §12.7;
+        any other gets it assembled sparse). ``"auto"``: the structured one for a solver
+        of stage-structured QPs only, or with ``Nu = N >=`` :data:`AUTO_STRUCTURED_FROM`
+        under ``"rti"``; else the condensed one. None (default): the QP the solver takes,
+        the structured one for a solver of stage-structured QPs only (``"riccati"``),
+        else the condensed one (so that swapping the solver's name is enough).
     """
 
     formulation: str = "rti"

@@ -70,3 +70,12 @@ def test_the_python_step_path_is_riccatis_structured_step_without_the_kernel(hs)
     ctrl = hs.make_controller("cartpole", 5, paths[-1])
     assert ctrl.solver.name == "riccati" and not ctrl.compiled_step
     assert ctrl.compiled_step_reason == "compiled_step=False"
+
+
+def test_condensed_paths_for_each_condensed_solver_with_daqp_the_reference(hs):
+    paths = hs.paths_for(["vpcdnn"], True, False, condensed_solvers=["daqp", "vpcdnn"])
+    assert [p.label for p in paths] == [hs.CONDENSED, "condensed + vpcdnn",
+                                        "structured + vpcdnn"]
+    assert [p.qp_form for p in paths] == ["condensed", "condensed", "structured"]
+    ctrl = hs.make_controller("figure8", 5, paths[2])
+    assert ctrl.qp_form == "structured" and ctrl.solver.name == "vpcdnn"

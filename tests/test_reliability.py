@@ -78,7 +78,7 @@ def test_an_empty_qp_is_an_error():
 
 
 @pytest.mark.parametrize("solver", [s for s in nv.available_solvers()
-                                    if not nv.solver_info(s).structured])
+                                    if not nv.solver_info(s).structured_only])
 def test_shapes_are_checked_without_validation(solver):
     """validate=False skips the values, never the shapes: no kernel reads past h."""
     qp = nv.QP(np.eye(3), np.ones(3), np.ones((4, 3)), np.ones(2), validate=False)

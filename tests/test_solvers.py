@@ -25,7 +25,7 @@ from nmpc_vpc.testing import (
 )
 
 #: The solvers of general QPs (the stage-structured ones: tests/test_structured_solvers.py).
-SOLVERS = [*(s for s in nv.available_solvers() if not nv.solver_info(s).structured),
+SOLVERS = [*(s for s in nv.available_solvers() if not nv.solver_info(s).structured_only),
            "qpsolvers:clarabel"]
 REFERENCE = "clarabel"
 TOL = 1e-7

@@ -1,7 +1,8 @@
 """The compiled structured step (nmpc_vpc.step.structured_compiled, docs/formulation.md
 §12.5): one kernel call that computes what the Python structured step computes, bit for
 bit, through every path (solved, failed and handed to the failure policy, reset, solver
-swaps), and says why when it does not run.
+swaps), and says why when it does not run; with each solver that has one (``"riccati"``,
+and ``"vpcdnn"``'s network on the stages, §12.7).
 """
 
 from __future__ import annotations
@@ -24,6 +25,12 @@ OPTIONS = {**SC.controller, "formulation": "rti", "horizon": 12, "control_horizo
            "solver": "riccati", "qp_form": "structured", "codegen": "jit"}
 SAME = ("state", "input", "qp_iterations", "sqp_iterations", "residual", "success",
         "error", "fallback", "status")
+#: The solvers with a compiled structured step.
+SOLVERS = ("riccati", "vpcdnn")
+#: Options with which each solves no QP of the loop: one IPM iteration; gains so small
+#: (and no resume) that the network crawls.
+UNSOLVING = {"riccati": {"max_iter": 1, "method": "ipm"},
+             "vpcdnn": {"lambda0": 1e-3, "kappa": 0.0, "resume": False}}
 
 
 @pytest.fixture(autouse=True)
@@ -40,8 +47,9 @@ def _same_runs(a: nv.SimResult, b: nv.SimResult) -> None:
         np.testing.assert_array_equal(getattr(a, name), getattr(b, name), err_msg=name)
 
 
-def test_the_compiled_step_is_the_python_step_bit_for_bit():
-    compiled, python = _make(), _make(compiled_step=False)
+@pytest.mark.parametrize("solver", SOLVERS)
+def test_the_compiled_step_is_the_python_step_bit_for_bit(solver):
+    compiled, python = _make(solver=solver), _make(solver=solver, compiled_step=False)
     assert compiled.compiled_step and compiled.compiled_step_reason is None
     assert not python.compiled_step
     a = nv.simulate(SC, controller=compiled, duration=8.0)
@@ -52,13 +60,14 @@ def test_the_compiled_step_is_the_python_step_bit_for_bit():
     np.testing.assert_array_equal(compiled.last_qp.P.toarray(), python.last_qp.P.toarray())
 
 
-def test_soft_rows_and_sqp_iterations_on_a_general_problem():
+@pytest.mark.parametrize("solver", SOLVERS)
+def test_soft_rows_and_sqp_iterations_on_a_general_problem(solver):
     """The obstacles problem (soft nonlinear rows, their slacks in the answer's layout),
     two QPs per step (the plan relinearized along the iterate inside the kernel)."""
     sc = nv.scenarios.obstacles_scenario(horizon=15, duration=6.0)
     runs = []
     for compiled_step in (None, False):
-        ctrl = nv.NMPC(sc.problem, solver="riccati", qp_form="structured", codegen="jit",
+        ctrl = nv.NMPC(sc.problem, solver=solver, qp_form="structured", codegen="jit",
                        sqp_iters=2, compiled_step=compiled_step)
         assert ctrl.compiled_step == (compiled_step is None)
         runs.append(nv.simulate(sc, controller=ctrl))
@@ -68,9 +77,10 @@ def test_soft_rows_and_sqp_iterations_on_a_general_problem():
     assert runs[0].metrics.solve_success_rate == 1.0
 
 
-def test_a_qp_it_cannot_solve_goes_to_the_failure_policy_as_in_python():
-    """One IPM iteration solves nothing: every step is the policy's, within the bounds."""
-    opts = {"solver_options": {"max_iter": 1, "method": "ipm"}}
+@pytest.mark.parametrize("solver", SOLVERS)
+def test_a_qp_it_cannot_solve_goes_to_the_failure_policy_as_in_python(solver):
+    """Options that solve nothing: every step is the policy's, within the bounds."""
+    opts = {"solver": solver, "solver_options": UNSOLVING[solver]}
     compiled, python = _make(**opts), _make(**opts, compiled_step=False)
     assert compiled.compiled_step
     with pytest.warns(nv.LowSuccessWarning):  # failing on purpose
@@ -84,11 +94,13 @@ def test_a_qp_it_cannot_solve_goes_to_the_failure_policy_as_in_python():
     u, info = compiled.step(np.asarray(SC.x0, float), 0.0)
     assert info.result.status is not nv.Status.SOLVED and info.fallback is not None
     assert ((u >= lim["w_lb"]) & (u <= lim["w_ub"])).all()
-    assert info.result.iterations == 1
+    assert info.result.iterations == (1 if solver == "riccati" else 50)
 
 
 def test_it_says_why_it_does_not_run_and_refuses_a_request_it_cannot_meet():
     assert "no compiled structured step" in _make(solver="clarabel").compiled_step_reason
+    traced = _make(solver="vpcdnn", solver_options={"record": True})
+    assert "record = True" in traced.compiled_step_reason
     assert "not compiled to C" in _make(codegen="buffer").compiled_step_reason
     timed = _make(solver_options={"time_limit": 1.0})
     assert "time_limit" in timed.compiled_step_reason
@@ -97,18 +109,19 @@ def test_it_says_why_it_does_not_run_and_refuses_a_request_it_cannot_meet():
         _make(solver="clarabel", compiled_step=True)
 
 
-def test_swapping_solvers_and_resetting_give_a_fresh_controllers_steps():
+@pytest.mark.parametrize("solver", SOLVERS)
+def test_swapping_solvers_and_resetting_give_a_fresh_controllers_steps(solver):
     x0 = np.asarray(SC.x0, float)
-    ctrl = _make()
+    ctrl = _make(solver=solver)
     for k in range(5):
         ctrl.step(x0, 0.1 * k)
     ctrl.set_solver("clarabel")
     assert not ctrl.compiled_step
     ctrl.step(x0, 0.5)
-    ctrl.set_solver("riccati")
+    ctrl.set_solver(solver)
     assert ctrl.compiled_step
     ctrl.reset()  # the multipliers of the last solve are forgotten too
-    fresh = _make()
+    fresh = _make(solver=solver)
     for k in range(6):
         ua, ia = ctrl.step(x0 + 0.01 * k, 0.1 * k)
         ub, ib = fresh.step(x0 + 0.01 * k, 0.1 * k)
@@ -127,8 +140,9 @@ def test_a_bad_state_is_refused_before_anything_is_written():
     np.testing.assert_array_equal(ctrl.memory.array, before)
 
 
-def test_what_a_compiled_step_reports():
-    ctrl, python = _make(), _make(compiled_step=False)
+@pytest.mark.parametrize("solver", SOLVERS)
+def test_what_a_compiled_step_reports(solver):
+    ctrl, python = _make(solver=solver), _make(solver=solver, compiled_step=False)
     x0 = np.asarray(SC.x0, float)
     for k in range(3):
         u, info = ctrl.step(x0, 0.1 * k)
@@ -136,6 +150,7 @@ def test_what_a_compiled_step_reports():
     r, rr = info.result, ref.result
     assert r.success and r.info["workspace"] == "compiled step"
     assert {**r.info, "workspace": None} == {**rr.info, "workspace": None}  # method, steps
+    assert r.warm_started == rr.warm_started
     assert r.iterations == rr.iterations == info.qp_iterations
     np.testing.assert_array_equal(r.residuals, rr.residuals)
     for name in ("x", "y", "z", "z_box"):

@@ -1,8 +1,9 @@
 """The solvers of stage-structured QPs (docs/formulation.md §12.2), one suite for each.
 
-Each test runs for every solver whose ``SolverInfo.structured`` is set, and for the
-Riccati solver's methods apart, on :class:`~nmpc_vpc.ocp_qp.OcpQP` s; the reference is
-Clarabel on the same QP assembled sparse. Sizes are few on purpose: the Riccati kernels
+Each test runs for every solver whose ``SolverInfo.structured`` is set (``"riccati"``,
+and ``"vpcdnn"``, whose network steps are Riccati recursions on an OcpQP, §12.7), and for
+the Riccati solver's methods apart, on :class:`~nmpc_vpc.ocp_qp.OcpQP` s; the reference
+is Clarabel on the same QP assembled sparse. Sizes are few on purpose: the Riccati kernels
 are compiled per (nx, nu, ng) (§12.2).
 """
 
@@ -26,7 +27,10 @@ NX, NU, NG = 3, 2, 2
 def test_the_riccati_solver_is_registered_as_structured():
     info = nv.solver_info("riccati")
     assert "riccati" in STRUCTURED and info.structured and info.duals
+    assert info.structured_only  # a general QP is refused
     assert not info.detects_infeasibility  # it says max_iter, our verdict says the rest
+    net = nv.solver_info("vpcdnn")  # both: a dense QP packed, an OcpQP on its stages
+    assert "vpcdnn" in STRUCTURED and net.dense and not net.structured_only
 
 
 @pytest.mark.parametrize(("solver", "opts"), CASES, ids=IDS)
@@ -117,14 +121,17 @@ def test_the_alm_hands_a_hard_qp_to_the_ipm():
     assert res.objective == pytest.approx(ref.objective, rel=1e-6)
 
 
-def test_the_shifted_multipliers_start_the_next_step():
+@pytest.mark.parametrize("solver", STRUCTURED)
+def test_the_shifted_multipliers_start_the_next_step(solver):
     """In a closed loop nearly every step is one Newton LQ (the shifted multipliers and
-    the plan are the start), and it equals the condensed loop with DAQP."""
+    the plan are the start), and it equals the condensed loop with DAQP. (The network's
+    Newton LQs carry weights up to ``1 / mu``: below a tolerance of about 1e-8 their
+    Riccati solves limit its last digits, and it needs more steps, §12.7.)"""
     sc = nv.scenarios.paper_figure8(tuning="tuned")
     kw = dict(formulation="rti", horizon=15, control_horizon=15, duration=12.0)
     a = nv.simulate(sc, solver="daqp", **kw)
-    b = nv.simulate(sc, solver="riccati", qp_form="structured",
-                    solver_options={"tol": 1e-9}, **kw)
+    b = nv.simulate(sc, solver=solver, qp_form="structured",
+                    solver_options={"tol": 1e-8 if solver == "vpcdnn" else 1e-9}, **kw)
     assert b.metrics.solve_success_rate == 1.0
     np.testing.assert_allclose(b.state, a.state, atol=1e-6)
     assert np.median(b.qp_iterations) == 1
@@ -203,3 +210,66 @@ def test_a_badly_scaled_cost_is_still_solved_by_our_verdict(scale):
     res = nv.solve(o, "riccati", tol=1e-9)
     assert res.success, (res.status, res.info)
     assert res.objective == pytest.approx(ref.objective, rel=1e-6)
+
+
+# ---------------------------------------------------------------- vpcdnn on the stages
+@pytest.mark.parametrize("seed", range(6))
+def test_the_network_on_the_stages_is_the_dense_network_on_the_assembled_qp(seed):
+    """The same network (§7) with its linear solve on the stages (§12.7): the same answer
+    as the dense network given the same QP assembled, within the tolerance."""
+    rng = np.random.default_rng(100 + seed)
+    o = random_ocp_qp(rng, int(rng.integers(2, 8)), NX, NU, NG)
+    o.soft[:] = True  # feasible: the hard bounds are on the inputs and x0 only
+    o.lbx[1:], o.ubx[1:] = np.where(o.lbx[1:] > -np.inf, -1e3, -np.inf), 1e3
+    dense = nv.solve(o.to_qp(), "vpcdnn", tol=1e-9)
+    res = nv.solve(o, "vpcdnn", tol=1e-9)
+    assert dense.success, (dense.status, dense.raw_status)
+    assert res.success, (res.status, res.raw_status)
+    assert res.info["linear_solve"] == "riccati" and res.info["network_steps"] == res.iterations
+    assert res.objective == pytest.approx(dense.objective, rel=1e-6, abs=1e-7)
+    np.testing.assert_allclose(res.x, dense.x, atol=1e-4)
+
+
+def test_the_network_says_when_it_runs_out_of_steps_and_returns_its_best_point():
+    o = random_ocp_qp(np.random.default_rng(4), 6, NX, NU, NG)
+    full = nv.solve(o, "vpcdnn", tol=1e-9)
+    assert full.success and full.iterations > 2
+    res = nv.solve(o, "vpcdnn", tol=1e-9, max_iter=2)
+    assert res.status is nv.Status.MAX_ITER and "2 steps" in res.raw_status
+    assert res.x is not None and np.isfinite(res.residuals.max)  # ours, of its best point
+    # with tiny gains (no resume) the network crawls: never solved, never worse than its start
+    crawl = nv.solve(o, "vpcdnn", lambda0=1e-3, kappa=0.0, resume=False)
+    assert crawl.status is nv.Status.MAX_ITER and crawl.iterations == 50
+
+
+def test_a_time_limit_is_checked_after_the_network_ran():
+    o = random_ocp_qp(np.random.default_rng(4), 6, NX, NU, NG)
+    res = nv.solve(o, "vpcdnn", time_limit=1e-9)
+    assert res.status is nv.Status.TIME_LIMIT and res.solve_time > 1e-9
+    assert res.x is not None  # the answer it found, as "riccati" returns it
+    assert nv.solve(o, "vpcdnn", time_limit=10.0).success
+
+
+@pytest.mark.parametrize(("option", "value"), [("activation", "power-sigmoid"),
+                                               ("record", True), ("jit", False)])
+def test_options_the_network_on_the_stages_lacks_are_refused_by_name(option, value):
+    o = random_ocp_qp(np.random.default_rng(0), 3, NX, NU, NG)
+    with pytest.raises(SolverOptionError, match=f"vpcdnn option {option} = "):
+        nv.solve(o, "vpcdnn", **{option: value})
+    assert nv.solve(o.to_qp(), "vpcdnn", **{option: value}).x is not None  # dense: has it
+
+
+def test_qp_form_with_the_network_follows_the_solver_and_the_horizon():
+    """vpcdnn takes both QPs: without qp_form the condensed one (the paper's); 'auto'
+    the structured one from AUTO_STRUCTURED_FROM on, as for any solver."""
+    from nmpc_vpc.settings import AUTO_STRUCTURED_FROM
+
+    sc = nv.scenarios.paper_figure8(tuning="tuned")
+    kw = {**sc.controller, "formulation": "rti", "solver": "vpcdnn"}
+    assert nv.NMPC(sc.model, sc.reference, **kw).qp_form == "condensed"
+    long = {**kw, "horizon": AUTO_STRUCTURED_FROM, "control_horizon": AUTO_STRUCTURED_FROM}
+    ctrl = nv.NMPC(sc.model, sc.reference, **long, qp_form="auto")
+    assert ctrl.qp_form == "structured"
+    ctrl.set_solver("vpcdnn", mu=1e-11)  # a structured controller takes it, as riccati
+    _, info = ctrl.step(np.asarray(sc.x0, float), 0.0)
+    assert info.result.success and info.result.info["linear_solve"] == "riccati"

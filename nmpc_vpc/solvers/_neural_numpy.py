@@ -160,7 +160,7 @@ def activate(act: int, e: np.ndarray) -> tuple[np.ndarray, float, float]:
 
 def fischer_burmeister(a: np.ndarray, b: np.ndarray, mu: float):
     """``(phi_mu(a, b), 1 / D_a, D_b)`` elementwise, without cancellation (§7.4), as
-    :func:`nmpc_vpc.solvers._neural_kernels.vpcdnn.fischer_burmeister`."""
+    :func:`nmpc_vpc.solvers._neural_kernels.core.fb_terms`."""
     rho = np.sqrt(a * a + b * b + 2.0 * mu)
     s = a + b
     with np.errstate(divide="ignore", invalid="ignore", over="ignore"):

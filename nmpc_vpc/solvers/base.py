@@ -59,8 +59,9 @@ class SolverInfo:
     time_limit : bool
         Enforces ``time_limit`` itself; otherwise it is checked after the solve.
     structured : bool
-        Solves stage-structured QPs (:class:`~nmpc_vpc.ocp_qp.OcpQP`) itself, and only
-        those; the others get an OcpQP assembled sparse (docs/formulation.md §12).
+        Solves stage-structured QPs (:class:`~nmpc_vpc.ocp_qp.OcpQP`) itself; the others
+        get an OcpQP assembled sparse (docs/formulation.md §12). With neither ``sparse``
+        nor ``dense`` it solves only those (:attr:`structured_only`).
     convergent : bool
         Converges to the KKT point of every convex QP it accepts. False for faithful
         reproductions of published methods that cannot (the paper's eq. 35): from
@@ -84,6 +85,12 @@ class SolverInfo:
     convergent: bool = True
     structured: bool = False
     description: str = ""
+
+    @property
+    def structured_only(self) -> bool:
+        """Solves stage-structured QPs only (``"riccati"``): a controller with it builds
+        the structured QP, and a general QP is refused."""
+        return self.structured and not (self.sparse or self.dense)
 
     @property
     def version(self) -> str | None:
@@ -239,3 +246,11 @@ class Backend(abc.ABC):
     @abc.abstractmethod
     def solve(self, warm: WarmStart | None) -> RawSolution:
         """Solve the QP last given to :meth:`setup` or :meth:`update`."""
+
+    @property
+    def enforces_time_limit(self) -> bool:
+        """Whether this workspace stops a solve at ``time_limit`` itself (else the
+        :class:`~nmpc_vpc.solvers.Solver` checks the time after the fact):
+        :attr:`SolverInfo.time_limit`, unless a back-end says otherwise for the QP it
+        was set up for."""
+        return self.info.time_limit

@@ -76,8 +76,11 @@ _BUILTINS = [
     (SolverInfo("vpcdnn", "neural: corrected VPCDNN", OWN_PACKAGE, None,
                 warm_start=True, duals=True, detects_infeasibility=False,
                 stateful_update=True, sparse=False, dense=True, neural=True, time_limit=True,
+                structured=True,
                 description="corrected VPCDNN: varying-gain zeroing dynamics on the "
-                            "smoothed Fischer-Burmeister KKT map (docs/formulation.md §7)"),
+                            "smoothed Fischer-Burmeister KKT map (docs/formulation.md §7); "
+                            "on a stage-structured QP each step is a Riccati recursion "
+                            "(§12.7)"),
      ".vpcdnn:VPCDNNBackend"),
     (SolverInfo("vpcdnn-paper", "neural: eq. (35) as printed", OWN_PACKAGE, None,
                 warm_start=True, duals=True, detects_infeasibility=False, stateful_update=True,

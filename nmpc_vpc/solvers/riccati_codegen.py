@@ -3,7 +3,9 @@
 :mod:`.riccati_kernels` is written with the state, input and row counts as module
 constants; :func:`kernels_for` loads a copy of it with the sizes of a QP filled in
 (:func:`nmpc_vpc.sized.load_copy`: written under the cache directory, compiled once per
-machine), so that numba unrolls and pipelines every small loop.
+machine), so that numba unrolls and pipelines every small loop. :func:`network_for`
+loads the stage-structured VPCDNN (:mod:`.riccati_network`, §12.7) on the copy of the
+same sizes, compiled only when first asked for.
 """
 
 from __future__ import annotations
@@ -15,12 +17,17 @@ import numpy as np
 
 from .. import kkt, ocp_kkt
 from ..sized import load_copy
-from . import riccati_kernels, riccati_workspace
+from . import riccati_kernels, riccati_network, riccati_workspace
+from ._neural_kernels import core as neural_core
 
 #: The line of the template that holds the sizes.
 SIZES_LINE = "NX, NU, NG = -1, -1, -1  # @sizes"
+#: The network template's import of the riccati kernels, which each copy points at its
+#: sizes'.
+RICCATI_IMPORT = "from nmpc_vpc.solvers.riccati_kernels import (  # @riccati"
 
 _loaded: dict[tuple[int, int, int], ModuleType] = {}
+_networks: dict[tuple[int, int, int], ModuleType] = {}
 
 
 def _sized(module: ModuleType, nx: int, nu: int, ng: int) -> str:
@@ -67,6 +74,29 @@ def kernels_for(nx: int, nu: int, ng: int) -> ModuleType:
     return module
 
 
+def network_source(riccati: ModuleType) -> str:
+    """:mod:`.riccati_network`'s text importing the riccati kernels ``riccati`` (a sized
+    copy)."""
+    text = Path(riccati_network.__file__).read_text()
+    if RICCATI_IMPORT not in text:  # pragma: no cover - a broken install
+        raise RuntimeError(f"{riccati_network.__file__} lacks {RICCATI_IMPORT!r}")
+    return text.replace(RICCATI_IMPORT, f"from {riccati.__name__} import (  # generated")
+
+
+def network_for(nx: int, nu: int, ng: int) -> ModuleType:
+    """The stage-structured VPCDNN (:mod:`.riccati_network`) for QPs of these sizes,
+    compiled (once per machine) or loaded from numba's cache, on :func:`kernels_for`'s
+    copy of the same sizes."""
+    key = (int(nx), int(nu), int(ng))
+    module = _networks.get(key)
+    if module is None:
+        text = network_source(kernels_for(*key))
+        module = _networks[key] = load_copy(
+            text, "riccati", f"network_{key[0]}_{key[1]}_{key[2]}",
+            [riccati_workspace, kkt, neural_core], lambda copy: _compile_network(copy, *key))
+    return module
+
+
 def _compiled_dependencies() -> list[ModuleType]:
     """The modules whose compiled functions each copy of the kernels calls (the check's
     copy is named in its text)."""
@@ -86,3 +116,19 @@ def _compile(module: ModuleType, nx: int, nu: int, ng: int) -> None:
                  qp.ubu, qp.C, qp.D, qp.lg, qp.ug, qp.soft, qp.Zs, qp.zs, ws, 1e-6, 1, 1,
                  1e6, True, False, lay["x"], lay["u"], lay["sl"], lay["su"], np.empty(n),
                  np.empty(nx), np.empty(0), np.empty(n), np.empty(9))
+
+
+def _compile_network(module: ModuleType, nx: int, nu: int, ng: int) -> None:
+    """Compile (or load from numba's cache) the network, on a one-stage QP."""
+    from ..ocp_qp import OcpQP
+
+    qp = OcpQP.zeros(1, nx, nu, ng)
+    qp.R[0] = np.eye(nu)
+    ws = riccati_workspace.workspace(1, nx, nu, ng)
+    nw = riccati_workspace.network_workspace(1, nx, nu, ng)
+    lay = qp.layout()
+    n = int(lay["n"])
+    module.solve(qp.A, qp.B, qp.b, qp.Q, qp.S, qp.R, qp.q, qp.r, qp.lbx, qp.ubx, qp.lbu,
+                 qp.ubu, qp.C, qp.D, qp.lg, qp.ug, qp.soft, qp.Zs, qp.zs, ws, nw,
+                 np.zeros(neural_core.N_PAR), 1, True, True, lay["x"], lay["u"], lay["sl"],
+                 lay["su"], np.empty(n), np.empty(nx), np.empty(0), np.empty(n), np.empty(9))

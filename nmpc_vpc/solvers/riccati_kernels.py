@@ -26,8 +26,8 @@ from ..jit import njit
 from ..ocp_kkt import ocp_kkt_flat
 from .riccati_workspace import Workspace, slot_offsets, workspace
 
-__all__ = ["Workspace", "flat_solution", "slot_offsets", "solve", "solve_alm", "solve_ipm",
-           "workspace"]
+__all__ = ["Workspace", "flat_solution", "qp_solve", "slot_offsets", "solve", "solve_alm",
+           "solve_ipm", "workspace"]
 
 #: Return codes of the solvers.
 SOLVED, MAX_ITER, NOT_CONVEX, NOT_FINITE, WRONG_SIZES, STALLED, REFUTED = 0, 1, 2, 3, 4, 5, 6
@@ -120,12 +120,13 @@ def _init_slots(lbx, ubx, lbu, ubu, lg, ug, soft, fix0, act, bnd, N):  # pragma:
 
 
 @njit(cache=True, nogil=True)
-def _residuals(A, B, b, Q, S, R, q, r, C, D, Zs, zs, x, u, y, sv, t, lam, act, bnd,
-               rp, e, fx, fu, gv, z0, fix0, N):  # pragma: no cover - compiled
+def slot_residuals(A, B, b, Q, S, R, q, r, C, D, Zs, zs, x, u, y, sv, t, lam, act, bnd,
+                   rp, e, fx, fu, gv, z0, fix0, N):  # pragma: no cover - compiled
     """Slot residuals ``r_p = a'v + t - b``, dynamics defects ``e = A x + B u + b -
-    x+``, f's gradient; returns ``(max |r_p|, max |e|, max stationarity, mu, slots)``."""
+    x+``, f's gradient; returns ``(max |r_p|, max |e|, max stationarity, mu, slots, the
+    stationarity's scale, its sum of squares)``."""
     ox, ou, og, os_, _ = slot_offsets(N, NX, NU, NG)
-    rp_max = e_max = rd_max = 0.0
+    rp_max = e_max = rd_max = rd_sq = 0.0
     comp = 0.0
     dscale = 1.0  # the largest gradient entry or multiplier (the dual residual's scale)
     m = 0
@@ -190,6 +191,7 @@ def _residuals(A, B, b, Q, S, R, q, r, C, D, Zs, zs, x, u, y, sv, t, lam, act, b
                     comp += lam[jj] * t[jj]
                     m += 1
             rd_max = max(rd_max, abs(rd))
+            rd_sq += rd * rd
         if k < N:
             for i in range(NU):
                 rd = fu[k, i]
@@ -208,6 +210,7 @@ def _residuals(A, B, b, Q, S, R, q, r, C, D, Zs, zs, x, u, y, sv, t, lam, act, b
                         comp += lam[jj] * t[jj]
                         m += 1
                 rd_max = max(rd_max, abs(rd))
+                rd_sq += rd * rd
         for i in range(NG):
             for side in range(2):
                 jj = og + (k * NG + i) * 2 + side
@@ -227,16 +230,17 @@ def _residuals(A, B, b, Q, S, R, q, r, C, D, Zs, zs, x, u, y, sv, t, lam, act, b
                     m += 1
                     rd = Zs[k, i] * s_var + zs[k, i] - lam[jj] - lam[js]
                     rd_max = max(rd_max, abs(rd))
+                    rd_sq += rd * rd
                     dscale = max(dscale, abs(zs[k, i]), lam[js])
                 dscale = max(dscale, lam[jj])
     mu = comp / m if m > 0 else 0.0
-    return rp_max, e_max, rd_max, mu, m, dscale
+    return rp_max, e_max, rd_max, mu, m, dscale, rd_sq
 
 
 @njit(cache=True, nogil=True)
 def _stationarity(A, B, C, D, Zs, zs, sv, fx, fu, y, lam, act, z0, fix0, N
                   ):  # pragma: no cover - compiled
-    """:func:`_residuals`' stationarity (and x0's bound multiplier ``z0``) at the point it
+    """:func:`slot_residuals`' stationarity (and x0's bound multiplier ``z0``) at the point it
     last saw, with new multipliers: ``f``'s gradient ``fx``, ``fu`` is still that point's,
     so only the multiplier terms are summed again, in the same order (the same numbers:
     a change to one of the two sums is a change to both). Returns ``(max stationarity,
@@ -551,7 +555,7 @@ def _ipm_steps(act, t, lam, rp, ec, d, dt, dl):  # pragma: no cover - compiled
 
 
 @njit(cache=True, nogil=True)
-def _start(lbx, ubx, lbu, ubu, lg, ug, soft, ws, N):  # pragma: no cover - compiled
+def start_point(lbx, ubx, lbu, ubu, lg, ug, soft, ws, N):  # pragma: no cover - compiled
     """The slots of this QP, and the origin as the primal start (x0 at its value; for
     an RTI step the origin is the shifted plan). Returns whether x0 is fixed."""
     fix0 = True
@@ -570,7 +574,8 @@ def _start(lbx, ubx, lbu, ubu, lg, ug, soft, ws, N):  # pragma: no cover - compi
 
 
 @njit(cache=True, nogil=True)
-def _newton_step(A, B, Q, S, R, C, D, Zs, zs, ws, fix0, N, refactor):  # pragma: no cover - compiled
+def newton_lq_step(A, B, Q, S, R, C, D, Zs, zs, ws, fix0, N, refactor
+                   ):  # pragma: no cover - compiled
     """One Newton LQ (weights ``ws.sig``, right-hand side ``ws.w``) solved by the
     Riccati recursion (refactored or not): ``ws.dx, du, dsv, ynew, d``. False if a pivot
     is not positive."""
@@ -619,9 +624,9 @@ def solve_ipm(A, B, b, Q, S, R, q, r, lbx, ubx, lbu, ubu, C, D, lg, ug, soft, Zs
         return WRONG_SIZES, 0, 0.0
     t, lam, rp, ec, act = ws.t, ws.lam, ws.rp, ws.ec, ws.act
     M = t.shape[0]
-    fix0 = _start(lbx, ubx, lbu, ubu, lg, ug, soft, ws, N)
+    fix0 = start_point(lbx, ubx, lbu, ubu, lg, ug, soft, ws, N)
     # the slots' slacks at their distance to the bound, at least 1; unit multipliers
-    _residuals(A, B, b, Q, S, R, q, r, C, D, Zs, zs, ws.x, ws.u, ws.y, ws.sv, ws.zero, lam,
+    slot_residuals(A, B, b, Q, S, R, q, r, C, D, Zs, zs, ws.x, ws.u, ws.y, ws.sv, ws.zero, lam,
                act, ws.bnd, rp, ws.e, ws.fx, ws.fu, ws.gv, ws.z0, fix0, N)
     for j in range(M):
         t[j] = max(-rp[j], 1.0) if act[j] > 0.0 else 1.0
@@ -629,7 +634,7 @@ def solve_ipm(A, B, b, Q, S, R, q, r, lbx, ubx, lbu, ubu, C, D, lg, ug, soft, Zs
     mu = 0.0
     it = 0
     for it in range(max_iter + 1):
-        rp_max, e_max, rd_max, mu, m, dscale = _residuals(
+        rp_max, e_max, rd_max, mu, m, dscale, _ = slot_residuals(
             A, B, b, Q, S, R, q, r, C, D, Zs, zs, ws.x, ws.u, ws.y, ws.sv, t, lam, act, ws.bnd,
             rp, ws.e, ws.fx, ws.fu, ws.gv, ws.z0, fix0, N)
         if not (math.isfinite(rp_max) and math.isfinite(e_max) and math.isfinite(rd_max)
@@ -645,7 +650,7 @@ def solve_ipm(A, B, b, Q, S, R, q, r, lbx, ubx, lbu, ubu, C, D, lg, ug, soft, Zs
             ec[j] = 0.0
             ws.sig[j] = lam[j] / t[j]
             ws.w[j] = lam[j] * rp[j] / t[j]
-        if not _newton_step(A, B, Q, S, R, C, D, Zs, zs, ws, fix0, N, True):
+        if not newton_lq_step(A, B, Q, S, R, C, D, Zs, zs, ws, fix0, N, True):
             # far into the iteration the barrier's weights can outgrow the arithmetic:
             # the last iterate is returned, for our check to judge
             return (STALLED if it > 0 else NOT_CONVEX), it, mu
@@ -661,7 +666,7 @@ def solve_ipm(A, B, b, Q, S, R, q, r, lbx, ubx, lbu, ubu, C, D, lg, ug, soft, Zs
             for j in range(M):
                 ec[j] = ws.dl[j] * ws.dt[j] - sigma * mu if act[j] > 0.0 else 0.0
                 ws.w[j] = (lam[j] * rp[j] - ec[j]) / t[j]
-            _newton_step(A, B, Q, S, R, C, D, Zs, zs, ws, fix0, N, False)
+            newton_lq_step(A, B, Q, S, R, C, D, Zs, zs, ws, fix0, N, False)
             alpha = min(1.0, STEP_FRACTION * _ipm_steps(act, t, lam, rp, ec, ws.d, ws.dt,
                                                          ws.dl))
         _move(ws, alpha, N)
@@ -803,7 +808,7 @@ def solve_alm(A, B, b, Q, S, R, q, r, lbx, ubx, lbu, ubu, C, D, lg, ug, soft, Zs
         return WRONG_SIZES, 0, 0.0
     lam, rp, act, sig, w = ws.lam, ws.rp, ws.act, ws.sig, ws.w
     M = lam.shape[0]
-    fix0 = _start(lbx, ubx, lbu, ubu, lg, ug, soft, ws, N)
+    fix0 = start_point(lbx, ubx, lbu, ubu, lg, ug, soft, ws, N)
     for j in range(M):
         lam[j] = max(lam[j], 0.0) * act[j] if warm else 0.0
         sig[j] = -1.0  # no pattern yet
@@ -812,7 +817,7 @@ def solve_alm(A, B, b, Q, S, R, q, r, lbx, ubx, lbu, ubu, C, D, lg, ug, soft, Zs
     refactor = True
     viol_prev = math.inf
     while newton <= max_iter:
-        rp_max, e_max, _, _, _, _ = _residuals(
+        rp_max, e_max, _, _, _, _, _ = slot_residuals(
             A, B, b, Q, S, R, q, r, C, D, Zs, zs, ws.x, ws.u, ws.y, ws.sv, ws.zero, lam, act,
             ws.bnd, rp, ws.e, ws.fx, ws.fu, ws.gv, ws.z0, fix0, N)
         if not (math.isfinite(rp_max) and math.isfinite(e_max)):
@@ -854,7 +859,7 @@ def solve_alm(A, B, b, Q, S, R, q, r, lbx, ubx, lbu, ubu, C, D, lg, ug, soft, Zs
             break
         if changed:
             refactor = True
-        if not _newton_step(A, B, Q, S, R, C, D, Zs, zs, ws, fix0, N, refactor):
+        if not newton_lq_step(A, B, Q, S, R, C, D, Zs, zs, ws, fix0, N, refactor):
             return NOT_CONVEX, newton, rho
         refactor = False
         newton += 1
@@ -963,3 +968,15 @@ def solve(A, B, b, Q, S, R, q, r, lbx, ubx, lbu, ubu, C, D, lg, ug, soft, Zs, zs
             for i in range(9):
                 kkt[i] = res[i]
     return code, alm_code, newton, ipm_iters, rho, mu
+
+
+@njit(cache=True, nogil=True)
+def qp_solve(A, B, b, Q, S, R, q, r, lbx, ubx, lbu, ubu, C, D, lg, ug, soft, Zs, zs, ws, nw,
+             npar, tol, max_iter, alm_steps, rho, shift, warm, xi, ui, sli, sui, v, y, z, zb,
+             kkt):  # pragma: no cover - compiled
+    """:func:`solve` called as the compiled structured step calls a QP solver: the same
+    arguments for every solver of the step (``nw`` and ``npar``, the stage-structured
+    network's workspace and parameters, are unused here;
+    :func:`nmpc_vpc.solvers.riccati_network.qp_solve` is the network's)."""
+    return solve(A, B, b, Q, S, R, q, r, lbx, ubx, lbu, ubu, C, D, lg, ug, soft, Zs, zs, ws,
+                 tol, max_iter, alm_steps, rho, shift, warm, xi, ui, sli, sui, v, y, z, zb, kkt)

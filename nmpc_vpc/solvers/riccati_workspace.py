@@ -55,3 +55,20 @@ def workspace(N: int, nx: int, nu: int, ng: int) -> Workspace:
         # scratch: P A, chol(P_0), P B, R_k, two vectors
         z((nx, nx)), z((nx, nx)), z((nx, nu)), z((nu, nu)), z(nx), z(nu),
     )
+
+
+#: The arrays of the stage-structured network (:mod:`.riccati_network`), by name: the
+#: accepted point of each step (states, inputs, slacks, dynamics and slot multipliers),
+#: the warm start's multipliers (for a restart), the best point so far, and per slot the
+#: multiplier step and the Fischer-Burmeister terms ``phi``, ``1 / D_a``, ``D_b``.
+NetworkWorkspace = namedtuple("NetworkWorkspace", (
+    "x u sv y lam y_start lam_start x_best u_best sv_best y_best lam_best dlam phi ida db"))
+
+
+def network_workspace(N: int, nx: int, nu: int, ng: int) -> NetworkWorkspace:
+    """The network's arrays beside :func:`workspace`'s, for QPs of these sizes."""
+    M = slot_offsets(N, nx, nu, ng)[4]
+    z = np.zeros
+    point = ((N + 1, nx), (N, nu), (N + 1, ng, 2), (N, nx), (M,))
+    return NetworkWorkspace(*(z(s) for s in point), z((N, nx)), z(M),
+                            *(z(s) for s in point), z(M), z(M), z(M), z(M))

@@ -92,7 +92,7 @@ class Solver:
         """
         if isinstance(qp, OcpQP) and not self.info.structured:
             qp = qp.to_qp()  # the same problem, sparse, for a solver of general QPs
-        elif self.info.structured and not isinstance(qp, OcpQP):
+        elif self.info.structured_only and not isinstance(qp, OcpQP):
             raise ModelError(f"solver {self.name!r} solves stage-structured QPs (OcpQP, "
                              "NMPC(..., qp_form='structured')); give it one, or choose "
                              "another solver for this QP.")
@@ -126,7 +126,7 @@ class Solver:
         t2 = perf_counter()
         residuals, objective = qp.check(raw.x, raw.y, raw.z, raw.z_box)
         status = None
-        if (self._time_limit is not None and not self.info.time_limit
+        if (self._time_limit is not None and not self._backend.enforces_time_limit
                 and t2 - t1 > self._time_limit):
             status = Status.TIME_LIMIT  # checked after the fact; see SolverInfo.time_limit
         t3 = perf_counter()

@@ -20,9 +20,9 @@ COLUMNS = ("solver", "kind", "warm", "duals", "infeas.", "in-place", "matrices",
 LEGEND = ("warm: takes a warm start (primal: the primal point only); duals: returns "
           "multipliers; infeas.: detects infeasibility; in-place: updates its workspace for "
           "the next QP of the same structure (-: sets up anew at every solve); matrices: what it "
-          "takes natively (stage-structured: the OcpQP of qp_form='structured' only); "
-          "convergent: "
-          "solves every convex QP (no: a method as published, which cannot).")
+          "takes natively (stage-structured: the OcpQP of qp_form='structured', solved "
+          "on its stages; the others get it assembled sparse); convergent: solves every "
+          "convex QP (no: a method as published, which cannot).")
 
 
 def _yes(flag: bool) -> str:

@@ -24,6 +24,11 @@ the capped Newton step of §7.3, the first two measured necessary on random QPs
 It stops on our residuals (§4.3) at ``tol``; when it does not converge it returns
 the state with the smallest residual, so a warm start is never made worse.
 
+Given a stage-structured QP (:class:`~nmpc_vpc.ocp_qp.OcpQP`, ``NMPC(...,
+qp_form="structured")``), the same network runs on its stages: the reduced system of
+each step is a Newton LQ solved by a Riccati recursion (:mod:`.vpcdnn_structured`,
+§12.7), so its cost grows linearly with the horizon.
+
 "vpcdnn-paper" (§6.3) is eq. (35) as printed: ``W p' = -lambda exp(kappa tau)
 P_Omega(W p - l)`` with ``W = [[M, E'], [E, 0]]``, solved for ``p'`` by the
 pseudo-inverse, explicit Euler in ``tau``, stop on a stalled step. It treats every row
@@ -38,6 +43,8 @@ from typing import Any, ClassVar
 
 import numpy as np
 
+from ..ocp_qp import OcpQP
+from ..qp import QP
 from . import _neural_kernels as K
 from . import _neural_numpy as NP
 from ._neural import (
@@ -54,9 +61,10 @@ from ._neural import (
     positive,
     positive_or_inf,
 )
-from .base import SolverInfo
+from .base import RawSolution, SolverInfo
 from .registry import solver_info
-from .result import Status
+from .result import Status, WarmStart
+from .vpcdnn_structured import StageNetwork
 
 #: The paper's constants (Section 5): lambda = 0.1, kappa = 1e-4.
 PAPER_GAIN = {"lambda0": 0.1, "kappa": 1e-4}
@@ -114,8 +122,33 @@ class VPCDNNBackend(NeuralBackend):
                                                     "paper": PAPER_GAIN}
     DEFAULT_MAX_ITER: ClassVar[int] = 50  # §7.8; measured worst case 25 (docs/neural.md)
 
-    def _make_network(self) -> None:
-        s, pk = self.settings, self.packed
+    stage_network: StageNetwork | None = None
+
+    def setup(self, qp: QP | OcpQP) -> None:
+        if isinstance(qp, OcpQP):  # the network on the stages (§12.7)
+            self.stage_network = StageNetwork(qp, self.network_par(), self.max_iter,
+                                              self.settings)
+            return
+        self.stage_network = None
+        super().setup(qp)
+
+    def update(self, qp: QP | OcpQP) -> bool:
+        if self.stage_network is not None:
+            return self.stage_network.update(qp)
+        return super().update(qp)
+
+    def solve(self, warm: WarmStart | None) -> RawSolution:
+        if self.stage_network is not None:
+            return self.stage_network.solve()
+        return super().solve(warm)
+
+    @property
+    def enforces_time_limit(self) -> bool:
+        return self.stage_network is None  # the stages' network runs in one kernel call
+
+    def network_par(self) -> np.ndarray:
+        """The network's parameters, at the ``P_*`` indices the kernels read."""
+        s = self.settings
         par = self.base_par()
         par[K.P_H], par[K.P_LAMBDA0], par[K.P_KAPPA] = s["h"], s["lambda0"], s["kappa"]
         par[K.P_EXPONENT], par[K.P_MU] = s["exponent"], s["mu"]
@@ -124,12 +157,16 @@ class VPCDNNBackend(NeuralBackend):
         par[K.P_ADAPTIVE] = float(s["smoothing"] == "adaptive")
         par[K.P_RESUME] = float(s["resume"])
         par[K.P_WARM_FLOOR] = float(s["warm_smoothing"] == "floor")
-        self.par = par
+        return par
+
+    def _make_network(self) -> None:
+        pk = self.packed
+        self.par = self.network_par()
         mg, nu, nl = pk.gidx.size, pk.uidx.size, pk.lidx.size
         self.nv = pk.n + mg + nu + nl + pk.pe
         self.state_blocks = (("d", pk.n), ("y_G", mg), ("y_ub", nu), ("y_lb", nl),
                              ("y_eq", pk.pe))
-        twin = None if s["jit"] else NP.VPCDNN(pk.numpy_problem())
+        twin = None if self.settings["jit"] else NP.VPCDNN(pk.numpy_problem())
         self._bind(K.vpcdnn_run, twin)
 
     def _claim(self, code: int, k: int, timed_out: bool) -> tuple[Status, str]:

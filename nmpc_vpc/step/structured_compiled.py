@@ -1,8 +1,9 @@
 """The compiled structured step: its set-up and its records (docs/formulation.md §12.5).
 
 :class:`CompiledStructuredStep` runs a structured controller's step with the
-``"riccati"`` solver as one call of :func:`.structured_kernel.structured_step`, compiled
-for the QP's sizes (:func:`kernel_for`), and wraps what it wrote in a
+``"riccati"`` solver, or with ``"vpcdnn"`` on the stages (§12.7), as one call of
+:func:`.structured_kernel.structured_step`, compiled for the QP's sizes and solver
+(:func:`kernel_for`), and wraps what it wrote in a
 :class:`~.info.RecordStepInfo`, as :class:`~.compiled.CompiledStep` does for the
 condensed QP. It computes what :class:`~.structured.StructuredStep` computes from Python
 (tested equal), without the Python between the pieces: 2-3x faster on the figure 8
@@ -10,8 +11,9 @@ from N = 20 to 200 (``benchmarks/README.md``, "Long horizons").
 
 It needs (:func:`unsupported_reason` says which is missing): numba and the monotonic
 clock; the horizon function compiled to C (``codegen="auto"`` with a C compiler, or
-``"jit"``); the ``"riccati"`` solver without a ``time_limit`` (which the Python step
-checks after the fact).
+``"jit"``); the ``"riccati"`` or ``"vpcdnn"`` solver without a ``time_limit`` (which the
+Python step checks after the fact), vpcdnn with the options its stage-structured form
+has (:func:`nmpc_vpc.solvers.vpcdnn_structured.unsupported`).
 """
 
 from __future__ import annotations
@@ -32,9 +34,11 @@ from ..qp import Residuals
 from ..sized import load_copy
 from ..solvers import QPResult, Solver
 from ..solvers.result import assemble_result, infeasible_result
-from ..solvers.riccati import RiccatiBackend, raw_solution
-from ..solvers.riccati_codegen import kernels_for
-from ..solvers.riccati_workspace import Workspace
+from ..solvers.riccati import RiccatiBackend, RiccatiSettings, raw_solution
+from ..solvers.riccati_codegen import kernels_for, network_for
+from ..solvers.riccati_workspace import NetworkWorkspace, Workspace, network_workspace
+from ..solvers.vpcdnn import VPCDNNBackend
+from ..solvers.vpcdnn_structured import network_raw_solution, unsupported
 from . import core, layout, structured_kernel
 from .info import RecordStepInfo, StepInfo
 from .layout import (
@@ -51,6 +55,7 @@ from .layout import (
     RS_S_SIGN,
     RS_SIGN,
     RS_T_QP,
+    RS_WARM,
     Layout,
 )
 from .memory import StepMemory
@@ -60,6 +65,8 @@ from .structured_kernel import (
     A_CONST,
     A_IN,
     A_LAYOUT,
+    A_NET,
+    A_NPAR,
     A_OUT,
     A_QP,
     A_REP,
@@ -98,28 +105,35 @@ QP_FIELDS = ("A", "B", "b", "Q", "S", "R", "q", "r", "lbx", "ubx", "lbu", "ubu",
              "lg", "ug", "soft", "Zs", "zs")
 assert set(QP_FIELDS) == set(SHAPES)
 
-_loaded: dict[tuple[int, int, int], ModuleType] = {}
+#: The solvers with a compiled structured step, and the sized module of each that holds
+#: its ``qp_solve``.
+SOLVERS = {"riccati": kernels_for, "vpcdnn": network_for}
+
+_loaded: dict[tuple[str, int, int, int], ModuleType] = {}
 _DTYPES = {"f": np.float64, "b": np.bool_, "i": np.int64}
 
 
-def kernel_source(riccati: ModuleType) -> str:
-    """The template's text importing the riccati kernels ``riccati`` (a sized copy)."""
+def kernel_source(solver: ModuleType) -> str:
+    """The template's text importing the QP solver ``solver`` (a sized copy of the riccati
+    kernels or of the network on them)."""
     text = Path(structured_kernel.__file__).read_text()
     if RICCATI_IMPORT not in text:  # pragma: no cover - a broken install
         raise RuntimeError(f"{structured_kernel.__file__} lacks {RICCATI_IMPORT!r}")
-    return text.replace(RICCATI_IMPORT, f"from {riccati.__name__} import (  # generated")
+    return text.replace(RICCATI_IMPORT, f"from {solver.__name__} import (  # generated")
 
 
-def kernel_for(nx: int, nu: int, ng: int):
-    """The step kernel for QPs of ``nx`` states, ``nu`` inputs, ``ng`` rows per stage,
-    compiled (once per machine) or loaded from numba's cache."""
-    key = (int(nx), int(nu), int(ng))
+def kernel_for(nx: int, nu: int, ng: int, solver: str = "riccati"):
+    """The step kernel for QPs of ``nx`` states, ``nu`` inputs, ``ng`` rows per stage with
+    ``solver`` (a key of :data:`SOLVERS`), compiled (once per machine) or loaded from
+    numba's cache."""
+    key = (solver, int(nx), int(nu), int(ng))
     module = _loaded.get(key)
     if module is None:
-        text = kernel_source(kernels_for(*key))
+        text = kernel_source(SOLVERS[solver](*key[1:]))
         deps = [ocp_build, ocp_kkt, kkt, core, layout, _native]
+        stem = "structured_step" if solver == "riccati" else f"structured_{solver}"
         module = _loaded[key] = load_copy(
-            text, "structured_step", f"structured_step_{key[0]}_{key[1]}_{key[2]}", deps,
+            text, "structured_step", f"{stem}_{key[1]}_{key[2]}_{key[3]}", deps,
             lambda copy: copy.structured_step.compile(SIGNATURE))
     return module.structured_step
 
@@ -133,11 +147,15 @@ def unsupported_reason(build: OcpBuild, solver: Solver) -> str | None:
     if build.library is None:
         return (f"the horizon function is not compiled to C (codegen={build.codegen!r}; "
                 "'auto' compiles it when a C compiler exists)")
-    if solver.name != "riccati":
-        return (f"solver {solver.name!r} has no compiled structured step (the one with "
-                "one: 'riccati')")
+    if solver.name not in SOLVERS:
+        return (f"solver {solver.name!r} has no compiled structured step (those with one: "
+                f"{', '.join(map(repr, SOLVERS))})")
     if solver.options.time_limit is not None:
         return "a time_limit is checked by the Python step"
+    if solver.name == "vpcdnn":
+        backend = solver.new_backend()
+        assert isinstance(backend, VPCDNNBackend)
+        return unsupported(backend.settings)
     return None
 
 
@@ -156,7 +174,7 @@ class CompiledStructuredStep:
     memory, policy, parameters
         The controller's.
     solver : Solver
-        ``"riccati"`` (its options; its own workspace is not used).
+        ``"riccati"`` or ``"vpcdnn"`` (its options; its own workspace is not used).
     sqp_iters : int
         QPs per step.
 
@@ -178,10 +196,16 @@ class CompiledStructuredStep:
         self.solver_name, self.tol = solver.name, float(solver.options.tol)
         self._sqp_iters = sqp_iters
         backend = solver.new_backend()
-        assert isinstance(backend, RiccatiBackend)  # unsupported_reason said so
-        self.settings = backend.settings()
+        self._network = isinstance(backend, VPCDNNBackend)
+        if self._network:  # (unsupported_reason said it is one of the two)
+            self.settings = RiccatiSettings(self.tol, backend.max_iter, 0, 0.0, True, True)
+            self._npar = backend.network_par()
+        else:
+            assert isinstance(backend, RiccatiBackend)
+            self.settings = backend.settings()
+            self._npar = np.zeros(1)
         self._riccati = kernels_for(qp.nx, qp.nu, qp.ng)
-        self.kernel = kernel_for(qp.nx, qp.nu, qp.ng)
+        self.kernel = kernel_for(qp.nx, qp.nu, qp.ng, solver.name)
         self._nxm, self._nu, self._N = ocp.model.nx, ocp.model.nu, ocp.N
         # The report function, compiled like the horizon function.
         _, library = load_function(report)
@@ -213,19 +237,24 @@ class CompiledStructuredStep:
             # other soft rows: a new workspace, as the Solver sets one up for the Python
             # step (its multipliers start from zero); other finite sides keep it
             self._ws = self._riccati.workspace(N, qp.nx, qp.nu, qp.ng)
+            # (the riccati kernels do not read the network's: a one-stage stand-in)
+            self._nw = network_workspace(N if self._network else 1, qp.nx, qp.nu, qp.ng)
             self._params[P_SOLVED] = 0.0
             self._soft = qp.soft.copy()
-        ws = self._ws
+        ws, nw = self._ws, self._nw
         solution = [np.zeros(n), np.zeros(N * qp.nx), np.zeros(m), np.zeros(n), np.zeros(9)]
         arrays = [getattr(qp, name) for name in QP_FIELDS]
         rows = [np.isfinite(qp.lg), np.isfinite(qp.ug), qp.soft.copy()]
         arrays += [*self.build.constants, *self.build.outputs, *self.build.inputs, *self._rep_in,
                    self._rep_out, *(np.ascontiguousarray(lay[k], dtype=np.int64) for k in
                                     ("x", "u", "sl", "su")), *solution, *rows,
-                   *(getattr(ws, f) for f in Workspace._fields)]
-        assert [len(arrays), A_CONST, A_OUT, A_IN, A_REP, A_LAYOUT, A_SOL, A_ROWS, A_WS] == [
+                   *(getattr(ws, f) for f in Workspace._fields),
+                   *(getattr(nw, f) for f in NetworkWorkspace._fields), self._npar]
+        assert [len(arrays), A_CONST, A_OUT, A_IN, A_REP, A_LAYOUT, A_SOL, A_ROWS, A_WS, A_NET,
+                A_NPAR] == [
             len(ARRAY_KINDS), A_QP + len(QP_FIELDS), A_CONST + 19, A_OUT + 15, A_IN + 4,
-            A_REP + 5, A_LAYOUT + 4, A_SOL + 5, A_ROWS + 3]
+            A_REP + 5, A_LAYOUT + 4, A_SOL + 5, A_ROWS + 3, A_WS + len(Workspace._fields),
+            A_NET + len(NetworkWorkspace._fields)]
         self._arrays = arrays  # the kernel's data: kept alive, never moved
         self.layout = Layout(RECORD_BLOCKS, (nu, (N + 1) * nxm, N * nu, n, N * qp.nx, m, n,
                                              n_rep, len(RECORD_SCALARS) + len(SCALARS)))
@@ -301,9 +330,13 @@ class CompiledStructuredStep:
         s = v["scalars"].tolist()
         k = len(RECORD_SCALARS)
         found = s[RS_FOUND] != 0.0
-        raw = raw_solution(int(s[RS_RAW]), int(s[k]), int(s[k + 1]), int(s[k + 2]), s[k + 3],
-                           s[k + 4], self.settings.alm_steps > 0, v["x"], v["y"], v["z"],
-                           v["z_box"])
+        if self._network:
+            raw = network_raw_solution(int(s[RS_RAW]), int(s[k + 1]), s[k + 4], v["x"], v["y"],
+                                       v["z"], v["z_box"], bool(s[RS_WARM]))
+        else:
+            raw = raw_solution(int(s[RS_RAW]), int(s[k]), int(s[k + 1]), int(s[k + 2]),
+                               s[k + 3], s[k + 4], self.settings.alm_steps > 0, v["x"],
+                               v["y"], v["z"], v["z_box"])
         raw.info["workspace"] = "compiled step"
         assert found == (raw.x is not None)
         residuals = Residuals(s[RS_PRIMAL], s[RS_DUAL], s[RS_GAP], s[RS_SIGN], s[RS_S_PRIMAL],

@@ -1,17 +1,18 @@
-"""The structured control step with ``"riccati"`` in one kernel call (docs/formulation.md
-§12.5).
+"""The structured control step in one kernel call (docs/formulation.md §12.5).
 
 :func:`structured_step` is :class:`~nmpc_vpc.step.structured.StructuredStep`'s step,
 compiled: it shifts the plan, evaluates the report and the horizon function (its
 CasADi-generated C, through its address), fills the :class:`~nmpc_vpc.ocp_qp.OcpQP`
-(:func:`~nmpc_vpc.ocp_build.fill`), solves it with the ``"riccati"`` kernels, whose last
-act is our residual check of the answer (:func:`~nmpc_vpc.ocp_kkt.ocp_kkt_flat`), and
+(:func:`~nmpc_vpc.ocp_build.fill`), solves it with the ``"riccati"`` kernels or the
+stage-structured ``"vpcdnn"`` network (§12.7), whose last act is our residual check of
+the answer (:func:`~nmpc_vpc.ocp_kkt.ocp_kkt_flat`), and
 commits the plan, writing what the step reports into a record. Python is back only to
 wrap the record (:mod:`.structured_compiled`), or to run the failure policy.
 
 This file is a template, like :mod:`nmpc_vpc.solvers.riccati_kernels`: the import marked
-``@riccati`` names the riccati kernels of the QP's sizes in each copy
-(:func:`nmpc_vpc.step.structured_compiled.kernel_for`). Its imports are absolute, so
+``@riccati`` names, in each copy, the QP solver of the QP's sizes, the riccati kernels or
+the network on them (:func:`nmpc_vpc.step.structured_compiled.kernel_for`), which have
+the same ``qp_solve``. Its imports are absolute, so
 that the copy (a module outside the package) reads the same.
 
 Everything is found through ``ctx``, an int64 array: sizes and switches (the ``C_*``
@@ -44,9 +45,9 @@ from nmpc_vpc.solvers.riccati_kernels import (  # @riccati
     NOT_FINITE,
     SOLVED,
     WRONG_SIZES,
-    solve,
+    qp_solve,
 )
-from nmpc_vpc.solvers.riccati_workspace import Workspace
+from nmpc_vpc.solvers.riccati_workspace import NetworkWorkspace, Workspace
 from nmpc_vpc.step.core import commit, copy_into, linearization_plan
 from nmpc_vpc.step.layout import (
     MEM_U_PREV,
@@ -68,6 +69,7 @@ from nmpc_vpc.step.layout import (
     RS_T_BUILD,
     RS_T_QP,
     RS_T_SOLVE,
+    RS_WARM,
     block,
 )
 
@@ -107,15 +109,17 @@ C_ARRAYS = C_REC_BOUNDS + len(RECORD_BLOCKS) + 1
 #: horizon function's outputs and inputs; the report function's inputs and output; the
 #: layout; the answer's vectors and our residuals of it; the structure the layout was
 #: made for (which sides of the rows are finite, which rows are soft); the riccati
-#: workspace's fields.
+#: workspace's fields; the network's workspace and parameters (unused by the riccati
+#: kernels).
 ARRAY_KINDS = (
     "f3 f3 f2 f3 f3 f3 f2 f2 f2 f2 f2 f2 f3 f3 f2 f2 b2 f2 f2 "
     "f1 f1 f1 f1 b1 i1 f1 f1 f1 b1 f2 b1 f1 f1 b1 f2 f2 f1 f1 "
     + "f1 " * 15 + "f1 " * 4 + "f1 " * 5 + "i2 " * 4 + "f1 " * 5 + "b2 " * 3 +
     "f2 f2 f2 f3 f2 f2 f2 f3 " + "f1 " * 12 + "f3 f3 f3 f2 f2 f3 f2 f3 f3 f2 f2 f2 f2 f3 f3 "
-    "f2 f2 f1 f2 f2 f2 f2 f1 f1").split()
-A_QP, A_CONST, A_OUT, A_IN, A_REP, A_LAYOUT, A_SOL, A_ROWS, A_WS = (0, 19, 38, 53, 57, 62, 66,
-                                                                   71, 74)
+    "f2 f2 f1 f2 f2 f2 f2 f1 f1 "
+    "f2 f2 f3 f2 f1 f2 f1 f2 f2 f3 f2 f1 f1 f1 f1 f1 f1").split()
+A_QP, A_CONST, A_OUT, A_IN, A_REP, A_LAYOUT, A_SOL, A_ROWS, A_WS, A_NET, A_NPAR = (
+    0, 19, 38, 53, 57, 62, 66, 71, 74, 118, 134)
 CTX_LEN = C_ARRAYS + 4 * len(ARRAY_KINDS)
 
 #: Scalars after the common ones: the riccati kernels' return values.
@@ -188,6 +192,17 @@ def _workspace(ctx):  # pragma: no cover - compiled
 
 
 @njit(cache=True, nogil=True)
+def _network_workspace(ctx):  # pragma: no cover - compiled
+    """The network's workspace (its fields in NetworkWorkspace's order)."""
+    w = A_NET
+    return NetworkWorkspace(
+        _f2(ctx, w), _f2(ctx, w + 1), _f3(ctx, w + 2), _f2(ctx, w + 3), _f1(ctx, w + 4),
+        _f2(ctx, w + 5), _f1(ctx, w + 6), _f2(ctx, w + 7), _f2(ctx, w + 8), _f3(ctx, w + 9),
+        _f2(ctx, w + 10), _f1(ctx, w + 11), _f1(ctx, w + 12), _f1(ctx, w + 13),
+        _f1(ctx, w + 14), _f1(ctx, w + 15))
+
+
+@njit(cache=True, nogil=True)
 def _same_structure(lg, ug, soft, finite_lg, finite_ug, soft0):  # pragma: no cover
     """Whether the rows' finite sides and soft rows are those the layout was made for."""
     for k in range(lg.shape[0]):
@@ -234,7 +249,7 @@ def structured_step(ctx, x, t, rec):  # pragma: no cover - compiled
                         _i2(ctx, A_LAYOUT + 3))
     v, y, z, zb = _f1(ctx, A_SOL), _f1(ctx, A_SOL + 1), _f1(ctx, A_SOL + 2), _f1(ctx, A_SOL + 3)
     kkt = _f1(ctx, A_SOL + 4)
-    ws = _workspace(ctx)
+    ws, nw, net_par = _workspace(ctx), _network_workspace(ctx), _f1(ctx, A_NPAR)
     u_prev = block(mem, mb, MEM_U_PREV)
     linearization_plan(mem, mb, N, plan_x, plan_u)
     # The report, with the input before the step (as StructuredStep reports it).
@@ -278,14 +293,16 @@ def structured_step(ctx, x, t, rec):  # pragma: no cover - compiled
         shift = before and ctx[C_SHIFT] != 0
         warm = before and ctx[C_WARM] != 0
         max_iter, alm_steps, rho0 = ctx[C_MAX_ITER], ctx[C_ALM_STEPS], par[P_RHO]
-        ret, alm_code, newton, ipm, rho, mu = solve(
-            A, B, b, Q, S, R, q, r, lbx, ubx, lbu, ubu, C, D, lg, ug, soft, Zs, zs, ws, tol,
-            max_iter, alm_steps, rho0, shift, warm, xi, ui, sli, sui, v, y, z, zb, kkt)
+        ret, alm_code, newton, ipm, rho, mu = qp_solve(
+            A, B, b, Q, S, R, q, r, lbx, ubx, lbu, ubu, C, D, lg, ug, soft, Zs, zs, ws, nw,
+            net_par, tol, max_iter, alm_steps, rho0, shift, warm, xi, ui, sli, sui, v, y, z, zb,
+            kkt)
         par[P_SOLVED] = 1.0 if ret == SOLVED else 0.0
         tc = _now(ctx)
         found = not (ret == NOT_CONVEX or ret == NOT_FINITE or ret == WRONG_SIZES)
         iters = newton + max(ipm, 0)
         sc[RS_RAW], sc[RS_QP_ITER], sc[RS_FOUND] = ret, iters, 1.0 if found else 0.0
+        sc[RS_WARM] = 1.0 if before else 0.0
         sc[ns], sc[ns + 1], sc[ns + 2], sc[ns + 3], sc[ns + 4] = alm_code, newton, ipm, rho, mu
         sc[RS_T_SOLVE] += (tc - tb) * 1e-9  # the check included: the kernels' last act
         sc[RS_T_QP] = (tc - tb) * 1e-9

@@ -87,8 +87,9 @@ from .core import (
     out_size,
     refill,
 )
+from .core import fb_terms as fischer_burmeister
 from .gradient import grnn_run, wnet_run
-from .vpcdnn import fischer_burmeister, vpcdnn_run
+from .vpcdnn import vpcdnn_run
 
 __all__ = [
     "ACT_LINEAR",

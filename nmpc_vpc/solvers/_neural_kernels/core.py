@@ -192,6 +192,29 @@ def warm_views(warm, n, m, pe):  # pragma: no cover - compiled
     return warm[:n], warm[n:n + pe], warm[n + pe:n + pe + m], warm[n + pe + m:2 * n + pe + m]
 
 
+# --------------------------------------------------------------------------- FB function
+@njit(fastmath=FASTMATH, **OPTIONS)
+def fb_terms(a, b, mu):  # pragma: no cover - compiled
+    """``(phi_mu(a, b), 1 / D_a, D_b)`` of §7.4, each without cancellation.
+
+    ``rho = sqrt(a^2 + b^2 + 2 mu)``; ``phi = a + b - rho`` is evaluated as
+    ``2 (ab - mu) / (a + b + rho)`` when ``a + b > 0``; ``D_a = 1 - a/rho`` as
+    ``(b^2 + 2 mu) / (rho (rho + a))`` when ``a > 0`` (``D_b`` likewise), so that
+    ``D_a`` keeps its relative accuracy at an active row (``a >> b``), where the weight
+    ``D_b / D_a`` of the reduced system is large. ``D_a`` is returned inverted: the
+    step only ever divides by it. Branch-free, so that a loop over rows vectorizes.
+    """
+    rho = math.sqrt(a * a + b * b + 2.0 * mu)
+    sp = a + b
+    pos = sp > 0.0
+    phi = (2.0 * (a * b - mu) if pos else sp - rho) / (sp + rho if pos else 1.0)
+    apos = a > 0.0
+    ida = (rho * (rho + a) if apos else rho) / (b * b + 2.0 * mu if apos else rho - a)
+    bpos = b > 0.0
+    db = (a * a + 2.0 * mu if bpos else rho - b) / (rho * (rho + b) if bpos else rho)
+    return phi, ida, db
+
+
 # --------------------------------------------------------------------------- gain and step
 @njit(**OPTIONS)
 def gain(code, lambda0, kappa, exponent, tau):  # pragma: no cover - compiled

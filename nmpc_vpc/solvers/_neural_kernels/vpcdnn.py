@@ -46,6 +46,7 @@ from .core import (
     activate,
     copy_into,
     data_views,
+    fb_terms,
     finite_and_bounded,
     full_step_tau,
     gain,
@@ -63,37 +64,9 @@ from .core import (
 
 @njit(fastmath=FASTMATH, **OPTIONS)
 def _fb_rows(a, b, mu, phi, ida, db):  # pragma: no cover - compiled
-    """``phi_mu(a_i, b_i)``, ``1 / D_a`` and ``D_b`` (§7.4) for every row, each
-    without cancellation; see :func:`fischer_burmeister`. Branch-free, so it vectorizes.
-    """
+    """:func:`~.core.fb_terms` of every row: ``phi_mu(a_i, b_i)``, ``1 / D_a``, ``D_b``."""
     for r in range(a.shape[0]):
-        ar = a[r]
-        br = b[r]
-        rho = math.sqrt(ar * ar + br * br + 2.0 * mu)
-        sp = ar + br
-        pos = sp > 0.0
-        phi[r] = (2.0 * (ar * br - mu) if pos else sp - rho) / (sp + rho if pos else 1.0)
-        apos = ar > 0.0
-        ida[r] = (rho * (rho + ar) if apos else rho) / (br * br + 2.0 * mu if apos else rho - ar)
-        bpos = br > 0.0
-        db[r] = (ar * ar + 2.0 * mu if bpos else rho - br) / (rho * (rho + br) if bpos else rho)
-
-
-@njit(**OPTIONS)
-def fischer_burmeister(a, b, mu):  # pragma: no cover - compiled
-    """``(phi_mu(a, b), 1 / D_a, D_b)`` of §7.4, each without cancellation.
-
-    ``rho = sqrt(a^2 + b^2 + 2 mu)``; ``phi = a + b - rho`` is evaluated as
-    ``2 (ab - mu) / (a + b + rho)`` when ``a + b > 0``; ``D_a = 1 - a/rho`` as
-    ``(b^2 + 2 mu) / (rho (rho + a))`` when ``a > 0`` (``D_b`` likewise), so that
-    ``D_a`` keeps its relative accuracy at an active row (``a >> b``), where the weight
-    ``D_b / D_a`` of the reduced system is large. ``D_a`` is returned inverted: the
-    step only ever divides by it.
-    """
-    x = np.array([a])
-    phi, ida, db = np.empty(1), np.empty(1), np.empty(1)
-    _fb_rows(x, np.array([b]), mu, phi, ida, db)
-    return phi[0], ida[0], db[0]
+        phi[r], ida[r], db[r] = fb_terms(a[r], b[r], mu)
 
 
 @njit(fastmath=FASTMATH, **OPTIONS)

@@ -1,0 +1,122 @@
+"""``"vpcdnn"`` on a stage-structured QP: the network's workspace for an OcpQP (§12.7).
+
+:class:`~nmpc_vpc.solvers.vpcdnn.VPCDNNBackend` hands an
+:class:`~nmpc_vpc.ocp_qp.OcpQP` to a :class:`StageNetwork` instead of packing it dense:
+the same network, options and stopping rule, each step's linear solve a Riccati
+recursion over the stages (:mod:`.riccati_network`, compiled for the QP's sizes), so a
+step costs ``O(N (nx + nu)^3)`` rather than ``O((N (nx + nu))^3)``.
+
+Like ``"riccati"`` it starts from the origin of the QP (in a control step, the shifted
+plan) and from its own last multipliers, shifted one stage, after a solved QP; it takes
+no start from the caller. It runs in one kernel call, so a ``time_limit`` is checked
+after the fact (by the Solver, as for ``"riccati"``), and it keeps no trace
+(``record``).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from ..errors import SolverOptionError
+from ..ocp_qp import OcpQP
+from . import riccati_network as net
+from ._neural_kernels import HAVE_NUMBA
+from .base import RawSolution
+from .result import Status
+from .riccati_codegen import network_for
+from .riccati_workspace import network_workspace, workspace
+
+_CLAIMS = {net.MAX_ITER: (Status.MAX_ITER, "max_iter: %d steps without meeting tol"),
+           net.STALLED: (Status.NUMERICAL_ERROR, "line search failed at step %d: no step "
+                         "along J^-1 F(e) decreases ||e||"),
+           net.NOT_FINITE: (Status.NUMERICAL_ERROR, "diverged: the state left the finite range "
+                          "at step %d"),
+           net.NOT_CONVEX: (Status.NUMERICAL_ERROR, "a Riccati pivot is not positive (step "
+                            "%d): the QP is not strictly convex in the inputs along the "
+                            "dynamics"),
+           net.WRONG_SIZES: (Status.NUMERICAL_ERROR, "kernels compiled for other sizes "
+                             "(step %d)")}
+
+
+def unsupported(settings: dict[str, Any]) -> str | None:
+    """Why the network with these options cannot run on the stage structure (None: it
+    can): the options of the dense network that it does not have."""
+    if settings["activation"] != "linear":
+        return (f"activation = {settings['activation']!r}: not available on a "
+                "stage-structured QP (its step is the Newton LQ of the linear activation); "
+                "use activation='linear', or qp_form='condensed'")
+    if settings["record"]:
+        return ("record = True: not available on a stage-structured QP (the network runs "
+                "in one kernel call); use qp_form='condensed' for a trace")
+    if not (settings["jit"] and HAVE_NUMBA):
+        return ("jit = False: the stage-structured network is compiled only (numba), it "
+                "has no numpy twin; use jit=True with numba installed, or "
+                "qp_form='condensed'")
+    return None
+
+
+class StageNetwork:
+    """The network's workspace for OcpQPs of one structure.
+
+    Parameters
+    ----------
+    qp : OcpQP
+        The first QP (its sizes and soft rows fix the workspace).
+    par : ndarray
+        The network's parameters at the ``P_*`` indices of the dense kernels.
+    max_iter : int
+        Network steps per solve.
+    settings : dict
+        The back-end's option values (checked by :func:`unsupported`).
+    """
+
+    def __init__(self, qp: OcpQP, par: np.ndarray, max_iter: int,
+                 settings: dict[str, Any]) -> None:
+        reason = unsupported(settings)
+        if reason is not None:
+            raise SolverOptionError(f"vpcdnn option {reason}.")
+        N, nx, nu, ng = qp.N, qp.nx, qp.nu, qp.ng
+        self._kern = network_for(nx, nu, ng)
+        self._ws = workspace(N, nx, nu, ng)
+        self._nw = network_workspace(N, nx, nu, ng)
+        self._layout = qp.layout()  # fixed by the structure (the Solver compares it)
+        self._par, self._max_iter = par, int(max_iter)
+        self._qp = qp
+        self._solved_before = False  # whose multipliers start the next solve
+        self._kkt = np.empty(9)  # our check of its answer (the Solver checks it again)
+
+    def update(self, qp: OcpQP) -> bool:
+        """Take the next QP of the same structure (the Solver compares structures)."""
+        self._qp = qp
+        return True
+
+    def solve(self) -> RawSolution:
+        """Run the network from the origin and the last multipliers (see the module
+        docstring)."""
+        qp, ws, lay = self._qp, self._ws, self._layout
+        n = int(lay["n"])
+        x, y, z, z_box = np.empty(n), np.empty(qp.N * qp.nx), np.empty(qp.m_ineq), np.empty(n)
+        before = self._solved_before
+        code, steps, mu = self._kern.solve(
+            qp.A, qp.B, qp.b, qp.Q, qp.S, qp.R, qp.q, qp.r, qp.lbx, qp.ubx, qp.lbu, qp.ubu,
+            qp.C, qp.D, qp.lg, qp.ug, qp.soft, qp.Zs, qp.zs, ws, self._nw, self._par,
+            self._max_iter, before, before, lay["x"], lay["u"], lay["sl"], lay["su"], x, y, z,
+            z_box, self._kkt)
+        self._solved_before = code == net.SOLVED
+        return network_raw_solution(int(code), int(steps), float(mu), x, y, z, z_box, before)
+
+
+def network_raw_solution(code: int, steps: int, mu: float, x: np.ndarray, y: np.ndarray,
+                         z: np.ndarray, z_box: np.ndarray, warm_started: bool) -> RawSolution:
+    """The back-end's answer from what :func:`.riccati_network.solve` returned (the point's
+    vectors as it wrote them: the converged point, or the best one seen)."""
+    info = {"network_steps": steps, "mu": mu, "linear_solve": "riccati"}
+    if code == net.SOLVED:
+        claim, text = Status.SOLVED, f"converged: residuals <= tol after {steps} steps"
+    else:
+        claim, text = _CLAIMS[code]
+        text %= steps
+    return RawSolution(x, y, z if z.size else None, z_box, claim, text, steps,
+                       warm_started=warm_started, info=info)
