@@ -228,6 +228,9 @@ def test_the_network_on_the_stages_is_the_dense_network_on_the_assembled_qp(seed
     assert res.info["linear_solve"] == "riccati" and res.info["network_steps"] == res.iterations
     assert res.objective == pytest.approx(dense.objective, rel=1e-6, abs=1e-7)
     np.testing.assert_allclose(res.x, dense.x, atol=1e-4)
+    if seed == 0:  # a start from the caller is not used, and the answer says so
+        again = nv.solve(o, "vpcdnn", tol=1e-9, warm_start=res)
+        assert again.success and "not used" in again.info["warm_start"]
 
 
 def test_the_network_says_when_it_runs_out_of_steps_and_returns_its_best_point():

@@ -54,9 +54,9 @@ from nmpc_vpc.solvers.riccati_kernels import (  # @riccati
 )
 
 #: Return codes (those the riccati kernels have too with their meaning): converged (our
-#: check passed), out of steps, a Riccati pivot not positive at the first step, a trial
-#: point not finite without backtracking (diverged), kernels of other sizes, no step
-#: along the Newton direction decreases ``||Phi||``.
+#: check passed), out of steps, a Riccati pivot not positive, a trial point not finite
+#: without backtracking (diverged), kernels of other sizes, no step along the Newton
+#: direction decreases ``||Phi||``.
 SOLVED, MAX_ITER, NOT_CONVEX, NOT_FINITE, WRONG_SIZES, STALLED = 0, 1, 2, 3, 4, 5
 
 
@@ -193,7 +193,7 @@ def solve(A, B, b, Q, S, R, q, r, lbx, ubx, lbu, ubu, C, D, lg, ug, soft, Zs, zs
     for k in range(N):
         for i in range(NX):
             nw.y_start[k, i] = ws.y[k, i] if warm else 0.0
-    fix0 = start_point(lbx, ubx, lbu, ubu, lg, ug, soft, ws, N)
+    start_point(lbx, ubx, lbu, ubu, lg, ug, soft, ws, N)  # which slots exist: ws.act
     act = ws.act
     for j in range(act.shape[0]):
         nw.lam_start[j] = max(ws.lam[j], 0.0) * act[j] if warm else 0.0
@@ -248,7 +248,7 @@ def solve(A, B, b, Q, S, R, q, r, lbx, ubx, lbu, ubu, C, D, lg, ug, soft, Zs, zs
             ws.sig[j] = nw.db[j] * nw.ida[j]
             ws.w[j] = ws.lam[j] - nw.phi[j] * nw.ida[j]
         if not newton_lq_step(A, B, Q, S, R, C, D, Zs, zs, ws, fix0, N, True):
-            code = NOT_CONVEX if k == 0 else STALLED
+            code = NOT_CONVEX
             break
         for j in range(act.shape[0]):
             nw.dlam[j] = (nw.db[j] * ws.d[j] - nw.phi[j]) * nw.ida[j] if act[j] > 0.0 else 0.0

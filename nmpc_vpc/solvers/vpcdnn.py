@@ -139,7 +139,7 @@ class VPCDNNBackend(NeuralBackend):
 
     def solve(self, warm: WarmStart | None) -> RawSolution:
         if self.stage_network is not None:
-            return self.stage_network.solve()
+            return self.stage_network.solve(warm is not None)
         return super().solve(warm)
 
     @property

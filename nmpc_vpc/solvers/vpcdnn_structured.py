@@ -33,9 +33,9 @@ _CLAIMS = {net.MAX_ITER: (Status.MAX_ITER, "max_iter: %d steps without meeting t
                          "along J^-1 F(e) decreases ||e||"),
            net.NOT_FINITE: (Status.NUMERICAL_ERROR, "diverged: the state left the finite range "
                           "at step %d"),
-           net.NOT_CONVEX: (Status.NUMERICAL_ERROR, "a Riccati pivot is not positive (step "
-                            "%d): the QP is not strictly convex in the inputs along the "
-                            "dynamics"),
+           net.NOT_CONVEX: (Status.NUMERICAL_ERROR, "a Riccati pivot is not positive at "
+                            "step %d: the QP is not strictly convex in the inputs along the "
+                            "dynamics, or the step's weights outgrew the arithmetic"),
            net.WRONG_SIZES: (Status.NUMERICAL_ERROR, "kernels compiled for other sizes "
                              "(step %d)")}
 
@@ -92,9 +92,10 @@ class StageNetwork:
         self._qp = qp
         return True
 
-    def solve(self) -> RawSolution:
+    def solve(self, warm_given: bool = False) -> RawSolution:
         """Run the network from the origin and the last multipliers (see the module
-        docstring)."""
+        docstring); ``warm_given``: the caller gave a start, which is not used (the
+        answer's info says so)."""
         qp, ws, lay = self._qp, self._ws, self._layout
         n = int(lay["n"])
         x, y, z, z_box = np.empty(n), np.empty(qp.N * qp.nx), np.empty(qp.m_ineq), np.empty(n)
@@ -105,7 +106,11 @@ class StageNetwork:
             self._max_iter, before, before, lay["x"], lay["u"], lay["sl"], lay["su"], x, y, z,
             z_box, self._kkt)
         self._solved_before = code == net.SOLVED
-        return network_raw_solution(int(code), int(steps), float(mu), x, y, z, z_box, before)
+        raw = network_raw_solution(int(code), int(steps), float(mu), x, y, z, z_box, before)
+        if warm_given:
+            raw.info["warm_start"] = ("not used: on a stage-structured QP the network starts "
+                                      "from the QP's origin and its own last multipliers")
+        return raw
 
 
 def network_raw_solution(code: int, steps: int, mu: float, x: np.ndarray, y: np.ndarray,
