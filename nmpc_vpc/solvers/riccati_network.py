@@ -209,7 +209,10 @@ def solve(A, B, b, Q, S, R, q, r, lbx, ubx, lbu, ubu, C, D, lg, ug, soft, Zs, zs
     if adaptive:
         new = max(mu, THETA * max(lin_max, phi_max) ** 2)
         mu0 = new
-        if floor and new <= FLOOR_NEAR:
+        # Near is read on the slots' complementarity alone: the plan's shift leaves a
+        # stationarity residual at the horizon's end (the terminal stage's multipliers
+        # moved one stage), which one Newton step removes whatever the smoothing.
+        if floor and max(mu, THETA * phi_max ** 2) <= FLOOR_NEAR:
             new = mu
         else:
             floor = False
