@@ -124,14 +124,12 @@ def test_the_alm_hands_a_hard_qp_to_the_ipm():
 @pytest.mark.parametrize("solver", STRUCTURED)
 def test_the_shifted_multipliers_start_the_next_step(solver):
     """In a closed loop nearly every step is one Newton LQ (the shifted multipliers and
-    the plan are the start), and it equals the condensed loop with DAQP. (The network's
-    Newton LQs carry weights up to ``1 / mu``: below a tolerance of about 1e-8 their
-    Riccati solves limit its last digits, and it needs more steps, §12.7.)"""
+    the plan are the start), and it equals the condensed loop with DAQP."""
     sc = nv.scenarios.paper_figure8(tuning="tuned")
     kw = dict(formulation="rti", horizon=15, control_horizon=15, duration=12.0)
     a = nv.simulate(sc, solver="daqp", **kw)
     b = nv.simulate(sc, solver=solver, qp_form="structured",
-                    solver_options={"tol": 1e-8 if solver == "vpcdnn" else 1e-9}, **kw)
+                    solver_options={"tol": 1e-9}, **kw)
     assert b.metrics.solve_success_rate == 1.0
     np.testing.assert_allclose(b.state, a.state, atol=1e-6)
     assert np.median(b.qp_iterations) == 1
@@ -276,3 +274,18 @@ def test_qp_form_with_the_network_follows_the_solver_and_the_horizon():
     ctrl.set_solver("vpcdnn", mu=1e-11)  # a structured controller takes it, as riccati
     _, info = ctrl.step(np.asarray(sc.x0, float), 0.0)
     assert info.result.success and info.result.info["linear_solve"] == "riccati"
+
+
+def test_the_network_on_the_stages_meets_a_tight_tolerance_in_as_many_steps():
+    """Its screen scales the complementarity as our check does: at tol = 1e-9 it stops
+    where our check passes, not at its line search's end (measured: 11-30 steps cold on
+    these QPs at 1e-6, 1e-8 and 1e-9 alike; up to 50 with an absolute screen)."""
+    rng = np.random.default_rng(7)
+    for _ in range(4):
+        o = random_ocp_qp(rng, 8, NX, NU, NG)
+        o.soft[:] = True  # feasible: the hard bounds are on the inputs and x0 only
+        o.lbx[1:], o.ubx[1:] = -1e3, 1e3
+        loose, tight = nv.solve(o, "vpcdnn", tol=1e-6), nv.solve(o, "vpcdnn", tol=1e-9)
+        assert loose.success and tight.success, (tight.status, tight.raw_status)
+        assert tight.raw_status.startswith("converged")  # the network's own verdict
+        assert tight.iterations <= loose.iterations + 4

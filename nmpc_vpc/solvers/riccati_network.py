@@ -98,9 +98,12 @@ def _evaluate(A, B, b, Q, S, R, q, r, C, D, Zs, zs, ws, fix0, N):  # pragma: no 
 @njit(cache=True, nogil=True)
 def _screen(ws, rd_max, dscale, e_max):  # pragma: no cover - compiled
     """A cheap stand-in for our check (§4.3) from what :func:`_evaluate` computed: the
-    largest of the slots' violation, the multipliers' wrong sign, the complementarity
-    sum, the dynamics defect and the stationarity relative to its scale. Convergence is
-    confirmed by the check itself."""
+    largest of the slots' violation, the multipliers' wrong sign, the dynamics defect,
+    and the stationarity and the complementarity sum (the duality gap at a stationary
+    point) relative to the stationarity's scale, as our check scales them. Convergence is
+    confirmed by the check itself (an absolute complementarity test here was stricter
+    than it: the network's smoothing leaves ``lam_j s_j = mu`` per slot, a sum of some
+    ``1e-10``, and at ``tol = 1e-9`` it ran on to its line search's end)."""
     act, lam, rp = ws.act, ws.lam, ws.rp
     viol = sign = comp = 0.0
     for j in range(act.shape[0]):
@@ -108,7 +111,7 @@ def _screen(ws, rd_max, dscale, e_max):  # pragma: no cover - compiled
             viol = max(viol, rp[j])
             sign = max(sign, -lam[j])
             comp += abs(lam[j] * rp[j])
-    return max(viol, sign, 10.0 * comp, e_max, rd_max / dscale)
+    return max(viol, sign, e_max, rd_max / dscale, comp / dscale)
 
 
 @njit(cache=True, nogil=True)
