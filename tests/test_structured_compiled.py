@@ -130,6 +130,21 @@ def test_swapping_solvers_and_resetting_give_a_fresh_controllers_steps(solver):
         np.testing.assert_array_equal(ia.result.x, ib.result.x)
 
 
+@pytest.mark.parametrize("solver", SOLVERS)
+def test_a_state_beyond_the_arithmetic_goes_to_the_policy_as_in_python(solver):
+    """A finite state so large that the QP's data is not (1e155 squared): no answer from
+    the solver, the failure policy's input, in both steps alike."""
+    runs = []
+    for compiled_step in (None, False):
+        ctrl = _make(solver=solver, compiled_step=compiled_step)
+        ctrl.step(np.asarray(SC.x0, float), 0.0)
+        u, info = ctrl.step(np.full(3, 1e155), 0.1)
+        assert info.result.x is None and not info.result.success
+        assert info.fallback is not None and np.isfinite(u).all()
+        runs.append(u)
+    np.testing.assert_array_equal(*runs)
+
+
 def test_a_bad_state_is_refused_before_anything_is_written():
     ctrl = _make()
     x0 = np.asarray(SC.x0, float)

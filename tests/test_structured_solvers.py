@@ -253,11 +253,59 @@ def test_a_time_limit_is_checked_after_the_network_ran():
 
 @pytest.mark.parametrize(("option", "value"), [("activation", "power-sigmoid"),
                                                ("record", True), ("jit", False)])
-def test_options_the_network_on_the_stages_lacks_are_refused_by_name(option, value):
+def test_options_only_the_dense_network_has_solve_the_qp_assembled(option, value):
+    """As any solver of general QPs takes an OcpQP, and the answer says why."""
     o = random_ocp_qp(np.random.default_rng(0), 3, NX, NU, NG)
-    with pytest.raises(SolverOptionError, match=f"vpcdnn option {option} = "):
-        nv.solve(o, "vpcdnn", **{option: value})
-    assert nv.solve(o.to_qp(), "vpcdnn", **{option: value}).x is not None  # dense: has it
+    res = nv.solve(o, "vpcdnn", **{option: value})
+    assert res.success and f"{option} = " in res.info["qp"]
+    assert "linear_solve" not in res.info  # the dense network's answer
+    ref = nv.solve(o, "vpcdnn")
+    assert res.objective == pytest.approx(ref.objective, rel=1e-6)
+
+
+def test_a_nonconvex_qp_is_never_solved_at_a_saddle_point():
+    """A KKT point of a nonconvex QP is no minimizer: the network checks each stage's
+    Hessian (and the soft penalties) first, and gives no answer."""
+    from nmpc_vpc.ocp_qp import OcpQP
+
+    o = OcpQP.zeros(2, 3, 2, 2)
+    o.A[:], o.B[:] = np.eye(3), np.eye(3, 2)
+    o.Q[:], o.R[:] = np.eye(3), np.eye(2)
+    o.Q[1] = -10.0 * np.eye(3)  # the origin is a KKT point; u0 = (1, 1) is better
+    o.lbx[0] = o.ubx[0] = 0.0
+    o.lbx[1:], o.ubx[1:] = -1.0, 1.0
+    res = nv.solve(o, "vpcdnn")
+    assert not res.success and res.x is None and "not convex" in res.raw_status
+    soft = random_ocp_qp(np.random.default_rng(1), 5, NX, NU, NG)
+    soft.soft[:] = True
+    soft.Zs[:] = -1.0  # unbounded below along the slacks
+    assert nv.solve(soft, "vpcdnn").x is None
+
+
+def test_data_that_is_not_finite_gives_no_answer():
+    o = random_ocp_qp(np.random.default_rng(0), 3, NX, NU, NG)
+    o.q *= 1e155
+    res = nv.solve(o, "vpcdnn")
+    assert not res.success and res.x is None and "not finite" in res.raw_status
+
+
+def test_equalities_beyond_x0_are_met_with_capped_weights():
+    """Both sides of an equality (a terminal state fixed) get weights without bound as the
+    smoothing ends; where the recursion then loses a pivot, the step is solved again
+    with capped weights (§12.7). Most such QPs are solved; none is claimed wrongly."""
+    solved = 0
+    for seed in range(300, 312):
+        o = random_ocp_qp(np.random.default_rng(seed), 6, NX, NU, NG)
+        o.soft[:] = True
+        o.lbx[1:], o.ubx[1:] = -1e3, 1e3
+        o.lbu[:], o.ubu[:] = -1e3, 1e3
+        o.lbx[-1] = o.ubx[-1] = 0.0
+        res, ref = nv.solve(o, "vpcdnn", tol=1e-8), nv.solve(o, "clarabel", tol=1e-9)
+        assert ref.success
+        if res.success:
+            solved += 1
+            assert res.objective == pytest.approx(ref.objective, rel=1e-6)
+    assert solved >= 10
 
 
 def test_qp_form_with_the_network_follows_the_solver_and_the_horizon():

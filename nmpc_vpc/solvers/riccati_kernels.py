@@ -43,7 +43,7 @@ STEP_FRACTION = 0.995
 
 
 @njit(cache=True, nogil=True)
-def _cholesky(M, L, n):  # pragma: no cover - compiled
+def cholesky(M, L, n):  # pragma: no cover - compiled
     """Lower Cholesky factor of ``M[:n, :n]`` into ``L``; False if not positive
     definite (or not finite)."""
     for j in range(n):
@@ -414,7 +414,7 @@ def _factor(A, B, Qt, Rt, St, P, L, Ls, PA, PB, Rk, N):  # pragma: no cover - co
                     Rk[i, j] += bmi * PB[m, j]
                 for j in range(NX):
                     Lsk[i, j] += bmi * PA[m, j]
-        if not _cholesky(Rk, L[k], NU):
+        if not cholesky(Rk, L[k], NU):
             return False
         Lk = L[k]
         for i in range(NU):  # Ls <- L^-1 S_k, row by row
@@ -474,7 +474,7 @@ def _solve(A, B, P, p, L, Ls, ls, gx, gu, e, dx, du, ynew, L0, h, v, fix0, N
         for i in range(NX):
             dx[0, i] = 0.0
     else:  # x0 free: P_0 dx_0 = -p_0
-        if not _cholesky(P[0], L0, NX):
+        if not cholesky(P[0], L0, NX):
             return False
         for i in range(NX):
             dx[0, i] = -p[0, i]

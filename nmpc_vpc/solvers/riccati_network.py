@@ -45,6 +45,7 @@ from nmpc_vpc.solvers.riccati_kernels import (  # @riccati
     NG,
     NU,
     NX,
+    cholesky,
     flat_solution,
     newton_lq_step,
     ocp_kkt_flat,
@@ -54,10 +55,60 @@ from nmpc_vpc.solvers.riccati_kernels import (  # @riccati
 )
 
 #: Return codes (those the riccati kernels have too with their meaning): converged (our
-#: check passed), out of steps, a Riccati pivot not positive, a trial point not finite
-#: without backtracking (diverged), kernels of other sizes, no step along the Newton
-#: direction decreases ``||Phi||``.
+#: check passed), out of steps, not convex (a stage's Hessian, a soft row's penalty, or a
+#: Riccati pivot not positive even with capped weights), not finite (the data, or a trial
+#: point without backtracking), kernels of other sizes, no step along the Newton
+#: direction decreases ``||Phi||``. After NOT_CONVEX, NOT_FINITE and WRONG_SIZES there is
+#: no answer (nothing is written), as from the riccati kernels.
 SOLVED, MAX_ITER, NOT_CONVEX, NOT_FINITE, WRONG_SIZES, STALLED = 0, 1, 2, 3, 4, 5
+#: When a Riccati pivot is lost, the step is solved again with every slot's weight
+#: ``D_b / D_a`` capped at this times the stationarity's scale: the weights of both sides
+#: of an equality (equal bounds, ``lg = ug``) grow without bound as the smoothing ends
+#: (the smoothed complementarity cannot hold on both sides), and the recursion's
+#: cancellations then lose its pivots; capped, the step is an inexact Newton step.
+WEIGHT_CAP = 1e8
+#: A stage's Hessian counts as positive semidefinite down to this relative eigenvalue
+#: (as :meth:`OcpQP.check_convexity <nmpc_vpc.ocp_qp.OcpQP.check_convexity>`).
+PSD_TOL = 1e-9
+
+
+@njit(cache=True, nogil=True)
+def _stages_convex(Q, S, R, Zs, soft, nw, N):  # pragma: no cover - compiled
+    """Whether every stage's Hessian ``[Q S'; S R]`` is positive semidefinite (a Cholesky
+    factorization of it shifted by ``PSD_TOL`` times its largest entry) and every soft
+    row's ``Zs >= 0``: the QP's convexity, stage by stage, whose KKT points are then its
+    minimizers (a network converges to a KKT point, a saddle point of a nonconvex QP
+    too)."""
+    H, L = nw.hk, nw.lk
+    for k in range(N + 1):
+        big = 1.0
+        for i in range(NX):
+            for j in range(NX):
+                H[i, j] = Q[k, i, j]
+                big = max(big, abs(Q[k, i, j]))
+        if k < N:
+            for i in range(NU):
+                for j in range(NU):
+                    H[NX + i, NX + j] = R[k, i, j]
+                    big = max(big, abs(R[k, i, j]))
+                for j in range(NX):
+                    H[NX + i, j] = S[k, i, j]
+                    H[j, NX + i] = S[k, i, j]
+                    big = max(big, abs(S[k, i, j]))
+        if k < N:  # (each call with a size known to the compiler)
+            for i in range(NX + NU):
+                H[i, i] += PSD_TOL * big
+            if not cholesky(H, L, NX + NU):
+                return False
+        else:
+            for i in range(NX):
+                H[i, i] += PSD_TOL * big
+            if not cholesky(H, L, NX):
+                return False
+        for i in range(NG):
+            if soft[k, i] and not Zs[k, i] >= 0.0:
+                return False
+    return True
 
 
 @njit(cache=True, nogil=True)
@@ -183,6 +234,8 @@ def solve(A, B, b, Q, S, R, q, r, lbx, ubx, lbu, ubu, C, D, lg, ug, soft, Zs, zs
         kkt[i] = math.inf if i < 4 else (math.nan if i == 4 else 1.0)
     if A.shape[1] != NX or B.shape[2] != NU or C.shape[1] != NG:
         return WRONG_SIZES, 0, 0.0
+    if not _stages_convex(Q, S, R, Zs, soft, nw, N):
+        return NOT_CONVEX, 0, 0.0
     tol, h, mu = par[P_TOL], par[P_H], par[P_MU]
     gcode, lam0, kappa, expo = int(par[P_GAIN]), par[P_LAMBDA0], par[P_KAPPA], par[P_EXPONENT]
     backtrack, adaptive = par[P_BACKTRACK] != 0.0, par[P_ADAPTIVE] != 0.0
@@ -254,10 +307,15 @@ def solve(A, B, b, Q, S, R, q, r, lbx, ubx, lbu, ubu, C, D, lg, ug, soft, Zs, zs
             ws.sig[j] = nw.db[j] * nw.ida[j]
             ws.w[j] = ws.lam[j] - nw.phi[j] * nw.ida[j]
         if not newton_lq_step(A, B, Q, S, R, C, D, Zs, zs, ws, fix0, N, True):
-            code = NOT_CONVEX
-            break
+            cap = WEIGHT_CAP * dscale
+            for j in range(act.shape[0]):
+                ws.sig[j] = min(ws.sig[j], cap)
+            if not newton_lq_step(A, B, Q, S, R, C, D, Zs, zs, ws, fix0, N, True):
+                return NOT_CONVEX, k, mu_k
+        # the new multipliers the LQ's stationarity holds with: sigma a'dv + w (with the
+        # weights uncapped, the slot rows' dlam = (D_b a'dv - phi) / D_a)
         for j in range(act.shape[0]):
-            nw.dlam[j] = (nw.db[j] * ws.d[j] - nw.phi[j]) * nw.ida[j] if act[j] > 0.0 else 0.0
+            nw.dlam[j] = ws.sig[j] * ws.d[j] + ws.w[j] - ws.lam[j] if act[j] > 0.0 else 0.0
         _copy_point(ws.x, ws.u, ws.sv, ws.y, ws.lam, nw.x, nw.u, nw.sv, nw.y, nw.lam)
         psi0 = psi
         t = 1.0
@@ -286,7 +344,9 @@ def solve(A, B, b, Q, S, R, q, r, lbx, ubx, lbu, ubu, C, D, lg, ug, soft, Zs, zs
                 phi_sq, phi_max = _fb_slots(ws, nw, mu_k)
                 psi = 0.5 * (smooth_sq + phi_sq)
                 continue
-            code = NOT_FINITE if diverged else STALLED
+            if diverged:
+                return NOT_FINITE, k, mu_k
+            code = STALLED
             break
         k += 1
         tau += h

@@ -60,9 +60,11 @@ def workspace(N: int, nx: int, nu: int, ng: int) -> Workspace:
 #: The arrays of the stage-structured network (:mod:`.riccati_network`), by name: the
 #: accepted point of each step (states, inputs, slacks, dynamics and slot multipliers),
 #: the warm start's multipliers (for a restart), the best point so far, and per slot the
-#: multiplier step and the Fischer-Burmeister terms ``phi``, ``1 / D_a``, ``D_b``.
+#: multiplier step and the Fischer-Burmeister terms ``phi``, ``1 / D_a``, ``D_b``, and a
+#: stage's Hessian with its Cholesky factor (the convexity check).
 NetworkWorkspace = namedtuple("NetworkWorkspace", (
-    "x u sv y lam y_start lam_start x_best u_best sv_best y_best lam_best dlam phi ida db"))
+    "x u sv y lam y_start lam_start x_best u_best sv_best y_best lam_best dlam phi ida db "
+    "hk lk"))
 
 
 def network_workspace(N: int, nx: int, nu: int, ng: int) -> NetworkWorkspace:
@@ -71,4 +73,5 @@ def network_workspace(N: int, nx: int, nu: int, ng: int) -> NetworkWorkspace:
     z = np.zeros
     point = ((N + 1, nx), (N, nu), (N + 1, ng, 2), (N, nx), (M,))
     return NetworkWorkspace(*(z(s) for s in point), z((N, nx)), z(M),
-                            *(z(s) for s in point), z(M), z(M), z(M), z(M))
+                            *(z(s) for s in point), z(M), z(M), z(M), z(M),
+                            z((nx + nu, nx + nu)), z((nx + nu, nx + nu)))

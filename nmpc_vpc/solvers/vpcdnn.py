@@ -27,7 +27,10 @@ the state with the smallest residual, so a warm start is never made worse.
 Given a stage-structured QP (:class:`~nmpc_vpc.ocp_qp.OcpQP`, ``NMPC(...,
 qp_form="structured")``), the same network runs on its stages: the reduced system of
 each step is a Newton LQ solved by a Riccati recursion (:mod:`.vpcdnn_structured`,
-§12.7), so its cost grows linearly with the horizon.
+§12.7), so its cost grows linearly with the horizon. With an option only the dense
+network has (``activation="power-sigmoid"``, ``record``, ``jit=False``) it solves the QP
+assembled (:meth:`OcpQP.to_qp`) instead, as any solver of general QPs does, and says so
+in the answer's ``info["qp"]``.
 
 "vpcdnn-paper" (§6.3) is eq. (35) as printed: ``W p' = -lambda exp(kappa tau)
 P_Omega(W p - l)`` with ``W = [[M, E'], [E, 0]]``, solved for ``p'`` by the
@@ -64,7 +67,7 @@ from ._neural import (
 from .base import RawSolution, SolverInfo
 from .registry import solver_info
 from .result import Status, WarmStart
-from .vpcdnn_structured import StageNetwork
+from .vpcdnn_structured import StageNetwork, unsupported
 
 #: The paper's constants (Section 5): lambda = 0.1, kappa = 1e-4.
 PAPER_GAIN = {"lambda0": 0.1, "kappa": 1e-4}
@@ -123,24 +126,31 @@ class VPCDNNBackend(NeuralBackend):
     DEFAULT_MAX_ITER: ClassVar[int] = 50  # §7.8; measured worst case 25 (docs/neural.md)
 
     stage_network: StageNetwork | None = None
+    #: Why an OcpQP is solved assembled (an option the network on stages lacks), or None.
+    assembled: str | None = None
 
     def setup(self, qp: QP | OcpQP) -> None:
-        if isinstance(qp, OcpQP):  # the network on the stages (§12.7)
-            self.stage_network = StageNetwork(qp, self.network_par(), self.max_iter,
-                                              self.settings)
-            return
-        self.stage_network = None
+        self.stage_network = self.assembled = None
+        if isinstance(qp, OcpQP):
+            self.assembled = unsupported(self.settings)
+            if self.assembled is None:  # the network on the stages (§12.7)
+                self.stage_network = StageNetwork(qp, self.network_par(), self.max_iter)
+                return
+            qp = qp.to_qp()  # as every solver of general QPs takes it
         super().setup(qp)
 
     def update(self, qp: QP | OcpQP) -> bool:
         if self.stage_network is not None:
             return self.stage_network.update(qp)
-        return super().update(qp)
+        return super().update(qp.to_qp() if isinstance(qp, OcpQP) else qp)
 
     def solve(self, warm: WarmStart | None) -> RawSolution:
         if self.stage_network is not None:
             return self.stage_network.solve(warm is not None)
-        return super().solve(warm)
+        raw = super().solve(warm)
+        if self.assembled is not None:
+            raw.info["qp"] = f"assembled, not on its stages: {self.assembled}"
+        return raw
 
     @property
     def enforces_time_limit(self) -> bool:

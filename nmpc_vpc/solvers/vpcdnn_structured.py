@@ -9,8 +9,8 @@ step costs ``O(N (nx + nu)^3)`` rather than ``O((N (nx + nu))^3)``.
 Like ``"riccati"`` it starts from the origin of the QP (in a control step, the shifted
 plan) and from its own last multipliers, shifted one stage, after a solved QP; it takes
 no start from the caller. It runs in one kernel call, so a ``time_limit`` is checked
-after the fact (by the Solver, as for ``"riccati"``), and it keeps no trace
-(``record``).
+after the fact (by the Solver, as for ``"riccati"``). The options it does not have
+(:func:`unsupported`) send an OcpQP to the dense network, assembled.
 """
 
 from __future__ import annotations
@@ -19,7 +19,6 @@ from typing import Any
 
 import numpy as np
 
-from ..errors import SolverOptionError
 from ..ocp_qp import OcpQP
 from . import riccati_network as net
 from ._neural_kernels import HAVE_NUMBA
@@ -31,29 +30,32 @@ from .riccati_workspace import network_workspace, workspace
 _CLAIMS = {net.MAX_ITER: (Status.MAX_ITER, "max_iter: %d steps without meeting tol"),
            net.STALLED: (Status.NUMERICAL_ERROR, "line search failed at step %d: no step "
                          "along J^-1 F(e) decreases ||e||"),
-           net.NOT_FINITE: (Status.NUMERICAL_ERROR, "diverged: the state left the finite range "
-                          "at step %d"),
-           net.NOT_CONVEX: (Status.NUMERICAL_ERROR, "a Riccati pivot is not positive at "
-                            "step %d: the QP is not strictly convex in the inputs along the "
-                            "dynamics, or the step's weights outgrew the arithmetic"),
+           net.NOT_FINITE: (Status.NUMERICAL_ERROR, "not finite: the QP's data, or the state "
+                            "after step %d (diverged); no answer"),
+           net.NOT_CONVEX: (Status.NUMERICAL_ERROR, "not convex (step %d): a stage's Hessian "
+                            "[R S; S' Q] is not positive semidefinite or a soft row's Zs < 0 "
+                            "(OcpQP.check_convexity names it), or a Riccati pivot is not "
+                            "positive (the QP is not strictly convex in the inputs along the "
+                            "dynamics); no answer"),
            net.WRONG_SIZES: (Status.NUMERICAL_ERROR, "kernels compiled for other sizes "
                              "(step %d)")}
 
 
+#: The codes after which the kernel wrote no answer.
+NO_ANSWER = (net.NOT_CONVEX, net.NOT_FINITE, net.WRONG_SIZES)
+
+
 def unsupported(settings: dict[str, Any]) -> str | None:
     """Why the network with these options cannot run on the stage structure (None: it
-    can): the options of the dense network that it does not have."""
+    can): the options of the dense network that it does not have (an OcpQP is then solved
+    assembled, by the dense network)."""
     if settings["activation"] != "linear":
-        return (f"activation = {settings['activation']!r}: not available on a "
-                "stage-structured QP (its step is the Newton LQ of the linear activation); "
-                "use activation='linear', or qp_form='condensed'")
+        return (f"activation = {settings['activation']!r} (the network on stages has the "
+                "Newton LQ of the linear activation only)")
     if settings["record"]:
-        return ("record = True: not available on a stage-structured QP (the network runs "
-                "in one kernel call); use qp_form='condensed' for a trace")
+        return "record = True (the network on stages runs in one kernel call, untraced)"
     if not (settings["jit"] and HAVE_NUMBA):
-        return ("jit = False: the stage-structured network is compiled only (numba), it "
-                "has no numpy twin; use jit=True with numba installed, or "
-                "qp_form='condensed'")
+        return "jit = False (the network on stages is compiled only; it has no numpy twin)"
     return None
 
 
@@ -68,15 +70,9 @@ class StageNetwork:
         The network's parameters at the ``P_*`` indices of the dense kernels.
     max_iter : int
         Network steps per solve.
-    settings : dict
-        The back-end's option values (checked by :func:`unsupported`).
     """
 
-    def __init__(self, qp: OcpQP, par: np.ndarray, max_iter: int,
-                 settings: dict[str, Any]) -> None:
-        reason = unsupported(settings)
-        if reason is not None:
-            raise SolverOptionError(f"vpcdnn option {reason}.")
+    def __init__(self, qp: OcpQP, par: np.ndarray, max_iter: int) -> None:
         N, nx, nu, ng = qp.N, qp.nx, qp.nu, qp.ng
         self._kern = network_for(nx, nu, ng)
         self._ws = workspace(N, nx, nu, ng)
@@ -123,5 +119,8 @@ def network_raw_solution(code: int, steps: int, mu: float, x: np.ndarray, y: np.
     else:
         claim, text = _CLAIMS[code]
         text %= steps
+    if code in NO_ANSWER:  # nothing was written
+        return RawSolution(None, None, None, None, claim, text, steps,
+                           warm_started=warm_started, info=info)
     return RawSolution(x, y, z if z.size else None, z_box, claim, text, steps,
                        warm_started=warm_started, info=info)

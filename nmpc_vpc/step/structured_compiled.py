@@ -155,7 +155,10 @@ def unsupported_reason(build: OcpBuild, solver: Solver) -> str | None:
     if solver.name == "vpcdnn":
         backend = solver.new_backend()
         assert isinstance(backend, VPCDNNBackend)
-        return unsupported(backend.settings)
+        reason = unsupported(backend.settings)
+        if reason is not None:
+            return (f"vpcdnn with {reason}: the QP is solved assembled, by the dense network, "
+                    "in the Python step")
     return None
 
 

@@ -117,9 +117,9 @@ ARRAY_KINDS = (
     + "f1 " * 15 + "f1 " * 4 + "f1 " * 5 + "i2 " * 4 + "f1 " * 5 + "b2 " * 3 +
     "f2 f2 f2 f3 f2 f2 f2 f3 " + "f1 " * 12 + "f3 f3 f3 f2 f2 f3 f2 f3 f3 f2 f2 f2 f2 f3 f3 "
     "f2 f2 f1 f2 f2 f2 f2 f1 f1 "
-    "f2 f2 f3 f2 f1 f2 f1 f2 f2 f3 f2 f1 f1 f1 f1 f1 f1").split()
+    "f2 f2 f3 f2 f1 f2 f1 f2 f2 f3 f2 f1 f1 f1 f1 f1 f2 f2 f1").split()
 A_QP, A_CONST, A_OUT, A_IN, A_REP, A_LAYOUT, A_SOL, A_ROWS, A_WS, A_NET, A_NPAR = (
-    0, 19, 38, 53, 57, 62, 66, 71, 74, 118, 134)
+    0, 19, 38, 53, 57, 62, 66, 71, 74, 118, 136)
 CTX_LEN = C_ARRAYS + 4 * len(ARRAY_KINDS)
 
 #: Scalars after the common ones: the riccati kernels' return values.
@@ -199,7 +199,7 @@ def _network_workspace(ctx):  # pragma: no cover - compiled
         _f2(ctx, w), _f2(ctx, w + 1), _f3(ctx, w + 2), _f2(ctx, w + 3), _f1(ctx, w + 4),
         _f2(ctx, w + 5), _f1(ctx, w + 6), _f2(ctx, w + 7), _f2(ctx, w + 8), _f3(ctx, w + 9),
         _f2(ctx, w + 10), _f1(ctx, w + 11), _f1(ctx, w + 12), _f1(ctx, w + 13),
-        _f1(ctx, w + 14), _f1(ctx, w + 15))
+        _f1(ctx, w + 14), _f1(ctx, w + 15), _f2(ctx, w + 16), _f2(ctx, w + 17))
 
 
 @njit(cache=True, nogil=True)
