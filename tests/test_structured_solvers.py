@@ -243,6 +243,14 @@ def test_the_network_says_when_it_runs_out_of_steps_and_returns_its_best_point()
     assert crawl.status is nv.Status.MAX_ITER and crawl.iterations == 50
 
 
+def test_the_network_on_the_stages_prints_only_when_asked(capfd):
+    o = random_ocp_qp(np.random.default_rng(4), 6, NX, NU, NG)
+    nv.solve(o, "vpcdnn")
+    assert capfd.readouterr().out == ""
+    nv.solve(o, "vpcdnn", verbose=True)
+    assert capfd.readouterr().out.startswith("vpcdnn: converged")
+
+
 def test_a_time_limit_is_checked_after_the_network_ran():
     o = random_ocp_qp(np.random.default_rng(4), 6, NX, NU, NG)
     res = nv.solve(o, "vpcdnn", time_limit=1e-9)

@@ -146,7 +146,10 @@ class VPCDNNBackend(NeuralBackend):
 
     def solve(self, warm: WarmStart | None) -> RawSolution:
         if self.stage_network is not None:
-            return self.stage_network.solve(warm is not None)
+            raw = self.stage_network.solve(warm is not None)
+            if self.options.verbose:
+                print(f"{self.info.name}: {raw.raw_status}")
+            return raw
         raw = super().solve(warm)
         if self.assembled is not None:
             raw.info["qp"] = f"assembled, not on its stages: {self.assembled}"
