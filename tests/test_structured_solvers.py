@@ -295,6 +295,10 @@ def test_data_that_is_not_finite_gives_no_answer():
     o.q *= 1e155
     res = nv.solve(o, "vpcdnn")
     assert not res.success and res.x is None and "not finite" in res.raw_status
+    o = random_ocp_qp(np.random.default_rng(0), 3, NX, NU, NG)
+    o.Q[1, 0, 0] = np.nan  # not "not convex": the data is not finite
+    res = nv.solve(o, "vpcdnn")
+    assert res.x is None and "not finite" in res.raw_status
 
 
 def test_equalities_beyond_x0_are_met_with_capped_weights():

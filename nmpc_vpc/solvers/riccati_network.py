@@ -74,41 +74,47 @@ PSD_TOL = 1e-9
 
 @njit(cache=True, nogil=True)
 def _stages_convex(Q, S, R, Zs, soft, nw, N):  # pragma: no cover - compiled
-    """Whether every stage's Hessian ``[Q S'; S R]`` is positive semidefinite (a Cholesky
-    factorization of it shifted by ``PSD_TOL`` times its largest entry) and every soft
-    row's ``Zs >= 0``: the QP's convexity, stage by stage, whose KKT points are then its
-    minimizers (a network converges to a KKT point, a saddle point of a nonconvex QP
-    too)."""
+    """SOLVED if every stage's Hessian ``[Q S'; S R]`` is positive semidefinite (a
+    Cholesky factorization of it shifted by ``PSD_TOL`` times its largest entry) and every
+    soft row's ``Zs >= 0``: the QP's convexity, stage by stage, whose KKT points are then
+    its minimizers (a network converges to a KKT point, a saddle point of a nonconvex QP
+    too); else NOT_CONVEX, or NOT_FINITE for a Hessian entry that is not finite."""
     H, L = nw.hk, nw.lk
     for k in range(N + 1):
         big = 1.0
+        total = 0.0  # (NaN or inf if an entry is)
         for i in range(NX):
             for j in range(NX):
                 H[i, j] = Q[k, i, j]
                 big = max(big, abs(Q[k, i, j]))
+                total += Q[k, i, j]
         if k < N:
             for i in range(NU):
                 for j in range(NU):
                     H[NX + i, NX + j] = R[k, i, j]
                     big = max(big, abs(R[k, i, j]))
+                    total += R[k, i, j]
                 for j in range(NX):
                     H[NX + i, j] = S[k, i, j]
                     H[j, NX + i] = S[k, i, j]
                     big = max(big, abs(S[k, i, j]))
+                    total += S[k, i, j]
+        if not math.isfinite(total):
+            return NOT_FINITE
         if k < N:  # (each call with a size known to the compiler)
             for i in range(NX + NU):
                 H[i, i] += PSD_TOL * big
             if not cholesky(H, L, NX + NU):
-                return False
+                return NOT_CONVEX
         else:
             for i in range(NX):
                 H[i, i] += PSD_TOL * big
             if not cholesky(H, L, NX):
-                return False
+                return NOT_CONVEX
         for i in range(NG):
             if soft[k, i] and not Zs[k, i] >= 0.0:
-                return False
-    return True
+                return NOT_FINITE if math.isnan(Zs[k, i]) else NOT_CONVEX
+    return SOLVED
 
 
 @njit(cache=True, nogil=True)
@@ -234,8 +240,9 @@ def solve(A, B, b, Q, S, R, q, r, lbx, ubx, lbu, ubu, C, D, lg, ug, soft, Zs, zs
         kkt[i] = math.inf if i < 4 else (math.nan if i == 4 else 1.0)
     if A.shape[1] != NX or B.shape[2] != NU or C.shape[1] != NG:
         return WRONG_SIZES, 0, 0.0
-    if not _stages_convex(Q, S, R, Zs, soft, nw, N):
-        return NOT_CONVEX, 0, 0.0
+    convex = _stages_convex(Q, S, R, Zs, soft, nw, N)
+    if convex != SOLVED:
+        return convex, 0, 0.0
     tol, h, mu = par[P_TOL], par[P_H], par[P_MU]
     gcode, lam0, kappa, expo = int(par[P_GAIN]), par[P_LAMBDA0], par[P_KAPPA], par[P_EXPONENT]
     backtrack, adaptive = par[P_BACKTRACK] != 0.0, par[P_ADAPTIVE] != 0.0
