@@ -209,11 +209,17 @@ def _trial(ws, nw, step, N):  # pragma: no cover - compiled
 
 
 @njit(cache=True, nogil=True)
+def _start_multipliers(ws, nw):  # pragma: no cover - compiled
+    """The start's multipliers into the point."""
+    ws.y[:, :] = nw.y_start
+    ws.lam[:] = nw.lam_start
+
+
+@njit(cache=True, nogil=True)
 def _restart(lbx, ubx, lbu, ubu, lg, ug, soft, ws, nw, N):  # pragma: no cover - compiled
     """Back to the start: the origin (the plan) and the start's multipliers."""
     fix0 = start_point(lbx, ubx, lbu, ubu, lg, ug, soft, ws, N)
-    ws.y[:, :] = nw.y_start
-    ws.lam[:] = nw.lam_start
+    _start_multipliers(ws, nw)
     return fix0
 
 
@@ -256,11 +262,11 @@ def solve(A, B, b, Q, S, R, q, r, lbx, ubx, lbu, ubu, C, D, lg, ug, soft, Zs, zs
     for k in range(N):
         for i in range(NX):
             nw.y_start[k, i] = ws.y[k, i] if warm else 0.0
-    start_point(lbx, ubx, lbu, ubu, lg, ug, soft, ws, N)  # which slots exist: ws.act
+    fix0 = start_point(lbx, ubx, lbu, ubu, lg, ug, soft, ws, N)  # also which slots exist
     act = ws.act
     for j in range(act.shape[0]):
         nw.lam_start[j] = max(ws.lam[j], 0.0) * act[j] if warm else 0.0
-    fix0 = _restart(lbx, ubx, lbu, ubu, lg, ug, soft, ws, nw, N)
+    _start_multipliers(ws, nw)
     tau = tau0 = full_step_tau(gcode, lam0, kappa, expo, h) if resume else 0.0
     # A warm start near the solution takes its first step unsmoothed (§7.6), and starts
     # again as the continuation (once) should the line search fail on the way.
