@@ -21,6 +21,10 @@ Paths (each a controller configuration):
   the QP assembled sparse by the solver registry); ``structured + riccati`` and
   ``structured + vpcdnn`` (the neural network, its steps Riccati recursions, §12.7) run
   the compiled structured step (one kernel call per step, docs/formulation.md §12.5);
+- ``structured + <solver>, condensed fully`` / ``, blocks of M`` (each of ``--partial``,
+  default ``daqp:full``): the structured QP partially condensed (``condensed_horizon``,
+  docs/formulation.md §12.8) into one block or blocks of M stages (skipped where M does
+  not divide N), so that a dense solver runs at every N with a build linear in N;
 - ``structured + riccati, Python step`` (with ``--python-step``): the same with
   ``compiled_step=False``, what the compiled step saves;
 - ``acados SQP_RTI``: partial condensing HPIPM, SPEED_ABS, through its Cython interface in
@@ -98,6 +102,18 @@ class Path_:
     qp_form: str | None = None  # None: acados
     solver: str | None = None
     compiled_step: bool | None = None  # False: the Python step (NMPC's option)
+    block: int | None = None  # partial condensing into blocks of this many stages (0: one)
+
+    def condensed_horizon(self, N: int) -> int | None:
+        """NMPC's ``condensed_horizon`` at N (None: none, or M does not divide N)."""
+        if self.block is None:
+            return None
+        if self.block == 0:
+            return 1
+        return N // self.block if N % self.block == 0 and self.block <= N else None
+
+    def runs_at(self, N: int) -> bool:
+        return self.block is None or self.condensed_horizon(N) is not None
 
     @property
     def acados(self) -> bool:
@@ -137,13 +153,14 @@ def scenario(problem: str, N: int):
 def make_controller(problem: str, N: int, path: Path_) -> nv.NMPC:
     """The controller of ``path`` on ``problem`` at N = Nu."""
     sc = scenario(problem, N)
+    cond = path.condensed_horizon(N)
     if problem == "figure8":
         return nv.NMPC(sc.model, sc.reference, **{
             **sc.controller, "formulation": "rti", "horizon": N, "control_horizon": N,
             "solver": path.solver, "qp_form": path.qp_form,
-            "compiled_step": path.compiled_step})
+            "compiled_step": path.compiled_step, "condensed_horizon": cond})
     return nv.NMPC(sc.problem, solver=path.solver, qp_form=path.qp_form,
-                   compiled_step=path.compiled_step)
+                   compiled_step=path.compiled_step, condensed_horizon=cond)
 
 
 def solver_registered(name: str) -> bool:
@@ -232,12 +249,30 @@ def run_acados(python: str, problem: str, N: int, steps: int, build_root: Path,
 
 
 # ----------------------------------------------------------------------- the sweep
+def partial_paths(spec: str) -> list[Path_]:
+    """The paths of ``--partial``: ``solver:full`` or ``solver:M``, comma-separated."""
+    out = []
+    for item in (i for i in spec.split(",") if i):
+        solver, _, block = item.partition(":")
+        if block == "full":
+            out.append(Path_(f"structured + {solver}, condensed fully", "structured", solver,
+                             block=0))
+        elif block.isdigit() and int(block) >= 1:
+            out.append(Path_(f"structured + {solver}, blocks of {block}", "structured",
+                             solver, block=int(block)))
+        else:
+            raise SystemExit(f"--partial {item!r}: give solver:full or solver:M (M >= 1 "
+                             "stages per block)")
+    return out
+
+
 def paths_for(solvers: Sequence[str], condensed: bool, acados: bool,
-              python_step: bool = False, condensed_solvers: Sequence[str] = ("daqp",)
-              ) -> list[Path_]:
+              python_step: bool = False, condensed_solvers: Sequence[str] = ("daqp",),
+              partial: Sequence[Path_] = ()) -> list[Path_]:
     out = [Path_(f"condensed + {s}", "condensed", s) for s in condensed_solvers] \
         if condensed else []
     out += [Path_(f"structured + {s}", "structured", s) for s in solvers]
+    out += list(partial)
     if python_step and "riccati" in solvers:  # what the compiled structured step saves
         out.append(Path_(PYTHON_RICCATI, "structured", "riccati", compiled_step=False))
     if acados:
@@ -251,8 +286,8 @@ def measure(problems: Sequence[str] = PROBLEMS, horizons: Sequence[int] = HORIZO
             condensed_max_n: int = 20, acados: str | None = None,
             budget: float = 240.0, fresh_cache: bool = True,
             log: Any = print, checkpoint: Any = None,
-            python_step: bool = False, condensed_solvers: Sequence[str] = ("daqp",)
-            ) -> dict[str, Any]:
+            python_step: bool = False, condensed_solvers: Sequence[str] = ("daqp",),
+            partial: Sequence[Path_] = ()) -> dict[str, Any]:
     """Run the sweep; returns ``{"rows": [...], "exponents": {...}, "skipped": [...]}``.
 
     ``steps``: closed-loop steps per round (one number, or per problem; None: the
@@ -275,11 +310,12 @@ def measure(problems: Sequence[str] = PROBLEMS, horizons: Sequence[int] = HORIZO
         if n_steps <= warmup:
             raise SystemExit(f"--steps {n_steps} must exceed --warmup {warmup}")
         paths = paths_for(usable, condensed_max_n >= min(horizons), acados is not None,
-                          python_step, condensed_solvers)
+                          python_step, condensed_solvers,
+                          [p for p in partial if solver_registered(p.solver)])
         # warm-up: what one process loads once (numba kernels, back-end imports)
         for path in paths:
-            if not path.acados and (path.qp_form == "structured" or
-                                    min(horizons) <= condensed_max_n):
+            if not path.acados and path.runs_at(3) and (path.qp_form == "structured" or
+                                                        min(horizons) <= condensed_max_n):
                 set_up(problem, 3, path, work / "warmup" if fresh_cache else None)
         too_slow: dict[str, str] = {}
         for N in horizons:
@@ -294,11 +330,14 @@ def measure(problems: Sequence[str] = PROBLEMS, horizons: Sequence[int] = HORIZO
                 if path.label in too_slow:
                     row["skipped"] = too_slow[path.label]
                     continue
+                if not path.runs_at(N):
+                    row["skipped"] = f"blocks of {path.block} do not divide N"
+                    continue
                 if path.acados:
                     live[path.label] = {"row": row, "path": path, "runs": []}
                     continue
                 cache = work / f"{problem}-{path.solver}-{path.qp_form}-" \
-                    f"{path.compiled_step}-N{N}" \
+                    f"{path.compiled_step}-{path.block}-N{N}" \
                     if fresh_cache else None
                 s = set_up(problem, N, path, cache)
                 if s["error"]:
@@ -567,6 +606,9 @@ def main(argv: Sequence[str] | None = None) -> int:
                     help="largest N of the condensed paths (N = 50 compiles for minutes)")
     ap.add_argument("--condensed-solvers", default="daqp",
                     help="solvers of the condensed QP (daqp first: the reference path)")
+    ap.add_argument("--partial", default="daqp:full",
+                    help="partially condensed paths, solver:full or solver:M (blocks of M "
+                         "stages), comma-separated; '' for none")
     ap.add_argument("--rounds", type=int, default=3, help="rounds (round-robin)")
     ap.add_argument("--steps", type=int, help="closed-loop steps per round (default: "
                     "figure8 100, cartpole 80)")
@@ -618,7 +660,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     res = measure(problems, horizons, solvers, args.rounds, args.steps, args.warmup,
                   args.condensed_max_n, acados, args.budget, not args.keep_cache,
                   checkpoint=checkpoint, python_step=args.python_step,
-                  condensed_solvers=[s for s in args.condensed_solvers.split(",") if s])
+                  condensed_solvers=[s for s in args.condensed_solvers.split(",") if s],
+                  partial=partial_paths(args.partial))
     res["wall_s"] = time.perf_counter() - t0
     if acados is None:
         res["acados_status"] = "skipped: " + ("--no-acados" if args.no_acados
@@ -635,6 +678,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                 "provenance": provenance(),
                 "options": {"problems": problems, "horizons": horizons, "solvers": solvers,
                             "condensed_solvers": args.condensed_solvers,
+                            "partial": args.partial,
                             "condensed_max_n": args.condensed_max_n, "rounds": args.rounds,
                             "steps": args.steps or DEFAULT_STEPS, "warmup": args.warmup,
                             "budget_s": args.budget, "fresh_cache": not args.keep_cache,

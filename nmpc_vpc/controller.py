@@ -144,7 +144,8 @@ class NMPC:
         self.policy = FallbackPolicy(f)
         solver = make_solver(opts.solver, **(opts.solver_options or {}))
         self.ocp: OcpTranscription | None = None
-        self.qp_form = resolve_qp_form(opts.qp_form, solver.info.structured_only, f)
+        self.qp_form = resolve_qp_form(opts.qp_form, solver.info.structured_only, f,
+                                       opts.condensed_horizon is not None)
         if self.qp_form == "structured":  # §12: no build function, the stage functions
             self.ocp = OcpTranscription(self.problem)
             self.condensed = None
@@ -152,7 +153,7 @@ class NMPC:
             self.memory = StepMemory(self.model.nu, f.nz, f.N, 0, 0)
             self._python = StructuredStep(self.ocp, self.memory, self.policy,
                                           self.parameters, solver, opts.sqp_iters,
-                                          opts.codegen_mode)
+                                          opts.codegen_mode, opts.condensed_horizon)
         else:
             self.condensed = c = BUILD_CACHE.get(f, opts.codegen_mode)
             self.parameters = StageParameters(f, c.parameter_input)
@@ -474,8 +475,8 @@ class NMPC:
         """A copy of the QP of the last step (for export), or None before the first."""
         if not self._has_qp:
             return None
-        if self.condensed is None:  # the structured QP, assembled sparse
-            return self._python.qp.to_qp()
+        if self.condensed is None:  # the structured QP (as the solver got it), sparse
+            return self._python.solver_qp.to_qp()
         return self.condensed.output.qp.copy()
 
     def __repr__(self) -> str:
@@ -512,12 +513,16 @@ def _check_state(x: np.ndarray) -> None:
         raise ModelError(f"state {x!r} must be finite.")
 
 
-def resolve_qp_form(qp_form: str | None, structured_only: bool, f: Formulation) -> str:
+def resolve_qp_form(qp_form: str | None, structured_only: bool, f: Formulation,
+                    condensing: bool = False) -> str:
     """The QP a controller builds: ``qp_form``, with None and ``"auto"`` resolved (see
-    :class:`~nmpc_vpc.settings.ControllerOptions`); a ModelError where the solver cannot
-    take the QP asked for."""
+    :class:`~nmpc_vpc.settings.ControllerOptions`; ``condensing``: a
+    ``condensed_horizon`` was given, which is of the structured QP); a ModelError where
+    the solver cannot take the QP asked for."""
     if qp_form is None:  # the QP the solver takes
-        qp_form = "structured" if structured_only else "condensed"
+        qp_form = "structured" if structured_only or condensing else "condensed"
+    if qp_form == "auto" and condensing:
+        qp_form = "structured"
     if qp_form == "auto":
         long = f.name == "rti" and f.Nu == f.N >= AUTO_STRUCTURED_FROM
         qp_form = "structured" if structured_only or long else "condensed"

@@ -159,9 +159,15 @@ class OcpQP:
         H[:N, nx:, nx:] = self.R
         H[:N, nx:, :nx] = self.S
         H[:N, :nx, nx:] = np.swapaxes(self.S, 1, 2)
-        low = np.linalg.eigvalsh(H)[:, 0]
         scale = np.maximum(1.0, np.abs(H).max(axis=(1, 2)))
-        bad = np.flatnonzero(low < -1e-9 * scale)
+        try:  # H + 1e-9 scale I factors only if no eigenvalue is below -1e-9 scale (up to
+            # rounding), several times cheaper than the eigenvalues on a condensed block;
+            # when it does not, the eigenvalues decide
+            np.linalg.cholesky(H + (1e-9 * scale)[:, None, None] * np.eye(H.shape[1]))
+            bad = np.zeros(0, dtype=int)
+        except np.linalg.LinAlgError:
+            low = np.linalg.eigvalsh(H)[:, 0]
+            bad = np.flatnonzero(low < -1e-9 * scale)
         if bad.size:
             k = int(bad[0])
             raise NotConvexError(f"OcpQP stage {k}: its Hessian [R S; S' Q] has the eigenvalue "

@@ -35,7 +35,7 @@ CODEGENS = ("auto", "jit", "buffer")
 #: The options that say how a problem is solved, not what it is: all that
 #: ``NMPC(problem, ...)`` takes with a :class:`~nmpc_vpc.Problem`.
 RUNTIME_OPTIONS = ("sqp_iters", "solver", "solver_options", "warm_start", "reuse_workspace",
-                   "codegen", "compiled_step", "qp_form")
+                   "codegen", "compiled_step", "qp_form", "condensed_horizon")
 #: The QPs a real-time iteration can be solved as (docs/formulation.md §3, §12).
 QP_FORMS = ("condensed", "structured", "auto")
 
@@ -121,6 +121,12 @@ class ControllerOptions:
         under ``"rti"``; else the condensed one. None (default): the QP the solver takes,
         the structured one for a solver of stage-structured QPs only (``"riccati"``),
         else the condensed one (so that swapping the solver's name is enough).
+    condensed_horizon : int, optional
+        Partial condensing of the structured QP (§12.8; acados' ``qp_solver_cond_N``):
+        the stages of the QP handed to the solver, blocks of ``N / condensed_horizon``
+        stages each (it must divide ``N``). ``1`` condenses fully, for dense solvers
+        (``"daqp"``) at long horizons; None (default): no condensing. Implies
+        ``qp_form="structured"``.
     """
 
     formulation: str = "rti"
@@ -146,6 +152,7 @@ class ControllerOptions:
     codegen: str | None = None
     compiled_step: bool | None = None
     qp_form: str | None = None
+    condensed_horizon: int | None = None
 
     def __post_init__(self) -> None:
         def fail(name: str, must: str) -> None:
@@ -189,6 +196,18 @@ class ControllerOptions:
         if self.qp_form == "structured" and self.formulation != "rti":
             fail("qp_form", "the structured QP is the real-time iteration's: use "
                             "formulation='rti' (or a Problem)")
+        if self.condensed_horizon is not None:
+            if not is_integer(self.condensed_horizon) or self.condensed_horizon < 1:
+                fail("condensed_horizon", "give the condensed QP's stages, a whole number "
+                                          ">= 1 that divides the horizon (or None)")
+            if self.qp_form == "condensed":
+                fail("condensed_horizon", "partial condensing is of the stage-structured "
+                                          "QP: use qp_form='structured' (or leave qp_form "
+                                          "unset)")
+            if self.formulation != "rti":
+                fail("condensed_horizon", "partial condensing is of the stage-structured "
+                                          "QP, the real-time iteration's: use "
+                                          "formulation='rti' (or a Problem)")
         if self.codegen is not None and self.codegen not in CODEGENS:
             fail("codegen", f"use one of {', '.join(CODEGENS)}")
         if not isinstance(self.solver, str):

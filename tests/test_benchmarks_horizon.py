@@ -79,3 +79,25 @@ def test_condensed_paths_for_each_condensed_solver_with_daqp_the_reference(hs):
     assert [p.qp_form for p in paths] == ["condensed", "condensed", "structured"]
     ctrl = hs.make_controller("figure8", 5, paths[2])
     assert ctrl.qp_form == "structured" and ctrl.solver.name == "vpcdnn"
+
+
+def test_partially_condensed_paths_run_where_their_blocks_divide_n(hs):
+    paths = hs.partial_paths("daqp:full,daqp:5")
+    assert [p.label for p in paths] == ["structured + daqp, condensed fully",
+                                        "structured + daqp, blocks of 5"]
+    full, five = paths
+    assert [full.condensed_horizon(n) for n in (3, 10)] == [1, 1]
+    assert [five.condensed_horizon(n) for n in (3, 10, 20)] == [None, 2, 4]
+    assert not five.runs_at(3) and five.runs_at(10)
+    with pytest.raises(SystemExit, match="solver:full or solver:M"):
+        hs.partial_paths("daqp:0")
+    res = hs.measure(problems=("cartpole",), horizons=(3, 10), solvers=("clarabel",),
+                     rounds=1, steps=4, warmup=1, condensed_max_n=0, acados=None,
+                     fresh_cache=False, log=lambda *a, **k: None, partial=paths)
+    rows = {(r["N"], r["path"]): r for r in res["rows"]}
+    assert rows[(3, five.label)]["skipped"] == "blocks of 5 do not divide N"
+    for key in ((3, full.label), (10, full.label), (10, five.label)):
+        assert rows[key]["error"] is None and rows[key]["solved_fraction"] == 1.0
+        assert rows[key]["max_state_difference"] < 1e-6  # the same closed loop
+    ctrl = hs.make_controller("cartpole", 10, five)
+    assert ctrl.options.condensed_horizon == 2 and ctrl.solver.name == "daqp"

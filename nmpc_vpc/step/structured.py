@@ -10,6 +10,9 @@ structure itself (``"riccati"``) gets the OcpQP; any other gets it assembled spa
 that QP (the same residuals, §12.3). With ``"riccati"`` and the horizon function
 compiled to C the whole step is one kernel call instead
 (:class:`~.structured_compiled.CompiledStructuredStep`, §12.5), with the same results.
+With a ``condensed_horizon`` the solver gets the QP partially condensed instead
+(:class:`~nmpc_vpc.partial_condensing.PartialCondensing`, §12.8), and its solution is
+expanded back to every stage.
 """
 
 from __future__ import annotations
@@ -19,10 +22,12 @@ from time import perf_counter
 import casadi as ca
 import numpy as np
 
+from ..errors import ModelError
 from ..formulations.ocp import OcpTranscription
 from ..models.base import wrap_angle
 from ..ocp_build import OcpBuild
 from ..ocp_qp import OcpQP
+from ..partial_condensing import PartialCondensing
 from ..solvers import QPResult, Solver
 from .core import commit, linearization_plan
 from .info import StepInfo
@@ -52,18 +57,22 @@ class StructuredStep:
         QPs per step.
     codegen : {"auto", "jit", "buffer"}
         How the stage functions are evaluated (:class:`~nmpc_vpc.ocp_build.OcpBuild`).
+    condensed_horizon : int, optional
+        Solve the QP partially condensed into this many stages (§12.8); None: as it is.
 
     Attributes
     ----------
     qp : OcpQP
         The last step's QP (refilled in place every step).
+    condensing : PartialCondensing or None
+        The partial condensing, whose ``qp`` is then what the solver got.
     compiled : CompiledStructuredStep or None
         The compiled step, when :meth:`use_compiled` turned it on.
     """
 
     def __init__(self, ocp: OcpTranscription, memory: StepMemory, policy: FallbackPolicy,
                  parameters: StageParameters, solver: Solver, sqp_iters: int,
-                 codegen: str = "auto") -> None:
+                 codegen: str = "auto", condensed_horizon: int | None = None) -> None:
         self.ocp, self.memory, self.policy, self.parameters = ocp, memory, policy, parameters
         self.solver, self.sqp_iters = solver, sqp_iters
         # The condensed step's switches, for the controller: no warm start here (the
@@ -72,6 +81,12 @@ class StructuredStep:
         m = ocp.model
         N, nx, nu = ocp.N, m.nx, m.nu
         self.qp = OcpQP.zeros(N, ocp.nx, nu, ocp.ng)
+        self.condensing: PartialCondensing | None = None
+        if condensed_horizon is not None:
+            try:
+                self.condensing = PartialCondensing(N, ocp.nx, nu, ocp.ng, condensed_horizon)
+            except ValueError as exc:
+                raise ModelError(str(exc)) from None
         self._plan_x, self._plan_u = np.zeros((N + 1) * nx), np.zeros(N * nu)
         # The compiled build, bound to the plan and the given parameters (no copies).
         self.build = OcpBuild(ocp, self._plan_x, self._plan_u,
@@ -83,6 +98,8 @@ class StructuredStep:
 
     def compiled_reason(self, solver: Solver) -> str | None:
         """Why steps with ``solver`` would not run compiled (None: they would)."""
+        if self.condensing is not None:
+            return "partial condensing (condensed_horizon) runs in the Python step"
         return unsupported_reason(self.build, solver)
 
     def use_compiled(self, on: bool) -> None:
@@ -99,12 +116,26 @@ class StructuredStep:
         if self.compiled is not None:
             self.compiled.reset()
 
-    def solve(self) -> tuple[QPResult, np.ndarray | None, np.ndarray | None]:
-        """Solve :attr:`qp`: the result and, if it found a point, ``(dx, du)``."""
-        result = self.solver.solve(self.qp)
+    def condensed(self) -> OcpQP:
+        """The QP the solver gets: :attr:`qp`, or with :attr:`condensing` its condensed
+        QP (filled now)."""
+        return self.qp if self.condensing is None else self.condensing.condense(self.qp)
+
+    @property
+    def solver_qp(self) -> OcpQP:
+        """The QP the solver got last: :attr:`qp`, or its condensed QP."""
+        return self.qp if self.condensing is None else self.condensing.qp
+
+    def solve(self, qp: OcpQP) -> tuple[QPResult, np.ndarray | None, np.ndarray | None]:
+        """Solve ``qp`` (:meth:`condensed`): the result and, if it found a point,
+        ``(dx, du)`` at every stage."""
+        result = self.solver.solve(qp)
         if result.x is None:
             return result, None, None
-        dx, du = self.qp.solution_from(result.x)
+        if self.condensing is None:
+            dx, du = self.qp.solution_from(result.x)
+        else:
+            dx, du = self.condensing.expand(result.x)
         return result, dx, du
 
     def __call__(self, x: np.ndarray, t: float, t0: float) -> tuple[np.ndarray, StepInfo]:
@@ -127,8 +158,9 @@ class StructuredStep:
         for it in range(self.sqp_iters):
             tb = perf_counter()
             self.build.build(x, mem.u_prev, t, self.qp)
+            qp = self.condensed()
             ts = perf_counter()
-            result, dx, du = self.solve()
+            result, dx, du = self.solve(qp)
             te = perf_counter()
             build_time += ts - tb
             solve_time += te - ts

@@ -1,0 +1,310 @@
+"""Partial condensing of a stage-structured QP (docs/formulation.md §12.8).
+
+The :class:`~nmpc_vpc.ocp_qp.OcpQP` of ``N`` stages becomes an OcpQP of ``N_c = N / M``
+stages, each one block of ``M`` consecutive stages: a block keeps its first state as its
+state and stacks its ``M`` inputs into one input of ``M nu``; the states inside a block
+are eliminated by the dynamics, numerically (§12.8.1), so the condensed QP is built in
+``O(N M (nx + M nu)^2 nx)`` from the stage matrices alone, with no symbolic expression of
+the horizon. ``N_c = N`` is the QP itself; ``N_c = 1`` is the fully condensed QP (the
+inputs and the two ends of the horizon), which any dense solver takes (DAQP, the dense
+neural networks); a few blocks in between is what a Riccati solver is fastest on when
+``nx`` is large against ``nu`` (acados' ``qp_solver_cond_N``).
+
+The condensed QP is an OcpQP like any other: it is solved, and checked by our residuals
+(§12.3), as it is. :meth:`PartialCondensing.expand` maps its solution back to every
+stage.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from .jit import njit
+from .ocp_qp import OcpQP
+
+
+def condensed_sizes(N: int, nx: int, nu: int, ng: int, horizon: int) -> tuple[int, int, int]:
+    """``(M, nu_c, ng_c)`` of condensing ``N`` stages into ``horizon`` blocks: the stages
+    per block, the block input's size ``M nu`` and its rows ``M ng + (M - 1) nx`` (each
+    stage's general rows, and the state bounds of the states a block eliminates)."""
+    M = N // horizon
+    return M, M * nu, M * ng + (M - 1) * nx
+
+
+def check_horizon(N: int, horizon: object) -> int:
+    """``horizon`` as the stages of the condensed QP, or a ``ValueError`` naming the fix:
+    a whole number from 1 to N that divides N."""
+    if isinstance(horizon, bool) or not isinstance(horizon, (int, np.integer)):
+        raise ValueError(f"condensed_horizon={horizon!r}: use a whole number of stages "
+                         f"that divides N = {N} (1 condenses fully).")
+    h = int(horizon)
+    if not 1 <= h <= N or N % h:
+        divisors = [d for d in range(1, N + 1) if N % d == 0]
+        raise ValueError(f"condensed_horizon={h}: the condensed QP's stages must divide the "
+                         f"horizon N = {N} into equal blocks; use one of {divisors}.")
+    return h
+
+
+class PartialCondensing:
+    """Condense OcpQPs of one size into ``horizon`` blocks (see the module docstring).
+
+    Parameters
+    ----------
+    N, nx, nu, ng : int
+        The sizes of the QPs to condense.
+    horizon : int
+        Stages of the condensed QP; it must divide ``N``.
+
+    Attributes
+    ----------
+    qp : OcpQP
+        The last condensed QP (refilled in place by :meth:`condense`).
+    offset : float
+        The constant its objective drops: the original objective at a point is the
+        condensed one plus ``offset``.
+    """
+
+    def __init__(self, N: int, nx: int, nu: int, ng: int, horizon: int) -> None:
+        self.horizon = check_horizon(N, horizon)
+        self.N, self.nx, self.nu, self.ng = N, nx, nu, ng
+        self.block, nu_c, ng_c = condensed_sizes(N, nx, nu, ng, self.horizon)
+        self.qp = OcpQP.zeros(self.horizon, nx, nu_c, ng_c)
+        # stage k's state in its block's variables: x_k = phi[k] xi + gamma[k] U + c[k]
+        self.phi = np.zeros((N, nx, nx))
+        self.gamma = np.zeros((N, nx, nu_c))
+        self.c = np.zeros((N, nx))
+        self.offset = 0.0
+
+    def condense(self, qp: OcpQP) -> OcpQP:
+        """Fill :attr:`qp` with the condensed ``qp`` (its sizes must be this object's)."""
+        if (qp.N, qp.nx, qp.nu, qp.ng) != (self.N, self.nx, self.nu, self.ng):
+            raise ValueError(f"an OcpQP of sizes (N, nx, nu, ng) = {(qp.N, qp.nx, qp.nu, qp.ng)}"
+                             f" given to the condensing of {(self.N, self.nx, self.nu, self.ng)}")
+        out = self.qp
+        self.offset = condense_into(
+            qp.A, qp.B, qp.b, qp.Q, qp.S, qp.R, qp.q, qp.r, qp.lbx, qp.ubx, qp.lbu, qp.ubu,
+            qp.C, qp.D, qp.lg, qp.ug, qp.soft, qp.Zs, qp.zs, self.block,
+            out.A, out.B, out.b, out.Q, out.S, out.R, out.q, out.r, out.lbx, out.ubx,
+            out.lbu, out.ubu, out.C, out.D, out.lg, out.ug, out.soft, out.Zs, out.zs,
+            self.phi, self.gamma, self.c)
+        return out
+
+    def expand(self, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``(x (N + 1, nx), u (N, nu))`` of every stage from a solution vector of
+        ``self.qp.to_qp()`` (the last condensed QP's)."""
+        xc, uc = self.qp.solution_from(v)
+        x = np.empty((self.N + 1, self.nx))
+        expand_states(self.phi, self.gamma, self.c, xc, uc, self.block, x)
+        return x, uc.reshape(self.N, self.nu)
+
+
+@njit(cache=True, nogil=True)
+def expand_states(phi, gamma, c, xc, uc, M, x):  # pragma: no cover - compiled
+    """Every stage's state from the blocks' states ``xc`` and inputs ``uc`` (§12.8.1)."""
+    N, nx = phi.shape[0], phi.shape[1]
+    for k in range(N):
+        b = k // M
+        for i in range(nx):
+            s = c[k, i]
+            for j in range(nx):
+                s += phi[k, i, j] * xc[b, j]
+            for j in range(gamma.shape[2]):
+                s += gamma[k, i, j] * uc[b, j]
+            x[k, i] = s
+    for i in range(nx):
+        x[N, i] = xc[xc.shape[0] - 1, i]
+
+
+@njit(cache=True, nogil=True)
+def condense_into(A, B, b, Q, S, R, q, r, lbx, ubx, lbu, ubu, C, D, lg, ug, soft, Zs, zs, M,
+                  cA, cB, cb, cQ, cS, cR, cq, cr, clbx, cubx, clbu, cubu, cC, cD, clg, cug,
+                  csoft, cZs, czs, phi, gamma, c):  # pragma: no cover - compiled
+    """The condensed OcpQP of blocks of ``M`` stages into the ``c*`` arrays, and each
+    stage's state map ``x_k = phi_k xi + gamma_k U + c_k`` (§12.8.1); returns the
+    objective's dropped constant."""
+    N, nx, nu, ng = A.shape[0], A.shape[1], B.shape[2], C.shape[1]
+    Nc, nuc = cA.shape[0], cB.shape[2]
+    offset = 0.0
+    # Every block's arrays are accumulated, so start from nothing: zero data, no bounds.
+    cQ[:] = 0.0
+    cS[:] = 0.0
+    cR[:] = 0.0
+    cq[:] = 0.0
+    cr[:] = 0.0
+    cC[:] = 0.0
+    cD[:] = 0.0
+    clg[:] = -math.inf
+    cug[:] = math.inf
+    csoft[:] = False
+    cZs[:] = 0.0
+    czs[:] = 0.0
+    Ph = np.empty((nx, nx))  # the running maps of the block's current stage
+    Gm = np.empty((nx, nuc))
+    cv = np.empty(nx)
+    cv_next = np.empty(nx)
+    Qc = np.empty(nx)  # Q_k c + q_k
+    Sc = np.empty(nu)  # S_k c + r_k
+    QP_ = np.empty((nx, nx))  # Q_k Phi
+    QG = np.empty((nx, nuc))  # Q_k Gamma
+    SP = np.empty((nu, nx))  # S_k Phi
+    SG = np.empty((nu, nuc))  # S_k Gamma
+    for blk in range(Nc):
+        k0 = blk * M
+        Ph[:] = 0.0
+        for i in range(nx):
+            Ph[i, i] = 1.0
+        Gm[:] = 0.0
+        cv[:] = 0.0
+        for i in range(nx):
+            clbx[blk, i], cubx[blk, i] = lbx[k0, i], ubx[k0, i]
+        for s in range(M):
+            k = k0 + s
+            e = s * nu  # this stage's input in the block input: columns e .. e + nu
+            phi[k] = Ph
+            gamma[k] = Gm
+            c[k] = cv
+            for i in range(nu):
+                clbu[blk, e + i], cubu[blk, e + i] = lbu[k, i], ubu[k, i]
+            # the stage cost in (xi, U): x = Ph xi + Gm U + cv, u = U[e:e+nu]
+            for i in range(nx):
+                t = q[k, i]
+                for j in range(nx):
+                    t += Q[k, i, j] * cv[j]
+                Qc[i] = t
+            for i in range(nu):
+                t = r[k, i]
+                for j in range(nx):
+                    t += S[k, i, j] * cv[j]
+                Sc[i] = t
+            for i in range(nx):
+                offset += cv[i] * (0.5 * (Qc[i] - q[k, i]) + q[k, i])
+            # Gm's columns from e on are zero (inputs not applied yet): only the first e
+            # enter the products, and R's symmetric half is mirrored
+            for i in range(nx):
+                for j in range(nx):
+                    t = 0.0
+                    for m in range(nx):
+                        t += Q[k, i, m] * Ph[m, j]
+                    QP_[i, j] = t
+                for j in range(e):
+                    t = 0.0
+                    for m in range(nx):
+                        t += Q[k, i, m] * Gm[m, j]
+                    QG[i, j] = t
+            for i in range(nu):
+                for j in range(nx):
+                    t = 0.0
+                    for m in range(nx):
+                        t += S[k, i, m] * Ph[m, j]
+                    SP[i, j] = t
+                for j in range(e):
+                    t = 0.0
+                    for m in range(nx):
+                        t += S[k, i, m] * Gm[m, j]
+                    SG[i, j] = t
+            for i in range(nx):
+                for j in range(nx):
+                    t = 0.0
+                    for m in range(nx):
+                        t += Ph[m, i] * QP_[m, j]
+                    cQ[blk, i, j] += t
+                t = 0.0
+                for m in range(nx):
+                    t += Ph[m, i] * Qc[m]
+                cq[blk, i] += t
+            for i in range(e):
+                for j in range(nx):
+                    t = 0.0
+                    for m in range(nx):
+                        t += Gm[m, i] * QP_[m, j]
+                    cS[blk, i, j] += t
+                for j in range(i + 1):
+                    t = 0.0
+                    for m in range(nx):
+                        t += Gm[m, i] * QG[m, j]
+                    cR[blk, i, j] += t
+                    if j < i:
+                        cR[blk, j, i] += t
+                t = 0.0
+                for m in range(nx):
+                    t += Gm[m, i] * Qc[m]
+                cr[blk, i] += t
+            for i in range(nu):
+                for j in range(nx):
+                    cS[blk, e + i, j] += SP[i, j]
+                for j in range(e):
+                    cR[blk, e + i, j] += SG[i, j]
+                    cR[blk, j, e + i] += SG[i, j]
+                for j in range(nu):
+                    cR[blk, e + i, e + j] += R[k, i, j]
+                cr[blk, e + i] += Sc[i]
+            # the stage's rows: its state bounds (inside the block), then its general rows
+            o = 0 if s == 0 else ng + (s - 1) * (nx + ng)
+            if s > 0:
+                for i in range(nx):
+                    for j in range(nx):
+                        cC[blk, o + i, j] = Ph[i, j]
+                    for j in range(nuc):
+                        cD[blk, o + i, j] = Gm[i, j]
+                    clg[blk, o + i] = lbx[k, i] - cv[i]
+                    cug[blk, o + i] = ubx[k, i] - cv[i]
+                o += nx
+            for i in range(ng):
+                row = o + i
+                t = 0.0
+                for j in range(nx):
+                    t += C[k, i, j] * cv[j]
+                    for m in range(nx):
+                        cC[blk, row, m] += C[k, i, j] * Ph[j, m]
+                    for m in range(e):
+                        cD[blk, row, m] += C[k, i, j] * Gm[j, m]
+                for j in range(nu):
+                    cD[blk, row, e + j] += D[k, i, j]
+                clg[blk, row] = lg[k, i] - t
+                cug[blk, row] = ug[k, i] - t
+                csoft[blk, row] = soft[k, i]
+                cZs[blk, row] = Zs[k, i]
+                czs[blk, row] = zs[k, i]
+            # the next state: Ph <- A Ph, Gm <- A Gm + B E_s, cv <- A cv + b
+            for j in range(nx):  # (column by column: the column is read before it is written)
+                for i in range(nx):
+                    t = 0.0
+                    for m in range(nx):
+                        t += A[k, i, m] * Ph[m, j]
+                    cv_next[i] = t
+                for i in range(nx):
+                    Ph[i, j] = cv_next[i]
+            for j in range(e):
+                for i in range(nx):
+                    t = 0.0
+                    for m in range(nx):
+                        t += A[k, i, m] * Gm[m, j]
+                    cv_next[i] = t
+                for i in range(nx):
+                    Gm[i, j] = cv_next[i]
+            for i in range(nx):
+                for j in range(nu):
+                    Gm[i, e + j] = B[k, i, j]
+                t = b[k, i]
+                for m in range(nx):
+                    t += A[k, i, m] * cv[m]
+                cv_next[i] = t
+            for i in range(nx):
+                cv[i] = cv_next[i]
+        cA[blk] = Ph
+        cB[blk] = Gm
+        cb[blk] = cv
+    # the terminal stage as it is (its rows first, the others absent)
+    cQ[Nc] = Q[N]
+    cq[Nc] = q[N]
+    for i in range(nx):
+        clbx[Nc, i], cubx[Nc, i] = lbx[N, i], ubx[N, i]
+    for i in range(ng):
+        for j in range(nx):
+            cC[Nc, i, j] = C[N, i, j]
+        clg[Nc, i], cug[Nc, i] = lg[N, i], ug[N, i]
+        csoft[Nc, i] = soft[N, i]
+        cZs[Nc, i], czs[Nc, i] = Zs[N, i], zs[N, i]
+    return offset

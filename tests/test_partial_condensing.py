@@ -1,0 +1,145 @@
+"""Partial condensing of the stage-structured QP (docs/formulation.md §12.8)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from test_ocp import random_ocp_qp
+
+import nmpc_vpc as nv
+from nmpc_vpc import problems
+from nmpc_vpc.errors import ModelError
+from nmpc_vpc.ocp_qp import OcpQP
+from nmpc_vpc.partial_condensing import PartialCondensing, check_horizon
+
+NX, NU, NG = 3, 2, 2
+
+
+def divisors(N: int) -> list[int]:
+    return [d for d in range(1, N + 1) if N % d == 0]
+
+
+@pytest.mark.parametrize("seed", range(8))
+def test_the_condensed_qp_has_the_solution_of_the_qp(seed):
+    """Every block size: the same minimizer at every stage and the same objective (up to
+    the dropped constant), with soft rows, one-sided bounds and inner state bounds."""
+    rng = np.random.default_rng(seed)
+    N = int(rng.choice([2, 4, 6, 8]))
+    o = random_ocp_qp(rng, N, NX, NU, NG)
+    if seed % 2:  # a free (bounded) initial state: it is the first block's state
+        o.lbx[0], o.ubx[0] = -3.0, 3.0
+    ref = nv.solve(o, "clarabel", tol=1e-10)
+    xr, ur = o.solution_from(ref.x) if ref.success else (None, None)
+    for h in divisors(N):
+        pc = PartialCondensing(N, NX, NU, NG, h)
+        cq = pc.condense(o)
+        cq.validate()
+        M = N // h
+        assert (cq.N, cq.nx, cq.nu, cq.ng) == (h, NX, M * NU, M * NG + (M - 1) * NX)
+        res = nv.solve(cq, "clarabel", tol=1e-10)
+        assert res.success == ref.success, (h, res.status, ref.status)
+        if not ref.success:
+            continue
+        x, u = pc.expand(res.x)
+        np.testing.assert_allclose(x, xr, atol=1e-6)
+        np.testing.assert_allclose(u, ur, atol=1e-6)
+        assert res.objective + pc.offset == pytest.approx(ref.objective, rel=1e-7, abs=1e-8)
+
+
+def test_the_state_maps_are_the_dynamics():
+    """expand() of any block point is the simulation of the dynamics from the block's
+    first state with its inputs; horizon N is the QP itself."""
+    rng = np.random.default_rng(5)
+    N = 6
+    o = random_ocp_qp(rng, N, NX, NU, NG)
+    for h in (1, 2, 3):
+        pc = PartialCondensing(N, NX, NU, NG, h)
+        cq = pc.condense(o)
+        v = rng.normal(size=cq.n)
+        x, u = pc.expand(v)
+        xc, _ = cq.solution_from(v)
+        M = N // h
+        for k in range(N):
+            want = xc[k // M] if k % M == 0 else o.A[k - 1] @ x[k - 1] + o.B[k - 1] @ u[k - 1] \
+                + o.b[k - 1]
+            np.testing.assert_allclose(x[k], want, rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(x[N], xc[h])
+    same = PartialCondensing(N, NX, NU, NG, N).condense(o)
+    for name in ("A", "B", "b", "Q", "S", "R", "q", "r", "lbx", "ubx", "lbu", "ubu", "C",
+                 "D", "lg", "ug", "soft", "Zs", "zs"):
+        np.testing.assert_array_equal(getattr(same, name), getattr(o, name), err_msg=name)
+
+
+def test_a_dense_solver_takes_the_fully_condensed_qp():
+    rng = np.random.default_rng(2)
+    o = random_ocp_qp(rng, 8, NX, NU, NG)
+    o.soft[:] = False  # DAQP: hard rows, a feasible draw
+    o.lg[:], o.ug[:] = -10.0, 10.0
+    ref = nv.solve(o, "clarabel", tol=1e-10)
+    pc = PartialCondensing(8, NX, NU, NG, 1)
+    res = nv.solve(pc.condense(o), "daqp")
+    assert ref.success and res.success
+    x, u = pc.expand(res.x)
+    xr, ur = o.solution_from(ref.x)
+    np.testing.assert_allclose(u, ur, atol=1e-6)
+    np.testing.assert_allclose(x, xr, atol=1e-6)
+
+
+def test_bad_horizons_and_sizes_are_named():
+    for bad in (0, 5, 7, True, 2.0, "2"):
+        with pytest.raises(ValueError, match="condensed_horizon"):
+            check_horizon(6, bad)
+    with pytest.raises(ValueError, match=r"use one of \[1, 2, 3, 6\]"):
+        check_horizon(6, 4)
+    pc = PartialCondensing(4, NX, NU, NG, 2)
+    with pytest.raises(ValueError, match=r"sizes \(N, nx, nu, ng\) = \(3, 3, 2, 2\)"):
+        pc.condense(OcpQP.zeros(3, NX, NU, NG))
+
+
+def test_a_condensed_controller_runs_the_structured_closed_loop():
+    """§12.8 in the step: DAQP on the fully and partly condensed QP gives the closed loop
+    of the QP solved as it is; the QP handed to the solver is the condensed one."""
+    sc = nv.scenarios.paper_figure8(tuning="tuned")
+    kw = dict(formulation="rti", horizon=12, control_horizon=12, duration=4.0)
+    a = nv.simulate(sc, solver="clarabel", qp_form="structured",
+                    solver_options={"tol": 1e-10}, **kw)
+    for h in (1, 3):
+        b = nv.simulate(sc, solver="daqp", condensed_horizon=h, **kw)
+        assert b.metrics.solve_success_rate == 1.0 and not b.meta["compiled_step"]
+        np.testing.assert_allclose(b.state, a.state, atol=1e-6)
+    ctrl = nv.NMPC(problems.cartpole_swingup(), solver="daqp", condensed_horizon=4)
+    assert ctrl.qp_form == "structured"  # implied
+    u, info = ctrl.step(np.array([0.0, np.pi, 0.0, 0.0]), 0.0)
+    assert info.result.success and np.isfinite(u).all()
+    qp = ctrl.last_qp
+    assert qp.n == 5 * 4 + ctrl.N * 1  # the block states, every input (no soft rows)
+    assert info.predicted_states.shape == (ctrl.N + 1, 4)
+    assert info.predicted_inputs.shape == (ctrl.N, 1)
+
+
+def test_condensed_horizon_is_checked():
+    cartpole = problems.cartpole_swingup()  # N = 20
+    with pytest.raises(ModelError, match=r"use one of \[1, 2, 4, 5, 10, 20\]"):
+        nv.NMPC(cartpole, solver="daqp", condensed_horizon=3)
+    with pytest.raises(ModelError, match="condensed_horizon = 0: give the condensed QP's"):
+        nv.NMPC(cartpole, condensed_horizon=0)
+    with pytest.raises(ModelError, match="use qp_form='structured'"):
+        nv.NMPC(cartpole, qp_form="condensed", condensed_horizon=2)
+    sc = nv.scenarios.paper_circle()
+    with pytest.raises(ModelError, match="formulation='rti'"):
+        nv.NMPC(sc.model, sc.reference, formulation="ltv", condensed_horizon=1)
+    with pytest.raises(ModelError, match=r"partial condensing .* runs in the Python step"):
+        nv.NMPC(cartpole, solver="riccati", condensed_horizon=2, compiled_step=True)
+    ctrl = nv.NMPC(cartpole, solver="riccati", condensed_horizon=2)
+    assert not ctrl.compiled_step and "partial condensing" in ctrl.compiled_step_reason
+
+
+def test_a_positive_semidefinite_stage_is_convex():
+    """The stage check's Cholesky shortcut keeps the eigenvalue test's verdicts: a
+    singular PSD Hessian passes, an indefinite one does not."""
+    o = OcpQP.zeros(2, 2, 1)
+    o.Q[:] = np.diag([1.0, 0.0])  # R = 0, S = 0: singular, PSD
+    o.check_convexity()
+    o.Q[1] = np.diag([1.0, -1e-6])
+    with pytest.raises(nv.errors.NotConvexError, match="stage 1"):
+        o.check_convexity()
