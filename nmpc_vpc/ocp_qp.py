@@ -238,19 +238,21 @@ class OcpQP:
         _LAYOUTS[key] = out
         return out
 
-    def to_qp(self, check_convexity: bool = True) -> QP:
+    def to_qp(self, check_convexity: bool = True, dense: bool = False) -> QP:
         """The same problem as a sparse :class:`~nmpc_vpc.QP` (variables in the order of
         :meth:`layout`; the dynamics as equality rows, the general rows as inequality
-        rows; never densified). Its convexity is checked stage by stage
-        (:meth:`check_convexity`), not by a factorization of the whole Hessian."""
+        rows), or with ``dense`` the same matrices as dense arrays (for a solver of dense
+        QPs: a condensed QP's blocks are dense, §12.8). Its convexity is checked stage by
+        stage (:meth:`check_convexity`), not by a factorization of the whole Hessian."""
         if check_convexity:
             self.check_convexity()
+        entries = _DenseEntries if dense else _Triplets
         N, nx = self.N, self.nx
         lay = self.layout()
         n = int(lay["n"])
         ix, iu, sl, su = lay["x"], lay["u"], lay["sl"], lay["su"]
         # Every block of every stage at once (broadcast row and column indices).
-        P = _Triplets()
+        P = entries()
         P.blocks(ix[:, :, None], ix[:, None, :], self.Q)
         P.blocks(iu[:, :, None], iu[:, None, :], self.R)
         P.blocks(iu[:, :, None], ix[:N, None, :], self.S)
@@ -265,7 +267,7 @@ class OcpQP:
             qv[slack], lb[slack] = self.zs[ks, ii], 0.0
         # A x_k + B u_k - x_{k+1} = -b_k, rows k nx .. (k + 1) nx - 1
         rows = np.arange(N * nx).reshape(N, nx)
-        Aeq = _Triplets()
+        Aeq = entries()
         Aeq.blocks(rows[:, :, None], ix[:N, None, :], self.A)
         Aeq.blocks(rows[:, :, None], iu[:, None, :], self.B)
         Aeq.blocks(rows, ix[1:], np.full((N, nx), -1.0))
@@ -273,7 +275,7 @@ class OcpQP:
         kr, ir, side = self.row_sides()
         m = kr.size
         h = np.where(side > 0, self.ug[kr, ir], -self.lg[kr, ir])
-        G = _Triplets()
+        G = entries()
         r = np.arange(m)
         G.blocks(r[:, None], ix[kr], side[:, None] * self.C[kr, ir])
         st = kr < N  # (the terminal stage has no inputs)
@@ -311,3 +313,14 @@ class _Triplets:
         return sp.csc_matrix((np.concatenate(self.vals), (np.concatenate(self.rows),
                                                           np.concatenate(self.cols))),
                              shape=(m, n))
+
+
+class _DenseEntries(_Triplets):
+    """The same entries as a dense matrix. Every block of :meth:`OcpQP.to_qp` has its own
+    entries (no two write one place), so they are assigned, not summed."""
+
+    def matrix(self, m: int, n: int) -> np.ndarray:  # type: ignore[override]
+        out = np.zeros((m, n))
+        for r, c, v in zip(self.rows, self.cols, self.vals, strict=True):
+            out[r, c] = v
+        return out

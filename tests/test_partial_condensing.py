@@ -143,3 +143,22 @@ def test_a_positive_semidefinite_stage_is_convex():
     o.Q[1] = np.diag([1.0, -1e-6])
     with pytest.raises(nv.errors.NotConvexError, match="stage 1"):
         o.check_convexity()
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_an_ocp_qp_assembles_dense_for_a_dense_solver(seed):
+    """to_qp(dense=True) is to_qp() densified, matrix by matrix; a dense solver (DAQP)
+    given the OcpQP again updates its workspace in place."""
+    rng = np.random.default_rng(seed)
+    o = random_ocp_qp(rng, 4, NX, NU, NG)
+    sparse, dense = o.to_qp(), o.to_qp(dense=True)
+    assert sparse.is_sparse and not dense.is_sparse
+    want = sparse.dense()
+    for name in ("P", "q", "G", "h", "A", "b", "lb", "ub"):
+        np.testing.assert_array_equal(getattr(dense, name), getattr(want, name), err_msg=name)
+    o.soft[:], o.lg[:], o.ug[:] = False, -10.0, 10.0  # hard rows: a feasible draw
+    solver = nv.make_solver("daqp")
+    first, again = solver.solve(o), solver.solve(o)
+    assert first.success and first.info["workspace"] == "setup"
+    assert again.info["workspace"] == "updated"
+    np.testing.assert_allclose(again.x, first.x, atol=1e-12)

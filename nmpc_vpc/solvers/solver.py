@@ -80,8 +80,8 @@ class Solver:
         ----------
         qp : QP or OcpQP
             The problem (a stage-structured one goes to a structured back-end as it is,
-            to any other assembled sparse; the result's vectors are in
-            :meth:`OcpQP.to_qp`'s layout then).
+            to any other assembled: sparse, or dense for a solver of dense QPs only; the
+            result's vectors are in :meth:`OcpQP.to_qp`'s layout then).
         warm_start : array, WarmStart or QPResult, optional
             Primal start, or primal and duals (used where the back-end takes them).
 
@@ -91,7 +91,8 @@ class Solver:
             Never raises for a hard or infeasible problem: the status says what happened.
         """
         if isinstance(qp, OcpQP) and not self.info.structured:
-            qp = qp.to_qp()  # the same problem, sparse, for a solver of general QPs
+            # the same problem, for a solver of general QPs: dense for one of dense QPs
+            qp = qp.to_qp(dense=self.info.dense and not self.info.sparse)
         elif self.info.structured_only and not isinstance(qp, OcpQP):
             raise ModelError(f"solver {self.name!r} solves stage-structured QPs (OcpQP, "
                              "NMPC(..., qp_form='structured')); give it one, or choose "
