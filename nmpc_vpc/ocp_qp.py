@@ -29,7 +29,7 @@ from typing import Any
 import numpy as np
 import scipy.sparse as sp
 
-from .errors import NotConvexError
+from .errors import NonFiniteError, NotConvexError
 from .ocp_kkt import bound_facts, ocp_kkt_flat
 from .qp import QP, Residuals
 
@@ -113,16 +113,27 @@ class OcpQP:
             want = tuple(sizes[s] for s in shape)
             if arr.shape != want:
                 raise ValueError(f"OcpQP.{name} has shape {arr.shape}; it must be {want}.")
-            if name in ("lbx", "ubx", "lbu", "ubu", "lg", "ug", "soft"):
-                continue
-            bad = np.argwhere(~np.isfinite(arr))
-            if bad.size:
-                raise ValueError(f"OcpQP.{name}{bad[0].tolist()} is not finite.")
+        bad = self.first_not_finite()
+        if bad is not None:
+            raise ValueError(f"OcpQP.{bad[0]}{list(bad[1])} is not finite.")
         for lo, hi in (("lbx", "ubx"), ("lbu", "ubu"), ("lg", "ug")):
             a, b = getattr(self, lo), getattr(self, hi)
             bad = np.argwhere(np.isnan(a) | np.isnan(b) | (a > b))
             if bad.size:
                 raise ValueError(f"OcpQP.{lo}{bad[0].tolist()} exceeds {hi} (or is NaN).")
+
+    def first_not_finite(self) -> tuple[str, tuple[int, ...]] | None:
+        """The first entry of the data (not the bounds, where infinity means none) that
+        is NaN or infinite, as ``(array name, index)``; None if there is none."""
+        for name in SHAPES:
+            if name in ("lbx", "ubx", "lbu", "ubu", "lg", "ug", "soft"):
+                continue
+            arr = getattr(self, name)
+            if not math.isfinite(arr.sum()):  # (NaN or inf whenever an entry is)
+                bad = np.argwhere(~np.isfinite(arr))
+                if bad.size:
+                    return name, tuple(int(i) for i in bad[0])
+        return None
 
     # ------------------------------------------------------------------ as a QP
     @property
@@ -243,7 +254,15 @@ class OcpQP:
         :meth:`layout`; the dynamics as equality rows, the general rows as inequality
         rows), or with ``dense`` the same matrices as dense arrays (for a solver of dense
         QPs: a condensed QP's blocks are dense, §12.8). Its convexity is checked stage by
-        stage (:meth:`check_convexity`), not by a factorization of the whole Hessian."""
+        stage (:meth:`check_convexity`), not by a factorization of the whole Hessian.
+        Data that is not finite is a :class:`~nmpc_vpc.errors.NonFiniteError` naming the
+        entry."""
+        bad = self.first_not_finite()
+        if bad is not None:
+            raise NonFiniteError(f"OcpQP.{bad[0]}{list(bad[1])} is not finite: check the data "
+                                 "that built it (a linearization that overflowed, or a "
+                                 "condensed block of unstable dynamics too long, §12.8).",
+                                 *bad)
         if check_convexity:
             self.check_convexity()
         entries = _DenseEntries if dense else _Triplets

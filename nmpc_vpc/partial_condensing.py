@@ -144,6 +144,8 @@ def condense_into(A, B, b, Q, S, R, q, r, lbx, ubx, lbu, ubu, C, D, lg, ug, soft
     Gm = np.empty((nx, nuc))
     cv = np.empty(nx)
     cv_next = np.empty(nx)
+    Ph_next = np.empty((nx, nx))
+    Gm_next = np.empty((nx, nuc))
     Qc = np.empty(nx)  # Q_k c + q_k
     Sc = np.empty(nu)  # S_k c + r_k
     QP_ = np.empty((nx, nx))  # Q_k Phi
@@ -181,45 +183,19 @@ def condense_into(A, B, b, Q, S, R, q, r, lbx, ubx, lbu, ubu, C, D, lg, ug, soft
             for i in range(nx):
                 offset += cv[i] * (0.5 * (Qc[i] - q[k, i]) + q[k, i])
             # Gm's columns from e on are zero (inputs not applied yet): only the first e
-            # enter the products, and R's symmetric half is mirrored
+            # enter the products
+            _product(Q[k], Ph, QP_, nx, nx)
+            _product(Q[k], Gm, QG, nx, e)
+            _product(S[k], Ph, SP, nu, nx)
+            _product(S[k], Gm, SG, nu, e)
+            _add_transposed_product(Ph, QP_, cQ[blk], nx, nx)
+            _add_transposed_product(Gm, QP_, cS[blk], e, nx)
             for i in range(nx):
-                for j in range(nx):
-                    t = 0.0
-                    for m in range(nx):
-                        t += Q[k, i, m] * Ph[m, j]
-                    QP_[i, j] = t
-                for j in range(e):
-                    t = 0.0
-                    for m in range(nx):
-                        t += Q[k, i, m] * Gm[m, j]
-                    QG[i, j] = t
-            for i in range(nu):
-                for j in range(nx):
-                    t = 0.0
-                    for m in range(nx):
-                        t += S[k, i, m] * Ph[m, j]
-                    SP[i, j] = t
-                for j in range(e):
-                    t = 0.0
-                    for m in range(nx):
-                        t += S[k, i, m] * Gm[m, j]
-                    SG[i, j] = t
-            for i in range(nx):
-                for j in range(nx):
-                    t = 0.0
-                    for m in range(nx):
-                        t += Ph[m, i] * QP_[m, j]
-                    cQ[blk, i, j] += t
                 t = 0.0
                 for m in range(nx):
                     t += Ph[m, i] * Qc[m]
                 cq[blk, i] += t
-            for i in range(e):
-                for j in range(nx):
-                    t = 0.0
-                    for m in range(nx):
-                        t += Gm[m, i] * QP_[m, j]
-                    cS[blk, i, j] += t
+            for i in range(e):  # Gm' Q Gm, its lower half computed and mirrored
                 for j in range(i + 1):
                     t = 0.0
                     for m in range(nx):
@@ -268,22 +244,10 @@ def condense_into(A, B, b, Q, S, R, q, r, lbx, ubx, lbu, ubu, C, D, lg, ug, soft
                 cZs[blk, row] = Zs[k, i]
                 czs[blk, row] = zs[k, i]
             # the next state: Ph <- A Ph, Gm <- A Gm + B E_s, cv <- A cv + b
-            for j in range(nx):  # (column by column: the column is read before it is written)
-                for i in range(nx):
-                    t = 0.0
-                    for m in range(nx):
-                        t += A[k, i, m] * Ph[m, j]
-                    cv_next[i] = t
-                for i in range(nx):
-                    Ph[i, j] = cv_next[i]
-            for j in range(e):
-                for i in range(nx):
-                    t = 0.0
-                    for m in range(nx):
-                        t += A[k, i, m] * Gm[m, j]
-                    cv_next[i] = t
-                for i in range(nx):
-                    Gm[i, j] = cv_next[i]
+            _product(A[k], Ph, Ph_next, nx, nx)
+            Ph[:] = Ph_next
+            _product(A[k], Gm, Gm_next, nx, e)
+            Gm[:, :e] = Gm_next[:, :e]
             for i in range(nx):
                 for j in range(nu):
                     Gm[i, e + j] = B[k, i, j]
@@ -308,3 +272,25 @@ def condense_into(A, B, b, Q, S, R, q, r, lbx, ubx, lbu, ubu, C, D, lg, ug, soft
         csoft[Nc, i] = soft[N, i]
         cZs[Nc, i], czs[Nc, i] = Zs[N, i], zs[N, i]
     return offset
+
+
+@njit(cache=True, nogil=True)
+def _product(X, Y, out, rows, cols):  # pragma: no cover - compiled
+    """``out[:rows, :cols] = X[:rows] @ Y[:, :cols]``."""
+    for i in range(rows):
+        for j in range(cols):
+            t = 0.0
+            for m in range(X.shape[1]):
+                t += X[i, m] * Y[m, j]
+            out[i, j] = t
+
+
+@njit(cache=True, nogil=True)
+def _add_transposed_product(X, Y, out, rows, cols):  # pragma: no cover - compiled
+    """``out[:rows, :cols] += X[:, :rows]' @ Y[:, :cols]``."""
+    for i in range(rows):
+        for j in range(cols):
+            t = 0.0
+            for m in range(X.shape[0]):
+                t += X[m, i] * Y[m, j]
+            out[i, j] += t

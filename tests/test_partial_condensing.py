@@ -11,6 +11,7 @@ from nmpc_vpc import problems
 from nmpc_vpc.errors import ModelError
 from nmpc_vpc.ocp_qp import OcpQP
 from nmpc_vpc.partial_condensing import PartialCondensing, check_horizon
+from nmpc_vpc.simulate import plant_stepper
 
 NX, NU, NG = 3, 2, 2
 
@@ -162,3 +163,37 @@ def test_an_ocp_qp_assembles_dense_for_a_dense_solver(seed):
     assert first.success and first.info["workspace"] == "setup"
     assert again.info["workspace"] == "updated"
     np.testing.assert_allclose(again.x, first.x, atol=1e-12)
+
+
+def test_data_that_is_not_finite_is_a_status_for_every_solver_of_general_qps():
+    """An OcpQP whose data overflowed (a long condensed block of unstable dynamics, or a
+    linearization far out) is numerical_error with no point, as "riccati" answers it,
+    not an exception inside the closed loop; to_qp names the entry."""
+    rng = np.random.default_rng(1)
+    o = random_ocp_qp(rng, 4, NX, NU, NG)
+    o.R[2, 1, 1] = np.inf
+    with pytest.raises(nv.errors.NonFiniteError, match=r"OcpQP.R\[2, 1, 1\] is not finite"):
+        o.to_qp()
+    for solver in ("daqp", "clarabel"):
+        res = nv.solve(o, solver)
+        assert res.status == "numerical_error" and res.x is None
+        assert "OcpQP.R[2, 1, 1]" in res.raw_status
+
+
+def test_a_condensed_controller_hands_an_overflow_to_the_failure_policy():
+    """The cart-pole (unstable) fully condensed at N = 60: its blocks overflow within a
+    few seconds of the swing-up; every step returns, within the input bounds."""
+    sc = nv.scenarios.cartpole_scenario(horizon=60)
+    ctrl = nv.NMPC(sc.problem, solver="daqp", condensed_horizon=1)
+    x = np.array(sc.x0, float)
+    lo, hi = ctrl.problem.resolved.input_lb, ctrl.problem.resolved.input_ub
+    plant = plant_stepper(sc.model, sc.dt, "auto")
+    overflowed = False
+    for k in range(40):
+        u, info = ctrl.step(x, k * sc.dt)
+        assert np.all(u >= lo - 1e-9) and np.all(u <= hi + 1e-9)
+        if "not finite" in (info.result.raw_status or ""):
+            overflowed = True
+            assert info.fallback is not None and not info.result.success
+        x = plant(x, u)
+    assert overflowed  # the case this test is for happened

@@ -218,6 +218,14 @@ def infeasible_result(reason: str, solver: str, tol: float) -> QPResult:
                     f"trivially infeasible: {reason}", solver, tol)
 
 
+def not_finite_result(reason: str, solver: str, tol: float) -> QPResult:
+    """The result of a stage-structured QP whose data are not finite (a linearization
+    that overflowed, say): a numerical error, no point, and no back-end was asked (as
+    ``"riccati"`` answers such data)."""
+    return QPResult(None, None, None, None, Status.NUMERICAL_ERROR,
+                    f"data not finite: {reason}", solver, tol)
+
+
 def checked_claim(qp: Any, result: QPResult) -> QPResult:
     """``result``, with an infeasibility claim the problem does not bear out refuted
     (docs/formulation.md §4.6): a primal or dual infeasible status stays only with its

@@ -6,7 +6,7 @@ import traceback
 from time import perf_counter
 from typing import Any
 
-from ..errors import ModelError, SolverOptionError
+from ..errors import ModelError, NonFiniteError, SolverOptionError
 from ..ocp_qp import OcpQP
 from ..qp import QP
 from .base import COMMON_OPTIONS, Backend, SolverInfo, SolverOptions
@@ -19,6 +19,7 @@ from .result import (
     assemble_result,
     checked_claim,
     infeasible_result,
+    not_finite_result,
 )
 
 #: Claims that are checked before they are passed on (docs/formulation.md §4.6).
@@ -92,7 +93,10 @@ class Solver:
         """
         if isinstance(qp, OcpQP) and not self.info.structured:
             # the same problem, for a solver of general QPs: dense for one of dense QPs
-            qp = qp.to_qp(dense=self.info.dense and not self.info.sparse)
+            try:
+                qp = qp.to_qp(dense=self.info.dense and not self.info.sparse)
+            except NonFiniteError as exc:  # in a closed loop: a status, as riccati says
+                return not_finite_result(str(exc), self.name, self._tol)
         elif self.info.structured_only and not isinstance(qp, OcpQP):
             raise ModelError(f"solver {self.name!r} solves stage-structured QPs (OcpQP, "
                              "NMPC(..., qp_form='structured')); give it one, or choose "
