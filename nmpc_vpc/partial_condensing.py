@@ -7,8 +7,10 @@ are eliminated by the dynamics, numerically (§12.8.1), so the condensed QP is b
 ``O(N M (nx + M nu)^2 nx)`` from the stage matrices alone, with no symbolic expression of
 the horizon. ``N_c = N`` is the QP itself; ``N_c = 1`` is the fully condensed QP (the
 inputs and the two ends of the horizon), which any dense solver takes (DAQP, the dense
-neural networks); a few blocks in between is what a Riccati solver is fastest on when
-``nx`` is large against ``nu`` (acados' ``qp_solver_cond_N``).
+neural networks); a few blocks in between trade a shorter Riccati recursion for larger
+stages, which can pay when ``nx`` is large against ``nu`` (acados'
+``qp_solver_cond_N``). Over a long block unstable dynamics make the condensed QP
+ill-conditioned (§12.8.3).
 
 The condensed QP is an OcpQP like any other: it is solved, and checked by our residuals
 (§12.3), as it is. :meth:`PartialCondensing.expand` maps its solution back to every
