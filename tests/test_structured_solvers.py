@@ -349,3 +349,17 @@ def test_the_network_on_the_stages_meets_a_tight_tolerance_in_as_many_steps():
         assert loose.success and tight.success, (tight.status, tight.raw_status)
         assert tight.raw_status.startswith("converged")  # the network's own verdict
         assert tight.iterations <= loose.iterations + 4
+
+
+@pytest.mark.parametrize("solver", STRUCTURED)
+def test_two_sqp_iterations_cost_about_one_qp_more(solver):
+    """With sqp_iters=2 the step's second QP starts where the first ended (its
+    multipliers unshifted): a step takes well under twice the iterations of one QP (the
+    shifted start took twice as many: 50 against 25 per step for riccati here)."""
+    sc = nv.scenarios.get_scenario("obstacles")
+    runs = {n: nv.simulate(sc, solver=solver, qp_form="structured", compiled_step=False,
+                           duration=6.0, sqp_iters=n) for n in (1, 2)}
+    for r in runs.values():
+        assert r.metrics.solve_success_rate == 1.0
+    one, two = (float(np.median(runs[n].qp_iterations)) for n in (1, 2))
+    assert two <= 1.5 * one, (one, two)

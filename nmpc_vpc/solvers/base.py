@@ -223,6 +223,10 @@ class Backend(abc.ABC):
     def __init__(self, options: SolverOptions) -> None:
         self.options = options
         self.validate_native(dict(options.native))
+        #: Set by the Solver before each :meth:`solve`: the QP is on the same horizon as
+        #: the last one (a later QP of one SQP step), so multipliers a back-end carries
+        #: from solve to solve are not shifted one stage (as between control steps).
+        self.same_horizon = False
 
     @classmethod
     def native_options(cls) -> Mapping[str, str]:

@@ -120,7 +120,8 @@ class RiccatiBackend(Backend):
         code, alm_code, newton, ipm_iters, rho, mu = self._kern.solve(
             qp.A, qp.B, qp.b, qp.Q, qp.S, qp.R, qp.q, qp.r, qp.lbx, qp.ubx, qp.lbu, qp.ubu,
             qp.C, qp.D, qp.lg, qp.ug, qp.soft, qp.Zs, qp.zs, ws, st.tol, st.max_iter,
-            st.alm_steps, st.rho, before and st.shift, before and st.warm, lay["x"], lay["u"],
+            st.alm_steps, st.rho, before and st.shift and not self.same_horizon,
+            before and st.warm, lay["x"], lay["u"],
             lay["sl"], lay["su"], x, y, z, z_box, self._kkt)
         self._solved_before = code == kern.SOLVED
         return raw_solution(code, alm_code, newton, ipm_iters, rho, mu, st.alm_steps > 0,
@@ -142,9 +143,9 @@ class RiccatiSettings:
     rho : float
         The ALM's first penalty.
     shift, warm : bool
-        Whether the ALM's multipliers, after a solved QP, are shifted one stage and
-        whether they are used at all (``dual_start``); after anything else they start
-        from zero.
+        Whether the ALM's multipliers, after a solved QP, are shifted one stage (not for
+        a QP on the same horizon, ``Backend.same_horizon``) and whether they are used at
+        all (``dual_start``); after anything else they start from zero.
     """
 
     tol: float

@@ -74,7 +74,8 @@ class Solver:
         """
         return self._backend_cls(self.options)
 
-    def solve(self, qp: QP | OcpQP, warm_start: Any = None) -> QPResult:
+    def solve(self, qp: QP | OcpQP, warm_start: Any = None,
+              same_horizon: bool = False) -> QPResult:
         """Solve ``qp``, reusing the workspace where the structure allows.
 
         Parameters
@@ -85,6 +86,11 @@ class Solver:
             result's vectors are in :meth:`OcpQP.to_qp`'s layout then).
         warm_start : array, WarmStart or QPResult, optional
             Primal start, or primal and duals (used where the back-end takes them).
+        same_horizon : bool
+            ``qp`` is on the horizon of the last QP this solver solved (a later QP of
+            one SQP step), not the next control step's: a back-end that carries its
+            multipliers from solve to solve (``"riccati"``, ``"vpcdnn"`` on an OcpQP)
+            keeps them as they are instead of shifting them one stage.
 
         Returns
         -------
@@ -115,6 +121,7 @@ class Solver:
                 self._backend.setup(qp)
                 self._structure = structure
             t1 = perf_counter()
+            self._backend.same_horizon = bool(same_horizon)
             raw = self._backend.solve(warm)
             if not isinstance(raw, RawSolution):
                 raise TypeError(f"{type(self._backend).__name__}.solve returned "

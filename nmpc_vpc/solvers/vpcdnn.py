@@ -146,7 +146,7 @@ class VPCDNNBackend(NeuralBackend):
 
     def solve(self, warm: WarmStart | None) -> RawSolution:
         if self.stage_network is not None:
-            raw = self.stage_network.solve(warm is not None)
+            raw = self.stage_network.solve(warm is not None, self.same_horizon)
             if self.options.verbose:
                 print(f"{self.info.name}: {raw.raw_status}")
             return raw

@@ -7,7 +7,8 @@ recursion over the stages (:mod:`.riccati_network`, compiled for the QP's sizes)
 step costs ``O(N (nx + nu)^3)`` rather than ``O((N (nx + nu))^3)``.
 
 Like ``"riccati"`` it starts from the origin of the QP (in a control step, the shifted
-plan) and from its own last multipliers, shifted one stage, after a solved QP; it takes
+plan) and from its own last multipliers, shifted one stage, after a solved QP (not
+shifted for a later QP of one SQP step: ``Solver.solve(..., same_horizon=True)``); it takes
 no start from the caller. It runs in one kernel call, so a ``time_limit`` is checked
 after the fact (by the Solver, as for ``"riccati"``). The options it does not have
 (:func:`unsupported`) send an OcpQP to the dense network, assembled.
@@ -88,10 +89,11 @@ class StageNetwork:
         self._qp = qp
         return True
 
-    def solve(self, warm_given: bool = False) -> RawSolution:
+    def solve(self, warm_given: bool = False, same_horizon: bool = False) -> RawSolution:
         """Run the network from the origin and the last multipliers (see the module
-        docstring); ``warm_given``: the caller gave a start, which is not used (the
-        answer's info says so)."""
+        docstring; ``same_horizon``: not shifted, the QP is on the last one's horizon);
+        ``warm_given``: the caller gave a start, which is not used (the answer's info
+        says so)."""
         qp, ws, lay = self._qp, self._ws, self._layout
         n = int(lay["n"])
         x, y, z, z_box = np.empty(n), np.empty(qp.N * qp.nx), np.empty(qp.m_ineq), np.empty(n)
@@ -99,8 +101,8 @@ class StageNetwork:
         code, steps, mu = self._kern.solve(
             qp.A, qp.B, qp.b, qp.Q, qp.S, qp.R, qp.q, qp.r, qp.lbx, qp.ubx, qp.lbu, qp.ubu,
             qp.C, qp.D, qp.lg, qp.ug, qp.soft, qp.Zs, qp.zs, ws, self._nw, self._par,
-            self._max_iter, before, before, lay["x"], lay["u"], lay["sl"], lay["su"], x, y, z,
-            z_box, self._kkt)
+            self._max_iter, before, before and not same_horizon, lay["x"], lay["u"],
+            lay["sl"], lay["su"], x, y, z, z_box, self._kkt)
         self._solved_before = code == net.SOLVED
         raw = network_raw_solution(int(code), int(steps), float(mu), x, y, z, z_box, before)
         if warm_given:

@@ -126,10 +126,12 @@ class StructuredStep:
         """The QP the solver got last: :attr:`qp`, or its condensed QP."""
         return self.qp if self.condensing is None else self.condensing.qp
 
-    def solve(self, qp: OcpQP) -> tuple[QPResult, np.ndarray | None, np.ndarray | None]:
-        """Solve ``qp`` (:meth:`condensed`): the result and, if it found a point,
-        ``(dx, du)`` at every stage."""
-        result = self.solver.solve(qp)
+    def solve(self, qp: OcpQP, same_horizon: bool = False
+              ) -> tuple[QPResult, np.ndarray | None, np.ndarray | None]:
+        """Solve ``qp`` (:meth:`condensed`; ``same_horizon``: a later QP of the step, see
+        :meth:`Solver.solve <nmpc_vpc.solvers.Solver.solve>`): the result and, if it found
+        a point, ``(dx, du)`` at every stage."""
+        result = self.solver.solve(qp, same_horizon=same_horizon)
         if result.x is None:
             return result, None, None
         if self.condensing is None:
@@ -160,7 +162,7 @@ class StructuredStep:
             self.build.build(x, mem.u_prev, t, self.qp)
             qp = self.condensed()
             ts = perf_counter()
-            result, dx, du = self.solve(qp)
+            result, dx, du = self.solve(qp, same_horizon=it > 0)
             te = perf_counter()
             build_time += ts - tb
             solve_time += te - ts

@@ -290,7 +290,7 @@ def structured_step(ctx, x, t, rec):  # pragma: no cover - compiled
         before = par[P_SOLVED] != 0.0
         # (no expression with control flow among the arguments: a call of more than 30
         # arguments compiles to CALL_FUNCTION_EX, which numba takes only so)
-        shift = before and ctx[C_SHIFT] != 0
+        shift = before and ctx[C_SHIFT] != 0 and it == 0  # (later QPs: the same horizon)
         warm = before and ctx[C_WARM] != 0
         max_iter, alm_steps, rho0 = ctx[C_MAX_ITER], ctx[C_ALM_STEPS], par[P_RHO]
         ret, alm_code, newton, ipm, rho, mu = qp_solve(
