@@ -203,6 +203,15 @@ else:  # pragma: no cover - exercised with NMPC_VPC_NO_JIT=1
         """The ``int`` at ``address``."""
         return ctypes.c_int.from_address(int(address)).value
 
+    def _kernel_only(*args: object) -> None:
+        """An intrinsic of the compiled steps' kernels, which never run without numba
+        (:func:`kernels_unavailable` says so): defined so that their modules import."""
+        raise RuntimeError("a compiled kernel's intrinsic called without numba: "
+                           f"{kernels_unavailable()}")
+
+    f64_array = i64_array = b1_array = f64_array2 = f64_array3 = b1_array2 = i64_array2 = \
+        monotonic_ns = call_casadi = _kernel_only
+
 
 def address(fn: ctypes._CFuncPtr) -> int:
     """The address of a ctypes function, as an integer for a kernel's context."""
