@@ -363,3 +363,25 @@ def test_two_sqp_iterations_cost_about_one_qp_more(solver):
         assert r.metrics.solve_success_rate == 1.0
     one, two = (float(np.median(runs[n].qp_iterations)) for n in (1, 2))
     assert two <= 1.5 * one, (one, two)
+
+
+def test_soft_rows_are_solved_by_the_alm_without_the_interior_point_method():
+    """A soft row's multiplier converges like Zs / (Zs + rho) per ALM update: with the
+    first penalty at least 1e4 Zs (RHO_OVER_SOFT) the obstacles problem's QPs (Zs = 2e5,
+    soft distance rows) are solved by the ALM alone in a few Newton steps, where every one
+    of them used to end its 8 steps unsolved and take the interior point method (25
+    iterations per QP at the median)."""
+    sc = nv.scenarios.get_scenario("obstacles")
+    ctrl = nv.NMPC(sc.problem, solver="riccati", qp_form="structured", compiled_step=False)
+    from nmpc_vpc.simulate import plant_stepper
+
+    plant = plant_stepper(sc.model, sc.dt, "auto")
+    x, methods, iters = np.array(sc.x0, float), [], []
+    for k in range(60):
+        u, info = ctrl.step(x, k * sc.dt)
+        assert info.result.success
+        methods.append(info.result.info["method"])
+        iters.append(info.qp_iterations)
+        x = plant(x, u)
+    assert methods.count("alm") >= 0.8 * len(methods), methods
+    assert np.median(iters) <= 6

@@ -72,7 +72,8 @@ class RiccatiBackend(Backend):
                 "dual_start": f"one of {DUAL_STARTS}: the ALM's first multipliers, the last "
                               "solve's shifted one stage (receding horizon, default), as "
                               "they are, or zero",
-                "rho": "the ALM's first penalty (default 1e6)"}
+                "rho": "the ALM's first penalty (default 1e6; at least 1e4 times the "
+                       "largest soft-row weight Zs)"}
 
     def validate_native(self, native: dict[str, Any]) -> None:
         for key, legal in (("method", METHODS), ("dual_start", DUAL_STARTS)):

@@ -40,6 +40,9 @@ NX, NU, NG = -1, -1, -1  # @sizes
 
 #: Fraction of the step to the boundary taken (keeps the iterates interior).
 STEP_FRACTION = 0.995
+#: The ALM's penalty starts at least this many times the largest weight ``Zs`` of a soft
+#: row: a soft row's multiplier converges like ``Zs / (Zs + rho)`` per update (§12.2).
+RHO_OVER_SOFT = 1e4
 
 
 @njit(cache=True, nogil=True)
@@ -812,6 +815,10 @@ def solve_alm(A, B, b, Q, S, R, q, r, lbx, ubx, lbu, ubu, C, D, lg, ug, soft, Zs
     for j in range(M):
         lam[j] = max(lam[j], 0.0) * act[j] if warm else 0.0
         sig[j] = -1.0  # no pattern yet
+    for k in range(N + 1):
+        for i in range(NG):
+            if soft[k, i]:
+                rho = max(rho, RHO_OVER_SOFT * Zs[k, i])
     newton = 0
     last_full = False
     refactor = True
@@ -841,6 +848,8 @@ def solve_alm(A, B, b, Q, S, R, q, r, lbx, ubx, lbu, ubu, C, D, lg, ug, soft, Zs
                     comp += w[j] * abs(rp[j])  # (our duality gap counts lam x violation)
                     lam[j] = w[j]
             if viol <= tol and comp <= 0.1 * tol:
+                # (comp absolute: our check's gap scale sums inner products, which cancel,
+                # so it is often its floor 1, whatever the multipliers' size)
                 # stationarity with the new lam (and x0's bound multiplier): exact up to
                 # the linear algebra, which a stiff rho can spoil; else refine (one more
                 # Newton step on the same active set, not refactored)
