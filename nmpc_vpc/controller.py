@@ -29,7 +29,7 @@ from typing import Any
 import numpy as np
 
 from .condensing import BUILD_CACHE
-from .errors import ModelError
+from .errors import ModelError, NonFiniteError
 from .formulations.base import Formulation
 from .formulations.error import ErrorFormulation
 from .formulations.ocp import OcpTranscription
@@ -475,8 +475,11 @@ class NMPC:
         """A copy of the QP of the last step (for export), or None before the first."""
         if not self._has_qp:
             return None
-        if self.condensed is None:  # the structured QP (as the solver got it), sparse
-            return self._python.solver_qp.to_qp()
+        if self.condensed is None:  # the structured QP, sparse (data not finite: None)
+            try:
+                return self._python.qp.to_qp(check_convexity=False)
+            except NonFiniteError:
+                return None
         return self.condensed.output.qp.copy()
 
     def __repr__(self) -> str:

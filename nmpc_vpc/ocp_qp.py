@@ -122,13 +122,19 @@ class OcpQP:
             if bad.size:
                 raise ValueError(f"OcpQP.{lo}{bad[0].tolist()} exceeds {hi} (or is NaN).")
 
-    def first_not_finite(self) -> tuple[str, tuple[int, ...]] | None:
+    def first_not_finite(self, bounds: bool = False) -> tuple[str, tuple[int, ...]] | None:
         """The first entry of the data (not the bounds, where infinity means none) that
-        is NaN or infinite, as ``(array name, index)``; None if there is none."""
+        is NaN or infinite, as ``(array name, index)``; with ``bounds`` the first NaN of
+        the data or the bounds; None if there is none."""
         for name in SHAPES:
-            if name in ("lbx", "ubx", "lbu", "ubu", "lg", "ug", "soft"):
-                continue
             arr = getattr(self, name)
+            if name == "soft":
+                continue
+            if name in ("lbx", "ubx", "lbu", "ubu", "lg", "ug"):
+                bad = np.argwhere(np.isnan(arr)) if bounds else ()
+                if len(bad):
+                    return name, tuple(int(i) for i in bad[0])
+                continue
             if not math.isfinite(arr.sum()):  # (NaN or inf whenever an entry is)
                 bad = np.argwhere(~np.isfinite(arr))
                 if bad.size:

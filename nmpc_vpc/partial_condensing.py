@@ -4,17 +4,17 @@ The :class:`~nmpc_vpc.ocp_qp.OcpQP` of ``N`` stages becomes an OcpQP of ``N_c = 
 stages, each one block of ``M`` consecutive stages: a block keeps its first state as its
 state and stacks its ``M`` inputs into one input of ``M nu``; the states inside a block
 are eliminated by the dynamics, numerically (§12.8.1), so the condensed QP is built in
-``O(N M (nx + M nu)^2 nx)`` from the stage matrices alone, with no symbolic expression of
-the horizon. ``N_c = N`` is the QP itself; ``N_c = 1`` is the fully condensed QP (the
-inputs and the two ends of the horizon), which any dense solver takes (DAQP, the dense
-neural networks); a few blocks in between trade a shorter Riccati recursion for larger
-stages, which can pay when ``nx`` is large against ``nu`` (acados'
-``qp_solver_cond_N``). Over a long block unstable dynamics make the condensed QP
-ill-conditioned (§12.8.3).
+``O(N nx (nx + M nu)^2)`` from the stage matrices alone (linear in N for blocks of a
+fixed length, ``O(N^3)`` for one block), with no symbolic expression of the horizon.
+``N_c = N`` is the QP itself; ``N_c = 1`` is the fully condensed QP (the inputs and the
+two ends of the horizon), which any dense solver takes (DAQP, the dense neural networks);
+a few blocks in between trade a shorter Riccati recursion for larger stages, which can
+pay when ``nx`` is large against ``nu`` (acados' ``qp_solver_cond_N``). Over a long
+block unstable dynamics make the condensed QP ill-conditioned (§12.8.3).
 
-The condensed QP is an OcpQP like any other: it is solved, and checked by our residuals
-(§12.3), as it is. :meth:`PartialCondensing.expand` maps its solution back to every
-stage.
+The condensed QP is an OcpQP like any other, solved as it is;
+:meth:`PartialCondensing.expand_solution` maps its solution, multipliers included, back to
+the original QP, whose own residuals (§12.3) then judge it (§12.8.2).
 """
 
 from __future__ import annotations
@@ -80,10 +80,23 @@ class PartialCondensing:
         self.offset = 0.0
 
     def condense(self, qp: OcpQP) -> OcpQP:
-        """Fill :attr:`qp` with the condensed ``qp`` (its sizes must be this object's)."""
+        """Fill :attr:`qp` with the condensed ``qp`` (its sizes must be this object's).
+
+        A bound no point satisfies (``lbx = +inf``, say) or a NaN bound is a
+        ``ValueError`` naming it: the rows of an eliminated state's bounds would drop such
+        sides, and the condensed QP would hide what the QP says (refuse it first, as the
+        structured step does)."""
         if (qp.N, qp.nx, qp.nu, qp.ng) != (self.N, self.nx, self.nu, self.ng):
             raise ValueError(f"an OcpQP of sizes (N, nx, nu, ng) = {(qp.N, qp.nx, qp.nu, qp.ng)}"
                              f" given to the condensing of {(self.N, self.nx, self.nu, self.ng)}")
+        reason = qp.trivially_infeasible()
+        if reason is not None:
+            raise ValueError(f"{reason}: no point satisfies it, so the QP is infeasible as "
+                             "it is; it is not condensed")
+        bad = qp.first_not_finite(bounds=True)
+        if bad is not None:
+            raise ValueError(f"OcpQP.{bad[0]}{list(bad[1])} is not finite (NaN): it is not "
+                             "condensed")
         out = self.qp
         self.offset = condense_into(
             qp.A, qp.B, qp.b, qp.Q, qp.S, qp.R, qp.q, qp.r, qp.lbx, qp.ubx, qp.lbu, qp.ubu,
@@ -93,6 +106,32 @@ class PartialCondensing:
             self.phi, self.gamma, self.c)
         return out
 
+    def expand_solution(self, qp: OcpQP, v: np.ndarray, y: np.ndarray | None,
+                        z: np.ndarray | None, z_box: np.ndarray | None
+                        ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """A solution ``(v, y, z, z_box)`` of ``self.qp.to_qp()`` as one of ``qp.to_qp()``,
+        ``qp`` the QP last condensed (§12.8.2): the states by the block maps; the
+        multipliers of the rows, bounds and slacks carried over; the eliminated states'
+        bound multipliers from their rows; the dynamics multipliers inside a block by a
+        backward recursion of the eliminated states' stationarity. Our check of the
+        original QP then judges the answer at the original's scales."""
+        cq, M = self.qp, self.block
+
+        def vec(a: np.ndarray | None, size: int) -> np.ndarray:  # (no rows: None)
+            return np.zeros(size) if a is None else np.asarray(a, dtype=np.float64)
+
+        y, z = vec(y, cq.N * cq.nx), vec(z, cq.m_ineq)
+        z_box = vec(z_box, cq.n)
+        x, u = self.expand(v)
+        lay, clay = qp.layout(), cq.layout()
+        out_v, out_zb = np.zeros(int(lay["n"])), np.zeros(int(lay["n"]))
+        out_y, out_z = np.zeros(qp.N * qp.nx), np.zeros(qp.m_ineq)
+        expand_multipliers(qp.A, qp.Q, qp.S, qp.q, qp.C, qp.soft, M, x, u, v, y, z, z_box,
+                           clay["x"], clay["u"], clay["sl"], clay["su"], side_positions(cq),
+                           lay["x"], lay["u"], lay["sl"], lay["su"], side_positions(qp),
+                           out_v, out_y, out_z, out_zb)
+        return out_v, out_y, out_z, out_zb
+
     def expand(self, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """``(x (N + 1, nx), u (N, nu))`` of every stage from a solution vector of
         ``self.qp.to_qp()`` (the last condensed QP's)."""
@@ -100,6 +139,71 @@ class PartialCondensing:
         x = np.empty((self.N + 1, self.nx))
         expand_states(self.phi, self.gamma, self.c, xc, uc, self.block, x)
         return x, uc.reshape(self.N, self.nu)
+
+
+def side_positions(qp: OcpQP) -> np.ndarray:
+    """``(N + 1, ng, 2)``: where each row's upper (0) and lower (1) side is in
+    ``qp.to_qp()``'s inequality rows (-1: that side is infinite, no row)."""
+    pos = np.full((qp.N + 1, qp.ng, 2), -1, dtype=np.int64)
+    k, i, side = qp.row_sides()
+    pos[k, i, (1 - side) // 2] = np.arange(k.size)
+    return pos
+
+
+@njit(cache=True, nogil=True)
+def expand_multipliers(A, Q, S, q, C, soft, M, x, u, cv, cy, cz, czb, cxi, cui, csl, csu,
+                       cpos, xi, ui, sli, sui, pos, v, y, z, zb):  # pragma: no cover
+    """The solution of the condensed QP (``c*``, in its to_qp layout) as the original's
+    (``v, y, z, zb`` in its layout ``xi, ui, sli, sui``, row sides ``pos``), §12.8.2."""
+    N, nx, nu, ng = A.shape[0], A.shape[1], u.shape[1], C.shape[1]
+    Nc = cui.shape[0]
+
+    def row_of(s, i):  # (the condensed row of row i of the block's stage s)
+        return (0 if s == 0 else ng + (s - 1) * (nx + ng) + nx) + i
+
+    for k in range(N + 1):
+        b, s = (k // M, k % M) if k < N else (Nc, 0)
+        for i in range(nx):
+            v[xi[k, i]] = x[k, i]
+            if s == 0:  # a block's own state, or the terminal one: its bound multiplier
+                zb[xi[k, i]] = czb[cxi[b, i]]
+            else:  # eliminated: its bounds are rows of the block
+                o = ng + (s - 1) * (nx + ng) + i
+                up = cz[cpos[b, o, 0]] if cpos[b, o, 0] >= 0 else 0.0
+                lo = cz[cpos[b, o, 1]] if cpos[b, o, 1] >= 0 else 0.0
+                zb[xi[k, i]] = up - lo
+        if k < N:
+            for i in range(nu):
+                v[ui[k, i]] = u[k, i]
+                zb[ui[k, i]] = czb[cui[b, s * nu + i]]
+        for i in range(ng):
+            r = row_of(s, i) if k < N else i
+            for side in range(2):
+                if pos[k, i, side] >= 0:
+                    z[pos[k, i, side]] = cz[cpos[b, r, side]] if cpos[b, r, side] >= 0 \
+                        else 0.0
+            if soft[k, i]:
+                v[sli[k, i]], zb[sli[k, i]] = cv[csl[b, r]], czb[csl[b, r]]
+                v[sui[k, i]], zb[sui[k, i]] = cv[csu[b, r]], czb[csu[b, r]]
+    # the dynamics multipliers: a block's last is its own; inside, the stationarity of the
+    # eliminated state x_k gives y_{k-1} = Q x + S'u + q + A'y_k + C'(z_up - z_lo) + zb
+    for b in range(Nc):
+        k0 = b * M
+        for i in range(nx):
+            y[(k0 + M - 1) * nx + i] = cy[b * nx + i]
+        for s in range(M - 1, 0, -1):
+            k = k0 + s
+            for i in range(nx):
+                g = q[k, i] + zb[xi[k, i]]
+                for j in range(nx):
+                    g += Q[k, i, j] * x[k, j] + A[k, j, i] * y[k * nx + j]
+                for j in range(nu):
+                    g += S[k, j, i] * u[k, j]
+                for r in range(ng):
+                    up = z[pos[k, r, 0]] if pos[k, r, 0] >= 0 else 0.0
+                    lo = z[pos[k, r, 1]] if pos[k, r, 1] >= 0 else 0.0
+                    g += C[k, r, i] * (up - lo)
+                y[(k - 1) * nx + i] = g
 
 
 @njit(cache=True, nogil=True)

@@ -307,6 +307,8 @@ class ClosedLoop:
             "input_units": list(model.input_units),
             "nmpc_vpc": __version__,
             "compiled_step": ctrl.compiled_step,
+            "qp_form": ctrl.qp_form,
+            "condensed_horizon": ctrl.options.condensed_horizon,
             "margins": [{"name": n, "soft": sf} for n, sf in zip(margins.names, margins.soft,
                                                                  strict=True)],
             "band": {str(k): v for k, v in scenario.band.items()} if scenario is not None else {},

@@ -99,7 +99,8 @@ def test_bad_horizons_and_sizes_are_named():
 
 def test_a_condensed_controller_runs_the_structured_closed_loop():
     """§12.8 in the step: DAQP on the fully and partly condensed QP gives the closed loop
-    of the QP solved as it is; the QP handed to the solver is the condensed one."""
+    of the QP solved as it is; the answer is the original QP's, judged by our check of it
+    (the condensed QP's residuals kept beside)."""
     sc = nv.scenarios.paper_figure8(tuning="tuned")
     kw = dict(formulation="rti", horizon=12, control_horizon=12, duration=4.0)
     a = nv.simulate(sc, solver="clarabel", qp_form="structured",
@@ -112,8 +113,12 @@ def test_a_condensed_controller_runs_the_structured_closed_loop():
     assert ctrl.qp_form == "structured"  # implied
     u, info = ctrl.step(np.array([0.0, np.pi, 0.0, 0.0]), 0.0)
     assert info.result.success and np.isfinite(u).all()
-    qp = ctrl.last_qp
-    assert qp.n == 5 * 4 + ctrl.N * 1  # the block states, every input (no soft rows)
+    qp = ctrl.last_qp  # the original, which the answer's vectors are of
+    assert qp.n == (ctrl.N + 1) * 4 + ctrl.N * 1 == info.result.x.size
+    assert info.result.info["condensed_horizon"] == 4
+    assert info.result.info["condensed_residuals"].meets(info.result.tol)
+    got, _ = qp.check(info.result.x, info.result.y, info.result.z, info.result.z_box)
+    assert got.meets(info.result.tol)
     assert info.predicted_states.shape == (ctrl.N + 1, 4)
     assert info.predicted_inputs.shape == (ctrl.N, 1)
 
@@ -197,3 +202,53 @@ def test_a_condensed_controller_hands_an_overflow_to_the_failure_policy():
             assert info.fallback is not None and not info.result.success
         x = plant(x, u)
     assert overflowed  # the case this test is for happened
+
+
+def test_an_answer_is_judged_on_the_original_qp_not_the_condensed_one():
+    """The cart-pole fully condensed at N = 40: the condensed QP's scales grow like the
+    unstable mode's 40th power, so its own check passed points far from the minimizer
+    (8 of 11 steps "solved" 1e-3 to 17 away from it, found by review). Judged on the
+    original QP, every step called solved has the original QP's minimizer."""
+    sc = nv.scenarios.cartpole_scenario(horizon=40)
+    ctrl = nv.NMPC(sc.problem, solver="daqp", condensed_horizon=1)
+    plant = plant_stepper(sc.model, sc.dt, "auto")
+    x, refused, solved = np.array(sc.x0, float), 0, 0
+    for k in range(20):
+        u, info = ctrl.step(x, k * sc.dt)
+        r, qp = info.result, ctrl.structured_step.qp
+        if r.success:
+            solved += 1
+            ref = nv.solve(qp, "clarabel", tol=1e-10)
+            assert ref.success
+            np.testing.assert_allclose(qp.solution_from(r.x)[1], qp.solution_from(ref.x)[1],
+                                       atol=1e-5)
+        elif r.info.get("condensed_residuals") is not None and \
+                r.info["condensed_residuals"].meets(r.tol):
+            refused += 1  # the condensed check passed it; ours of the original did not
+        x = plant(x, u)
+    assert solved and refused, (solved, refused)
+
+
+def test_what_condensing_would_hide_is_refused_first():
+    """An eliminated state's bound that no point satisfies, or a NaN bound, would vanish
+    from the condensed rows: condense() refuses it, and the structured step answers as the
+    Solver would (infeasible, not finite); a nonconvex stage raises as the uncondensed
+    assembly does, even where the condensed QP would be convex."""
+    pc = PartialCondensing(4, NX, NU, NG, 1)
+    for value, what in ((np.inf, "no point satisfies it"), (np.nan, r"lbx\[2, 1\] is not")):
+        bad = random_ocp_qp(np.random.default_rng(0), 4, NX, NU, NG)
+        bad.lbx[2, 1] = value
+        with pytest.raises(ValueError, match=what):
+            pc.condense(bad)
+    ctrl = nv.NMPC(problems.cartpole_swingup(), solver="daqp", condensed_horizon=4)
+    ctrl.step(np.array([0.0, np.pi, 0.0, 0.0]), 0.0)
+    st = ctrl.structured_step
+    for value, status in ((np.inf, "primal_infeasible"), (np.nan, "numerical_error")):
+        keep = st.qp.lbx[3, 0]
+        st.qp.lbx[3, 0] = value
+        res, dx, _ = st.solve(st.condensed())
+        assert res.status == status and dx is None
+        st.qp.lbx[3, 0] = keep
+    st.qp.Q[2] = -np.eye(4)
+    with pytest.raises(nv.errors.NotConvexError, match="stage 2"):
+        st.condensed()

@@ -66,7 +66,8 @@ class OcpTranscription:
         if r.Nu != r.N:
             raise ModelError(f"the structured QP needs the full control horizon (Nu = N = "
                              f"{r.N}; the problem has Nu = {r.Nu}): give "
-                             "Problem.control_horizon = None, or use the condensed QP.")
+                             "Problem.control_horizon = None, or use the condensed QP "
+                             "(qp_form='condensed', without condensed_horizon).")
         self.rti = f = RTIFormulation(pb)
         self.N, self.dt = r.N, r.dt
         self.blocks, self.n_params = f.blocks, f.n_params

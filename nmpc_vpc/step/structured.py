@@ -17,6 +17,7 @@ expanded back to every stage.
 
 from __future__ import annotations
 
+import dataclasses
 from time import perf_counter
 
 import casadi as ca
@@ -29,6 +30,7 @@ from ..ocp_build import OcpBuild
 from ..ocp_qp import OcpQP
 from ..partial_condensing import PartialCondensing
 from ..solvers import QPResult, Solver
+from ..solvers.result import Status, classify, infeasible_result, not_finite_result
 from .core import commit, linearization_plan
 from .info import StepInfo
 from .memory import StepMemory
@@ -82,6 +84,7 @@ class StructuredStep:
         N, nx, nu = ocp.N, m.nx, m.nu
         self.qp = OcpQP.zeros(N, ocp.nx, nu, ocp.ng)
         self.condensing: PartialCondensing | None = None
+        self._refusal: QPResult | None = None
         if condensed_horizon is not None:
             try:
                 self.condensing = PartialCondensing(N, ocp.nx, nu, ocp.ng, condensed_horizon)
@@ -118,27 +121,58 @@ class StructuredStep:
 
     def condensed(self) -> OcpQP:
         """The QP the solver gets: :attr:`qp`, or with :attr:`condensing` its condensed
-        QP (filled now)."""
-        return self.qp if self.condensing is None else self.condensing.condense(self.qp)
-
-    @property
-    def solver_qp(self) -> OcpQP:
-        """The QP the solver got last: :attr:`qp`, or its condensed QP."""
-        return self.qp if self.condensing is None else self.condensing.qp
+        QP (filled now), unless :attr:`qp` is refused first (a bound no point satisfies,
+        bounds or data not finite: :meth:`solve` then answers as the Solver would; a
+        nonconvex stage raises as the Solver's assembly does), which condensing would
+        hide."""
+        self._refusal = None
+        if self.condensing is None:
+            return self.qp
+        qp, name, tol = self.qp, self.solver.name, self.solver.options.tol
+        reason = qp.trivially_infeasible()
+        if reason is not None:
+            self._refusal = infeasible_result(reason, name, tol)
+            return qp
+        bad = qp.first_not_finite(bounds=True)
+        if bad is not None:
+            self._refusal = not_finite_result(f"OcpQP.{bad[0]}{list(bad[1])}", name, tol)
+            return qp
+        qp.check_convexity()
+        return self.condensing.condense(qp)
 
     def solve(self, qp: OcpQP, same_horizon: bool = False
               ) -> tuple[QPResult, np.ndarray | None, np.ndarray | None]:
         """Solve ``qp`` (:meth:`condensed`; ``same_horizon``: a later QP of the step, see
         :meth:`Solver.solve <nmpc_vpc.solvers.Solver.solve>`): the result and, if it found
         a point, ``(dx, du)`` at every stage."""
+        if self._refusal is not None:
+            return self._refusal, None, None
         result = self.solver.solve(qp, same_horizon=same_horizon)
+        if result.x is not None and self.condensing is not None:
+            result = self.original_result(result)
         if result.x is None:
             return result, None, None
-        if self.condensing is None:
-            dx, du = self.qp.solution_from(result.x)
-        else:
-            dx, du = self.condensing.expand(result.x)
+        dx, du = self.qp.solution_from(result.x)
         return result, dx, du
+
+    def original_result(self, result: QPResult) -> QPResult:
+        """The condensed QP's ``result`` as an answer of :attr:`qp` (§12.8.2): its point
+        and multipliers expanded to every stage, judged by our check of :attr:`qp` at its
+        own scales (a long block of unstable dynamics can make the condensed QP's scales
+        so large that a point far from the minimizer passes its check); the condensed
+        QP's residuals are kept in ``info["condensed_residuals"]``."""
+        full = self.condensing.expand_solution(self.qp, result.x, result.y, result.z,
+                                               result.z_box)
+        t0 = perf_counter()
+        residuals, objective = self.qp.check(*full)
+        status = classify(result.status, residuals, result.tol) \
+            if result.status in (Status.SOLVED, Status.SOLVED_INACCURATE) else result.status
+        info = {**result.info, "condensed_residuals": result.residuals,
+                "condensed_horizon": self.condensing.horizon}
+        return dataclasses.replace(result, x=full[0], y=full[1], z=full[2], z_box=full[3],
+                                   status=status, residuals=residuals, objective=objective,
+                                   check_time=result.check_time + perf_counter() - t0,
+                                   info=info)
 
     def __call__(self, x: np.ndarray, t: float, t0: float) -> tuple[np.ndarray, StepInfo]:
         """One step at ``x``, ``t`` (``t0``: its start on ``perf_counter``)."""
