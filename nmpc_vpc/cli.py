@@ -529,11 +529,13 @@ def cmd_export_qps(args: argparse.Namespace) -> int:
     res = simulate(sc, solver=args.solver, duration=args.duration, record_qps=True, **opts)
     index = []
     for k, qp in enumerate(res.qps):
+        if qp is None:  # data not finite (the step's StepInfo says so): nothing to save
+            continue
         if k % args.every == 0:
             path = qp.save(out / f"{sc.name}_{res.meta['formulation']}_{k:05d}")
             index.append({"file": path.name, "step": k, "t": float(res.time[k])})
     write_json({"scenario": sc.name, "meta": res.meta, "qps": index}, out / "index.json")
-    print(f"wrote {len(index)} QPs ({res.qps[0]!r}) to {out}")
+    print(f"wrote {len(index)} QPs to {out}")
     return 0
 
 

@@ -472,7 +472,8 @@ class NMPC:
 
     @property
     def last_qp(self) -> QP | None:
-        """A copy of the QP of the last step (for export), or None before the first."""
+        """A copy of the QP of the last step (for export), or None before the first (and
+        for a structured QP whose data were not finite)."""
         if not self._has_qp:
             return None
         if self.condensed is None:  # the structured QP, sparse (data not finite: None)

@@ -77,8 +77,9 @@ class SimResult:
         Scenario, solver, formulation, horizons, options, seed, package versions.
     limits : dict
         The controller's limits (for :attr:`metrics`).
-    qps : list of QP
-        The QP of every step, if recorded (``record_qps=True``).
+    qps : list of QP or None
+        The QP of every step, if recorded (``record_qps=True``); None for a step whose
+        QP's data were not finite (a structured QP, whose solver then said so).
     """
 
     time: np.ndarray

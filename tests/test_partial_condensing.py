@@ -200,8 +200,15 @@ def test_a_condensed_controller_hands_an_overflow_to_the_failure_policy():
         if "not finite" in (info.result.raw_status or ""):
             overflowed = True
             assert info.fallback is not None and not info.result.success
+            # the condensed block overflowed, not the QP: it is exported (record_qps)
+            assert ctrl.last_qp is not None and ctrl.structured_step.qp.first_not_finite() \
+                is None
         x = plant(x, u)
     assert overflowed  # the case this test is for happened
+    with pytest.warns(Warning, match="ran on the fallback"):  # (it says so)
+        run = nv.simulate(sc, solver="daqp", condensed_horizon=1, duration=0.5,
+                          record_qps=True)
+    assert run.meta["qp_form"] == "structured" and run.meta["condensed_horizon"] == 1
 
 
 def test_an_answer_is_judged_on_the_original_qp_not_the_condensed_one():
