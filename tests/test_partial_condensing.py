@@ -259,3 +259,16 @@ def test_what_condensing_would_hide_is_refused_first():
     st.qp.Q[2] = -np.eye(4)
     with pytest.raises(nv.errors.NotConvexError, match="stage 2"):
         st.condensed()
+
+
+def test_a_condensed_answer_keeps_the_solvers_time_limit_and_unfinished_claims():
+    """Only a claimed solution is re-judged on the original QP: riccati's time limit,
+    checked after the fact by the Solver, stays a time limit (it was 'solved' once the
+    original's residuals passed, found by review), as without condensing."""
+    cartpole = problems.cartpole_swingup()
+    x0 = np.array([0.0, np.pi, 0.0, 0.0])
+    for h in (None, cartpole.horizon):
+        ctrl = nv.NMPC(cartpole, solver="riccati", qp_form="structured", compiled_step=False,
+                       condensed_horizon=h, solver_options={"time_limit": 1e-9})
+        _, info = ctrl.step(x0, 0.0)
+        assert info.result.status == "time_limit" and info.fallback is not None, h

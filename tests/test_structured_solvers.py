@@ -385,3 +385,19 @@ def test_soft_rows_are_solved_by_the_alm_without_the_interior_point_method():
         x = plant(x, u)
     assert methods.count("alm") >= 0.8 * len(methods), methods
     assert np.median(iters) <= 6
+
+
+def test_the_alm_penalty_floor_is_capped_for_huge_soft_weights():
+    """Soft rows of Zs = 1e14: the floor 1e4 Zs would be 1e18, where the Newton LQ loses
+    its pivots and the ALM said "not strictly convex" of a convex QP (review); capped at
+    RHO_MAX it never says so, and the QP is solved."""
+    from nmpc_vpc.solvers.riccati_kernels import RHO_MAX
+
+    said = 0
+    for seed in range(6):
+        o = random_ocp_qp(np.random.default_rng(seed), 5, NX, NU, NG)
+        o.Zs[:] = 1e14
+        res = nv.solve(o, "riccati", tol=1e-8)
+        said += "not strictly convex" in str(res.info.get("alm", ""))
+        assert res.info.get("rho", 0.0) <= RHO_MAX
+    assert said == 0

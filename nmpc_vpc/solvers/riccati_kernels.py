@@ -41,8 +41,11 @@ NX, NU, NG = -1, -1, -1  # @sizes
 #: Fraction of the step to the boundary taken (keeps the iterates interior).
 STEP_FRACTION = 0.995
 #: The ALM's penalty starts at least this many times the largest weight ``Zs`` of a soft
-#: row: a soft row's multiplier converges like ``Zs / (Zs + rho)`` per update (§12.2).
+#: row: a soft row's multiplier converges like ``Zs / (Zs + rho)`` per update (§12.2);
+#: no higher than RHO_MAX, where it also stops growing (stiffer, the Newton LQ loses its
+#: pivots: from about 1e16 a convex QP looked not strictly convex to it).
 RHO_OVER_SOFT = 1e4
+RHO_MAX = 1e10
 
 
 @njit(cache=True, nogil=True)
@@ -818,7 +821,7 @@ def solve_alm(A, B, b, Q, S, R, q, r, lbx, ubx, lbu, ubu, C, D, lg, ug, soft, Zs
     for k in range(N + 1):
         for i in range(NG):
             if soft[k, i]:
-                rho = max(rho, RHO_OVER_SOFT * Zs[k, i])
+                rho = max(rho, min(RHO_OVER_SOFT * Zs[k, i], RHO_MAX))
     newton = 0
     last_full = False
     refactor = True
@@ -859,7 +862,7 @@ def solve_alm(A, B, b, Q, S, R, q, r, lbx, ubx, lbu, ubu, C, D, lg, ug, soft, Zs
                     last_full = False
                     continue
                 return SOLVED, newton, rho
-            if viol > 0.25 * viol_prev and rho < 1e10:
+            if viol > 0.25 * viol_prev and rho < RHO_MAX:
                 rho *= 10.0
             viol_prev = viol
             last_full = False  # a new inner problem (refactored only if the pattern moves)

@@ -30,7 +30,7 @@ from ..ocp_build import OcpBuild
 from ..ocp_qp import OcpQP
 from ..partial_condensing import PartialCondensing
 from ..solvers import QPResult, Solver
-from ..solvers.result import classify, infeasible_result, not_finite_result
+from ..solvers.result import Status, classify, infeasible_result, not_finite_result
 from .core import commit, linearization_plan
 from .info import StepInfo
 from .memory import StepMemory
@@ -165,7 +165,12 @@ class StructuredStep:
                                                result.z_box)
         t0 = perf_counter()
         residuals, objective = self.qp.check(*full)
-        status = classify(result.status, residuals, result.tol)  # (as the Solver's verdict)
+        # Re-judged only where the solver claimed a solution: a time limit the Solver
+        # checked after the fact stays, and an unfinished solve (max_iter) is not promoted
+        # on the original's check alone, whose scales can be loose (OSQP's max_iter point
+        # on the fully condensed cart-pole passed it 1.9 away from the minimizer).
+        status = classify(result.status, residuals, result.tol) \
+            if result.status in (Status.SOLVED, Status.SOLVED_INACCURATE) else result.status
         info = {**result.info, "condensed_residuals": result.residuals,
                 "condensed_horizon": self.condensing.horizon}
         return dataclasses.replace(result, x=full[0], y=full[1], z=full[2], z_box=full[3],

@@ -294,7 +294,10 @@ class CompiledStructuredStep:
         if code == STEP_RESTRUCTURED:
             # Made for the rows at a plan where some row's value was not finite, or is not
             # now (the QP is filled at this step's plan): made again for these, and run
-            # again (the kernel wrote nothing but the QP and its scratch before it said so)
+            # again. Said at the first QP, the kernel wrote nothing but the QP and its
+            # scratch; said at a later QP of the step (sqp_iters > 1), the first QP's
+            # multipliers are shifted once more by the rerun, where the Python step
+            # continues from them (a difference in the start only, never seen)
             self.rebinds += 1
             self._bind()
             rec = np.zeros(self.layout.length)
