@@ -49,6 +49,20 @@ def check_horizon(N: int, horizon: object) -> int:
     return h
 
 
+def hidden_by_condensing(qp: OcpQP) -> tuple[str, str] | None:
+    """What condensing ``qp`` would hide (the rows of an eliminated state's bounds drop
+    sides that are not finite): ``("infeasible", reason)`` for a bound no point satisfies
+    (``lbx = +inf``, say), ``("not finite", "OcpQP.lbx[k, i]")`` for a NaN bound or data
+    that is not finite; None if nothing."""
+    reason = qp.trivially_infeasible()
+    if reason is not None:
+        return "infeasible", reason
+    bad = qp.first_not_finite(bounds=True)
+    if bad is not None:
+        return "not finite", f"OcpQP.{bad[0]}{list(bad[1])}"
+    return None
+
+
 class PartialCondensing:
     """Condense OcpQPs of one size into ``horizon`` blocks (see the module docstring).
 
@@ -82,21 +96,23 @@ class PartialCondensing:
     def condense(self, qp: OcpQP) -> OcpQP:
         """Fill :attr:`qp` with the condensed ``qp`` (its sizes must be this object's).
 
-        A bound no point satisfies (``lbx = +inf``, say) or a NaN bound is a
-        ``ValueError`` naming it: the rows of an eliminated state's bounds would drop such
-        sides, and the condensed QP would hide what the QP says (refuse it first, as the
-        structured step does)."""
+        What the condensed QP would hide (:func:`hidden_by_condensing`: a bound no point
+        satisfies, a NaN bound) is a ``ValueError`` naming it; a caller that answers such
+        a QP itself asks first and calls :meth:`fill`, as the structured step does."""
+        hidden = hidden_by_condensing(qp)
+        if hidden is not None and hidden[0] == "infeasible":
+            raise ValueError(f"{hidden[1]}: no point satisfies it, so the QP is infeasible as "
+                             "it is; it is not condensed")
+        if hidden is not None:
+            raise ValueError(f"{hidden[1]} is not finite (NaN): it is not condensed")
+        return self.fill(qp)
+
+    def fill(self, qp: OcpQP) -> OcpQP:
+        """:meth:`condense` for a ``qp`` whose :func:`hidden_by_condensing` is None (the
+        caller asked it already)."""
         if (qp.N, qp.nx, qp.nu, qp.ng) != (self.N, self.nx, self.nu, self.ng):
             raise ValueError(f"an OcpQP of sizes (N, nx, nu, ng) = {(qp.N, qp.nx, qp.nu, qp.ng)}"
                              f" given to the condensing of {(self.N, self.nx, self.nu, self.ng)}")
-        reason = qp.trivially_infeasible()
-        if reason is not None:
-            raise ValueError(f"{reason}: no point satisfies it, so the QP is infeasible as "
-                             "it is; it is not condensed")
-        bad = qp.first_not_finite(bounds=True)
-        if bad is not None:
-            raise ValueError(f"OcpQP.{bad[0]}{list(bad[1])} is not finite (NaN): it is not "
-                             "condensed")
         out = self.qp
         self.offset = condense_into(
             qp.A, qp.B, qp.b, qp.Q, qp.S, qp.R, qp.q, qp.r, qp.lbx, qp.ubx, qp.lbu, qp.ubu,

@@ -28,7 +28,7 @@ from ..formulations.ocp import OcpTranscription
 from ..models.base import wrap_angle
 from ..ocp_build import OcpBuild
 from ..ocp_qp import OcpQP
-from ..partial_condensing import PartialCondensing
+from ..partial_condensing import PartialCondensing, hidden_by_condensing
 from ..solvers import QPResult, Solver
 from ..solvers.result import Status, classify, infeasible_result, not_finite_result
 from .core import commit, linearization_plan
@@ -128,17 +128,14 @@ class StructuredStep:
         self._refusal = None
         if self.condensing is None:
             return self.qp
-        qp, name, tol = self.qp, self.solver.name, self.solver.options.tol
-        reason = qp.trivially_infeasible()
-        if reason is not None:
-            self._refusal = infeasible_result(reason, name, tol)
-            return qp
-        bad = qp.first_not_finite(bounds=True)
-        if bad is not None:
-            self._refusal = not_finite_result(f"OcpQP.{bad[0]}{list(bad[1])}", name, tol)
+        qp = self.qp
+        hidden = hidden_by_condensing(qp)
+        if hidden is not None:
+            answer = infeasible_result if hidden[0] == "infeasible" else not_finite_result
+            self._refusal = answer(hidden[1], self.solver.name, self.solver.options.tol)
             return qp
         qp.check_convexity()
-        return self.condensing.condense(qp)
+        return self.condensing.fill(qp)
 
     def solve(self, qp: OcpQP, same_horizon: bool = False
               ) -> tuple[QPResult, np.ndarray | None, np.ndarray | None]:
@@ -161,9 +158,9 @@ class StructuredStep:
         own scales (a long block of unstable dynamics can make the condensed QP's scales
         so large that a point far from the minimizer passes its check); the condensed
         QP's residuals are kept in ``info["condensed_residuals"]``."""
+        t0 = perf_counter()  # (the expansion is part of our check)
         full = self.condensing.expand_solution(self.qp, result.x, result.y, result.z,
                                                result.z_box)
-        t0 = perf_counter()
         residuals, objective = self.qp.check(*full)
         # Re-judged only where the solver claimed a solution: a time limit the Solver
         # checked after the fact stays, and an unfinished solve (max_iter) is not promoted
