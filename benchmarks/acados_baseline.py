@@ -346,6 +346,7 @@ def run_cartpole(steps: int, build_dir: Path, verbose: bool = False,
     solve_time = np.empty(K)
     shift_time = np.empty(K)
     time_tot = np.empty(K)
+    qp_iter = np.empty(K)
     status = []
     xk = x0.copy()
     perf = time.perf_counter
@@ -363,6 +364,7 @@ def run_cartpole(steps: int, build_dir: Path, verbose: bool = False,
         solve_time[k] = t2 - t1
         shift_time[k] = t3 - t2
         time_tot[k] = solver.get_stats("time_tot")[0]
+        qp_iter[k] = _qp_iterations(solver)
         status.append(int(st))
         U[k] = uk[0]
         xk = _rk4_np(_cartpole_f_np, xk, float(uk[0]), dt, 10)
@@ -384,6 +386,8 @@ def run_cartpole(steps: int, build_dir: Path, verbose: bool = False,
         "shift_median": _stats(shift_time)[0],
         "time_tot_median": _stats(time_tot)[0],
         "time_tot": time_tot.tolist(),
+        "qp_iter_median": _stats(qp_iter)[0],
+        "qp_iter": qp_iter.tolist(),
         "status_counts": {str(s): status.count(s) for s in sorted(set(status))},
         "swingup_time": band_stay, "time_to_band": band_first,
         "swingup_time_incl_final_state": band_stay_all,
@@ -502,7 +506,7 @@ def _unicycle_loop(solver, x0, u_prev, params, W_e, N: int, K: int, dt: float):
 
     X, U = np.empty((K + 1, 3)), np.empty((K, 2))
     X[0] = x0
-    times = {k: np.empty(K) for k in ("step", "set", "solve", "shift", "time_tot")}
+    times = {k: np.empty(K) for k in ("step", "set", "solve", "shift", "time_tot", "qp_iter")}
     status = []
     xk = np.array(x0, dtype=float)
     zk = np.empty(5)
@@ -526,12 +530,21 @@ def _unicycle_loop(solver, x0, u_prev, params, W_e, N: int, K: int, dt: float):
         times["step"][j], times["set"][j] = t3 - t0, t1 - t0
         times["solve"][j], times["shift"][j] = t2 - t1, t3 - t2
         times["time_tot"][j] = solver.get_stats("time_tot")[0]
+        times["qp_iter"][j] = _qp_iterations(solver)
         status.append(int(st))
         U[j] = uk
         u_prev = uk.copy()
         xk = _unicycle_exact(xk, uk, dt)
         X[j + 1] = xk
     return X, U, times, status
+
+
+def _qp_iterations(solver) -> float:
+    """HPIPM's iterations in the last solve (SQP_RTI: one QP; summed over SQP iterations
+    otherwise)."""
+    import numpy as np
+
+    return float(np.sum(np.atleast_1d(solver.get_stats("qp_iter"))))
 
 
 def _timing_fields(times: dict, status: list) -> dict:
@@ -544,6 +557,8 @@ def _timing_fields(times: dict, status: list) -> dict:
             "shift_median": _stats(times["shift"])[0],
             "time_tot_median": _stats(times["time_tot"])[0],
             "time_tot": times["time_tot"].tolist(),
+            "qp_iter_median": _stats(times["qp_iter"])[0],
+            "qp_iter": times["qp_iter"].tolist(),
             "status_counts": {str(c): status.count(c) for c in sorted(set(status))}}
 
 

@@ -427,6 +427,9 @@ def summarize(live: dict[str, dict[str, Any]], warmup: int, log: Any) -> None:
                 for k, v in r["status_counts"].items():
                     counts[k] = counts.get(k, 0) + v
             row["acados_status_counts"] = counts
+            if all("qp_iter" in r for r in runs):  # HPIPM's iterations per QP
+                row["qp_iterations_median"] = float(np.median(np.concatenate(
+                    [r["qp_iter"][warmup:] for r in runs])))
             row["solved_fraction"] = counts.get("0", 0) / max(1, sum(counts.values()))
             row["setup_s"] = first["build_time"] + first["first_step_time"]
             row["construct_s"] = first["build_time"]
@@ -512,6 +515,9 @@ def tables(res: dict[str, Any]) -> str:
         parts += _grid(rows, problem, "p95_us", ".1f", "p95 step [us]")
         parts += _grid(rows, problem, "solve_median_us", ".1f", "solve median [us] "
                        "(StepInfo.solve_time; acados: its solve call)")
+        parts += _grid(rows, problem, "qp_iterations_median", ".0f", "QP iterations per "
+                       "step, median (riccati: ALM Newton steps + IPM iterations; vpcdnn: "
+                       "network steps; acados: HPIPM's)")
         parts += _grid(rows, problem, "solved_fraction", ".0%", "QPs solved")
         parts += _grid(rows, problem, "max_state_difference", ".1e", "max |x - x_ref| over "
                        "the closed loop (ref: condensed + daqp where it runs, else "

@@ -46,6 +46,9 @@ STEP_FRACTION = 0.995
 #: pivots: from about 1e16 a convex QP looked not strictly convex to it).
 RHO_OVER_SOFT = 1e4
 RHO_MAX = 1e10
+#: The IPM runs our residual check on a feasible iterate whose complementarity sum is
+#: below this many times ``tol`` (and stops if it certifies); the absolute test is 0.1.
+NEAR_GAP = 1e3
 
 
 @njit(cache=True, nogil=True)
@@ -91,8 +94,15 @@ def _upper_solve(L, v, n):  # pragma: no cover - compiled
 
 
 @njit(cache=True, nogil=True)
-def _init_slots(lbx, ubx, lbu, ubu, lg, ug, soft, fix0, act, bnd, N):  # pragma: no cover - compiled
-    """Which slots exist (finite bounds; not x0's when it is fixed), in ``a'v <= b`` form."""
+def _init_slots(lbx, ubx, lbu, ubu, lg, ug, soft, act, bnd, N):  # pragma: no cover - compiled
+    """Which slots exist (finite bounds; not x0's when it is fixed), in ``a'v <= b`` form.
+    Returns whether x0 is fixed (its bounds equal)."""
+    # (fix0 is found here, not passed: a flag set in the caller reaches a callee first as a
+    # literal, and numba would compile this function once more for it)
+    fix0 = True
+    for i in range(NX):
+        if not lbx[0, i] == ubx[0, i]:
+            fix0 = False
     ox, ou, og, os_, M = slot_offsets(N, NX, NU, NG)
     for j in range(M):
         act[j] = 0.0
@@ -123,6 +133,7 @@ def _init_slots(lbx, ubx, lbu, ubu, lg, ug, soft, fix0, act, bnd, N):  # pragma:
                 act[j], bnd[j] = 1.0, -lbu[k, i]
             if math.isfinite(ubu[k, i]):
                 act[j + 1], bnd[j + 1] = 1.0, ubu[k, i]
+    return fix0
 
 
 @njit(cache=True, nogil=True)
@@ -564,11 +575,7 @@ def _ipm_steps(act, t, lam, rp, ec, d, dt, dl):  # pragma: no cover - compiled
 def start_point(lbx, ubx, lbu, ubu, lg, ug, soft, ws, N):  # pragma: no cover - compiled
     """The slots of this QP, and the origin as the primal start (x0 at its value; for
     an RTI step the origin is the shifted plan). Returns whether x0 is fixed."""
-    fix0 = True
-    for i in range(NX):
-        if not lbx[0, i] == ubx[0, i]:
-            fix0 = False
-    _init_slots(lbx, ubx, lbu, ubu, lg, ug, soft, fix0, ws.act, ws.bnd, N)
+    fix0 = _init_slots(lbx, ubx, lbu, ubu, lg, ug, soft, ws.act, ws.bnd, N)
     ws.x[:, :] = 0.0
     ws.u[:, :] = 0.0
     ws.y[:, :] = 0.0
@@ -580,15 +587,18 @@ def start_point(lbx, ubx, lbu, ubu, lg, ug, soft, ws, N):  # pragma: no cover - 
 
 
 @njit(cache=True, nogil=True)
-def newton_lq_step(A, B, Q, S, R, C, D, Zs, zs, ws, fix0, N, refactor
-                   ):  # pragma: no cover - compiled
-    """One Newton LQ (weights ``ws.sig``, right-hand side ``ws.w``) solved by the
-    Riccati recursion (refactored or not): ``ws.dx, du, dsv, ynew, d``. False if a pivot
-    is not positive."""
-    if refactor:
-        _newton_matrices(Q, S, R, C, D, Zs, ws.act, ws.sig, ws.Qt, ws.Rt, ws.St, ws.hs, N)
-        if not _factor(A, B, ws.Qt, ws.Rt, ws.St, ws.P, ws.L, ws.Ls, ws.PA, ws.PB, ws.Rk, N):
-            return False
+def newton_factor(A, B, Q, S, R, C, D, Zs, ws, N):  # pragma: no cover - compiled
+    """The Newton LQ's matrices for the weights ``ws.sig``, factored by the Riccati
+    recursion. False if a pivot is not positive."""
+    _newton_matrices(Q, S, R, C, D, Zs, ws.act, ws.sig, ws.Qt, ws.Rt, ws.St, ws.hs, N)
+    return _factor(A, B, ws.Qt, ws.Rt, ws.St, ws.P, ws.L, ws.Ls, ws.PA, ws.PB, ws.Rk, N)
+
+
+@njit(cache=True, nogil=True)
+def newton_solve(A, B, C, D, Zs, zs, ws, fix0, N):  # pragma: no cover - compiled
+    """The Newton LQ with the right-hand side ``ws.w`` solved on the last factorization
+    (:func:`newton_factor`): ``ws.dx, du, dsv, ynew, d``. False if a pivot is not
+    positive."""
     _newton_rhs(C, D, Zs, zs, ws.act, ws.sig, ws.w, ws.sv, ws.fx, ws.fu, ws.hs, ws.gs, ws.gx,
                 ws.gu, N)
     if not _solve(A, B, ws.P, ws.p, ws.L, ws.Ls, ws.ls, ws.gx, ws.gu, ws.e, ws.dx, ws.du,
@@ -596,6 +606,16 @@ def newton_lq_step(A, B, Q, S, R, C, D, Zs, zs, ws, fix0, N, refactor
         return False
     _directions(C, D, ws.act, ws.sig, ws.dx, ws.du, ws.dsv, ws.gs, ws.hs, ws.gv_step, ws.d, N)
     return True
+
+
+@njit(cache=True, nogil=True)
+def newton_lq_step(A, B, Q, S, R, C, D, Zs, zs, ws, fix0, N):  # pragma: no cover - compiled
+    """One Newton LQ (weights ``ws.sig``, right-hand side ``ws.w``), factored and solved
+    by the Riccati recursion: ``ws.dx, du, dsv, ynew, d``. False if a pivot is not
+    positive. (Factor and solve are separate functions, not one with a flag: a flag
+    passed as a constant is a literal to numba, which compiles a copy per value.)"""
+    return newton_factor(A, B, Q, S, R, C, D, Zs, ws, N) and newton_solve(
+        A, B, C, D, Zs, zs, ws, fix0, N)
 
 
 @njit(cache=True, nogil=True)
@@ -616,18 +636,22 @@ def _move(ws, alpha, N):  # pragma: no cover - compiled
 
 @njit(cache=True, nogil=True)
 def solve_ipm(A, B, b, Q, S, R, q, r, lbx, ubx, lbu, ubu, C, D, lg, ug, soft, Zs, zs,
-              ws, tol, max_iter):  # pragma: no cover - compiled
+              ws, tol, max_iter, xi, ui, sli, sui, v, y, z, zb, kkt
+              ):  # pragma: no cover - compiled
     """Mehrotra's predictor-corrector interior-point method (§12.2) on the OcpQP given by
     its arrays, in the workspace ``ws`` (:func:`workspace`).
 
-    Returns ``(code, iterations, mu)``: :data:`SOLVED` when every residual (stationarity,
-    dynamics, the slots' ``r_p``, the sum of the complementarity products) is below
-    ``tol``; :data:`MAX_ITER`, :data:`NOT_CONVEX` (a Riccati pivot was not positive) or
-    :data:`NOT_FINITE` otherwise. The point is left in ``ws``.
+    Returns ``(code, iterations, mu, checked)``: :data:`SOLVED` when every residual
+    (stationarity, dynamics, the slots' ``r_p``, the sum of the complementarity products)
+    is below ``tol``, or, once the iterate is near that, as soon as our residual check
+    certifies it (``checked``: then the point is in ``v, y, z, zb`` and the check in
+    ``kkt``, as :func:`solve` writes them); :data:`MAX_ITER`, :data:`NOT_CONVEX` (a
+    Riccati pivot was not positive) or :data:`NOT_FINITE` otherwise. The point is left
+    in ``ws``.
     """
     N = A.shape[0]
     if A.shape[1] != NX or B.shape[2] != NU or C.shape[1] != NG:
-        return WRONG_SIZES, 0, 0.0
+        return WRONG_SIZES, 0, 0.0, False
     t, lam, rp, ec, act = ws.t, ws.lam, ws.rp, ws.ec, ws.act
     M = t.shape[0]
     fix0 = start_point(lbx, ubx, lbu, ubu, lg, ug, soft, ws, N)
@@ -645,21 +669,35 @@ def solve_ipm(A, B, b, Q, S, R, q, r, lbx, ubx, lbu, ubu, C, D, lg, ug, soft, Zs
             rp, ws.e, ws.fx, ws.fu, ws.gv, ws.z0, fix0, N)
         if not (math.isfinite(rp_max) and math.isfinite(e_max) and math.isfinite(rd_max)
                 and math.isfinite(mu)):
-            return NOT_FINITE, it, mu
+            return NOT_FINITE, it, mu, False
         # stationarity relative to its scale, as our check (§4.4); the sum of lam t, a
         # part of the duality gap our check measures (§4.3), with a margin
         if rp_max <= tol and e_max <= tol and rd_max <= tol * dscale and mu * m <= 0.1 * tol:
-            return SOLVED, it, mu
+            return SOLVED, it, mu, False
+        feasible = rp_max <= tol and e_max <= tol and rd_max <= tol * dscale
+        if feasible and mu * m <= NEAR_GAP * tol:
+            # Feasible, the gap small but above the absolute test: our check, which
+            # judges the answer, measures the gap relative to its scale (§4.4) and often
+            # passes it here, two iterations before the test above on long horizons.
+            flat_solution(ws, lbx, ubx, lg, ug, soft, Zs, zs, xi, ui, sli, sui, v, y, z, zb,
+                          N)
+            res = ocp_kkt_flat(A, B, b, Q, S, R, q, r, lbx, ubx, lbu, ubu, C, D, lg, ug, soft,
+                               Zs, zs, v, y, z, zb, xi, ui, sli, sui)
+            if res[0] <= tol * res[5] and res[1] <= tol * res[6] and res[2] <= tol * res[7] \
+                    and res[3] <= tol * res[8]:
+                for i in range(9):
+                    kkt[i] = res[i]
+                return SOLVED, it, mu, True
         if it == max_iter:
             break
         for j in range(M):  # predictor (affine scaling)
             ec[j] = 0.0
             ws.sig[j] = lam[j] / t[j]
             ws.w[j] = lam[j] * rp[j] / t[j]
-        if not newton_lq_step(A, B, Q, S, R, C, D, Zs, zs, ws, fix0, N, True):
+        if not newton_lq_step(A, B, Q, S, R, C, D, Zs, zs, ws, fix0, N):
             # far into the iteration the barrier's weights can outgrow the arithmetic:
             # the last iterate is returned, for our check to judge
-            return (STALLED if it > 0 else NOT_CONVEX), it, mu
+            return (STALLED if it > 0 else NOT_CONVEX), it, mu, False
         alpha = _ipm_steps(act, t, lam, rp, ec, ws.d, ws.dt, ws.dl)
         if m > 0:
             mu_aff = 0.0
@@ -672,7 +710,7 @@ def solve_ipm(A, B, b, Q, S, R, q, r, lbx, ubx, lbu, ubu, C, D, lg, ug, soft, Zs
             for j in range(M):
                 ec[j] = ws.dl[j] * ws.dt[j] - sigma * mu if act[j] > 0.0 else 0.0
                 ws.w[j] = (lam[j] * rp[j] - ec[j]) / t[j]
-            newton_lq_step(A, B, Q, S, R, C, D, Zs, zs, ws, fix0, N, False)
+            newton_solve(A, B, C, D, Zs, zs, ws, fix0, N)
             alpha = min(1.0, STEP_FRACTION * _ipm_steps(act, t, lam, rp, ec, ws.d, ws.dt,
                                                          ws.dl))
         _move(ws, alpha, N)
@@ -680,7 +718,7 @@ def solve_ipm(A, B, b, Q, S, R, q, r, lbx, ubx, lbu, ubu, C, D, lg, ug, soft, Zs
             if act[j] > 0.0:
                 t[j] += alpha * ws.dt[j]
                 lam[j] += alpha * ws.dl[j]
-    return MAX_ITER, it, mu
+    return MAX_ITER, it, mu, False
 
 
 @njit(cache=True, nogil=True)
@@ -871,7 +909,9 @@ def solve_alm(A, B, b, Q, S, R, q, r, lbx, ubx, lbu, ubu, C, D, lg, ug, soft, Zs
             break
         if changed:
             refactor = True
-        if not newton_lq_step(A, B, Q, S, R, C, D, Zs, zs, ws, fix0, N, refactor):
+        if refactor and not newton_factor(A, B, Q, S, R, C, D, Zs, ws, N):
+            return NOT_CONVEX, newton, rho
+        if not newton_solve(A, B, C, D, Zs, zs, ws, fix0, N):
             return NOT_CONVEX, newton, rho
         refactor = False
         newton += 1
@@ -970,9 +1010,10 @@ def solve(A, B, b, Q, S, R, q, r, lbx, ubx, lbu, ubu, C, D, lg, ug, soft, Zs, zs
         else:
             code = alm_code = REFUTED
     if code != SOLVED:
-        code, ipm_iters, mu = solve_ipm(A, B, b, Q, S, R, q, r, lbx, ubx, lbu, ubu, C, D,
-                                        lg, ug, soft, Zs, zs, ws, tol, max_iter)
-        if code in (SOLVED, MAX_ITER, STALLED):
+        code, ipm_iters, mu, checked = solve_ipm(
+            A, B, b, Q, S, R, q, r, lbx, ubx, lbu, ubu, C, D, lg, ug, soft, Zs, zs, ws, tol,
+            max_iter, xi, ui, sli, sui, v, y, z, zb, kkt)
+        if code in (SOLVED, MAX_ITER, STALLED) and not checked:
             flat_solution(ws, lbx, ubx, lg, ug, soft, Zs, zs, xi, ui, sli, sui, v, y, z, zb,
                           N)
             res = ocp_kkt_flat(A, B, b, Q, S, R, q, r, lbx, ubx, lbu, ubu, C, D, lg, ug, soft,

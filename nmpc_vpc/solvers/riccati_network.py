@@ -319,11 +319,11 @@ def solve(A, B, b, Q, S, R, q, r, lbx, ubx, lbu, ubu, C, D, lg, ug, soft, Zs, zs
         for j in range(act.shape[0]):
             ws.sig[j] = nw.db[j] * nw.ida[j]
             ws.w[j] = ws.lam[j] - nw.phi[j] * nw.ida[j]
-        if not newton_lq_step(A, B, Q, S, R, C, D, Zs, zs, ws, fix0, N, True):
+        if not newton_lq_step(A, B, Q, S, R, C, D, Zs, zs, ws, fix0, N):
             cap = WEIGHT_CAP * dscale
             for j in range(act.shape[0]):
                 ws.sig[j] = min(ws.sig[j], cap)
-            if not newton_lq_step(A, B, Q, S, R, C, D, Zs, zs, ws, fix0, N, True):
+            if not newton_lq_step(A, B, Q, S, R, C, D, Zs, zs, ws, fix0, N):
                 return NOT_CONVEX, k, mu_k
         # the new multipliers the LQ's stationarity holds with: sigma a'dv + w (with the
         # weights uncapped, the slot rows' dlam = (D_b a'dv - phi) / D_a)

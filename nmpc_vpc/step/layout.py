@@ -105,7 +105,7 @@ def record_layout(nu: int, nz: int, N: int, nd: int, m: int, n_report: int) -> L
                                   len(RECORD_SCALARS)))
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, inline="always")
 def block(array, bounds, i):  # pragma: no cover - compiled
     """Block ``i`` of ``array`` under ``bounds`` (a view), for compiled code."""
     return array[bounds[i]:bounds[i + 1]]

@@ -131,43 +131,43 @@ STEP_SOLVED, STEP_NOT_SOLVED, STEP_IMPOSSIBLE, STEP_RESTRUCTURED, STEP_BAD_STATE
 SIGNATURE = "int64(int64[::1], float64[::1], float64, float64[::1])"
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, inline="always")
 def _f1(ctx, i):  # pragma: no cover - compiled
     o = C_ARRAYS + 4 * i
     return f64_array(ctx[o], ctx[o + 1])
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, inline="always")
 def _f2(ctx, i):  # pragma: no cover - compiled
     o = C_ARRAYS + 4 * i
     return f64_array2(ctx[o], ctx[o + 1], ctx[o + 2])
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, inline="always")
 def _f3(ctx, i):  # pragma: no cover - compiled
     o = C_ARRAYS + 4 * i
     return f64_array3(ctx[o], ctx[o + 1], ctx[o + 2], ctx[o + 3])
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, inline="always")
 def _b1(ctx, i):  # pragma: no cover - compiled
     o = C_ARRAYS + 4 * i
     return b1_array(ctx[o], ctx[o + 1])
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, inline="always")
 def _b2(ctx, i):  # pragma: no cover - compiled
     o = C_ARRAYS + 4 * i
     return b1_array2(ctx[o], ctx[o + 1], ctx[o + 2])
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, inline="always")
 def _i1(ctx, i):  # pragma: no cover - compiled
     o = C_ARRAYS + 4 * i
     return i64_array(ctx[o], ctx[o + 1])
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, inline="always")
 def _i2(ctx, i):  # pragma: no cover - compiled
     o = C_ARRAYS + 4 * i
     return i64_array2(ctx[o], ctx[o + 1], ctx[o + 2])
