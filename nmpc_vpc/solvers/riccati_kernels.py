@@ -1023,13 +1023,16 @@ def solve(A, B, b, Q, S, R, q, r, lbx, ubx, lbu, ubu, C, D, lg, ug, soft, Zs, zs
     return code, alm_code, newton, ipm_iters, rho, mu
 
 
-@njit(cache=True, nogil=True)
-def qp_solve(A, B, b, Q, S, R, q, r, lbx, ubx, lbu, ubu, C, D, lg, ug, soft, Zs, zs, ws, nw,
-             npar, tol, max_iter, alm_steps, rho, shift, warm, xi, ui, sli, sui, v, y, z, zb,
-             kkt):  # pragma: no cover - compiled
+@njit(cache=True, nogil=True, inline="always")
+def qp_solve(qp, ws, nw, npar, tol, max_iter, alm_steps, rho, shift, warm, xi, ui, sli, sui,
+             v, y, z, zb, kkt):  # pragma: no cover - compiled
     """:func:`solve` called as the compiled structured step calls a QP solver: the same
-    arguments for every solver of the step (``nw`` and ``npar``, the stage-structured
-    network's workspace and parameters, are unused here;
-    :func:`nmpc_vpc.solvers.riccati_network.qp_solve` is the network's)."""
+    arguments for every solver of the step (``qp``: the OcpQP's arrays in
+    :data:`~nmpc_vpc.step.structured_compiled.QP_FIELDS`' order; ``nw`` and ``npar``, the
+    stage-structured network's workspace and parameters, are unused here;
+    :func:`nmpc_vpc.solvers.riccati_network.qp_solve` is the network's). Inlined into
+    the step (a call of at most 30 arguments, which numba can inline), so that the step's
+    compilation does not link the solver's code once more through this wrapper."""
+    A, B, b, Q, S, R, q, r, lbx, ubx, lbu, ubu, C, D, lg, ug, soft, Zs, zs = qp
     return solve(A, B, b, Q, S, R, q, r, lbx, ubx, lbu, ubu, C, D, lg, ug, soft, Zs, zs, ws,
                  tol, max_iter, alm_steps, rho, shift, warm, xi, ui, sli, sui, v, y, z, zb, kkt)

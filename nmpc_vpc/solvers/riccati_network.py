@@ -382,16 +382,17 @@ def solve(A, B, b, Q, S, R, q, r, lbx, ubx, lbu, ubu, C, D, lg, ug, soft, Zs, zs
     return code, k, mu_k
 
 
-@njit(cache=True, nogil=True)
-def qp_solve(A, B, b, Q, S, R, q, r, lbx, ubx, lbu, ubu, C, D, lg, ug, soft, Zs, zs, ws, nw,
-             npar, tol, max_iter, alm_steps, rho, shift, warm, xi, ui, sli, sui, v, y, z, zb,
-             kkt):  # pragma: no cover - compiled
+@njit(cache=True, nogil=True, inline="always")
+def qp_solve(qp, ws, nw, npar, tol, max_iter, alm_steps, rho, shift, warm, xi, ui, sli, sui,
+             v, y, z, zb, kkt):  # pragma: no cover - compiled
     """:func:`solve` called as the compiled structured step calls a QP solver
-    (:func:`nmpc_vpc.solvers.riccati_kernels.qp_solve`'s arguments and results; ``tol``,
-    ``alm_steps`` and ``rho`` are the ALM's and unused: the tolerance is ``npar``'s).
+    (:func:`nmpc_vpc.solvers.riccati_kernels.qp_solve`'s arguments and results, inlined
+    as that one is; ``tol``, ``alm_steps`` and ``rho`` are the ALM's and unused: the
+    tolerance is ``npar``'s).
 
     Returns ``(code, -1, network steps, -1, 0.0, mu)``.
     """
+    A, B, b, Q, S, R, q, r, lbx, ubx, lbu, ubu, C, D, lg, ug, soft, Zs, zs = qp
     code, steps, mu = solve(A, B, b, Q, S, R, q, r, lbx, ubx, lbu, ubu, C, D, lg, ug, soft,
                             Zs, zs, ws, nw, npar, max_iter, warm, shift, xi, ui, sli, sui,
                             v, y, z, zb, kkt)

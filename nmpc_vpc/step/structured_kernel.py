@@ -288,15 +288,15 @@ def structured_step(ctx, x, t, rec):  # pragma: no cover - compiled
             code = STEP_IMPOSSIBLE
             break
         before = par[P_SOLVED] != 0.0
-        # (no expression with control flow among the arguments: a call of more than 30
-        # arguments compiles to CALL_FUNCTION_EX, which numba takes only so)
         shift = before and ctx[C_SHIFT] != 0 and it == 0  # (later QPs: the same horizon)
         warm = before and ctx[C_WARM] != 0
         max_iter, alm_steps, rho0 = ctx[C_MAX_ITER], ctx[C_ALM_STEPS], par[P_RHO]
+        # (the QP's arrays as one tuple: a call of more than 30 arguments compiles to
+        # CALL_FUNCTION_EX, which numba cannot inline)
+        qp = (A, B, b, Q, S, R, q, r, lbx, ubx, lbu, ubu, C, D, lg, ug, soft, Zs, zs)
         ret, alm_code, newton, ipm, rho, mu = qp_solve(
-            A, B, b, Q, S, R, q, r, lbx, ubx, lbu, ubu, C, D, lg, ug, soft, Zs, zs, ws, nw,
-            net_par, tol, max_iter, alm_steps, rho0, shift, warm, xi, ui, sli, sui, v, y, z, zb,
-            kkt)
+            qp, ws, nw, net_par, tol, max_iter, alm_steps, rho0, shift, warm, xi, ui, sli, sui,
+            v, y, z, zb, kkt)
         par[P_SOLVED] = 1.0 if ret == SOLVED else 0.0
         tc = _now(ctx)
         found = not (ret == NOT_CONVEX or ret == NOT_FINITE or ret == WRONG_SIZES)
