@@ -369,6 +369,8 @@ def measure(problems: Sequence[str] = PROBLEMS, horizons: Sequence[int] = HORIZO
                             "time_tot": np.asarray(res["time_tot"]),
                             "solve_call_median": res["solve_call_median"],
                             "status_counts": res["status_counts"],
+                            **({"qp_iter": np.asarray(res["qp_iter"])}
+                               if "qp_iter" in res else {}),
                             "state": np.asarray(res["state"]),
                             "input": np.asarray(res["input"])})
                     else:

@@ -15,6 +15,7 @@ from test_ocp import random_ocp_qp
 
 import nmpc_vpc as nv
 from nmpc_vpc.errors import ModelError, SolverOptionError
+from nmpc_vpc.solvers.riccati import RiccatiBackend
 from nmpc_vpc.solvers.riccati_codegen import kernel_source, kernels_for, ocp_kkt_source
 
 STRUCTURED = [s for s in nv.available_solvers() if nv.solver_info(s).structured]
@@ -105,8 +106,9 @@ def test_riccati_options_list_their_legal_values(option, value):
 
 
 def test_the_alm_hands_a_hard_qp_to_the_ipm():
-    """A start far from the solution (many coupled bounds switching) exhausts the ALM's
-    Newton steps; the IPM finishes (§12.2), and says so."""
+    """A start far from the solution (many coupled bounds switching): the line search
+    cuts the first inner problem's step, so the ALM hands the QP to the IPM at once rather
+    than spend its Newton steps finding the active set (§12.2), and says so."""
     o = random_ocp_qp(np.random.default_rng(5), 8, NX, NU, NG)
     o.lbu[:], o.ubu[:] = -0.05, 0.05
     o.b[:] *= 20.0
@@ -117,7 +119,8 @@ def test_the_alm_hands_a_hard_qp_to_the_ipm():
     solver.new_backend()
     res = solver.solve(o)
     assert ref.success and res.success
-    assert res.info["method"] == "alm+ipm" and res.info["alm"] == "maximum iterations"
+    assert res.info["method"] == "alm+ipm" and res.info["alm"].startswith("handed to the IPM")
+    assert res.info["newton_steps"] < RiccatiBackend.ALM_STEPS  # before its budget ran out
     assert res.objective == pytest.approx(ref.objective, rel=1e-6)
 
 

@@ -45,7 +45,10 @@ _CLAIMS = {kern.SOLVED: (Status.SOLVED, "solved"),
            kern.WRONG_SIZES: (Status.NUMERICAL_ERROR, "kernels compiled for other sizes"),
            kern.STALLED: (Status.NUMERICAL_ERROR, "a Riccati pivot was lost late in the "
                           "iteration; the last iterate is returned"),
-           kern.REFUTED: (Status.NUMERICAL_ERROR, "its answer did not pass our KKT check")}
+           kern.REFUTED: (Status.NUMERICAL_ERROR, "its answer did not pass our KKT check"),
+           kern.HANDED_OVER: (Status.MAX_ITER, "handed to the IPM: the line search cut its "
+                              "first inner problem's step (the warm start's active set does "
+                              "not hold)")}
 
 
 #: The legal values of each option.
@@ -61,7 +64,8 @@ class RiccatiBackend(Backend):
     #: Newton steps the ALM gets before the IPM takes over: it takes one to three where
     #: the last step's active set and multipliers still hold (a control loop), many from a
     #: cold start with many active bounds (a random QP, a loop's first steps), which the
-    #: IPM does in about ten to forty iterations.
+    #: IPM does in about eight to forty iterations. It hands over sooner, at the first
+    #: step of its first inner problem that the line search cuts (§12.2).
     ALM_STEPS: ClassVar[int] = 8
 
     @classmethod

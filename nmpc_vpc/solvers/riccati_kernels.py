@@ -30,7 +30,7 @@ __all__ = ["Workspace", "flat_solution", "qp_solve", "slot_offsets", "solve", "s
            "solve_ipm", "workspace"]
 
 #: Return codes of the solvers.
-SOLVED, MAX_ITER, NOT_CONVEX, NOT_FINITE, WRONG_SIZES, STALLED, REFUTED = 0, 1, 2, 3, 4, 5, 6
+SOLVED, MAX_ITER, NOT_CONVEX, NOT_FINITE, WRONG_SIZES, STALLED, REFUTED, HANDED_OVER = range(8)
 
 #: The sizes this copy of the kernels is compiled for: constants, so that every loop over
 #: a state, input or row has a bound known to the compiler (which unrolls and pipelines
@@ -843,7 +843,8 @@ def solve_alm(A, B, b, Q, S, R, q, r, lbx, ubx, lbu, ubu, C, D, lg, ug, soft, Zs
     ``a'v <= b`` enters through ``rho/2 max(0, a'v - b + lam/rho)^2``. The inner
     minimization is exact (a piecewise quadratic: it ends when a full step keeps the set
     of active slots), the multipliers are then updated ``lam <- max(0, lam + rho (a'v -
-    b))``, and ``rho`` grows tenfold when the violation does not fall by four.
+    b))``, and ``rho`` grows tenfold when the violation does not fall by four. A step
+    of the first inner problem that the line search cuts ends it: :data:`HANDED_OVER`.
 
     Returns ``(code, Newton steps, rho)``, as :func:`solve_ipm`.
     """
@@ -864,6 +865,7 @@ def solve_alm(A, B, b, Q, S, R, q, r, lbx, ubx, lbu, ubu, C, D, lg, ug, soft, Zs
     last_full = False
     refactor = True
     viol_prev = math.inf
+    updates = 0  # multiplier updates
     while newton <= max_iter:
         rp_max, e_max, _, _, _, _, _ = slot_residuals(
             A, B, b, Q, S, R, q, r, C, D, Zs, zs, ws.x, ws.u, ws.y, ws.sv, ws.zero, lam, act,
@@ -900,6 +902,7 @@ def solve_alm(A, B, b, Q, S, R, q, r, lbx, ubx, lbu, ubu, C, D, lg, ug, soft, Zs
                     last_full = False
                     continue
                 return SOLVED, newton, rho
+            updates += 1
             if viol > 0.25 * viol_prev and rho < RHO_MAX:
                 rho *= 10.0
             viol_prev = viol
@@ -924,6 +927,11 @@ def solve_alm(A, B, b, Q, S, R, q, r, lbx, ubx, lbu, ubu, C, D, lg, ug, soft, Zs
         # it was computed for is the inner minimizer's (else the line search would crawl
         # at rounding level without ever updating the multipliers).
         last_full = alpha >= 1.0 - 1e-9 or _step_size(ws, N) <= 1e-14 * (1.0 + _size(ws, N))
+        if not last_full and updates == 0:
+            # The line search cut a step before the first multiplier update: the warm
+            # start's active set is not the solution's, and finding it one cut step (one
+            # kink of the inner problem) at a time costs more than the IPM (§12.2).
+            return HANDED_OVER, newton, rho
     return MAX_ITER, newton, rho
 
 
