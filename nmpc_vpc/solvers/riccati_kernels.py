@@ -678,13 +678,16 @@ def solve_ipm(A, B, b, Q, S, R, q, r, lbx, ubx, lbu, ubu, C, D, lg, ug, soft, Zs
         if feasible and mu * m <= NEAR_GAP * tol:
             # Feasible, the gap small but above the absolute test: our check, which
             # judges the answer, measures the gap relative to its scale (§4.4) and often
-            # passes it here, two iterations before the test above on long horizons.
+            # passes it here, two iterations before the test above on long horizons. With
+            # the absolute test's margin (a tenth of tol): a QP that stands for another
+            # (a partially condensed one, §12.8.2) is judged on that other.
             flat_solution(ws, lbx, ubx, lg, ug, soft, Zs, zs, xi, ui, sli, sui, v, y, z, zb,
                           N)
             res = ocp_kkt_flat(A, B, b, Q, S, R, q, r, lbx, ubx, lbu, ubu, C, D, lg, ug, soft,
                                Zs, zs, v, y, z, zb, xi, ui, sli, sui)
-            if res[0] <= tol * res[5] and res[1] <= tol * res[6] and res[2] <= tol * res[7] \
-                    and res[3] <= tol * res[8]:
+            near = 0.1 * tol
+            if res[0] <= near * res[5] and res[1] <= near * res[6] \
+                    and res[2] <= near * res[7] and res[3] <= near * res[8]:
                 for i in range(9):
                     kkt[i] = res[i]
                 return SOLVED, it, mu, True
