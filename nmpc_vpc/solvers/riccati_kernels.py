@@ -893,6 +893,7 @@ def solve_alm(A, B, b, Q, S, R, q, r, lbx, ubx, lbu, ubu, C, D, lg, ug, soft, Zs
                     viol = max(viol, rp[j])
                     comp += w[j] * abs(rp[j])  # (our duality gap counts lam x violation)
                     lam[j] = w[j]
+            updates += 1
             if viol <= tol and comp <= 0.1 * tol:
                 # (comp absolute: our check's gap scale sums inner products, which cancel,
                 # so it is often its floor 1, whatever the multipliers' size)
@@ -905,7 +906,6 @@ def solve_alm(A, B, b, Q, S, R, q, r, lbx, ubx, lbu, ubu, C, D, lg, ug, soft, Zs
                     last_full = False
                     continue
                 return SOLVED, newton, rho
-            updates += 1
             if viol > 0.25 * viol_prev and rho < RHO_MAX:
                 rho *= 10.0
             viol_prev = viol
