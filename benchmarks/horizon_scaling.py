@@ -364,15 +364,15 @@ def measure(problems: Sequence[str] = PROBLEMS, horizons: Sequence[int] = HORIZO
                             continue
                         if rnd == 0:
                             c["acados_first"] = res
-                        c["runs"].append({
-                            "step_time": np.asarray(res["step_time"]),
-                            "time_tot": np.asarray(res["time_tot"]),
-                            "solve_call_median": res["solve_call_median"],
-                            "status_counts": res["status_counts"],
-                            **({"qp_iter": np.asarray(res["qp_iter"])}
-                               if "qp_iter" in res else {}),
-                            "state": np.asarray(res["state"]),
-                            "input": np.asarray(res["input"])})
+                        run = {"step_time": np.asarray(res["step_time"]),
+                               "time_tot": np.asarray(res["time_tot"]),
+                               "solve_call_median": res["solve_call_median"],
+                               "status_counts": res["status_counts"],
+                               "state": np.asarray(res["state"]),
+                               "input": np.asarray(res["input"])}
+                        if "qp_iter" in res:  # (older baselines did not record it)
+                            run["qp_iter"] = np.asarray(res["qp_iter"])
+                        c["runs"].append(run)
                     else:
                         try:
                             c["runs"].append(closed_loop(c["ctrl"], c["sc"], n_steps))

@@ -51,6 +51,7 @@ def kernel_source(nx: int, nu: int, ng: int, check: str = "nmpc_vpc.ocp_kkt") ->
     text = _sized(riccati_kernels, nx, nu, ng)
     text = text.replace("from ..jit import njit", "from nmpc_vpc.jit import njit")
     text = text.replace("from ..ocp_kkt import", f"from {check} import")
+    text = text.replace("from ..kkt import", "from nmpc_vpc.kkt import")
     return text.replace("from .riccati_workspace import",
                         "from nmpc_vpc.solvers.riccati_workspace import")
 

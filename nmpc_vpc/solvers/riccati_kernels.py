@@ -23,11 +23,12 @@ from __future__ import annotations
 import math
 
 from ..jit import njit
+from ..kkt import certifies
 from ..ocp_kkt import ocp_kkt_flat
 from .riccati_workspace import Workspace, slot_offsets, workspace
 
-__all__ = ["Workspace", "flat_solution", "qp_solve", "slot_offsets", "solve", "solve_alm",
-           "solve_ipm", "workspace"]
+__all__ = ["Workspace", "checked_point", "flat_solution", "qp_solve", "slot_offsets", "solve",
+           "solve_alm", "solve_ipm", "workspace"]
 
 #: Return codes of the solvers.
 SOLVED, MAX_ITER, NOT_CONVEX, NOT_FINITE, WRONG_SIZES, STALLED, REFUTED, HANDED_OVER = range(8)
@@ -641,17 +642,17 @@ def solve_ipm(A, B, b, Q, S, R, q, r, lbx, ubx, lbu, ubu, C, D, lg, ug, soft, Zs
     """Mehrotra's predictor-corrector interior-point method (§12.2) on the OcpQP given by
     its arrays, in the workspace ``ws`` (:func:`workspace`).
 
-    Returns ``(code, iterations, mu, checked)``: :data:`SOLVED` when every residual
-    (stationarity, dynamics, the slots' ``r_p``, the sum of the complementarity products)
-    is below ``tol``, or, once the iterate is near that, as soon as our residual check
-    certifies it (``checked``: then the point is in ``v, y, z, zb`` and the check in
-    ``kkt``, as :func:`solve` writes them); :data:`MAX_ITER`, :data:`NOT_CONVEX` (a
-    Riccati pivot was not positive) or :data:`NOT_FINITE` otherwise. The point is left
-    in ``ws``.
+    Returns ``(code, iterations, mu)``: :data:`SOLVED` when every residual (stationarity,
+    dynamics, the slots' ``r_p``, the sum of the complementarity products) is below
+    ``tol``, or, once the iterate is near that, as soon as our residual check certifies
+    it; :data:`MAX_ITER`, :data:`STALLED`, :data:`NOT_CONVEX` (a Riccati pivot was not
+    positive) or :data:`NOT_FINITE` otherwise. The point (of the first three) is left in
+    ``ws``, written into ``v, y, z, zb`` with our check of it in ``kkt``
+    (:func:`checked_point`).
     """
     N = A.shape[0]
     if A.shape[1] != NX or B.shape[2] != NU or C.shape[1] != NG:
-        return WRONG_SIZES, 0, 0.0, False
+        return WRONG_SIZES, 0, 0.0
     t, lam, rp, ec, act = ws.t, ws.lam, ws.rp, ws.ec, ws.act
     M = t.shape[0]
     fix0 = start_point(lbx, ubx, lbu, ubu, lg, ug, soft, ws, N)
@@ -663,34 +664,32 @@ def solve_ipm(A, B, b, Q, S, R, q, r, lbx, ubx, lbu, ubu, C, D, lg, ug, soft, Zs
         lam[j] = act[j]
     mu = 0.0
     it = 0
+    code = MAX_ITER
     for it in range(max_iter + 1):
         rp_max, e_max, rd_max, mu, m, dscale, _ = slot_residuals(
             A, B, b, Q, S, R, q, r, C, D, Zs, zs, ws.x, ws.u, ws.y, ws.sv, t, lam, act, ws.bnd,
             rp, ws.e, ws.fx, ws.fu, ws.gv, ws.z0, fix0, N)
         if not (math.isfinite(rp_max) and math.isfinite(e_max) and math.isfinite(rd_max)
                 and math.isfinite(mu)):
-            return NOT_FINITE, it, mu, False
+            return NOT_FINITE, it, mu
         # stationarity relative to its scale, as our check (§4.4); the sum of lam t, a
         # part of the duality gap our check measures (§4.3), with a margin
-        if rp_max <= tol and e_max <= tol and rd_max <= tol * dscale and mu * m <= 0.1 * tol:
-            return SOLVED, it, mu, False
         feasible = rp_max <= tol and e_max <= tol and rd_max <= tol * dscale
+        if feasible and mu * m <= 0.1 * tol:
+            code = SOLVED
+            break
         if feasible and mu * m <= NEAR_GAP * tol:
             # Feasible, the gap small but above the absolute test: our check, which
             # judges the answer, measures the gap relative to its scale (§4.4) and often
             # passes it here, two iterations before the test above on long horizons. With
             # the absolute test's margin (a tenth of tol): a QP that stands for another
             # (a partially condensed one, §12.8.2) is judged on that other.
-            flat_solution(ws, lbx, ubx, lg, ug, soft, Zs, zs, xi, ui, sli, sui, v, y, z, zb,
-                          N)
-            res = ocp_kkt_flat(A, B, b, Q, S, R, q, r, lbx, ubx, lbu, ubu, C, D, lg, ug, soft,
-                               Zs, zs, v, y, z, zb, xi, ui, sli, sui)
-            near = 0.1 * tol
-            if res[0] <= near * res[5] and res[1] <= near * res[6] \
-                    and res[2] <= near * res[7] and res[3] <= near * res[8]:
+            res = checked_point(A, B, b, Q, S, R, q, r, lbx, ubx, lbu, ubu, C, D, lg, ug,
+                                soft, Zs, zs, ws, xi, ui, sli, sui, v, y, z, zb)
+            if _certified(res, 0.1 * tol):
                 for i in range(9):
                     kkt[i] = res[i]
-                return SOLVED, it, mu, True
+                return SOLVED, it, mu
         if it == max_iter:
             break
         for j in range(M):  # predictor (affine scaling)
@@ -700,7 +699,10 @@ def solve_ipm(A, B, b, Q, S, R, q, r, lbx, ubx, lbu, ubu, C, D, lg, ug, soft, Zs
         if not newton_lq_step(A, B, Q, S, R, C, D, Zs, zs, ws, fix0, N):
             # far into the iteration the barrier's weights can outgrow the arithmetic:
             # the last iterate is returned, for our check to judge
-            return (STALLED if it > 0 else NOT_CONVEX), it, mu, False
+            if it == 0:
+                return NOT_CONVEX, it, mu
+            code = STALLED
+            break
         alpha = _ipm_steps(act, t, lam, rp, ec, ws.d, ws.dt, ws.dl)
         if m > 0:
             mu_aff = 0.0
@@ -721,7 +723,11 @@ def solve_ipm(A, B, b, Q, S, R, q, r, lbx, ubx, lbu, ubu, C, D, lg, ug, soft, Zs
             if act[j] > 0.0:
                 t[j] += alpha * ws.dt[j]
                 lam[j] += alpha * ws.dl[j]
-    return MAX_ITER, it, mu, False
+    res = checked_point(A, B, b, Q, S, R, q, r, lbx, ubx, lbu, ubu, C, D, lg, ug, soft, Zs, zs,
+                        ws, xi, ui, sli, sui, v, y, z, zb)
+    for i in range(9):
+        kkt[i] = res[i]
+    return code, it, mu
 
 
 @njit(cache=True, nogil=True)
@@ -984,6 +990,23 @@ def flat_solution(ws, lbx, ubx, lg, ug, soft, Zs, zs, xi, ui, sli, sui, v, y, z,
 
 
 @njit(cache=True, nogil=True)
+def checked_point(A, B, b, Q, S, R, q, r, lbx, ubx, lbu, ubu, C, D, lg, ug, soft, Zs, zs, ws,
+                  xi, ui, sli, sui, v, y, z, zb):  # pragma: no cover - compiled
+    """The point in ``ws`` written as :func:`flat_solution` writes it, and our residual
+    check of it (:func:`~nmpc_vpc.ocp_kkt.ocp_kkt_flat`'s nine numbers)."""
+    flat_solution(ws, lbx, ubx, lg, ug, soft, Zs, zs, xi, ui, sli, sui, v, y, z, zb,
+                  A.shape[0])
+    return ocp_kkt_flat(A, B, b, Q, S, R, q, r, lbx, ubx, lbu, ubu, C, D, lg, ug, soft, Zs, zs,
+                        v, y, z, zb, xi, ui, sli, sui)
+
+
+@njit(cache=True, nogil=True)
+def _certified(res, tol):  # pragma: no cover - compiled
+    """Whether :func:`checked_point`'s residuals certify the point at ``tol`` (§4.4)."""
+    return certifies(res[0], res[1], res[2], res[3], res[5], res[6], res[7], res[8], tol)
+
+
+@njit(cache=True, nogil=True)
 def solve(A, B, b, Q, S, R, q, r, lbx, ubx, lbu, ubu, C, D, lg, ug, soft, Zs, zs, ws, tol,
           max_iter, alm_steps, rho, shift, warm, xi, ui, sli, sui, v, y, z, zb, kkt
           ):  # pragma: no cover - compiled
@@ -1011,26 +1034,17 @@ def solve(A, B, b, Q, S, R, q, r, lbx, ubx, lbu, ubu, C, D, lg, ug, soft, Zs, zs
     if code == SOLVED:
         # its own test is absolute; the verdict is ours (scale-aware, §4.4): an answer that
         # would not pass it goes to the IPM instead
-        flat_solution(ws, lbx, ubx, lg, ug, soft, Zs, zs, xi, ui, sli, sui, v, y, z, zb, N)
-        res = ocp_kkt_flat(A, B, b, Q, S, R, q, r, lbx, ubx, lbu, ubu, C, D, lg, ug, soft, Zs,
-                           zs, v, y, z, zb, xi, ui, sli, sui)
-        if res[0] <= tol * res[5] and res[1] <= tol * res[6] and res[2] <= tol * res[7] \
-                and res[3] <= tol * res[8]:
+        res = checked_point(A, B, b, Q, S, R, q, r, lbx, ubx, lbu, ubu, C, D, lg, ug, soft, Zs,
+                            zs, ws, xi, ui, sli, sui, v, y, z, zb)
+        if _certified(res, tol):
             for i in range(9):
                 kkt[i] = res[i]
         else:
             code = alm_code = REFUTED
     if code != SOLVED:
-        code, ipm_iters, mu, checked = solve_ipm(
-            A, B, b, Q, S, R, q, r, lbx, ubx, lbu, ubu, C, D, lg, ug, soft, Zs, zs, ws, tol,
-            max_iter, xi, ui, sli, sui, v, y, z, zb, kkt)
-        if code in (SOLVED, MAX_ITER, STALLED) and not checked:
-            flat_solution(ws, lbx, ubx, lg, ug, soft, Zs, zs, xi, ui, sli, sui, v, y, z, zb,
-                          N)
-            res = ocp_kkt_flat(A, B, b, Q, S, R, q, r, lbx, ubx, lbu, ubu, C, D, lg, ug, soft,
-                               Zs, zs, v, y, z, zb, xi, ui, sli, sui)
-            for i in range(9):
-                kkt[i] = res[i]
+        code, ipm_iters, mu = solve_ipm(A, B, b, Q, S, R, q, r, lbx, ubx, lbu, ubu, C, D, lg,
+                                        ug, soft, Zs, zs, ws, tol, max_iter, xi, ui, sli, sui,
+                                        v, y, z, zb, kkt)
     return code, alm_code, newton, ipm_iters, rho, mu
 
 

@@ -45,10 +45,9 @@ from nmpc_vpc.solvers.riccati_kernels import (  # @riccati
     NG,
     NU,
     NX,
+    checked_point,
     cholesky,
-    flat_solution,
     newton_lq_step,
-    ocp_kkt_flat,
     shift_multipliers,
     slot_residuals,
     start_point,
@@ -297,10 +296,8 @@ def solve(A, B, b, Q, S, R, q, r, lbx, ubx, lbu, ubu, C, D, lg, ug, soft, Zs, zs
     while True:
         score = _screen(ws, rd_max, dscale, e_max)
         if score <= tol:  # the screen passed: our check decides
-            flat_solution(ws, lbx, ubx, lg, ug, soft, Zs, zs, xi, ui, sli, sui, v, y, z, zb,
-                          N)
-            res = ocp_kkt_flat(A, B, b, Q, S, R, q, r, lbx, ubx, lbu, ubu, C, D, lg, ug, soft,
-                               Zs, zs, v, y, z, zb, xi, ui, sli, sui)
+            res = checked_point(A, B, b, Q, S, R, q, r, lbx, ubx, lbu, ubu, C, D, lg, ug,
+                                soft, Zs, zs, ws, xi, ui, sli, sui, v, y, z, zb)
             if certifies(res[0], res[1], res[2], res[3], res[5], res[6], res[7], res[8],
                          tol):
                 for i in range(9):
@@ -374,9 +371,8 @@ def solve(A, B, b, Q, S, R, q, r, lbx, ubx, lbu, ubu, C, D, lg, ug, soft, Zs, zs
     _copy_point(nw.x_best, nw.u_best, nw.sv_best, nw.y_best, nw.lam_best, ws.x, ws.u, ws.sv,
                 ws.y, ws.lam)
     _evaluate(A, B, b, Q, S, R, q, r, C, D, Zs, zs, ws, fix0, N)  # x0's bound multiplier
-    flat_solution(ws, lbx, ubx, lg, ug, soft, Zs, zs, xi, ui, sli, sui, v, y, z, zb, N)
-    res = ocp_kkt_flat(A, B, b, Q, S, R, q, r, lbx, ubx, lbu, ubu, C, D, lg, ug, soft, Zs,
-                       zs, v, y, z, zb, xi, ui, sli, sui)
+    res = checked_point(A, B, b, Q, S, R, q, r, lbx, ubx, lbu, ubu, C, D, lg, ug, soft, Zs, zs,
+                        ws, xi, ui, sli, sui, v, y, z, zb)
     for i in range(9):
         kkt[i] = res[i]
     return code, k, mu_k
