@@ -165,6 +165,43 @@ def dense_kkt(P, q, G, h, A, b, lb, ub, x, y, z, zb):  # pragma: no cover - comp
 
 
 @njit(cache=True, nogil=True)
+def _rows_floor(M, r):  # pragma: no cover - compiled
+    """The floor of rows ``M x <= r`` or ``= r``: ``_floor(max(|M|, |finite r|))``, done
+    at the first entry of ordinary magnitude (the floor is then 1)."""
+    big = 0.0
+    for k in range(M.shape[0]):
+        if math.isfinite(r[k]):
+            big = max(big, abs(r[k]))
+        for j in range(M.shape[1]):
+            big = max(big, abs(M[k, j]))
+        if big >= SCALE_FLOOR:
+            return 1.0
+    return _floor(big)
+
+
+@njit(cache=True, nogil=True)
+def smallest_scale(P, q, G, h, A, b, lb, ub):  # pragma: no cover - compiled
+    """The smallest scale :func:`dense_kkt` can measure a residual of this QP against: the
+    least of its floors (§4.4), whatever the point. Residuals each at most ``tol`` times
+    this certify at ``tol``; 0 when a floor is 0 (a zero cost, say). Typically 1, found
+    at the first entries of each block."""
+    least = min(_rows_floor(P, q), 1.0)  # the cost: max(|P|, |q|)
+    if G.shape[0] > 0:
+        least = min(least, _rows_floor(G, h))
+    if A.shape[0] > 0:
+        least = min(least, _rows_floor(A, b))
+    bounded, big = False, 0.0
+    for i in range(lb.shape[0]):
+        if math.isfinite(lb[i]):
+            bounded, big = True, max(big, abs(lb[i]))
+        if math.isfinite(ub[i]):
+            bounded, big = True, max(big, abs(ub[i]))
+        if big >= SCALE_FLOOR:
+            return least
+    return min(least, _floor(big)) if bounded else least
+
+
+@njit(cache=True, nogil=True)
 def certifies(primal, dual, gap, sign, s_primal, s_dual, s_gap, s_sign, tol):
     # pragma: no cover - compiled
     """Whether residuals certify a point at ``tol`` (§4.4): each at most ``tol`` times

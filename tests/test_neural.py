@@ -329,6 +329,34 @@ def test_jit_compile_time_is_recorded_and_kept_out_of_solves():
     assert K.compile_kernels() is K.COMPILE_SECONDS  # once per process
 
 
+@needs_numba
+@pytest.mark.parametrize("name, kernel", [("vpcdnn", K.vpcdnn_run), ("grnn", K.grnn_run),
+                                          ("vpcdnn-paper", K.wnet_run)])
+def test_the_kernels_scratch_is_the_buffers_tail_or_a_fresh_array(name, kernel):
+    """Sized by the back-end, ``buf`` holds the kernel's scratch (a warm-started solve
+    then allocates nothing in the compiled step); a shorter one gets fresh scratch, and
+    both give the same answer."""
+    from nmpc_vpc.solvers._neural_kernels.core import scratch
+
+    n, m, pe, states, size = 3, 2, 1, 9, 17
+    buf = np.zeros(K.buffer_size(n, m, pe, states, size))
+    tail = scratch(buf, n, m, pe, states, size)
+    assert tail.size == size and np.shares_memory(tail, buf)
+    assert tail.ctypes.data + 8 * size == buf.ctypes.data + 8 * buf.size
+    fresh = scratch(buf[:-1], n, m, pe, states, size)
+    assert fresh.size == size and not np.shares_memory(fresh, buf)
+
+    backend = backend_class(name)(nv.SolverOptions())
+    qp = random_qp(3, n=5, m_ineq=7, m_eq=1)
+    backend.setup(qp)
+    full = backend.solve(None)
+    ctl = np.array([0, backend.max_iter, 1], dtype=np.int64)
+    short = np.empty(backend.buf_size - 1)
+    k, _ = kernel(backend.data, backend.packed.ints, short, short[:0], np.zeros((0, 1)), ctl)
+    assert k == full.iterations
+    np.testing.assert_array_equal(short[:qp.n], full.x)
+
+
 def test_fischer_burmeister_has_no_cancellation():
     """D_a = 1 - a/rho and phi at an active row (a >> b) and an inactive one, against
     60-digit arithmetic; the naive formulas lose every digit there."""

@@ -273,6 +273,32 @@ def test_a_rescaled_problem_gets_the_verdict_of_the_original(scaling):
         assert qp.residuals(ref.x, z=ref.z, z_box=ref.z_box).meets(1e-6)
 
 
+@pytest.mark.parametrize("magnitude", [1e-12, 1e-5, 1e-3, 1.0, 1e6])
+def test_the_smallest_scale_is_below_every_scale_of_the_check(magnitude):
+    """``kkt.smallest_scale`` is at most each scale the check measures a residual against,
+    at any point: residuals below ``tol`` times it certify, which is what lets the
+    networks' screen stop without the check (docs §7.8)."""
+    from nmpc_vpc.kkt import dense_kkt, smallest_scale
+
+    rng = np.random.default_rng(5)
+    for seed in range(6):
+        qp = random_qp(seed, n=6, m_ineq=8, m_eq=2, infinite_fraction=0.2)
+        # Each block its own magnitude, so that each floor in turn is the least.
+        f = magnitude ** rng.uniform(0.0, 1.0, 4)
+        P, q, G, h = qp.P * f[0], qp.q * f[0], qp.G * f[1], qp.h * f[1]
+        A, b, lb, ub = qp.A * f[2], qp.b * f[2], qp.lb * f[3], qp.ub * f[3]
+        least = smallest_scale(P, q, G, h, A, b, lb, ub)
+        assert 0.0 < least <= 1.0
+        for _ in range(20):
+            size = 10.0 ** rng.uniform(-9, 3)
+            x, y, z, zb = (size * rng.standard_normal(k) for k in (6, 2, 8, 6))
+            scales = dense_kkt(P, q, G, h, A, b, lb, ub, x, y, z, zb)[5:]
+            assert min(scales) >= least * (1 - 1e-12), (seed, magnitude, scales, least)
+    qp = random_qp(0, n=4, m_ineq=3)  # a zero cost: no scale to rest on
+    assert smallest_scale(0 * qp.P, 0 * qp.q, qp.G, qp.h, np.zeros((0, 4)), np.zeros(0),
+                          qp.lb, qp.ub) == 0.0
+
+
 @pytest.mark.parametrize("scaling", SCALINGS[:3], ids=["variables1e6", "variables1e-6",
                                                        "cost1e-12"])
 @pytest.mark.parametrize("solver", ["daqp", "osqp", "clarabel", "proxsuite", "vpcdnn"])

@@ -307,11 +307,13 @@ class NeuralBackend(Backend):
         """Recompute what depends on the QP's data after an in-place :meth:`update`
         (nothing for vpcdnn, whose parameters depend on the options only)."""
 
-    def _bind(self, kernel: Callable, twin: Any, extra: np.ndarray | None = None) -> None:
+    def _bind(self, kernel: Callable, twin: Any, work: int,
+              extra: np.ndarray | None = None) -> None:
         """Bind the compiled kernel or the numpy twin as ``self._run(buf, warm, rec, ctl)``.
 
         ``self.par`` (filled by the caller) is copied into the head of the kernel's
-        data; ``extra`` is appended to it (the ``W`` networks).
+        data; ``extra`` is appended to it (the ``W`` networks). ``work``: the kernel's
+        scratch entries, which ``buf`` makes room for (:func:`.core.buffer_size`).
         """
         pk = self.packed
         data = pk.data if extra is None else np.concatenate([pk.data, extra])
@@ -323,14 +325,14 @@ class NeuralBackend(Backend):
             self._run = functools.partial(twin.run, self.par)
         n, m, pe = pk.n, pk.m, pk.pe
         no = K.out_size(n, m, pe)
-        self.buf_size = no + 2 * self.nv + K.N_SCALARS
+        self.buf_size = K.buffer_size(n, m, pe, self.nv, work if self.settings["jit"] else 0)
         self.chunked = self.options.time_limit is not None or bool(self.settings["record"])
         self._ctl = np.array([0, self.max_iter, 1], dtype=np.int64)  # the fast path
         # Slices of y, z, z_box in buf (None: the QP has no such block), and zeros to
-        # stand in for absent warm-start blocks (the last one: the state tail of buf).
+        # stand in for absent warm-start blocks.
         self._slices = (slice(n, n + pe) if pe else None, slice(n + pe, n + pe + m) if m
                         else None, slice(n + pe + m, no) if pk.has_bounds else None)
-        self._zeros = (np.zeros(pe), np.zeros(m), np.zeros(n), np.zeros(self.buf_size - no))
+        self._zeros = (np.zeros(pe), np.zeros(m), np.zeros(n))
         self._wbuf = np.zeros(no)  # the warm start in the layout of buf's head
 
     def base_par(self) -> np.ndarray:
@@ -376,7 +378,7 @@ class NeuralBackend(Backend):
                     and ((getattr(warm.z_box, "base", None) is last) if bs
                          else warm.z_box is None)):
                 return last
-        zy, zz, zb, _ = self._zeros
+        zy, zz, zb = self._zeros
         ys, zs, bs = self._slices
         n = self.packed.n
         wbuf = self._wbuf  # filled block by block: no concatenation per solve

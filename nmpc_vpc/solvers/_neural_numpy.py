@@ -17,6 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.linalg import solve_triangular
 
+from ..kkt import smallest_scale
 from ..qp import QP, Residuals
 from . import _neural_kernels as K
 
@@ -267,6 +268,8 @@ class VPCDNN:
         nv = n + mt + pe
         out, p, pbest, sc = _state(buf, n, m, pe, nv)
         tol, hstep, mu = par[K.P_TOL], par[K.P_H], par[K.P_MU]
+        sure = K.SURE_MARGIN * tol * smallest_scale(pr.P, pr.q, pr.G, pr.h, pr.A, pr.b,
+                                                    pr.lb, pr.ub)
         gcode, act = int(par[K.P_GAIN]), int(par[K.P_ACT])
         backtrack, adaptive = par[K.P_BACKTRACK] != 0.0, par[K.P_ADAPTIVE] != 0.0
         recording = rec.shape[0] > 0
@@ -296,7 +299,14 @@ class VPCDNN:
         code = K.RUNNING
         while True:
             if evaluated_new:
-                if adaptive:
+                err = float(np.linalg.norm(e))
+                res = self._inline(p, e, s, Pd)
+                met = all(r <= sure for r in res)  # below every scale of the check
+                if recording or (not met and max(res) <= tol):  # confirm
+                    self._unpack(p, out)
+                    checked = pr.check(out)
+                    res, met = tuple(checked[:4]), checked.meets(tol)
+                if adaptive and (recording or not met):  # skipped once converged
                     emax = float(np.max(np.abs(e), initial=0.0))
                     cand = K.THETA * emax * emax
                     if restarted:
@@ -315,13 +325,7 @@ class VPCDNN:
                         mu_k = new
                         phi, ida, db = fischer_burmeister(p[n:n + mt], s, mu_k)
                         e[n:n + mt] = phi
-                err = float(np.linalg.norm(e))
-                res = self._inline(p, e, s, Pd)
-                met = False
-                if recording or max(res) <= tol:  # the screen passed: confirm
-                    self._unpack(p, out)
-                    checked = pr.check(out)
-                    res, met = tuple(checked[:4]), checked.meets(tol)
+                        err = float(np.linalg.norm(e))
                 code = _settle(rec, k - kbase, sc, pbest, p, k, tau, err, res, met)
             if code != K.RUNNING or k >= k1:
                 break

@@ -89,7 +89,7 @@ class GRNNBackend(NeuralBackend):
         self.nv = nv
         self.state_blocks = (("d", n), ("y_G", mg), ("y_eq", pe))
         twin = None if self.settings["jit"] else NP.GRNN(pk.numpy_problem())
-        self._bind(K.grnn_run, twin)
+        self._bind(K.grnn_run, twin, K.grnn_work(n, nv))
 
 
 class GRNNPaperBackend(WNetBackend):

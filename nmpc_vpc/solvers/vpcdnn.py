@@ -180,7 +180,7 @@ class VPCDNNBackend(NeuralBackend):
         self.state_blocks = (("d", pk.n), ("y_G", mg), ("y_ub", nu), ("y_lb", nl),
                              ("y_eq", pk.pe))
         twin = None if self.settings["jit"] else NP.VPCDNN(pk.numpy_problem())
-        self._bind(K.vpcdnn_run, twin)
+        self._bind(K.vpcdnn_run, twin, K.vpcdnn_work(pk.n, mg, mg + nu + nl, pk.pe))
 
     def _claim(self, code: int, k: int, timed_out: bool) -> tuple[Status, str]:
         if code == K.STALLED:
@@ -217,7 +217,7 @@ class WNetBackend(NeuralBackend):
         self.state_blocks = (("d", pk.n), ("y_G", pk.gidx.size), ("y_eq", pk.pe))
         twin = None if self.settings["jit"] else NP.WNet(pk.numpy_problem(), W, rhs, S)
         wdata = np.concatenate([W.ravel(), rhs, S.ravel()])
-        self._bind(K.wnet_run, twin, wdata)
+        self._bind(K.wnet_run, twin, K.wnet_work(self.nv), wdata)
 
     def _claim(self, code: int, k: int, timed_out: bool) -> tuple[Status, str]:
         if code == K.STALLED:  # the network believes it has converged; our check decides

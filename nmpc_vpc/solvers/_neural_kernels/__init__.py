@@ -15,7 +15,9 @@ Every kernel has a numpy twin in :mod:`nmpc_vpc.solvers._neural_numpy` with the 
 semantics. Stopping decisions use the compiled KKT check
 :func:`nmpc_vpc.kkt.dense_kkt`, the arithmetic :meth:`nmpc_vpc.QP.check` performs
 on the result, so the residuals a kernel stops on are the residuals the
-:class:`~nmpc_vpc.solvers.Solver` reports (cheaper in-loop estimates only screen).
+:class:`~nmpc_vpc.solvers.Solver` reports. Cheaper in-loop estimates screen; vpcdnn's
+decides alone only where it is far below every scale of the check (``SURE_MARGIN``,
+docs/formulation.md §7.8).
 
 The packed arguments, the return codes and what the kernels share are in :mod:`.core`.
 This module gathers what the back-ends, the compiled step and the tests use, and warms
@@ -82,14 +84,16 @@ from .core import (
     S_RESMOOTHED,
     S_TAU,
     STALLED,
+    SURE_MARGIN,
     THETA,
+    buffer_size,
     full_step_tau,
     out_size,
     refill,
 )
 from .core import fb_terms as fischer_burmeister
-from .gradient import grnn_run, wnet_run
-from .vpcdnn import vpcdnn_run
+from .gradient import grnn_run, grnn_work, wnet_run, wnet_work
+from .vpcdnn import vpcdnn_run, vpcdnn_work
 
 __all__ = [
     "ACT_LINEAR",
@@ -135,6 +139,7 @@ __all__ = [
     "R_STATE",
     "R_TAU",
     "STALLED",
+    "SURE_MARGIN",
     "S_BEST",
     "S_BEST_DUAL",
     "S_BEST_ERR",
@@ -147,14 +152,18 @@ __all__ = [
     "S_RESMOOTHED",
     "S_TAU",
     "THETA",
+    "buffer_size",
     "compile_kernels",
     "fischer_burmeister",
     "full_step_tau",
     "grnn_run",
+    "grnn_work",
     "out_size",
     "refill",
     "vpcdnn_run",
+    "vpcdnn_work",
     "wnet_run",
+    "wnet_work",
 ]
 
 #: Seconds spent compiling (or loading from numba's on-disk cache) each kernel in this
@@ -183,10 +192,12 @@ def compile_kernels() -> dict[str, float]:
     N = n + mg + pe
     wdata = np.concatenate([data, np.eye(N).ravel(), np.zeros(N), np.eye(N).ravel()])
     ctl = np.array([0, 2, 1], dtype=np.int64)
-    kernels = {"vpcdnn_run": (vpcdnn_run, data, n + mg + 2 * n + pe),
-               "grnn_run": (grnn_run, data, N), "wnet_run": (wnet_run, wdata, N)}
-    for name, (kernel, d, nv) in kernels.items():
-        buf = np.zeros(out_size(n, m, pe) + 2 * nv + N_SCALARS)
+    nv = n + mg + 2 * n + pe
+    kernels = {"vpcdnn_run": (vpcdnn_run, data, nv, vpcdnn_work(n, mg, mg + 2 * n, pe)),
+               "grnn_run": (grnn_run, data, N, grnn_work(n, N)),
+               "wnet_run": (wnet_run, wdata, N, wnet_work(N))}
+    for name, (kernel, d, nv, work) in kernels.items():
+        buf = np.zeros(buffer_size(n, m, pe, nv, work))
         rec = np.zeros((3, R_STATE + nv))
         t0 = time.perf_counter()
         kernel(d, ints, buf, buf[:0], rec, ctl)

@@ -17,10 +17,11 @@ The kernels (:func:`~.vpcdnn.vpcdnn_run`, :func:`~.gradient.grnn_run`,
     ``G`` with finite ``h`` and the variables with a finite upper / lower bound, i.e.
     the rows of ``Gt = [G; I; -I]`` kept by §7.1.
 ``buf``
-    ``[x (n) | y (p) | z (m) | z_box (n) | p (nv) | best p (nv) | scalars]``: the
-    returned point in qpsolvers' signs, then the network state carried from one chunk
-    to the next. One buffer, so that a solve allocates once (uninitialized: the kernels
-    write everything they read).
+    ``[x (n) | y (p) | z (m) | z_box (n) | p (nv) | best p (nv) | scalars | work]``: the
+    returned point in qpsolvers' signs, the network state carried from one chunk to the
+    next, and the kernel's scratch (its ``*_work`` size; :func:`buffer_size`). One
+    buffer, so that a solve allocates at most once (uninitialized: the kernels write
+    everything they read); the compiled step keeps one for good and allocates nothing.
 ``warm``
     The warm start ``[x | y | z | z_box]`` in the layout of the head of ``buf`` (for
     example the ``buf`` of the previous solve), read when ``k0 == 0``; non-finite
@@ -89,6 +90,11 @@ THETA = 0.1
 #: full-horizon figure 8 (9.2 to 5.3 network steps per QP against 2.3), no threshold
 #: lost 1 of 200 zero warm starts to max_iter.
 FLOOR_NEAR = 10.0
+#: The networks' screen (§7.8) certifies by itself below this fraction of ``tol`` times
+#: the check's smallest scale (``kkt.smallest_scale``): the margin covers the rounding
+#: between the screen's arithmetic and the check's; between it and ``tol`` the check
+#: confirms. (A check costs ~0.4 us of a 2-us warm-started solve.)
+SURE_MARGIN = 0.5
 #: Armijo constant and number of halvings of the optional backtracking on ||Phi||.
 ARMIJO = 1e-4
 MAX_HALVINGS = 30
@@ -105,6 +111,11 @@ OPTIONS = {"cache": True, "nogil": True, "error_model": "numpy"}
 def out_size(n: int, m: int, p: int) -> int:
     """Length of the ``[x | y | z | z_box]`` head of ``buf``."""
     return 2 * n + m + p
+
+
+def buffer_size(n: int, m: int, p: int, nv: int, work: int) -> int:
+    """Length of ``buf`` for a network of ``nv`` state entries and ``work`` scratch."""
+    return out_size(n, m, p) + 2 * nv + N_SCALARS + work
 
 
 # --------------------------------------------------------------------------- layouts
@@ -184,6 +195,19 @@ def state_views(buf, n, m, pe, nv):  # pragma: no cover - compiled
     no = 2 * n + m + pe
     return (buf[:no], buf[no:no + nv], buf[no + nv:no + 2 * nv],
             buf[no + 2 * nv:no + 2 * nv + N_SCALARS])
+
+
+@njit(**OPTIONS)
+def scratch(buf, n, m, pe, nv, size):  # pragma: no cover - compiled
+    """The kernel's ``size`` entries of scratch: the tail of ``buf`` when the caller made
+    room for it (:func:`buffer_size`), else a fresh array. From ``buf`` it costs nothing;
+    a fresh one costs an allocation, and numba then counts references to it at every
+    view and call (atomic operations): about 0.4 us of a 2-us solve, measured.
+    """
+    o = 2 * n + m + pe + 2 * nv + N_SCALARS
+    if buf.shape[0] >= o + size:
+        return buf[o:o + size]
+    return np.empty(size)
 
 
 @njit(**OPTIONS)

@@ -7,8 +7,6 @@ from __future__ import annotations
 
 import math
 
-import numpy as np
-
 from ... import kkt
 from ...jit import njit, refresh_stale_caches
 from ...kkt import certifies, dense_kkt
@@ -40,6 +38,7 @@ from .core import (
     init_scalars,
     norms,
     record,
+    scratch,
     settle,
     state_views,
     unpack_rows,
@@ -153,6 +152,12 @@ def _gr_unpack(z, F, n, m, pe, lb, ub, gidx, out):  # pragma: no cover - compile
 
 
 @njit(**OPTIONS)
+def grnn_work(n, nv):  # pragma: no cover - compiled
+    """Scratch entries :func:`grnn_run` needs."""
+    return 3 * nv + n
+
+
+@njit(**OPTIONS)
 def grnn_run(data, ints, buf, warm, rec, ctl):
     # pragma: no cover - compiled
     """Projected primal-dual gradient network (§8.1) from step ``k0`` to ``k1``.
@@ -172,7 +177,7 @@ def grnn_run(data, ints, buf, warm, rec, ctl):
     recording = rec.shape[0] > 0
     kbase = k0 if k0 == 0 else k0 + 1
     xo, yo, zo, zbo = out[:n], out[n:n + pe], out[n + pe:n + pe + m], out[n + pe + m:]
-    work = np.empty(3 * nv + n)
+    work = scratch(buf, n, m, pe, nv, grnn_work(n, nv))
     F, zbar, znew, Pd = work[:nv], work[nv:2 * nv], work[2 * nv:3 * nv], work[3 * nv:]
     k = k0
     if k0 == 0:
@@ -238,6 +243,12 @@ def _matvec(Mat, v, out, shift, scale):  # pragma: no cover - compiled
 
 
 @njit(**OPTIONS)
+def wnet_work(nv):  # pragma: no cover - compiled
+    """Scratch entries :func:`wnet_run` needs."""
+    return 4 * nv
+
+
+@njit(**OPTIONS)
 def wnet_run(data, ints, buf, warm, rec, ctl):
     # pragma: no cover - compiled
     """The paper's networks on ``W p = l`` from step ``k0`` to at most ``k1``.
@@ -264,7 +275,7 @@ def wnet_run(data, ints, buf, warm, rec, ctl):
     recording = rec.shape[0] > 0
     kbase = k0 if k0 == 0 else k0 + 1
     xo, yo, zo, zbo = out[:n], out[n:n + pe], out[n + pe:n + pe + m], out[n + pe + m:]
-    work = np.empty(4 * N)
+    work = scratch(buf, n, m, pe, N, wnet_work(N))
     e, c, dp, pt = work[:N], work[N:2 * N], work[2 * N:3 * N], work[3 * N:]
     noshift = work[:0]
     k = k0

@@ -8,11 +8,9 @@ from __future__ import annotations
 
 import math
 
-import numpy as np
-
 from ... import kkt
 from ...jit import njit, refresh_stale_caches
-from ...kkt import certifies, dense_kkt
+from ...kkt import certifies, dense_kkt, smallest_scale
 from . import core
 from .core import (
     ACT_LINEAR,
@@ -42,6 +40,7 @@ from .core import (
     S_RESMOOTHED,
     S_TAU,
     STALLED,
+    SURE_MARGIN,
     THETA,
     activate,
     copy_into,
@@ -53,6 +52,7 @@ from .core import (
     init_scalars,
     lu_solve,
     norms,
+    scratch,
     settle,
     state_views,
     unpack_rows,
@@ -229,6 +229,13 @@ def _vp_direction(P, GT, A, uidx, lidx, F, iDa, Db, scale, M, rhs, dp, wv, ry, t
 
 
 @njit(**OPTIONS)
+def vpcdnn_work(n, mg, mt, pe):  # pragma: no cover - compiled
+    """Scratch entries :func:`vpcdnn_run` needs (``mt = mg + nu + nl`` rows of ``Gt``)."""
+    nv, nk = n + mt + pe, n + pe
+    return 6 * nv + 6 * mt + 3 * mg + 3 * n + nk * (nk + 1)
+
+
+@njit(**OPTIONS)
 def vpcdnn_run(data, ints, buf, warm, rec, ctl):
     # pragma: no cover - compiled
     """Corrected VPCDNN (§7) from step ``k0`` to at most ``k1`` (arguments: :mod:`.core`).
@@ -247,13 +254,15 @@ def vpcdnn_run(data, ints, buf, warm, rec, ctl):
     nv = n + mt + pe
     out, p, pbest, sc = state_views(buf, n, m, pe, nv)
     tol, hstep, mu = par[P_TOL], par[P_H], par[P_MU]
+    # Below this the screen alone decides (§7.8): it is under every scale of the check.
+    sure = SURE_MARGIN * tol * smallest_scale(P, q, G, h, A, b, lb, ub)
     gcode, act = int(par[P_GAIN]), int(par[P_ACT])
     backtrack, adaptive, keep = par[P_BACKTRACK] != 0.0, par[P_ADAPTIVE] != 0.0, par[P_BEST]
     recording = rec.shape[0] > 0
     kbase = k0 if k0 == 0 else k0 + 1
     xo, yo, zo, zbo = out[:n], out[n:n + pe], out[n + pe:n + pe + m], out[n + pe + m:]
     nk = n + pe
-    work = np.empty(6 * nv + 6 * mt + 3 * mg + 3 * n + nk * (nk + 1))
+    work = scratch(buf, n, m, pe, nv, vpcdnn_work(n, mg, mt, pe))
     e, e2, F, dp, pt, p0 = (work[:nv], work[nv:2 * nv], work[2 * nv:3 * nv],
                             work[3 * nv:4 * nv], work[4 * nv:5 * nv], work[5 * nv:6 * nv])
     o = 6 * nv
@@ -349,7 +358,16 @@ def vpcdnn_run(data, ints, buf, warm, rec, ctl):
         Pd, Pd2 = Pd2, Pd
         err, emax = norms(e)
         if stepping or fresh:
-            if adaptive:  # smoothing continuation, at the point just reached
+            pri, du, gap, sg = _vp_inline(q, hk, b, lb, ub, uidx, lidx, p, e, s, Pd, zb)
+            met = pri <= sure and du <= sure and gap <= sure and sg <= sure  # NaN: False
+            if recording or (not met and max(pri, du, gap, sg) <= tol):  # confirm
+                unpack_rows(p, n, m, pe, gidx, uidx, lidx, out)
+                pri, du, gap, sg, _, s_pri, s_du, s_gap, s_sg = dense_kkt(
+                    P, q, G, h, A, b, lb, ub, xo, yo, zo, zbo)
+                met = certifies(pri, du, gap, sg, s_pri, s_du, s_gap, s_sg, tol)
+            if adaptive and (recording or not met):
+                # The smoothing continuation, at the point just reached (a converged run
+                # skips it: our residuals do not depend on mu, so they come first).
                 cand = THETA * emax * emax
                 if restarted:  # the continuation's start, as set at the stall
                     new = mu_k
@@ -371,13 +389,6 @@ def vpcdnn_run(data, ints, buf, warm, rec, ctl):
                     mu_k = new
                     _fb_rows(p[n:n + mt], s, mu_k, e[n:n + mt], iDa, Db)
                     err = norms(e)[0]
-            pri, du, gap, sg = _vp_inline(q, hk, b, lb, ub, uidx, lidx, p, e, s, Pd, zb)
-            met = False
-            if recording or max(pri, du, gap, sg) <= tol:  # the screen passed: confirm
-                unpack_rows(p, n, m, pe, gidx, uidx, lidx, out)
-                pri, du, gap, sg, _, s_pri, s_du, s_gap, s_sg = dense_kkt(
-                    P, q, G, h, A, b, lb, ub, xo, yo, zo, zbo)
-                met = certifies(pri, du, gap, sg, s_pri, s_du, s_gap, s_sg, tol)
             code = settle(rec, k - kbase, sc, pbest, p, k, tau, err, pri, du, gap, sg, met)
         if code != RUNNING or k >= k1:
             break
