@@ -175,6 +175,23 @@ if HAVE_NUMBA:
     guard_caches(globals())
 
     @intrinsic
+    def prefetch(typingctx, address):  # pragma: no cover - compiled
+        """Ask the CPU to bring the cache line at ``address`` in (LLVM's ``prefetch``: a
+        hint for reading, kept in every cache level; it never faults)."""
+        sig = types.void(types.intp)
+
+        def codegen(context, builder, signature, args):
+            fnty = ir.FunctionType(ir.VoidType(), [_I8P, _I32, _I32, _I32])
+            module = builder.module
+            fn = module.globals.get("llvm.prefetch.p0") or ir.Function(
+                module, fnty, name="llvm.prefetch.p0")
+            builder.call(fn, [builder.inttoptr(args[0], _I8P), ir.Constant(_I32, 0),
+                              ir.Constant(_I32, 3), ir.Constant(_I32, 1)])
+            return context.get_dummy_value()
+
+        return sig, codegen
+
+    @intrinsic
     def load_int32(typingctx, address):  # pragma: no cover - compiled
         """The ``int`` at ``address``."""
         sig = types.int32(types.intp)

@@ -158,6 +158,7 @@ class ControllerBatch:
         # says that step is its current one (nmpc_vpc.step.compiled.ready).
         self._steps: list[CompiledStep | None] = [None] * B
         self._ctxs = np.zeros(B, dtype=np.int64)
+        self._regions = np.zeros((B, 2), dtype=np.int64)  # each step's, flat (batched.py)
         self._rec_len = self.nu
         self._any_compiled = False
         for b in range(B):
@@ -251,7 +252,8 @@ class ControllerBatch:
         T = self._times(t)
         records = np.zeros((len(self), self._rec_len))
         if self._any_compiled:
-            codes, step_time = run_batch(self._ctxs, X, T, records, self.threads)
+            codes, step_time = run_batch(self._ctxs, self._regions, X, T, records,
+                                         self.threads)
         else:
             codes, step_time = np.full(len(self), STEP_NOT_READY), np.zeros(len(self))
         steps = list(self._steps)  # the steps that wrote the records
@@ -300,6 +302,13 @@ class ControllerBatch:
             return
         self._steps[b] = cs  # keeps its context alive while the batch points at it
         self._ctxs[b] = cs.ctx.ctypes.data
+        flat = cs.regions.ravel()
+        if flat.size > self._regions.shape[1]:  # room for a pair of zeros after the row
+            wider = np.zeros((len(self), flat.size + 2), dtype=np.int64)
+            wider[:, :self._regions.shape[1]] = self._regions
+            self._regions = wider
+        self._regions[b] = 0
+        self._regions[b, :flat.size] = flat
         self._rec_len = max(self._rec_len, cs.record_length)
         self._any_compiled = True
 

@@ -79,6 +79,23 @@ def test_batch_equals_each_controller_alone(solver):
     assert batched[1:].all()  # then every step runs in the batch kernel
 
 
+@pytest.mark.parametrize("solver", ["daqp", "vpcdnn"])
+def test_the_prefetched_regions_are_the_steps_arrays(solver):
+    """What the batch prefetches for a controller: its context, memory, build buffers and
+    the stage's arrays, each whole; and a prefetch of any address is harmless."""
+    from nmpc_vpc.step.batched import prefetch_regions
+
+    ctrl = _make(solver)
+    ctrl.step(np.asarray(SC.x0, float), 0.0)
+    cs = ctrl.kernel_step
+    regions = {(int(a), int(size)) for a, size in cs.regions}
+    for a in (cs.ctx, cs.memory.array, *cs.condensed.outputs, *cs.stage.arrays()):
+        assert (a.ctypes.data, a.nbytes) in regions
+    assert (cs.regions[:, 1] > 0).all()
+    prefetch_regions(np.array([0, 4096, 1 << 47, 256, 8, 64, 0, 0, 1, 1 << 20],
+                              dtype=np.int64))  # nowhere, unmapped: no fault; ends at 0, 0
+
+
 def test_threads_do_not_change_results():
     B = 6
     one = nv.ControllerBatch([_make("vpcdnn") for _ in range(B)], threads=1)

@@ -422,6 +422,14 @@ class CompiledStep:
         self.id = next(_IDS)
         ctx[CTX_ID], ctx[CTX_REC_LEN] = self.id, self._rec_len
         self.ctx = ctx
+        b = self._build
+        #: ``(address, bytes)`` of every array the kernel reads or writes at a step but
+        #: the record (a batch prefetches the next controller's: :mod:`.batched`).
+        self.regions = np.array(
+            [(_addr(a), a.nbytes) for a in (
+                ctx, b.args, b.results, b.iw, b.w, *c.inputs, *c.outputs, c.lb, c.ub,
+                memory.array, self._warm, self._params, self._timespec,
+                *self.stage.arrays()) if a.nbytes], dtype=np.int64)
 
     def _first_warm_start(self, n_held: int) -> WarmStart | None:
         mem = self.memory

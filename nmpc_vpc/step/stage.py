@@ -98,6 +98,11 @@ class Stage(abc.ABC):
     @abc.abstractmethod
     def __init__(self, options: SolverOptions, qp: QP, warm: WarmStart | None) -> None: ...
 
+    def arrays(self) -> tuple[np.ndarray, ...]:
+        """The arrays the callbacks read and write at every step, besides the QP's (a
+        batch prefetches them for the next controller: :mod:`.batched`)."""
+        return (self.context,)
+
     @abc.abstractmethod
     def claim(self, raw: int, iterations: int, update_failed: bool) -> tuple[Status, str]:
         """The solver's claim and raw status text for a record's raw code."""

@@ -104,6 +104,12 @@ class DAQPStage(Stage):
         if ws.ms != n:  # pragma: no cover - the built QP always has bounds
             raise SetupFailed("DAQP's compiled stage needs the decision's bounds")
 
+    def arrays(self) -> tuple[np.ndarray, ...]:
+        # DAQP's own workspace is C memory of its allocation: not listed.
+        ws = self.backend.workspace
+        return (self.context, ws.handle, ws.x, ws.lam, self.backend.bupper,
+                self.backend.blower)
+
     def claim(self, raw: int, iterations: int, update_failed: bool) -> tuple[Status, str]:
         claim, text = exitflag_claim(raw)
         return claim, f"update {text}" if update_failed else text

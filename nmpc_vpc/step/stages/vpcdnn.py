@@ -11,7 +11,7 @@ import numpy as np
 from numba import carray
 
 from ... import _native, kkt
-from ..._native import f64_array, i64_array
+from ..._native import f64_array, f64_array2, i64_array
 from ...jit import cached_cfunc
 from ...qp import QP
 from ...solvers import SolverOptions, Status, WarmStart
@@ -29,9 +29,10 @@ from ..stage import (
     address,
 )
 
-# The stage's context: the packed problem, its index array, the network's state buffer
-# (lengths after each), the step cap; where the built QP is; its sizes.
-(NS_DATA, NS_DATA_LEN, NS_INTS, NS_INTS_LEN, NS_BUF, NS_BUF_LEN, NS_MAX_ITER, NS_P, NS_Q,
+# The stage's context: the packed problem, its index array, the network's buffer (state
+# and scratch; lengths after each), the kernel's ``ctl`` (one run of at most max_iter
+# steps); where the built QP is; its sizes. Nothing is allocated per solve.
+(NS_DATA, NS_DATA_LEN, NS_INTS, NS_INTS_LEN, NS_BUF, NS_BUF_LEN, NS_CTL, NS_P, NS_Q,
  NS_G, NS_H, NS_LB, NS_UB, NS_N, NS_M) = range(15)
 NS_LEN = 15
 
@@ -63,13 +64,12 @@ def vpcdnn_solve(context, warm, warm_given, out, report):  # pragma: no cover - 
     c = carray(context, (NS_LEN,))
     rep = carray(report, (STAGE_REPORT_LEN,))
     n, m = c[NS_N], c[NS_M]
-    ctl = np.zeros(3, dtype=np.int64)
-    ctl[1], ctl[2] = c[NS_MAX_ITER], 1
     buf = f64_array(c[NS_BUF], c[NS_BUF_LEN])
     start = carray(warm, (2 * n + m,)) if warm_given else buf[:0]
     steps, code = vpcdnn_kernel.vpcdnn_run(f64_array(c[NS_DATA], c[NS_DATA_LEN]),
                                            i64_array(c[NS_INTS], c[NS_INTS_LEN]), buf, start,
-                                           np.zeros((0, 1)), ctl)
+                                           f64_array2(c[NS_BUF], 0, 1),  # no trace
+                                           i64_array(c[NS_CTL], 3))
     carray(out, (2 * n + m,))[:] = buf[:2 * n + m]  # buf = [x | z | z_box | state]
     rep[RS_RAW], rep[RS_QP_ITER], rep[RS_FOUND], rep[RS_WARM] = code, steps, 1, warm_given
     return 0
@@ -100,13 +100,18 @@ class VPCDNNStage(Stage):
             raise SetupFailed("vpcdnn's compiled step needs every row bound finite")
         self.backend = backend  # owns the packed problem
         self._buf = np.empty(backend.buf_size)
+        self._ctl = np.array([0, backend.max_iter, 1], dtype=np.int64)
         n, m = qp.n, qp.m_ineq
         empty = self._empty = np.zeros(1)  # a valid address for absent rows
         self.context = np.array([
             address(backend.data), backend.data.size, address(pk.ints), pk.ints.size,
-            address(self._buf), self._buf.size, backend.max_iter, address(qp.P),
+            address(self._buf), self._buf.size, address(self._ctl), address(qp.P),
             address(qp.q), address(qp.G if m else empty), address(qp.h if m else empty),
             address(qp.lb), address(qp.ub), n, m], dtype=np.int64)
+
+    def arrays(self) -> tuple[np.ndarray, ...]:
+        return (self.context, self.backend.data, self.backend.packed.ints, self._buf,
+                self._ctl)
 
     def claim(self, raw: int, iterations: int, update_failed: bool) -> tuple[Status, str]:
         return self.backend.claim(raw, iterations, False)
