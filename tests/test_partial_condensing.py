@@ -272,3 +272,33 @@ def test_a_condensed_answer_keeps_the_solvers_time_limit_and_unfinished_claims()
                        condensed_horizon=h, solver_options={"time_limit": 1e-9})
         _, info = ctrl.step(x0, 0.0)
         assert info.result.status == "time_limit" and info.fallback is not None, h
+
+
+def test_an_answer_the_original_rejects_is_solved_again_at_its_scales():
+    """A condensed QP's answer that passed its own check and not the original's is solved
+    again at the tolerance the original's scales ask for (docs §12.8.2), and kept only if
+    the original's check then certifies it."""
+    import dataclasses
+
+    sc = nv.scenarios.cartpole_scenario(horizon=20)
+    ctrl = nv.NMPC(sc.problem, solver="daqp", condensed_horizon=2)
+    ctrl.step(np.array(sc.x0, float), 0.0)
+    step = ctrl.structured_step
+    qp = step.condensed()
+    condensed = step.solver.solve(qp)
+    original = step.original_result(condensed)
+    assert condensed.success and original.success
+    # As if the original's scales were a thousand times smaller: its check rejects.
+    small = original.residuals._replace(dual_scale=original.residuals.dual_scale * 1e-3)
+    rejected = dataclasses.replace(original, residuals=small,
+                                   status=nv.Status.SOLVED_INACCURATE)
+    again = step.refined(qp, condensed, rejected)
+    assert again.success and "solved again at tol" in again.info["refined"]
+    assert again.tol == ctrl.solver.options.tol  # judged at the controller's tol
+    assert again.iterations >= rejected.iterations and again.solve_time > rejected.solve_time
+    # Nothing to gain where the original's scales are all the larger: kept as it was.
+    r = original.residuals
+    larger = dataclasses.replace(rejected, residuals=r._replace(
+        primal_scale=r.primal_scale * 1e3, dual_scale=r.dual_scale * 1e3,
+        gap_scale=r.gap_scale * 1e3, sign_scale=r.sign_scale * 1e3))
+    assert step.refined(qp, condensed, larger) is larger

@@ -558,18 +558,19 @@ def _directions(C, D, act, sig, dx, du, dsv, gs, hs, gv_step, d, N):  # pragma: 
 @njit(cache=True, nogil=True)
 def _ipm_steps(act, t, lam, rp, ec, d, dt, dl):  # pragma: no cover - compiled
     """The slots' ``dt`` and ``dlam`` of an interior-point step; returns the largest step
-    length in ``(0, 1]`` that keeps every ``t`` and ``lam`` nonnegative."""
-    alpha = 1.0
+    lengths in ``(0, 1]`` that keep every ``t`` (the primal step's) and every ``lam`` (the
+    dual step's) nonnegative: the two take their own lengths (§12.2)."""
+    a_p = a_d = 1.0
     for j in range(t.shape[0]):
         if act[j] == 0.0:
             continue
         dt[j] = -rp[j] - d[j]
         dl[j] = -lam[j] - (ec[j] + lam[j] * dt[j]) / t[j]
         if dt[j] < 0.0:
-            alpha = min(alpha, -t[j] / dt[j])
+            a_p = min(a_p, -t[j] / dt[j])
         if dl[j] < 0.0:
-            alpha = min(alpha, -lam[j] / dl[j])
-    return alpha
+            a_d = min(a_d, -lam[j] / dl[j])
+    return a_p, a_d
 
 
 @njit(cache=True, nogil=True)
@@ -620,8 +621,8 @@ def newton_lq_step(A, B, Q, S, R, C, D, Zs, zs, ws, fix0, N):  # pragma: no cove
 
 
 @njit(cache=True, nogil=True)
-def _move(ws, alpha, N):  # pragma: no cover - compiled
-    """``v += alpha dv`` and ``y += alpha (y_new - y)``."""
+def _move(ws, alpha, alpha_y, N):  # pragma: no cover - compiled
+    """``v += alpha dv`` and ``y += alpha_y (y_new - y)``."""
     for k in range(N + 1):
         for i in range(NX):
             ws.x[k, i] += alpha * ws.dx[k, i]
@@ -632,7 +633,7 @@ def _move(ws, alpha, N):  # pragma: no cover - compiled
         for i in range(NU):
             ws.u[k, i] += alpha * ws.du[k, i]
         for i in range(NX):
-            ws.y[k, i] += alpha * (ws.ynew[k, i] - ws.y[k, i])
+            ws.y[k, i] += alpha_y * (ws.ynew[k, i] - ws.y[k, i])
 
 
 @njit(cache=True, nogil=True)
@@ -681,12 +682,12 @@ def solve_ipm(A, B, b, Q, S, R, q, r, lbx, ubx, lbu, ubu, C, D, lg, ug, soft, Zs
         if feasible and mu * m <= NEAR_GAP * tol:
             # Feasible, the gap small but above the absolute test: our check, which
             # judges the answer, measures the gap relative to its scale (§4.4) and often
-            # passes it here, two iterations before the test above on long horizons. With
-            # the absolute test's margin (a tenth of tol): a QP that stands for another
-            # (a partially condensed one, §12.8.2) is judged on that other.
+            # passes it here, two iterations before the test above on long horizons. (A
+            # QP that stands for another, partially condensed, is judged on that other and
+            # solved again if that fails: §12.8.2.)
             res = checked_point(A, B, b, Q, S, R, q, r, lbx, ubx, lbu, ubu, C, D, lg, ug,
                                 soft, Zs, zs, ws, xi, ui, sli, sui, v, y, z, zb)
-            if _certified(res, 0.1 * tol):
+            if _certified(res, tol):
                 for i in range(9):
                     kkt[i] = res[i]
                 return SOLVED, it, mu
@@ -703,12 +704,12 @@ def solve_ipm(A, B, b, Q, S, R, q, r, lbx, ubx, lbu, ubu, C, D, lg, ug, soft, Zs
                 return NOT_CONVEX, it, mu
             code = STALLED
             break
-        alpha = _ipm_steps(act, t, lam, rp, ec, ws.d, ws.dt, ws.dl)
+        a_p, a_d = _ipm_steps(act, t, lam, rp, ec, ws.d, ws.dt, ws.dl)
         if m > 0:
             mu_aff = 0.0
             for j in range(M):
                 if act[j] > 0.0:
-                    mu_aff += (lam[j] + alpha * ws.dl[j]) * (t[j] + alpha * ws.dt[j])
+                    mu_aff += (lam[j] + a_d * ws.dl[j]) * (t[j] + a_p * ws.dt[j])
             mu_aff /= m
             sigma = min((mu_aff / mu) ** 3, 1.0) if mu > 0.0 else 0.0
             # corrector: Mehrotra's second-order term and the centring target
@@ -716,13 +717,13 @@ def solve_ipm(A, B, b, Q, S, R, q, r, lbx, ubx, lbu, ubu, C, D, lg, ug, soft, Zs
                 ec[j] = ws.dl[j] * ws.dt[j] - sigma * mu if act[j] > 0.0 else 0.0
                 ws.w[j] = (lam[j] * rp[j] - ec[j]) / t[j]
             newton_solve(A, B, C, D, Zs, zs, ws, fix0, N)
-            alpha = min(1.0, STEP_FRACTION * _ipm_steps(act, t, lam, rp, ec, ws.d, ws.dt,
-                                                         ws.dl))
-        _move(ws, alpha, N)
+            a_p, a_d = _ipm_steps(act, t, lam, rp, ec, ws.d, ws.dt, ws.dl)
+            a_p, a_d = min(1.0, STEP_FRACTION * a_p), min(1.0, STEP_FRACTION * a_d)
+        _move(ws, a_p, a_d, N)
         for j in range(M):
             if act[j] > 0.0:
-                t[j] += alpha * ws.dt[j]
-                lam[j] += alpha * ws.dl[j]
+                t[j] += a_p * ws.dt[j]
+                lam[j] += a_d * ws.dl[j]
     res = checked_point(A, B, b, Q, S, R, q, r, lbx, ubx, lbu, ubu, C, D, lg, ug, soft, Zs, zs,
                         ws, xi, ui, sli, sui, v, y, z, zb)
     for i in range(9):
@@ -931,7 +932,7 @@ def solve_alm(A, B, b, Q, S, R, q, r, lbx, ubx, lbu, ubu, C, D, lg, ug, soft, Zs
         if e_max <= 1e-3 * tol:  # on the dynamics already: the line search is valid
             c1, c2 = _slope(ws.fx, ws.fu, Zs, zs, ws.sv, ws.dx, ws.du, ws.dsv, Q, S, R, soft, N)
             alpha = _line_search(c1, c2, act, rp, lam, ws.d, rho)
-        _move(ws, alpha, N)
+        _move(ws, alpha, alpha, N)
         # A full step (up to rounding), or one too small to move the point: the active set
         # it was computed for is the inner minimizer's (else the line search would crawl
         # at rounding level without ever updating the multipliers).

@@ -29,7 +29,7 @@ from ..models.base import wrap_angle
 from ..ocp_build import OcpBuild
 from ..ocp_qp import OcpQP
 from ..partial_condensing import PartialCondensing, hidden_by_condensing
-from ..solvers import QPResult, Solver
+from ..solvers import QPResult, Solver, backend_class
 from ..solvers.result import Status, classify, infeasible_result, not_finite_result
 from .core import commit, linearization_plan
 from .info import StepInfo
@@ -38,6 +38,11 @@ from .parameters import StageParameters
 from .policy import FallbackPolicy
 from .structured_compiled import CompiledStructuredStep, unsupported_reason
 
+#: A condensed QP solved again (:meth:`StructuredStep.refined`) gets ``tol`` times this
+#: fraction of the smallest ratio of the original's scales to its own (the margin covers
+#: the expansion's rounding), and never less than ``tol`` times REFINE_FLOOR.
+REFINE_MARGIN = 0.5
+REFINE_FLOOR = 1e-6
 
 class StructuredStep:
     """The structured step of one controller.
@@ -146,13 +151,44 @@ class StructuredStep:
             return self._refusal, None, None
         result = self.solver.solve(qp, same_horizon=same_horizon)
         if result.x is not None and self.condensing is not None:
-            result = self.original_result(result)
+            condensed = result
+            result = self.original_result(condensed)
+            if condensed.status == Status.SOLVED and result.status != Status.SOLVED:
+                result = self.refined(qp, condensed, result)
         if result.x is None:
             return result, None, None
         dx, du = self.qp.solution_from(result.x)
         return result, dx, du
 
-    def original_result(self, result: QPResult) -> QPResult:
+    def refined(self, qp: OcpQP, condensed: QPResult, original: QPResult) -> QPResult:
+        """Solve the condensed QP ``qp`` again, at the tolerance the original's scales
+        ask for, when its answer ``condensed`` passed its own check and not the
+        original's (``original``, §12.8.2): a long block of unstable dynamics makes the
+        condensed QP's scales larger than the original's, so that its check is the
+        looser. The new answer is kept if the original's check certifies it."""
+        tol = self.solver.options.tol
+        c, o = condensed.residuals, original.residuals
+        ratio = min(o.primal_scale / c.primal_scale, o.dual_scale / c.dual_scale,
+                    o.gap_scale / c.gap_scale, o.sign_scale / c.sign_scale)
+        tighter = tol * max(REFINE_FLOOR, min(1.0, REFINE_MARGIN * ratio))
+        if tighter >= tol:  # the original's scales are the larger: no tighter answer
+            return original
+        solver = Solver(self.solver.name, backend_class(self.solver.name),
+                        dataclasses.replace(self.solver.options, tol=tighter))
+        again = solver.solve(qp)
+        if again.x is None:
+            return original
+        better = self.original_result(again, tol)
+        if better.status != Status.SOLVED:
+            return original
+        info = {**better.info, "refined": f"solved again at tol = {tighter:.1e}: the "
+                "condensed QP's first answer did not pass the original's check"}
+        iterations = max(original.iterations, 0) + max(better.iterations, 0)
+        return dataclasses.replace(better, tol=tol, iterations=iterations,
+                                   solve_time=original.solve_time + better.solve_time,
+                                   info=info)
+
+    def original_result(self, result: QPResult, tol: float | None = None) -> QPResult:
         """The condensed QP's ``result`` as an answer of :attr:`qp` (§12.8.2): its point
         and multipliers expanded to every stage, judged by our check of :attr:`qp` at its
         own scales (a long block of unstable dynamics can make the condensed QP's scales
@@ -166,7 +202,7 @@ class StructuredStep:
         # checked after the fact stays, and an unfinished solve (max_iter) is not promoted
         # on the original's check alone, whose scales can be loose (OSQP's max_iter point
         # on the fully condensed cart-pole passed it 1.9 away from the minimizer).
-        status = classify(result.status, residuals, result.tol) \
+        status = classify(result.status, residuals, result.tol if tol is None else tol) \
             if result.status in (Status.SOLVED, Status.SOLVED_INACCURATE) else result.status
         info = {**result.info, "condensed_residuals": result.residuals,
                 "condensed_horizon": self.condensing.horizon}
