@@ -232,6 +232,7 @@ def test_an_answer_is_judged_on_the_original_qp_not_the_condensed_one():
         elif r.info.get("condensed_residuals") is not None and \
                 r.info["condensed_residuals"].meets(r.tol):
             refused += 1  # the condensed check passed it; ours of the original did not
+            assert "not certified by the original's check either" in r.info["refined"]
         x = plant(x, u)
     assert solved and refused, (solved, refused)
 

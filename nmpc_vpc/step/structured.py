@@ -18,6 +18,7 @@ expanded back to every stage.
 from __future__ import annotations
 
 import dataclasses
+import math
 from time import perf_counter
 
 import casadi as ca
@@ -43,6 +44,7 @@ from .structured_compiled import CompiledStructuredStep, unsupported_reason
 #: the expansion's rounding), and never less than ``tol`` times REFINE_FLOOR.
 REFINE_MARGIN = 0.5
 REFINE_FLOOR = 1e-6
+
 
 class StructuredStep:
     """The structured step of one controller.
@@ -168,19 +170,20 @@ class StructuredStep:
         looser. The new answer is kept if the original's check certifies it."""
         tol = self.solver.options.tol
         c, o = condensed.residuals, original.residuals
-        ratio = min(o.primal_scale / c.primal_scale, o.dual_scale / c.dual_scale,
-                    o.gap_scale / c.gap_scale, o.sign_scale / c.sign_scale)
+        ratio = min(mine / theirs if theirs > 0.0 else math.inf for mine, theirs in (
+            (o.primal_scale, c.primal_scale), (o.dual_scale, c.dual_scale),
+            (o.gap_scale, c.gap_scale), (o.sign_scale, c.sign_scale)))
         tighter = tol * max(REFINE_FLOOR, min(1.0, REFINE_MARGIN * ratio))
         if tighter >= tol:  # the original's scales are the larger: no tighter answer
             return original
         solver = Solver(self.solver.name, backend_class(self.solver.name),
                         dataclasses.replace(self.solver.options, tol=tighter))
         again = solver.solve(qp)
-        if again.x is None:
-            return original
-        better = self.original_result(again, tol)
+        better = self.original_result(again, tol) if again.x is not None else again
         if better.status != Status.SOLVED:
-            return original
+            note = (f"solved again at tol = {tighter:.1e}: {again.status.value}, not "
+                    "certified by the original's check either; the first answer kept")
+            return dataclasses.replace(original, info={**original.info, "refined": note})
         info = {**better.info, "refined": f"solved again at tol = {tighter:.1e}: the "
                 "condensed QP's first answer did not pass the original's check"}
         iterations = max(original.iterations, 0) + max(better.iterations, 0)
