@@ -181,10 +181,10 @@ if HAVE_NUMBA:
         sig = types.void(types.intp)
 
         def codegen(context, builder, signature, args):
+            # Named by llvmlite for the pointer type, as numba names its own memset: the
+            # LLVM of each llvmlite reads that name (typed and opaque pointers alike).
             fnty = ir.FunctionType(ir.VoidType(), [_I8P, _I32, _I32, _I32])
-            module = builder.module
-            fn = module.globals.get("llvm.prefetch.p0") or ir.Function(
-                module, fnty, name="llvm.prefetch.p0")
+            fn = builder.module.declare_intrinsic("llvm.prefetch", [_I8P], fnty)
             builder.call(fn, [builder.inttoptr(args[0], _I8P), ir.Constant(_I32, 0),
                               ir.Constant(_I32, 3), ir.Constant(_I32, 1)])
             return context.get_dummy_value()
