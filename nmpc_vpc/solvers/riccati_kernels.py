@@ -27,8 +27,8 @@ from ..kkt import certifies
 from ..ocp_kkt import ocp_kkt_flat
 from .riccati_workspace import Workspace, slot_offsets, workspace
 
-__all__ = ["Workspace", "checked_point", "flat_solution", "qp_solve", "slot_offsets", "solve",
-           "solve_alm", "solve_ipm", "workspace"]
+__all__ = ["Workspace", "certified", "checked_point", "flat_solution", "qp_solve",
+           "slot_offsets", "solve", "solve_alm", "solve_ipm", "workspace"]
 
 #: Return codes of the solvers.
 SOLVED, MAX_ITER, NOT_CONVEX, NOT_FINITE, WRONG_SIZES, STALLED, REFUTED, HANDED_OVER = range(8)
@@ -687,7 +687,7 @@ def solve_ipm(A, B, b, Q, S, R, q, r, lbx, ubx, lbu, ubu, C, D, lg, ug, soft, Zs
             # solved again if that fails: §12.8.2.)
             res = checked_point(A, B, b, Q, S, R, q, r, lbx, ubx, lbu, ubu, C, D, lg, ug,
                                 soft, Zs, zs, ws, xi, ui, sli, sui, v, y, z, zb)
-            if _certified(res, tol):
+            if certified(res, tol):
                 for i in range(9):
                     kkt[i] = res[i]
                 return SOLVED, it, mu
@@ -1002,7 +1002,7 @@ def checked_point(A, B, b, Q, S, R, q, r, lbx, ubx, lbu, ubu, C, D, lg, ug, soft
 
 
 @njit(cache=True, nogil=True)
-def _certified(res, tol):  # pragma: no cover - compiled
+def certified(res, tol):  # pragma: no cover - compiled
     """Whether :func:`checked_point`'s residuals certify the point at ``tol`` (§4.4)."""
     return certifies(res[0], res[1], res[2], res[3], res[5], res[6], res[7], res[8], tol)
 
@@ -1037,7 +1037,7 @@ def solve(A, B, b, Q, S, R, q, r, lbx, ubx, lbu, ubu, C, D, lg, ug, soft, Zs, zs
         # would not pass it goes to the IPM instead
         res = checked_point(A, B, b, Q, S, R, q, r, lbx, ubx, lbu, ubu, C, D, lg, ug, soft, Zs,
                             zs, ws, xi, ui, sli, sui, v, y, z, zb)
-        if _certified(res, tol):
+        if certified(res, tol):
             for i in range(9):
                 kkt[i] = res[i]
         else:

@@ -19,7 +19,6 @@ from __future__ import annotations
 import math
 
 from nmpc_vpc.jit import njit
-from nmpc_vpc.kkt import certifies
 from nmpc_vpc.solvers._neural_kernels.core import (
     ARMIJO,
     BLOWUP,
@@ -45,6 +44,7 @@ from nmpc_vpc.solvers.riccati_kernels import (  # @riccati
     NG,
     NU,
     NX,
+    certified,
     checked_point,
     cholesky,
     newton_lq_step,
@@ -298,8 +298,7 @@ def solve(A, B, b, Q, S, R, q, r, lbx, ubx, lbu, ubu, C, D, lg, ug, soft, Zs, zs
         if score <= tol:  # the screen passed: our check decides
             res = checked_point(A, B, b, Q, S, R, q, r, lbx, ubx, lbu, ubu, C, D, lg, ug,
                                 soft, Zs, zs, ws, xi, ui, sli, sui, v, y, z, zb)
-            if certifies(res[0], res[1], res[2], res[3], res[5], res[6], res[7], res[8],
-                         tol):
+            if certified(res, tol):
                 for i in range(9):
                     kkt[i] = res[i]
                 return SOLVED, k, mu_k
