@@ -130,6 +130,22 @@ def test_swapping_solvers_and_resetting_give_a_fresh_controllers_steps(solver):
         np.testing.assert_array_equal(ia.result.x, ib.result.x)
 
 
+def test_a_reset_forgets_the_alms_back_off():
+    """The first steps from rest hand the ALM's QPs to the IPM, which then takes the
+    next ones alone (§12.2); after a reset the steps are a fresh controller's."""
+    x0 = np.asarray(SC.x0, float)
+    ctrl = _make()
+    infos = [ctrl.step(x0, 0.1 * k)[1] for k in range(3)]
+    assert [i.result.info["method"] for i in infos] == ["alm+ipm", "alm+ipm", "ipm"]
+    ctrl.reset()
+    fresh = _make()
+    for k in range(4):
+        ua, ia = ctrl.step(x0 + 0.01 * k, 0.1 * k)
+        ub, ib = fresh.step(x0 + 0.01 * k, 0.1 * k)
+        np.testing.assert_array_equal(ua, ub)
+        assert ia.result.info == ib.result.info
+
+
 @pytest.mark.parametrize("solver", SOLVERS)
 def test_a_state_beyond_the_arithmetic_goes_to_the_policy_as_in_python(solver):
     """A finite state so large that the QP's data is not (1e155 squared): no answer from

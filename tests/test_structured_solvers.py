@@ -15,6 +15,7 @@ from test_ocp import random_ocp_qp
 
 import nmpc_vpc as nv
 from nmpc_vpc.errors import ModelError, SolverOptionError
+from nmpc_vpc.solvers import riccati_kernels as kern
 from nmpc_vpc.solvers.riccati import RiccatiBackend
 from nmpc_vpc.solvers.riccati_codegen import kernel_source, kernels_for, ocp_kkt_source
 
@@ -122,6 +123,58 @@ def test_the_alm_hands_a_hard_qp_to_the_ipm():
     assert res.info["method"] == "alm+ipm" and res.info["alm"].startswith("handed to the IPM")
     assert res.info["newton_steps"] < RiccatiBackend.ALM_STEPS  # before its budget ran out
     assert res.objective == pytest.approx(ref.objective, rel=1e-6)
+
+
+def _hard_qp():
+    """A QP whose start is far from its solution: the ALM hands it over (test above)."""
+    o = random_ocp_qp(np.random.default_rng(5), 8, NX, NU, NG)
+    o.lbu[:], o.ubu[:] = -0.05, 0.05
+    o.b[:] *= 20.0
+    o.lbx[1:], o.ubx[1:] = -np.inf, np.inf
+    o.lg[:], o.ug[:] = -np.inf, np.inf
+    return o
+
+
+def test_the_alm_backs_off_and_an_ipm_answer_whose_active_set_held_calls_it_back():
+    """From the second hand-over in a row the next QPs go to the IPM alone; once an IPM
+    answer to a skipped QP has the last one's active slots, the ALM takes the next QP,
+    before its back-off would have ended (§12.2). If it then fails all the same, that test
+    is not trusted again until the ALM succeeds: the back-off alone counts."""
+    hard, easy = _hard_qp(), _hard_qp()
+    easy.lbu[:], easy.ubu[:] = -1e3, 1e3  # no bound active: the ALM's at once
+    solver = nv.make_solver("riccati", tol=1e-9)
+    res = [solver.solve(qp, same_horizon=i > 0)
+           for i, qp in enumerate([hard, hard, hard, hard, hard, easy])]
+    # (the ALM hands the hard QP over whatever its multipliers: its start is far away)
+    # hand-over, hand-over (skip 1), skipped, hand-over (skip 2), skipped and called back
+    assert [r.info["method"] for r in res] == ["alm+ipm", "alm+ipm", "ipm", "alm+ipm",
+                                               "ipm", "alm"]
+    assert res[2].info["alm"].startswith("backed off") and "newton_steps" not in res[2].info
+    assert all(r.success for r in res)
+    for r in res[:5]:
+        assert r.objective == pytest.approx(res[0].objective, rel=1e-7)
+    again = [solver.solve(hard, same_horizon=True).info["method"] for _ in range(11)]
+    # as above, but the call fails: distrusted, four skipped (not called back at once)
+    assert again == ["alm+ipm", "alm+ipm", "ipm", "alm+ipm", "ipm", "alm+ipm",
+                     *["ipm"] * 4, "alm+ipm"]
+
+
+def test_the_alm_back_off_doubles_up_to_its_cap():
+    """With multipliers that always start at zero the ALM hands every QP over (and the
+    active-set test has nothing to compare); from the second hand-over in a row it skips
+    1, 2, 4, 8, 8, ... QPs (``ALM_BACKOFF_MAX``), and the IPM solves them."""
+    o = _hard_qp()
+    solver = nv.make_solver("riccati", tol=1e-9, dual_start="zero")
+    tried = []
+    for i in range(39):
+        res = solver.solve(o)
+        assert res.success
+        if res.info["method"] != "ipm":
+            tried.append(i)
+    assert kern.ALM_BACKOFF_MAX == 8
+    assert tried == [0, 1, 3, 6, 11, 20, 29, 38]
+    solver.reset()  # a fresh workspace: the ALM is tried again
+    assert solver.solve(o).info["method"] == "alm+ipm"
 
 
 @pytest.mark.parametrize("solver", STRUCTURED)

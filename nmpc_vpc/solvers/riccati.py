@@ -9,7 +9,10 @@ horizon (:func:`.riccati_kernels.solve`, compiled for the QP's sizes by
   bounds, the dynamics kept exact, its multipliers started from the last solve's shifted
   one stage (``dual_start``); one Newton LQ per control step where the active set
   holds. After :attr:`RiccatiBackend.ALM_STEPS` Newton steps without convergence the
-  interior-point method takes over (``info["method"] == "alm+ipm"``);
+  interior-point method takes over (``info["method"] == "alm+ipm"``); after two such
+  hand-overs in a row the ALM backs off: the next QPs go to the IPM alone
+  (``info["method"] == "ipm"``) for a while, or until one of its answers shows the active
+  set holding again (:func:`.riccati_kernels.solve`);
 - ``method="ipm"``: Mehrotra's predictor-corrector interior-point method alone.
 
 The answer is returned in :meth:`OcpQP.to_qp`'s layout and qpsolvers' sign conventions,
@@ -50,6 +53,9 @@ _CLAIMS = {kern.SOLVED: (Status.SOLVED, "solved"),
                               "first inner problem's step (the warm start's active set does "
                               "not hold)")}
 
+#: ``info["alm"]`` of a solve the ALM backed off from (:func:`.riccati_kernels.solve`).
+_BACKED_OFF = "backed off: it handed the last QPs it took over, so the IPM alone solves " \
+              "this one"
 
 #: The legal values of each option.
 METHODS = ("alm", "ipm")
@@ -166,9 +172,12 @@ def raw_solution(code: int, alm_code: int, newton: int, ipm_iters: int, rho: flo
                  z_box: np.ndarray) -> RawSolution:
     """The back-end's answer from what :func:`.riccati_kernels.solve` returned (the point's
     vectors ``x, y, z, z_box`` as it wrote them; ``alm``: whether the ALM ran)."""
+    skipped = alm and alm_code == kern.SKIPPED
     info: dict[str, Any] = {"method": "+".join(
-        m for m, ran in (("alm", alm), ("ipm", ipm_iters >= 0)) if ran)}
-    if alm:
+        m for m, ran in (("alm", alm and not skipped), ("ipm", ipm_iters >= 0)) if ran)}
+    if skipped:
+        info["alm"] = _BACKED_OFF
+    elif alm:
         info.update(newton_steps=int(newton), rho=float(rho))
         if ipm_iters >= 0:
             info["alm"] = _CLAIMS[int(alm_code)][1]

@@ -32,6 +32,8 @@ __all__ = ["Workspace", "certified", "checked_point", "flat_solution", "qp_solve
 
 #: Return codes of the solvers.
 SOLVED, MAX_ITER, NOT_CONVEX, NOT_FINITE, WRONG_SIZES, STALLED, REFUTED, HANDED_OVER = range(8)
+#: The ALM's code for a solve that did not run it (:func:`solve`'s back-off).
+SKIPPED = 8
 
 #: The sizes this copy of the kernels is compiled for: constants, so that every loop over
 #: a state, input or row has a bound known to the compiler (which unrolls and pipelines
@@ -50,6 +52,9 @@ RHO_MAX = 1e10
 #: The IPM runs our residual check on a feasible iterate whose complementarity sum is
 #: below this many times ``tol`` (and stops if it certifies); the absolute test is 0.1.
 NEAR_GAP = 1e3
+#: The most solves in a row :func:`solve` gives to the IPM alone after the ALM handed
+#: its QPs over (its back-off doubles from 1 up to this; §12.2).
+ALM_BACKOFF_MAX = 8
 
 
 @njit(cache=True, nogil=True)
@@ -748,6 +753,22 @@ def shift_multipliers(lam, N):  # pragma: no cover - compiled
 
 
 @njit(cache=True, nogil=True)
+def _active_set_held(ws, shift, compare, N):  # pragma: no cover - compiled
+    """Whether the IPM's answer in ``ws`` has the active slots (``lam > t``) of the last
+    IPM answer (shifted one stage if ``shift``; only if ``compare``); records them."""
+    pat = ws.alm[4:]
+    if shift:
+        shift_multipliers(pat, N)
+    held = compare
+    for j in range(pat.shape[0]):
+        on = 1.0 if ws.act[j] > 0.0 and ws.lam[j] > ws.t[j] else 0.0
+        if on != pat[j]:
+            held = False
+        pat[j] = on
+    return held
+
+
+@njit(cache=True, nogil=True)
 def _slope(fx, fu, Zs, zs, sv, dx, du, dsv, Q, S, R, soft, N):  # pragma: no cover - compiled
     """``(dv' grad f(v), dv' H dv)`` of the step: the smooth part of the line search."""
     c1 = c2 = 0.0
@@ -1018,14 +1039,27 @@ def solve(A, B, b, Q, S, R, q, r, lbx, ubx, lbu, ubu, C, D, lg, ug, soft, Zs, zs
     :meth:`OcpQP.check <nmpc_vpc.ocp_qp.OcpQP.check>`) into ``kkt`` (infinite residuals
     when no point was found).
 
+    The ALM backs off (§12.2): from the second solve in a row it handed over, it gives
+    the next ``1, 2, 4, ...`` solves (at most :data:`ALM_BACKOFF_MAX`) to the IPM alone;
+    a solve it ends itself starts the count again (running out of steps or a refuted
+    answer leave it as it is). An IPM answer to a skipped solve with the last IPM
+    answer's active slots (shifted if ``shift``, compared if ``warm``) ends the skipping,
+    unless the last time it did the ALM failed all the same (then not until the ALM
+    succeeds again). The state is ``ws.alm``: the solves left to skip, the hand-overs in
+    a row, whether the active-set test is distrusted, whether the coming ALM run is its
+    call, and the last IPM answer's active slots; zeros start afresh.
+
     Returns ``(code, ALM code, Newton steps, IPM iterations, rho, mu)`` (an ALM code of
-    -1: not run; an IPM count of -1: not needed).
+    -1: not asked for, :data:`SKIPPED`: backed off; an IPM count of -1: not needed).
     """
     N = A.shape[0]
     code, alm_code, newton, ipm_iters, mu = MAX_ITER, -1, 0, -1, 0.0
     for i in range(9):
         kkt[i] = math.inf if i < 4 else (math.nan if i == 4 else 1.0)
-    if alm_steps > 0:
+    if alm_steps > 0 and ws.alm[0] > 0.0:
+        ws.alm[0] -= 1.0
+        alm_code = SKIPPED
+    elif alm_steps > 0:
         if shift:
             shift_multipliers(ws.lam, N)
         alm_code, newton, rho = solve_alm(A, B, b, Q, S, R, q, r, lbx, ubx, lbu, ubu, C, D,
@@ -1042,10 +1076,23 @@ def solve(A, B, b, Q, S, R, q, r, lbx, ubx, lbu, ubu, C, D, lg, ug, soft, Zs, zs
                 kkt[i] = res[i]
         else:
             code = alm_code = REFUTED
+    back = ws.alm  # [to skip, hand-overs in a row, distrusted, called, slots...]
+    if alm_code == SOLVED:
+        back[1] = back[2] = back[3] = 0.0
+    elif alm_code == HANDED_OVER:
+        back[1] += 1.0  # hand-overs in a row
+        back[0] = 0.0 if back[1] < 2.0 else min(2.0 ** (back[1] - 2.0), ALM_BACKOFF_MAX)
+        if back[3] > 0.0:  # the active-set test called it, and it failed all the same
+            back[2], back[3] = 1.0, 0.0
     if code != SOLVED:
         code, ipm_iters, mu = solve_ipm(A, B, b, Q, S, R, q, r, lbx, ubx, lbu, ubu, C, D, lg,
                                         ug, soft, Zs, zs, ws, tol, max_iter, xi, ui, sli, sui,
                                         v, y, z, zb, kkt)
+        # (recorded after every IPM answer; a test only where the ALM was skipped: after
+        # its own failure the active set holding says nothing of its next start)
+        held = _active_set_held(ws, shift, warm and code == SOLVED and alm_code == SKIPPED, N)
+        if held and back[0] > 0.0 and back[2] == 0.0:
+            back[0], back[3] = 0.0, 1.0  # its warm start would have held: the next QP's
     return code, alm_code, newton, ipm_iters, rho, mu
 
 

@@ -28,7 +28,7 @@ def slot_offsets(N: int, nx: int, nu: int, ng: int) -> tuple[int, int, int, int,
 #: The arrays the solvers work in (:func:`workspace`), by name.
 Workspace = namedtuple("Workspace", (
     "x u y sv dx du ynew dsv t lam dt dl rp ec act bnd sig w d zero Qt Rt St gx gu P p L Ls "
-    "ls e fx fu hs gs gv gv_step z0 PA L0 PB Rk h v"))
+    "ls e fx fu hs gs gv gv_step z0 PA L0 PB Rk h v alm"))
 
 
 def workspace(N: int, nx: int, nu: int, ng: int) -> Workspace:
@@ -54,6 +54,9 @@ def workspace(N: int, nx: int, nu: int, ng: int) -> Workspace:
         z((N + 1, ng)), z((N + 1, ng)), z(nx),
         # scratch: P A, chol(P_0), P B, R_k, two vectors
         z((nx, nx)), z((nx, nx)), z((nx, nu)), z((nu, nu)), z(nx), z(nu),
+        # the ALM's back-off: solves left to skip, hand-overs in a row, two flags, the
+        # last IPM answer's active slots (riccati_kernels.solve's docstring)
+        z(4 + M),
     )
 
 

@@ -281,8 +281,10 @@ class CompiledStructuredStep:
         self.ctx = ctx
 
     def reset(self) -> None:
-        """Start the solver's multipliers from zero again (a controller's reset)."""
+        """Start the solver's multipliers from zero again, and its ALM's back-off (a
+        controller's reset)."""
         self._params[P_SOLVED] = 0.0
+        self._ws.alm[:] = 0.0
 
     def __call__(self, x: np.ndarray, t: float, t0: float
                  ) -> tuple[np.ndarray, StepInfo] | None:
