@@ -9,6 +9,11 @@ it, and numba compiles it once per machine, caching the machine code next to the
 (as acados generates its solver once per problem). A copy whose text is not what the
 template gives (damaged, or from an older template) is rewritten; one whose numba cache
 does not load is recompiled.
+
+The first compilation of a copy can be shared between two processes
+(:func:`compile_aside`): a helper compiles one of its functions, numba caches it, and the
+caller, compiling another meanwhile, loads it from the cache when it compiles the
+functions that call both (docs/formulation.md §12.6).
 """
 
 from __future__ import annotations
@@ -16,6 +21,8 @@ from __future__ import annotations
 import hashlib
 import importlib.util
 import os
+import pickle
+import subprocess
 import sys
 import tempfile
 import warnings
@@ -62,6 +69,7 @@ def load_copy(text: str, folder: str, stem: str, dependencies: Sequence[ModuleTy
                       stacklevel=3)
         for stale in (path.parent / "__pycache__").glob(f"{name}.*"):
             stale.unlink(missing_ok=True)  # this copy's cache only (others may be in use)
+        _built_stamp(path).unlink(missing_ok=True)
         _write_atomically(path, text)
         return _import_and_compile(path, name, compile_copy)
 
@@ -80,7 +88,74 @@ def _import_and_compile(path: Path, name: str, compile_copy: Callable[[ModuleTyp
     spec.loader.exec_module(module)
     with compiling(path.parent):
         compile_copy(module)
+    try:
+        _built_stamp(path).touch()
+    except OSError:  # (only the next first compilation's helper is lost)
+        pass
     return module
+
+
+#: Seconds a helper of :func:`compile_aside` may take; one that takes longer is stopped
+#: (its caller then compiles what it would have).
+ASIDE_TIMEOUT = 300.0
+
+
+def compile_aside(modules: Sequence[ModuleType], function: str, args: tuple
+                  ) -> subprocess.Popen | None:
+    """Start compiling the function ``function`` of the copy ``modules[-1]`` in a helper
+    process, by calling it with ``args`` (picklable, and cheap to run), for numba to cache
+    while the caller compiles something else.
+
+    ``modules`` are the copies the helper imports, in order (the others are those the
+    last one imports). Returns the helper (for :func:`join_aside`), or None where one
+    cannot help: a single core, or a copy compiled on this machine before.
+    """
+    target = Path(modules[-1].__file__)
+    if (os.cpu_count() or 1) < 2 or _built_stamp(target).is_file():
+        return None
+    request = pickle.dumps(([(m.__name__, m.__file__) for m in modules], function, args))
+    try:
+        helper = subprocess.Popen(
+            [sys.executable, "-c", "from nmpc_vpc.sized import serve_aside; serve_aside()"],
+            stdin=subprocess.PIPE, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        assert helper.stdin is not None
+        helper.stdin.write(request)
+        helper.stdin.close()
+    except OSError:  # no process to spare: the caller compiles it all
+        return None
+    return helper
+
+
+def join_aside(helper: subprocess.Popen | None) -> None:
+    """Wait for a helper of :func:`compile_aside` (None: none was started). One that
+    failed or overran costs only time: its function is then compiled by the caller."""
+    if helper is None:
+        return
+    try:
+        helper.wait(timeout=ASIDE_TIMEOUT)
+    except subprocess.TimeoutExpired:
+        helper.kill()
+        helper.wait()
+
+
+def serve_aside() -> None:
+    """The helper process of :func:`compile_aside`: reads its request on standard input,
+    imports the copies and calls the function (numba compiles and caches it)."""
+    copies, function, args = pickle.load(sys.stdin.buffer)
+    module = None
+    for name, file in copies:
+        spec = importlib.util.spec_from_file_location(name, file)
+        assert spec is not None and spec.loader is not None
+        module = importlib.util.module_from_spec(spec)
+        sys.modules[name] = module
+        spec.loader.exec_module(module)
+    getattr(module, function)(*args)
+
+
+def _built_stamp(path: Path) -> Path:
+    """The file that says the copy at ``path`` was compiled here once (numba's cache
+    then holds it, unless damaged: then it is compiled again, without a helper)."""
+    return path.with_suffix(".built")
 
 
 def _write_atomically(path: Path, text: str) -> None:

@@ -9,11 +9,16 @@ are compiled per (nx, nu, ng) (§12.2).
 
 from __future__ import annotations
 
+import importlib.util
+import os
+import time
+
 import numpy as np
 import pytest
 from test_ocp import random_ocp_qp
 
 import nmpc_vpc as nv
+from nmpc_vpc import sized
 from nmpc_vpc.errors import ModelError, SolverOptionError
 from nmpc_vpc.solvers import riccati_kernels as kern
 from nmpc_vpc.solvers.riccati import RiccatiBackend
@@ -175,6 +180,53 @@ def test_the_alm_back_off_doubles_up_to_its_cap():
     assert tried == [0, 1, 3, 6, 11, 20, 29, 38]
     solver.reset()  # a fresh workspace: the ALM is tried again
     assert solver.solve(o).info["method"] == "alm+ipm"
+
+
+@pytest.mark.skipif((os.cpu_count() or 1) < 2, reason="one core: no helper process")
+def test_the_first_compilation_shares_the_alm_with_a_helper_process(tmp_path, monkeypatch):
+    """On the first use of sizes the ALM is compiled by a helper process while this one
+    compiles the IPM; the kernels then load the helper's machine code from numba's cache
+    (so the helper compiled what solve calls, types and all), and once they are compiled
+    here no helper is started again (docs/formulation.md §12.6)."""
+    from nmpc_vpc.solvers import riccati_codegen
+
+    monkeypatch.setenv("NMPC_VPC_CACHE", str(tmp_path))
+    monkeypatch.setattr(riccati_codegen, "_loaded", {})
+    helpers = []
+
+    def watched(*args):
+        helpers.append(sized.compile_aside(*args))
+        return helpers[-1]
+
+    monkeypatch.setattr(riccati_codegen, "compile_aside", watched)
+    mod = kernels_for(1, 1, 0)
+    assert len(helpers) == 1 and helpers[0] is not None and helpers[0].returncode == 0
+    stats = mod.solve_alm.stats
+    assert sum(stats.cache_hits.values()) == 1 and not stats.cache_misses
+    assert sum(mod.solve_ipm.stats.cache_misses.values()) == 1  # compiled here
+    assert sized.compile_aside([mod], "solve_alm", ()) is None  # built: no helper
+
+
+def test_a_compilation_helper_that_fails_or_overruns_costs_only_time(tmp_path, monkeypatch):
+    """A helper whose function does not exist, or that takes too long, ends (the caller
+    then compiles what it would have); on one core none is started."""
+    src = tmp_path / "nap_copy.py"
+    src.write_text("import time\n\n\ndef nap(seconds):\n    time.sleep(seconds)\n")
+    spec = importlib.util.spec_from_file_location("nap_copy", src)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    monkeypatch.setattr(os, "cpu_count", lambda: 2)
+    failed = sized.compile_aside([module], "missing", ())
+    sized.join_aside(failed)
+    assert failed.returncode not in (None, 0)
+    monkeypatch.setattr(sized, "ASIDE_TIMEOUT", 0.5)
+    slow = sized.compile_aside([module], "nap", (60.0,))
+    t0 = time.perf_counter()
+    sized.join_aside(slow)
+    assert time.perf_counter() - t0 < 30.0 and slow.returncode not in (None, 0)
+    sized.join_aside(None)  # none started: nothing to wait for
+    monkeypatch.setattr(os, "cpu_count", lambda: 1)
+    assert sized.compile_aside([module], "nap", (0.0,)) is None
 
 
 @pytest.mark.parametrize("solver", STRUCTURED)

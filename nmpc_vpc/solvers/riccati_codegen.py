@@ -16,7 +16,7 @@ from types import ModuleType
 import numpy as np
 
 from .. import kkt, ocp_kkt
-from ..sized import load_copy
+from ..sized import compile_aside, join_aside, load_copy
 from . import riccati_kernels, riccati_network, riccati_workspace
 from ._neural_kernels import core as neural_core
 
@@ -71,7 +71,7 @@ def kernels_for(nx: int, nu: int, ng: int) -> ModuleType:
                           lambda copy: None)
         module = _loaded[key] = load_copy(
             kernel_source(*key, check.__name__), "riccati", f"riccati_{sizes}",
-            _compiled_dependencies(), lambda copy: _compile(copy, *key))
+            _compiled_dependencies(), lambda copy: _compile(copy, check, *key))
     return module
 
 
@@ -104,8 +104,10 @@ def _compiled_dependencies() -> list[ModuleType]:
     return [riccati_workspace, kkt]
 
 
-def _compile(module: ModuleType, nx: int, nu: int, ng: int) -> None:
-    """Compile (or load from numba's cache) the kernels, on a one-stage QP."""
+def _compile(module: ModuleType, check: ModuleType, nx: int, nu: int, ng: int) -> None:
+    """Compile (or load from numba's cache) the kernels, on a one-stage QP. The first
+    time on a machine with two cores, the ALM is compiled in a helper process while this
+    one compiles the IPM (with the check), about a third of the time (§12.6)."""
     from ..ocp_qp import OcpQP
 
     qp = OcpQP.zeros(1, nx, nu, ng)
@@ -113,10 +115,17 @@ def _compile(module: ModuleType, nx: int, nu: int, ng: int) -> None:
     ws = module.workspace(1, nx, nu, ng)
     lay = qp.layout()
     n = int(lay["n"])
-    module.solve(qp.A, qp.B, qp.b, qp.Q, qp.S, qp.R, qp.q, qp.r, qp.lbx, qp.ubx, qp.lbu,
-                 qp.ubu, qp.C, qp.D, qp.lg, qp.ug, qp.soft, qp.Zs, qp.zs, ws, 1e-6, 1, 1,
-                 1e6, True, False, lay["x"], lay["u"], lay["sl"], lay["su"], np.empty(n),
-                 np.empty(nx), np.empty(0), np.empty(n), np.empty(9))
+    data = (qp.A, qp.B, qp.b, qp.Q, qp.S, qp.R, qp.q, qp.r, qp.lbx, qp.ubx, qp.lbu, qp.ubu,
+            qp.C, qp.D, qp.lg, qp.ug, qp.soft, qp.Zs, qp.zs)
+    point = (lay["x"], lay["u"], lay["sl"], lay["su"], np.empty(n), np.empty(nx),
+             np.empty(0), np.empty(n), np.empty(9))
+    # (the arguments' types are those solve passes on: the helper's machine code is then
+    # the one solve's compilation looks up in numba's cache)
+    helper = compile_aside([check, module], "solve_alm", (*data, ws, 1e-6, 1, 1e6, False))
+    if helper is not None:
+        module.solve_ipm(*data, ws, 1e-6, 1, *point)
+        join_aside(helper)
+    module.solve(*data, ws, 1e-6, 1, 1, 1e6, True, False, *point)
 
 
 def _compile_network(module: ModuleType, nx: int, nu: int, ng: int) -> None:

@@ -578,7 +578,7 @@ def _ipm_steps(act, t, lam, rp, ec, d, dt, dl):  # pragma: no cover - compiled
     return a_p, a_d
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, inline="always")
 def start_point(lbx, ubx, lbu, ubu, lg, ug, soft, ws, N):  # pragma: no cover - compiled
     """The slots of this QP, and the origin as the primal start (x0 at its value; for
     an RTI step the origin is the shifted plan). Returns whether x0 is fixed."""
@@ -593,7 +593,7 @@ def start_point(lbx, ubx, lbu, ubu, lg, ug, soft, ws, N):  # pragma: no cover - 
     return fix0
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, inline="always")
 def newton_factor(A, B, Q, S, R, C, D, Zs, ws, N):  # pragma: no cover - compiled
     """The Newton LQ's matrices for the weights ``ws.sig``, factored by the Riccati
     recursion. False if a pivot is not positive."""
@@ -625,7 +625,7 @@ def newton_lq_step(A, B, Q, S, R, C, D, Zs, zs, ws, fix0, N):  # pragma: no cove
         A, B, C, D, Zs, zs, ws, fix0, N)
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, inline="always")
 def _move(ws, alpha, alpha_y, N):  # pragma: no cover - compiled
     """``v += alpha dv`` and ``y += alpha_y (y_new - y)``."""
     for k in range(N + 1):
@@ -752,7 +752,7 @@ def shift_multipliers(lam, N):  # pragma: no cover - compiled
             lam[ou + k * 2 * NU + j] = lam[ou + (k + 1) * 2 * NU + j]
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, inline="always")
 def _active_set_held(ws, shift, compare, N):  # pragma: no cover - compiled
     """Whether the IPM's answer in ``ws`` has the active slots (``lam > t``) of the last
     IPM answer (shifted one stage if ``shift``; only if ``compare``); records them."""
@@ -836,7 +836,7 @@ def _line_search(c1, c2, act, rp, lam, d, rho):  # pragma: no cover - compiled
     return lo
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, inline="always")
 def _step_size(ws, N):  # pragma: no cover - compiled
     """The largest entry of the last Newton step (states, inputs, slacks)."""
     m = 0.0
@@ -851,7 +851,7 @@ def _step_size(ws, N):  # pragma: no cover - compiled
     return m
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, inline="always")
 def _size(ws, N):  # pragma: no cover - compiled
     """The largest entry of the point (states, inputs)."""
     m = 0.0
@@ -966,7 +966,7 @@ def solve_alm(A, B, b, Q, S, R, q, r, lbx, ubx, lbu, ubu, C, D, lg, ug, soft, Zs
     return MAX_ITER, newton, rho
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, inline="always")
 def flat_solution(ws, lbx, ubx, lg, ug, soft, Zs, zs, xi, ui, sli, sui, v, y, z, zb, N
                   ):  # pragma: no cover - compiled
     """The point in ``ws`` as :meth:`OcpQP.to_qp`'s vectors ``v, y, z, zb`` (its layout
