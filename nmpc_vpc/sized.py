@@ -108,10 +108,13 @@ def compile_aside(modules: Sequence[ModuleType], function: str, args: tuple
 
     ``modules`` are the copies the helper imports, in order (the others are those the
     last one imports). Returns the helper (for :func:`join_aside`), or None where one
-    cannot help: a single core, or a copy compiled on this machine before.
+    cannot help or be started: a single core, a copy compiled on this machine before, no
+    Python interpreter to run (a frozen application).
     """
     target = Path(modules[-1].__file__)
     if (os.cpu_count() or 1) < 2 or _built_stamp(target).is_file():
+        return None
+    if not sys.executable or getattr(sys, "frozen", False):  # no interpreter to start
         return None
     request = pickle.dumps(([(m.__name__, m.__file__) for m in modules], function, args))
     try:

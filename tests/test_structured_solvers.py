@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import importlib.util
 import os
+import sys
 import time
 
 import numpy as np
@@ -225,6 +226,9 @@ def test_a_compilation_helper_that_fails_or_overruns_costs_only_time(tmp_path, m
     sized.join_aside(slow)
     assert time.perf_counter() - t0 < 30.0 and slow.returncode not in (None, 0)
     sized.join_aside(None)  # none started: nothing to wait for
+    monkeypatch.setattr(sys, "frozen", True, raising=False)  # no interpreter to start
+    assert sized.compile_aside([module], "nap", (0.0,)) is None
+    monkeypatch.delattr(sys, "frozen")
     monkeypatch.setattr(os, "cpu_count", lambda: 1)
     assert sized.compile_aside([module], "nap", (0.0,)) is None
 
