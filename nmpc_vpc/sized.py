@@ -112,14 +112,21 @@ def compile_aside(modules: Sequence[ModuleType], function: str, args: tuple
     Python interpreter to run (a frozen application).
     """
     target = Path(modules[-1].__file__)
-    if (os.cpu_count() or 1) < 2 or _built_stamp(target).is_file():
+    if _usable_cores() < 2 or _built_stamp(target).is_file():
         return None
     if not sys.executable or getattr(sys, "frozen", False):  # no interpreter to start
         return None
-    request = pickle.dumps(([(m.__name__, m.__file__) for m in modules], function, args))
+    try:
+        request = pickle.dumps(([(m.__name__, m.__file__) for m in modules], function, args))
+    except (pickle.PicklingError, TypeError, AttributeError):
+        return None
+    # (the helper's imports resolve as this process's do: its nmpc_vpc, not one that
+    # happens to be in the working directory)
+    code = (f"import sys; sys.path[:0] = {[p for p in sys.path if p]!r}; "
+            "from nmpc_vpc.sized import serve_aside; serve_aside()")
     try:
         helper = subprocess.Popen(
-            [sys.executable, "-c", "from nmpc_vpc.sized import serve_aside; serve_aside()"],
+            [sys.executable, "-c", code],
             stdin=subprocess.PIPE, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
         assert helper.stdin is not None
         helper.stdin.write(request)
@@ -129,16 +136,27 @@ def compile_aside(modules: Sequence[ModuleType], function: str, args: tuple
     return helper
 
 
-def join_aside(helper: subprocess.Popen | None) -> None:
-    """Wait for a helper of :func:`compile_aside` (None: none was started). One that
-    failed or overran costs only time: its function is then compiled by the caller."""
+def join_aside(helper: subprocess.Popen | None, stop: bool = False) -> None:
+    """Wait for a helper of :func:`compile_aside` (None: none was started), or with
+    ``stop`` end it (the caller's compilation failed). One that failed or overran costs
+    only time: its function is then compiled by the caller."""
     if helper is None:
         return
-    try:
-        helper.wait(timeout=ASIDE_TIMEOUT)
-    except subprocess.TimeoutExpired:
-        helper.kill()
-        helper.wait()
+    if not stop:
+        try:
+            helper.wait(timeout=ASIDE_TIMEOUT)
+            return
+        except subprocess.TimeoutExpired:
+            pass
+    helper.kill()
+    helper.wait()
+
+
+def _usable_cores() -> int:
+    """The cores this process may run on (its affinity where the system tells it)."""
+    if hasattr(os, "sched_getaffinity"):
+        return len(os.sched_getaffinity(0))
+    return os.cpu_count() or 1
 
 
 def serve_aside() -> None:

@@ -165,6 +165,37 @@ def test_the_alm_backs_off_and_an_ipm_answer_whose_active_set_held_calls_it_back
                      *["ipm"] * 4, "alm+ipm"]
 
 
+def test_the_active_set_test_compares_only_the_qps_own_slots():
+    """A state bound active at every stage (x0 fixed, so stage 0's are no slots): the
+    next IPM answer has the shifted active set, and the test says so, although the shift
+    moves stage 1's active bound into stage 0's place (§12.2)."""
+    from nmpc_vpc.ocp_qp import OcpQP
+
+    N = 6
+    o = OcpQP.zeros(N, NX, NU, NG)
+    o.A[:] = np.eye(NX)
+    o.B[:, 0, 0] = o.B[:, 1, 1] = 1.0
+    o.Q[:] = np.eye(NX)
+    o.q[:, 0] = -10.0  # pulls x[0] to 10, against its bound 1
+    o.R[:] = np.eye(NU)
+    o.lbx[0] = o.ubx[0] = [1.0, 0.0, 0.0][:NX]
+    o.ubx[1:, 0] = 1.0
+    mod = kernels_for(NX, NU, NG)
+    ws = mod.workspace(N, NX, NU, NG)
+    lay = o.layout()
+    n = int(lay["n"])
+    out = (lay["x"], lay["u"], lay["sl"], lay["su"], np.empty(n), np.empty(N * NX),
+           np.empty(o.m_ineq), np.empty(n), np.empty(9))
+    data = (o.A, o.B, o.b, o.Q, o.S, o.R, o.q, o.r, o.lbx, o.ubx, o.lbu, o.ubu, o.C, o.D,
+            o.lg, o.ug, o.soft, o.Zs, o.zs)
+    ws.alm[0] = ws.alm[1] = 3.0  # backing off: the next QPs go to the IPM alone
+    first = mod.solve(*data, ws, 1e-9, 50, 8, 1e6, False, True, *out)
+    assert first[0] == kern.SOLVED and first[1] == kern.SKIPPED and ws.alm[0] == 2.0
+    second = mod.solve(*data, ws, 1e-9, 50, 8, 1e6, True, True, *out)  # a shifted horizon
+    assert second[0] == kern.SOLVED and second[1] == kern.SKIPPED
+    assert ws.alm[0] == 0.0 and ws.alm[3] == 1.0  # held: the ALM is called back
+
+
 def test_the_alm_back_off_doubles_up_to_its_cap():
     """With multipliers that always start at zero the ALM hands every QP over (and the
     active-set test has nothing to compare); from the second hand-over in a row it skips
@@ -183,7 +214,8 @@ def test_the_alm_back_off_doubles_up_to_its_cap():
     assert solver.solve(o).info["method"] == "alm+ipm"
 
 
-@pytest.mark.skipif((os.cpu_count() or 1) < 2, reason="one core: no helper process")
+@pytest.mark.skipif(len(os.sched_getaffinity(0)) < 2 if hasattr(os, "sched_getaffinity")
+                    else (os.cpu_count() or 1) < 2, reason="one core: no helper process")
 def test_the_first_compilation_shares_the_alm_with_a_helper_process(tmp_path, monkeypatch):
     """On the first use of sizes the ALM is compiled by a helper process while this one
     compiles the IPM; the kernels then load the helper's machine code from numba's cache
@@ -216,7 +248,10 @@ def test_a_compilation_helper_that_fails_or_overruns_costs_only_time(tmp_path, m
     spec = importlib.util.spec_from_file_location("nap_copy", src)
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
-    monkeypatch.setattr(os, "cpu_count", lambda: 2)
+    monkeypatch.setattr(sized, "_usable_cores", lambda: 2)
+    stopped = sized.compile_aside([module], "nap", (60.0,))
+    sized.join_aside(stopped, stop=True)  # the caller's compilation failed: ended at once
+    assert stopped.returncode not in (None, 0)
     failed = sized.compile_aside([module], "missing", ())
     sized.join_aside(failed)
     assert failed.returncode not in (None, 0)
@@ -229,7 +264,7 @@ def test_a_compilation_helper_that_fails_or_overruns_costs_only_time(tmp_path, m
     monkeypatch.setattr(sys, "frozen", True, raising=False)  # no interpreter to start
     assert sized.compile_aside([module], "nap", (0.0,)) is None
     monkeypatch.delattr(sys, "frozen")
-    monkeypatch.setattr(os, "cpu_count", lambda: 1)
+    monkeypatch.setattr(sized, "_usable_cores", lambda: 1)
     assert sized.compile_aside([module], "nap", (0.0,)) is None
 
 

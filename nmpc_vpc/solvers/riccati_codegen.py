@@ -123,7 +123,11 @@ def _compile(module: ModuleType, check: ModuleType, nx: int, nu: int, ng: int) -
     # the one solve's compilation looks up in numba's cache)
     helper = compile_aside([check, module], "solve_alm", (*data, ws, 1e-6, 1, 1e6, False))
     if helper is not None:
-        module.solve_ipm(*data, ws, 1e-6, 1, *point)
+        try:
+            module.solve_ipm(*data, ws, 1e-6, 1, *point)
+        except BaseException:  # (an interrupt, say): no helper left behind
+            join_aside(helper, stop=True)
+            raise
         join_aside(helper)
     module.solve(*data, ws, 1e-6, 1, 1, 1e6, True, False, *point)
 

@@ -755,14 +755,16 @@ def shift_multipliers(lam, N):  # pragma: no cover - compiled
 @njit(cache=True, nogil=True, inline="always")
 def _active_set_held(ws, shift, compare, N):  # pragma: no cover - compiled
     """Whether the IPM's answer in ``ws`` has the active slots (``lam > t``) of the last
-    IPM answer (shifted one stage if ``shift``; only if ``compare``); records them."""
+    IPM answer (shifted one stage if ``shift``; only if ``compare``); records them. Only
+    this QP's slots are compared (a fixed x0's bounds are none, yet the shift moves stage
+    1's into their place)."""
     pat = ws.alm[4:]
     if shift:
         shift_multipliers(pat, N)
     held = compare
     for j in range(pat.shape[0]):
         on = 1.0 if ws.act[j] > 0.0 and ws.lam[j] > ws.t[j] else 0.0
-        if on != pat[j]:
+        if ws.act[j] > 0.0 and on != pat[j]:
             held = False
         pat[j] = on
     return held
