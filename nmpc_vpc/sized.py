@@ -128,10 +128,14 @@ def compile_aside(modules: Sequence[ModuleType], function: str, args: tuple
         helper = subprocess.Popen(
             [sys.executable, "-c", code],
             stdin=subprocess.PIPE, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-        assert helper.stdin is not None
+    except OSError:  # no process to spare: the caller compiles it all
+        return None
+    assert helper.stdin is not None
+    try:
         helper.stdin.write(request)
         helper.stdin.close()
-    except OSError:  # no process to spare: the caller compiles it all
+    except OSError:  # it ended before reading (a broken interpreter, say)
+        join_aside(helper, stop=True)
         return None
     return helper
 

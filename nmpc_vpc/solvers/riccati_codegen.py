@@ -107,7 +107,7 @@ def _compiled_dependencies() -> list[ModuleType]:
 def _compile(module: ModuleType, check: ModuleType, nx: int, nu: int, ng: int) -> None:
     """Compile (or load from numba's cache) the kernels, on a one-stage QP. The first
     time on a machine with two cores, the ALM is compiled in a helper process while this
-    one compiles the IPM (with the check), about a third of the time (§12.6)."""
+    one compiles the IPM (with the check): about 40 % less time (§12.6)."""
     from ..ocp_qp import OcpQP
 
     qp = OcpQP.zeros(1, nx, nu, ng)
