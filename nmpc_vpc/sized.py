@@ -81,11 +81,7 @@ def module_name(stem_and_digest: str) -> str:
 
 def _import_and_compile(path: Path, name: str, compile_copy: Callable[[ModuleType], None]
                         ) -> ModuleType:
-    spec = importlib.util.spec_from_file_location(module_name(name), path)
-    assert spec is not None and spec.loader is not None
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = module  # (numba's cache pickles by module name)
-    spec.loader.exec_module(module)
+    module = _import_copy(module_name(name), path)
     with compiling(path.parent):
         compile_copy(module)
     try:
@@ -169,12 +165,18 @@ def serve_aside() -> None:
     copies, function, args = pickle.load(sys.stdin.buffer)
     module = None
     for name, file in copies:
-        spec = importlib.util.spec_from_file_location(name, file)
-        assert spec is not None and spec.loader is not None
-        module = importlib.util.module_from_spec(spec)
-        sys.modules[name] = module
-        spec.loader.exec_module(module)
+        module = _import_copy(name, Path(file))
     getattr(module, function)(*args)
+
+
+def _import_copy(name: str, path: Path) -> ModuleType:
+    """Import the copy at ``path`` as the module ``name``."""
+    spec = importlib.util.spec_from_file_location(name, path)
+    assert spec is not None and spec.loader is not None
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[name] = module  # (numba's cache pickles by module name)
+    spec.loader.exec_module(module)
+    return module
 
 
 def _built_stamp(path: Path) -> Path:

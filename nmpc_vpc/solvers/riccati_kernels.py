@@ -1090,10 +1090,12 @@ def solve(A, B, b, Q, S, R, q, r, lbx, ubx, lbu, ubu, C, D, lg, ug, soft, Zs, zs
         code, ipm_iters, mu = solve_ipm(A, B, b, Q, S, R, q, r, lbx, ubx, lbu, ubu, C, D, lg,
                                         ug, soft, Zs, zs, ws, tol, max_iter, xi, ui, sli, sui,
                                         v, y, z, zb, kkt)
-        # (recorded after every IPM answer; a test only where the ALM was skipped: after
-        # its own failure the active set holding says nothing of its next start)
-        held = _active_set_held(ws, shift, warm and code == SOLVED and alm_code == SKIPPED, N)
-        if held and back[0] > 0.0 and back[2] == 0.0:
+        # (recorded after every IPM answer the ALM may follow; a test only where the ALM
+        # was skipped: after its own failure the active set holding says nothing of its
+        # next start)
+        if alm_steps > 0 and _active_set_held(
+                ws, shift, warm and code == SOLVED and alm_code == SKIPPED, N) \
+                and back[0] > 0.0 and back[2] == 0.0:
             back[0], back[3] = 0.0, 1.0  # its warm start would have held: the next QP's
     return code, alm_code, newton, ipm_iters, rho, mu
 
