@@ -61,7 +61,7 @@ import math
 
 import numpy as np
 
-from ...jit import njit
+from ...jit import HAVE_NUMBA, njit
 
 # Return codes.
 RUNNING, CONVERGED, STALLED, DIVERGED = 0, 1, 2, 3
@@ -106,6 +106,25 @@ PS_POWER = 3
 
 FASTMATH = {"reassoc", "contract", "nsz", "arcp"}  # no nnan / ninf: NaN and inf checks stay valid
 OPTIONS = {"cache": True, "nogil": True, "error_model": "numpy"}
+# The layout views and the bookkeeping helpers are inlined into the kernels
+# (``inline="always"``): a call passes each array as its fields and returns views through
+# a tuple, and a warm-started solve of about 1.5 us made dozens of them. Measured on the
+# figure 8 at N = 3 (one network step per QP): 2.26 us per solve before, 1.50 us after,
+# of which the views made without ``reshape`` (:func:`matrix_view`) gave 0.28 us.
+
+if HAVE_NUMBA:
+    from ..._native import f64_array2
+
+    @njit(inline="always", **OPTIONS)
+    def matrix_view(v, o, n0, n1):  # pragma: no cover - compiled
+        """``v[o:o + n0 n1]`` as an ``(n0, n1)`` C-ordered view: made at once from its
+        address, not by ``reshape`` (a runtime call of some 20-60 ns per array, which the
+        kernels would pay at every solve for each of their matrices)."""
+        return f64_array2(v.ctypes.data + 8 * o, n0, n1)
+else:  # pragma: no cover - exercised with NMPC_VPC_NO_JIT=1
+    def matrix_view(v, o, n0, n1):
+        """``v[o:o + n0 n1]`` as an ``(n0, n1)`` C-ordered view."""
+        return v[o:o + n0 * n1].reshape((n0, n1))
 
 
 def out_size(n: int, m: int, p: int) -> int:
@@ -119,20 +138,20 @@ def buffer_size(n: int, m: int, p: int, nv: int, work: int) -> int:
 
 
 # --------------------------------------------------------------------------- layouts
-@njit(**OPTIONS)
+@njit(inline="always", **OPTIONS)
 def data_views(data, n, m, p, mg):  # pragma: no cover - compiled
     """``par, P, q, G, h, A, b, lb, ub, GT, hk, extra`` as views of the packed ``data``."""
     par = data[:N_PAR]
     o = N_PAR
-    P = data[o:o + n * n].reshape((n, n))
+    P = matrix_view(data, o, n, n)
     o += n * n
     q = data[o:o + n]
     o += n
-    G = data[o:o + m * n].reshape((m, n))
+    G = matrix_view(data, o, m, n)
     o += m * n
     h = data[o:o + m]
     o += m
-    A = data[o:o + p * n].reshape((p, n))
+    A = matrix_view(data, o, p, n)
     o += p * n
     b = data[o:o + p]
     o += p
@@ -140,7 +159,7 @@ def data_views(data, n, m, p, mg):  # pragma: no cover - compiled
     o += n
     ub = data[o:o + n]
     o += n
-    GT = data[o:o + n * mg].reshape((n, mg))
+    GT = matrix_view(data, o, n, mg)
     o += n * mg
     hk = data[o:o + mg]
     o += mg
@@ -189,7 +208,7 @@ def refill(data, ints, P, q, G, h, A, b, lb, ub):  # pragma: no cover - compiled
     return True
 
 
-@njit(**OPTIONS)
+@njit(inline="always", **OPTIONS)
 def state_views(buf, n, m, pe, nv):  # pragma: no cover - compiled
     """``(out, p, best p, scalars)`` as views of ``buf``."""
     no = 2 * n + m + pe
@@ -197,7 +216,7 @@ def state_views(buf, n, m, pe, nv):  # pragma: no cover - compiled
             buf[no + 2 * nv:no + 2 * nv + N_SCALARS])
 
 
-@njit(**OPTIONS)
+@njit(inline="always", **OPTIONS)
 def scratch(buf, n, m, pe, nv, size):  # pragma: no cover - compiled
     """The kernel's ``size`` entries of scratch: the tail of ``buf`` when the caller made
     room for it (:func:`buffer_size`), else a fresh array. From ``buf`` it costs nothing;
@@ -210,7 +229,7 @@ def scratch(buf, n, m, pe, nv, size):  # pragma: no cover - compiled
     return np.empty(size)
 
 
-@njit(**OPTIONS)
+@njit(inline="always", **OPTIONS)
 def warm_views(warm, n, m, pe):  # pragma: no cover - compiled
     """``(x, y, z, z_box)`` of a warm start in the layout of the head of ``buf``."""
     return warm[:n], warm[n:n + pe], warm[n + pe:n + pe + m], warm[n + pe + m:2 * n + pe + m]
@@ -240,7 +259,7 @@ def fb_terms(a, b, mu):  # pragma: no cover - compiled
 
 
 # --------------------------------------------------------------------------- gain and step
-@njit(**OPTIONS)
+@njit(inline="always", **OPTIONS)
 def gain(code, lambda0, kappa, exponent, tau):  # pragma: no cover - compiled
     """The varying gain lambda(tau) of §7.2."""
     if code == GAIN_EXP:
@@ -279,7 +298,7 @@ def power_sigmoid(e):  # pragma: no cover - compiled
     return c * (1.0 - t) / (1.0 + t)
 
 
-@njit(**OPTIONS)
+@njit(inline="always", **OPTIONS)
 def activate(act, e, F):  # pragma: no cover - compiled
     """``F = act(e)``; returns ``(max_i F_i / e_i, e'F)``, the gain ratio the step cap
     divides by (1 for the linear activation) and the slope of ``1/2 ||e||^2``."""
@@ -345,7 +364,7 @@ def lu_solve(M, rhs, eps):  # pragma: no cover - compiled
 
 
 # --------------------------------------------------------------------------- bookkeeping
-@njit(**OPTIONS)
+@njit(inline="always", **OPTIONS)
 def finite_and_bounded(v):  # pragma: no cover - compiled
     """Whether every entry of ``v`` is within ``+-BLOWUP`` (False for NaN)."""
     for i in range(v.shape[0]):
@@ -354,7 +373,7 @@ def finite_and_bounded(v):  # pragma: no cover - compiled
     return True
 
 
-@njit(**OPTIONS)
+@njit(inline="always", **OPTIONS)
 def norms(v):  # pragma: no cover - compiled
     """``(||v||_2, ||v||_inf)``."""
     s = 0.0
@@ -365,7 +384,7 @@ def norms(v):  # pragma: no cover - compiled
     return math.sqrt(s), mx
 
 
-@njit(**OPTIONS)
+@njit(inline="always", **OPTIONS)
 def copy_into(dst, src):  # pragma: no cover - compiled
     """``dst[i] = src[i]`` for every entry of ``dst``."""
     for i in range(dst.shape[0]):
@@ -385,7 +404,7 @@ def record(rec, row, tau, err, pri, du, gap, sg, p):  # pragma: no cover - compi
         rec[row, R_STATE + i] = p[i]
 
 
-@njit(**OPTIONS)
+@njit(inline="always", **OPTIONS)
 def _keep_best(sc, pbest, p, k, tau, err, pri, du, gap, sg):  # pragma: no cover - compiled
     val = max(pri, du, gap, sg)
     if val < sc[S_BEST]:  # NaN never wins
@@ -400,7 +419,7 @@ def _keep_best(sc, pbest, p, k, tau, err, pri, du, gap, sg):  # pragma: no cover
         copy_into(pbest, p)
 
 
-@njit(**OPTIONS)
+@njit(inline="always", **OPTIONS)
 def settle(rec, row, sc, pbest, p, k, tau, err, pri, du, gap, sg, met):
     # pragma: no cover - compiled
     """Record, keep the best and decide whether to stop, at an evaluated state ``p``.
@@ -423,7 +442,7 @@ def settle(rec, row, sc, pbest, p, k, tau, err, pri, du, gap, sg, met):
     return RUNNING
 
 
-@njit(**OPTIONS)
+@njit(inline="always", **OPTIONS)
 def init_scalars(sc, pbest, p):  # pragma: no cover - compiled
     """Start-of-solve scalars (``tau = 0``, no best yet) and ``best = p``: ``buf`` is
     allocated uninitialized, so everything a kernel reads later is written here."""
@@ -434,7 +453,7 @@ def init_scalars(sc, pbest, p):  # pragma: no cover - compiled
 
 
 # --------------------------------------------------------------------------- warm start
-@njit(**OPTIONS)
+@njit(inline="always", **OPTIONS)
 def warm_block(dst, src):  # pragma: no cover - compiled
     """Copy a warm-start block, non-finite entries as zeros."""
     for i in range(dst.shape[0]):
@@ -442,7 +461,7 @@ def warm_block(dst, src):  # pragma: no cover - compiled
         dst[i] = v if math.isfinite(v) else 0.0
 
 
-@njit(**OPTIONS)
+@njit(inline="always", **OPTIONS)
 def warm_rows(dst, src, gidx, positive):  # pragma: no cover - compiled
     """``dst = src[gidx]`` (``max(., 0)`` if ``positive``), non-finite as zeros."""
     for r in range(gidx.shape[0]):
@@ -471,7 +490,7 @@ def warm_plain(p, warm, n, m, pe, gidx, nonneg):  # pragma: no cover - compiled
 NO_ROWS = np.zeros(0, dtype=np.int64)
 
 
-@njit(**OPTIONS)
+@njit(inline="always", **OPTIONS)
 def unpack_rows(p, n, m, pe, gidx, uidx, lidx, out):  # pragma: no cover - compiled
     """Multipliers of the rows of ``Gt`` onto qpsolvers' ``(x, y, z, z_box)``."""
     mg, nu, nl = gidx.shape[0], uidx.shape[0], lidx.shape[0]

@@ -51,6 +51,7 @@ from .core import (
     gain,
     init_scalars,
     lu_solve,
+    matrix_view,
     norms,
     scratch,
     settle,
@@ -69,7 +70,7 @@ def _fb_rows(a, b, mu, phi, ida, db):  # pragma: no cover - compiled
         phi[r], ida[r], db[r] = fb_terms(a[r], b[r], mu)
 
 
-@njit(fastmath=FASTMATH, **OPTIONS)
+@njit(fastmath=FASTMATH, inline="always", **OPTIONS)
 def _vp_eval(P, q, GT, hk, A, b, lb, ub, uidx, lidx, p, mu, e, s, iDa, Db, Pd):
     # pragma: no cover - compiled
     """Error ``e = Phi_mu(p)`` (§7.1), slacks ``s = ht - Gt d``, ``1/D_a``, ``D_b``
@@ -116,7 +117,7 @@ def _vp_eval(P, q, GT, hk, A, b, lb, ub, uidx, lidx, p, mu, e, s, iDa, Db, Pd):
     _fb_rows(p[n:n + mt], s, mu, e[n:n + mt], iDa, Db)
 
 
-@njit(**OPTIONS)
+@njit(inline="always", **OPTIONS)
 def _vp_inline(q, hk, b, lb, ub, uidx, lidx, p, e, s, Pd, zb):  # pragma: no cover - compiled
     """Our residuals (§4.3) at ``p`` from the quantities the error evaluation has
     already computed: the formulas of ``dense_kkt`` in ``O(n + m)``, equal to its result
@@ -275,7 +276,7 @@ def vpcdnn_run(data, ints, buf, warm, rec, ctl):
     Pd, Pd2, zb = work[o:o + n], work[o + n:o + 2 * n], work[o + 2 * n:o + 3 * n]
     o += 3 * n
     rhs = work[o:o + nk]
-    M = work[o + nk:o + nk * (nk + 1)].reshape((nk, nk))
+    M = matrix_view(work, o + nk, nk, nk)
 
     k = k0
     if k0 == 0:  # start at zero or at the warm start (§7.7)
