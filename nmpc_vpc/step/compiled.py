@@ -126,6 +126,7 @@ if HAVE_NUMBA:
         call_i64_ptr_ptr,
         call_i64_ptr_ptr_i64_ptr_ptr,
         f64_array,
+        f64_array2,
         i64_array,
         monotonic_ns,
     )
@@ -211,13 +212,13 @@ def step_kernel(ctx, x, t, rec):  # pragma: no cover - compiled
     res = i64_array(ctx[CTX_BUILD_RESULTS], N_BUILD_OUT)
     in_x, in_w = f64_array(args[IN_X], nx), f64_array(args[IN_W_PREV], nu)
     plan_x, plan_u = f64_array(args[IN_PLAN_X], (N + 1) * nx), f64_array(args[IN_PLAN_U], N * nu)
-    P = f64_array(res[OUT_P], nd * nd).reshape((nd, nd))
+    P = f64_array2(res[OUT_P], nd, nd)
     q, h = f64_array(res[OUT_Q], nd), f64_array(res[OUT_H], m)
-    G = f64_array(res[OUT_G], m * nd).reshape((m, nd))
+    G = f64_array2(res[OUT_G], m, nd)
     z_free = f64_array(res[OUT_Z_FREE], (N + 1) * nz)
-    z_jac = f64_array(res[OUT_Z_JAC], (N + 1) * nz * nd).reshape(((N + 1) * nz, nd))
+    z_jac = f64_array2(res[OUT_Z_JAC], (N + 1) * nz, nd)
     u_free = f64_array(res[OUT_U_FREE], N * nu)
-    u_jac = f64_array(res[OUT_U_JAC], N * nu * nd).reshape((N * nu, nd))
+    u_jac = f64_array2(res[OUT_U_JAC], N * nu, nd)
     lb, ub = f64_array(ctx[CTX_LB], nd), f64_array(ctx[CTX_UB], nd)
     d, z, z_box = block(rec, rb, REC_X), block(rec, rb, REC_Z), block(rec, rb, REC_Z_BOX)
     # The warm start (§5.2), once for every SQP iteration, if the stage reads it.
