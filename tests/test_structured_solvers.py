@@ -13,6 +13,7 @@ import importlib.util
 import os
 import sys
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -24,6 +25,7 @@ from nmpc_vpc.errors import ModelError, SolverOptionError
 from nmpc_vpc.solvers import riccati_kernels as kern
 from nmpc_vpc.solvers.riccati import RiccatiBackend
 from nmpc_vpc.solvers.riccati_codegen import kernel_source, kernels_for, ocp_kkt_source
+from nmpc_vpc.solvers.riccati_unrolled import unrolls
 
 STRUCTURED = [s for s in nv.available_solvers() if nv.solver_info(s).structured]
 #: (solver, native options): each structured solver, and the Riccati methods apart.
@@ -280,6 +282,47 @@ def test_the_shifted_multipliers_start_the_next_step(solver):
     assert b.metrics.solve_success_rate == 1.0
     np.testing.assert_allclose(b.state, a.state, atol=1e-6)
     assert np.median(b.qp_iterations) == 1
+
+
+@pytest.mark.parametrize(("nx", "nu"), [(4, 1), (3, 2)])
+def test_the_written_out_riccati_recursion_gives_the_loops_bits(tmp_path, monkeypatch, nx, nu):
+    """§12.9: the straight-line ``_factor`` and ``_solve`` sum in the order of the
+    template's loops, so both give the same numbers, bit for bit (x0 fixed and free)."""
+    monkeypatch.setenv("NMPC_VPC_CACHE", str(tmp_path))
+    assert unrolls(nx, nu) and not unrolls(12, 4)
+    mods = [sized.load_copy(kernel_source(nx, nu, 0, unrolled=flag), "riccati",
+                            f"riccati_{'unrolled' if flag else 'loops'}_{nx}_{nu}", [],
+                            lambda copy: None) for flag in (True, False)]
+    assert "Written out" in Path(mods[0].__file__).read_text()
+    assert "Written out" not in Path(mods[1].__file__).read_text()
+    rng = np.random.default_rng(nx * 10 + nu)
+    N = 7
+    A = np.eye(nx) + 0.3 * rng.standard_normal((N, nx, nx))
+    B = rng.standard_normal((N, nx, nu))
+    Qt = np.array([m @ m.T + np.eye(nx) for m in rng.standard_normal((N + 1, nx, nx))])
+    Rt = np.array([m @ m.T + np.eye(nu) for m in rng.standard_normal((N, nu, nu))])
+    St = 0.1 * rng.standard_normal((N, nu, nx))
+    vec = [rng.standard_normal(s) for s in ((N + 1, nx), (N, nu), (N, nx))]  # gx, gu, e
+    outs = []
+    for mod in mods:
+        P, L, Ls = np.zeros((N + 1, nx, nx)), np.zeros((N, nu, nu)), np.zeros((N, nu, nx))
+        assert mod._factor(A, B, Qt, Rt, St, P, L, Ls, np.zeros((nx, nx)),
+                           np.zeros((nx, nu)), np.zeros((nu, nu)), N)
+        got = [P, L, Ls]
+        for fix0 in (True, False):
+            p, ls, dx = np.zeros((N + 1, nx)), np.zeros((N, nu)), np.zeros((N + 1, nx))
+            du, ynew = np.zeros((N, nu)), np.zeros((N, nx))
+            assert mod._solve(A, B, P, p, L, Ls, ls, *vec, dx, du, ynew, np.zeros((nx, nx)),
+                              np.zeros(nx), np.zeros(nu), fix0, N)
+            got += [p, ls, dx, du, ynew]
+        outs.append(got)
+    for a, b in zip(*outs, strict=True):
+        assert np.array_equal(a, b)
+    assert np.abs(outs[0][0][0] - outs[0][0][0].T).max() == 0.0  # P_0 exactly symmetric
+    Rt[3] = -1e12 * np.eye(nu)  # R_3 + B'P B not positive definite: both refuse
+    assert not any(m._factor(A, B, Qt, Rt, St, np.zeros((N + 1, nx, nx)), np.zeros((N, nu, nu)),
+                             np.zeros((N, nu, nx)), np.zeros((nx, nx)), np.zeros((nx, nu)),
+                             np.zeros((nu, nu)), N) for m in mods)
 
 
 def test_the_generated_kernels_are_rewritten_when_damaged(tmp_path, monkeypatch):

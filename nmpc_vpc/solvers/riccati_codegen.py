@@ -19,9 +19,12 @@ from .. import kkt, ocp_kkt
 from ..sized import compile_aside, join_aside, load_copy
 from . import riccati_kernels, riccati_network, riccati_workspace
 from ._neural_kernels import core as neural_core
+from .riccati_unrolled import unrolled_source, unrolls
 
 #: The line of the template that holds the sizes.
 SIZES_LINE = "NX, NU, NG = -1, -1, -1  # @sizes"
+#: The lines of the template around the stage loops :mod:`.riccati_unrolled` writes out.
+UNROLLED_BEGIN, UNROLLED_END = "# @unrolled:", "# @end-unrolled"
 #: The network template's import of the riccati kernels, which each copy points at its
 #: sizes'.
 RICCATI_IMPORT = "from nmpc_vpc.solvers.riccati_kernels import (  # @riccati"
@@ -45,10 +48,19 @@ def ocp_kkt_source(nx: int, nu: int, ng: int) -> str:
     return text.replace("from .kkt import", "from nmpc_vpc.kkt import")
 
 
-def kernel_source(nx: int, nu: int, ng: int, check: str = "nmpc_vpc.ocp_kkt") -> str:
+def kernel_source(nx: int, nu: int, ng: int, check: str = "nmpc_vpc.ocp_kkt",
+                  unrolled: bool | None = None) -> str:
     """The template's text with these sizes (and absolute imports), checking its answers
-    with the module ``check`` (the sized copy of :mod:`nmpc_vpc.ocp_kkt`)."""
+    with the module ``check`` (the sized copy of :mod:`nmpc_vpc.ocp_kkt`), its stage loops
+    written out (:mod:`.riccati_unrolled`) if ``unrolled`` (default: where
+    :func:`~.riccati_unrolled.unrolls` says so)."""
     text = _sized(riccati_kernels, nx, nu, ng)
+    if unrolls(nx, nu) if unrolled is None else unrolled:
+        begin, end = text.find(UNROLLED_BEGIN), text.find(UNROLLED_END)
+        if begin < 0 or end < begin:  # pragma: no cover - a broken install
+            raise RuntimeError(f"{riccati_kernels.__file__} lacks its {UNROLLED_BEGIN!r} "
+                               f"... {UNROLLED_END!r} lines")
+        text = text[:begin] + unrolled_source(nx, nu) + text[end:]
     text = text.replace("from ..jit import njit", "from nmpc_vpc.jit import njit")
     text = text.replace("from ..ocp_kkt import", f"from {check} import")
     text = text.replace("from ..kkt import", "from nmpc_vpc.kkt import")

@@ -404,11 +404,16 @@ def _newton_rhs(C, D, Zs, zs, act, sig, w, sv, fx, fu, hs, gs, gx, gu, N
                     gu[k, a] += D[k, i, a] * gam
 
 
+# @unrolled: from here to "@end-unrolled", riccati_unrolled writes these two functions
+# as straight-line code for small sizes (§12.9); the loops below are the reference, and
+# give the same bits.
 @njit(cache=True, nogil=True)
 def _factor(A, B, Qt, Rt, St, P, L, Ls, PA, PB, Rk, N):  # pragma: no cover - compiled
     """The backward Riccati recursion's matrices: ``P_k``, ``chol(R_k)``, ``L^-1 S_k``
-    (§12.2). False if some ``R_k`` is not positive definite. (The loops run with the
-    contiguous index innermost and independent sums, which the compiler pipelines.)"""
+    (§12.2). False if some ``R_k`` is not positive definite. (Every entry is a sum in a
+    scalar, stored once: a store into an array may alias any other array to the
+    compiler, which would then load again what it had; ``P_k`` is computed on its lower
+    triangle and mirrored, exactly symmetric.)"""
     for i in range(NX):
         for j in range(NX):
             P[N, i, j] = Qt[N, i, j]
@@ -416,54 +421,47 @@ def _factor(A, B, Qt, Rt, St, P, L, Ls, PA, PB, Rk, N):  # pragma: no cover - co
         Pk1, Ak, Bk = P[k + 1], A[k], B[k]
         for i in range(NX):
             for j in range(NX):
-                PA[i, j] = 0.0
+                s = 0.0
+                for m in range(NX):
+                    s += Pk1[i, m] * Ak[m, j]
+                PA[i, j] = s
             for j in range(NU):
-                PB[i, j] = 0.0
-            for m in range(NX):
-                a = Pk1[i, m]
-                for j in range(NX):
-                    PA[i, j] += a * Ak[m, j]
-                for j in range(NU):
-                    PB[i, j] += a * Bk[m, j]
-        Lsk, Pk = Ls[k], P[k]
+                s = 0.0
+                for m in range(NX):
+                    s += Pk1[i, m] * Bk[m, j]
+                PB[i, j] = s
+        Lsk, Pk, Lk = Ls[k], P[k], L[k]
         for i in range(NU):
             for j in range(NU):
-                Rk[i, j] = Rt[k, i, j]
+                s = Rt[k, i, j]
+                for m in range(NX):
+                    s += Bk[m, i] * PB[m, j]
+                Rk[i, j] = s
             for j in range(NX):
-                Lsk[i, j] = St[k, i, j]  # S_k for now
-            for m in range(NX):
-                bmi = Bk[m, i]
-                for j in range(NU):
-                    Rk[i, j] += bmi * PB[m, j]
-                for j in range(NX):
-                    Lsk[i, j] += bmi * PA[m, j]
-        if not cholesky(Rk, L[k], NU):
+                s = St[k, i, j]  # S_k for now
+                for m in range(NX):
+                    s += Bk[m, i] * PA[m, j]
+                Lsk[i, j] = s
+        if not cholesky(Rk, Lk, NU):
             return False
-        Lk = L[k]
         for i in range(NU):  # Ls <- L^-1 S_k, row by row
-            for m in range(i):
-                lim = Lk[i, m]
-                for j in range(NX):
-                    Lsk[i, j] -= lim * Lsk[m, j]
             d = 1.0 / Lk[i, i]
             for j in range(NX):
-                Lsk[i, j] *= d
+                s = Lsk[i, j]
+                for m in range(i):
+                    s -= Lk[i, m] * Lsk[m, j]
+                Lsk[i, j] = s * d
         for i in range(NX):
-            for j in range(NX):
-                Pk[i, j] = Qt[k, i, j]
-            for m in range(NX):
-                ami = Ak[m, i]
-                for j in range(NX):
-                    Pk[i, j] += ami * PA[m, j]
-            for m in range(NU):
-                lmi = Lsk[m, i]
-                for j in range(NX):
-                    Pk[i, j] -= lmi * Lsk[m, j]
-        for i in range(NX):  # exact symmetry, against drift over long horizons
+            for j in range(i + 1):
+                s = Qt[k, i, j]
+                for m in range(NX):
+                    s += Ak[m, i] * PA[m, j]
+                for m in range(NU):
+                    s -= Lsk[m, i] * Lsk[m, j]
+                Pk[i, j] = s
+        for i in range(NX):
             for j in range(i + 1, NX):
-                sym = 0.5 * (Pk[i, j] + Pk[j, i])
-                Pk[i, j] = sym
-                Pk[j, i] = sym
+                Pk[i, j] = Pk[j, i]
     return True
 
 
@@ -525,6 +523,9 @@ def _solve(A, B, P, p, L, Ls, ls, gx, gu, e, dx, du, ynew, L0, h, v, fix0, N
                 s += P[k + 1, i, j] * dx[k + 1, j]
             ynew[k, i] = s
     return True
+
+
+# @end-unrolled
 
 
 @njit(cache=True, nogil=True)
