@@ -562,14 +562,13 @@ def _directions(C, D, act, sig, dx, du, dsv, gs, hs, gv_step, d, N):  # pragma: 
 
 
 @njit(cache=True, nogil=True)
-def _ipm_steps(act, t, lam, rp, ec, d, dt, dl):  # pragma: no cover - compiled
+def _ipm_steps(slots, t, lam, rp, ec, d, dt, dl):  # pragma: no cover - compiled
     """The slots' ``dt`` and ``dlam`` of an interior-point step; returns the largest step
     lengths in ``(0, 1]`` that keep every ``t`` (the primal step's) and every ``lam`` (the
     dual step's) nonnegative: the two take their own lengths (§12.2)."""
     a_p = a_d = 1.0
-    for j in range(t.shape[0]):
-        if act[j] == 0.0:
-            continue
+    for jj in range(1, slots[0] + 1):
+        j = slots[jj]
         dt[j] = -rp[j] - d[j]
         dl[j] = -lam[j] - (ec[j] + lam[j] * dt[j]) / t[j]
         if dt[j] < 0.0:
@@ -581,9 +580,16 @@ def _ipm_steps(act, t, lam, rp, ec, d, dt, dl):  # pragma: no cover - compiled
 
 @njit(cache=True, nogil=True, inline="always")
 def start_point(lbx, ubx, lbu, ubu, lg, ug, soft, ws, N):  # pragma: no cover - compiled
-    """The slots of this QP, and the origin as the primal start (x0 at its value; for
-    an RTI step the origin is the shifted plan). Returns whether x0 is fixed."""
+    """The slots of this QP (``ws.act``, and listed in ``ws.slots``: their count, then
+    their indices), and the origin as the primal start (x0 at its value; for an RTI step
+    the origin is the shifted plan). Returns whether x0 is fixed."""
     fix0 = _init_slots(lbx, ubx, lbu, ubu, lg, ug, soft, ws.act, ws.bnd, N)
+    na = 0
+    for j in range(ws.act.shape[0]):  # the slots that exist, listed
+        if ws.act[j] > 0.0:
+            na += 1
+            ws.slots[na] = j
+    ws.slots[0] = na
     ws.x[:, :] = 0.0
     ws.u[:, :] = 0.0
     ws.y[:, :] = 0.0
@@ -660,18 +666,21 @@ def solve_ipm(A, B, b, Q, S, R, q, r, lbx, ubx, lbu, ubu, C, D, lg, ug, soft, Zs
     N = A.shape[0]
     if A.shape[1] != NX or B.shape[2] != NU or C.shape[1] != NG:
         return WRONG_SIZES, 0, 0.0
-    t, lam, rp, ec, act = ws.t, ws.lam, ws.rp, ws.ec, ws.act
+    t, lam, rp, ec, act, slots = ws.t, ws.lam, ws.rp, ws.ec, ws.act, ws.slots
     M = t.shape[0]
     fix0 = start_point(lbx, ubx, lbu, ubu, lg, ug, soft, ws, N)
+    na = slots[0]  # the passes over slots below take the slots that exist only
     # the slots' slacks at their distance to the bound, at least 1; unit multipliers
     slot_residuals(A, B, b, Q, S, R, q, r, C, D, Zs, zs, ws.x, ws.u, ws.y, ws.sv, ws.zero, lam,
                act, ws.bnd, rp, ws.e, ws.fx, ws.fu, ws.gv, ws.z0, fix0, N)
-    for j in range(M):
+    for j in range(M):  # (the others: zero weights and terms in every Newton LQ)
         t[j] = max(-rp[j], 1.0) if act[j] > 0.0 else 1.0
         lam[j] = act[j]
+        ws.sig[j] = ws.w[j] = ec[j] = 0.0
     mu = 0.0
     it = 0
     code = MAX_ITER
+    near = NEAR_GAP * tol  # the complementarity sum below which our check is worth a try
     for it in range(max_iter + 1):
         rp_max, e_max, rd_max, mu, m, dscale, _ = slot_residuals(
             A, B, b, Q, S, R, q, r, C, D, Zs, zs, ws.x, ws.u, ws.y, ws.sv, t, lam, act, ws.bnd,
@@ -685,7 +694,7 @@ def solve_ipm(A, B, b, Q, S, R, q, r, lbx, ubx, lbu, ubu, C, D, lg, ug, soft, Zs
         if feasible and mu * m <= 0.1 * tol:
             code = SOLVED
             break
-        if feasible and mu * m <= NEAR_GAP * tol:
+        if feasible and mu * m <= near:
             # Feasible, the gap small but above the absolute test: our check, which
             # judges the answer, measures the gap relative to its scale (§4.4) and often
             # passes it here, two iterations before the test above on long horizons. (A
@@ -697,9 +706,16 @@ def solve_ipm(A, B, b, Q, S, R, q, r, lbx, ubx, lbu, ubu, C, D, lg, ug, soft, Zs
                 for i in range(9):
                     kkt[i] = res[i]
                 return SOLVED, it, mu
+            # The gap, feasible, is the complementarity sum: it passes once that sum has
+            # fallen by the factor it missed by. (A check costs a third of an iteration,
+            # and ran at every iteration until then.)
+            missed = res[2] / (tol * res[7])
+            if missed > 1.0:
+                near = mu * m / missed
         if it == max_iter:
             break
-        for j in range(M):  # predictor (affine scaling)
+        for jj in range(1, na + 1):  # predictor (affine scaling)
+            j = slots[jj]
             ec[j] = 0.0
             ws.sig[j] = lam[j] / t[j]
             ws.w[j] = lam[j] * rp[j] / t[j]
@@ -710,26 +726,27 @@ def solve_ipm(A, B, b, Q, S, R, q, r, lbx, ubx, lbu, ubu, C, D, lg, ug, soft, Zs
                 return NOT_CONVEX, it, mu
             code = STALLED
             break
-        a_p, a_d = _ipm_steps(act, t, lam, rp, ec, ws.d, ws.dt, ws.dl)
+        a_p, a_d = _ipm_steps(slots, t, lam, rp, ec, ws.d, ws.dt, ws.dl)
         if m > 0:
             mu_aff = 0.0
-            for j in range(M):
-                if act[j] > 0.0:
-                    mu_aff += (lam[j] + a_d * ws.dl[j]) * (t[j] + a_p * ws.dt[j])
+            for jj in range(1, na + 1):
+                j = slots[jj]
+                mu_aff += (lam[j] + a_d * ws.dl[j]) * (t[j] + a_p * ws.dt[j])
             mu_aff /= m
             sigma = min((mu_aff / mu) ** 3, 1.0) if mu > 0.0 else 0.0
             # corrector: Mehrotra's second-order term and the centring target
-            for j in range(M):
-                ec[j] = ws.dl[j] * ws.dt[j] - sigma * mu if act[j] > 0.0 else 0.0
+            for jj in range(1, na + 1):
+                j = slots[jj]
+                ec[j] = ws.dl[j] * ws.dt[j] - sigma * mu
                 ws.w[j] = (lam[j] * rp[j] - ec[j]) / t[j]
             newton_solve(A, B, C, D, Zs, zs, ws, fix0, N)
-            a_p, a_d = _ipm_steps(act, t, lam, rp, ec, ws.d, ws.dt, ws.dl)
+            a_p, a_d = _ipm_steps(slots, t, lam, rp, ec, ws.d, ws.dt, ws.dl)
             a_p, a_d = min(1.0, STEP_FRACTION * a_p), min(1.0, STEP_FRACTION * a_d)
         _move(ws, a_p, a_d, N)
-        for j in range(M):
-            if act[j] > 0.0:
-                t[j] += a_p * ws.dt[j]
-                lam[j] += a_d * ws.dl[j]
+        for jj in range(1, na + 1):
+            j = slots[jj]
+            t[j] += a_p * ws.dt[j]
+            lam[j] += a_d * ws.dl[j]
     res = checked_point(A, B, b, Q, S, R, q, r, lbx, ubx, lbu, ubu, C, D, lg, ug, soft, Zs, zs,
                         ws, xi, ui, sli, sui, v, y, z, zb)
     for i in range(9):

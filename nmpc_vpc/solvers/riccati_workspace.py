@@ -28,7 +28,7 @@ def slot_offsets(N: int, nx: int, nu: int, ng: int) -> tuple[int, int, int, int,
 #: The arrays the solvers work in (:func:`workspace`), by name.
 Workspace = namedtuple("Workspace", (
     "x u y sv dx du ynew dsv t lam dt dl rp ec act bnd sig w d zero Qt Rt St gx gu P p L Ls "
-    "ls e fx fu hs gs gv gv_step z0 PA L0 PB Rk h v alm"))
+    "ls e fx fu hs gs gv gv_step z0 PA L0 PB Rk h v alm slots"))
 
 
 def workspace(N: int, nx: int, nu: int, ng: int) -> Workspace:
@@ -57,6 +57,9 @@ def workspace(N: int, nx: int, nu: int, ng: int) -> Workspace:
         # the ALM's back-off: solves left to skip, hand-overs in a row, two flags, the
         # last IPM answer's active slots (riccati_kernels.solve's docstring)
         z(4 + M),
+        # the slots that exist: their count, then their indices (riccati_kernels.
+        # start_point), so that the IPM's passes over slots skip the others
+        np.zeros(M + 1, dtype=np.int64),
     )
 
 

@@ -116,10 +116,10 @@ ARRAY_KINDS = (
     "f1 f1 f1 f1 b1 i1 f1 f1 f1 b1 f2 b1 f1 f1 b1 f2 f2 f1 f1 "
     + "f1 " * 15 + "f1 " * 4 + "f1 " * 5 + "i2 " * 4 + "f1 " * 5 + "b2 " * 3 +
     "f2 f2 f2 f3 f2 f2 f2 f3 " + "f1 " * 12 + "f3 f3 f3 f2 f2 f3 f2 f3 f3 f2 f2 f2 f2 f3 f3 "
-    "f2 f2 f1 f2 f2 f2 f2 f1 f1 f1 "
+    "f2 f2 f1 f2 f2 f2 f2 f1 f1 f1 i1 "
     "f2 f2 f3 f2 f1 f2 f1 f2 f2 f3 f2 f1 f1 f1 f1 f1 f2 f2 f1").split()
 A_QP, A_CONST, A_OUT, A_IN, A_REP, A_LAYOUT, A_SOL, A_ROWS, A_WS, A_NET, A_NPAR = (
-    0, 19, 38, 53, 57, 62, 66, 71, 74, 119, 137)
+    0, 19, 38, 53, 57, 62, 66, 71, 74, 120, 138)
 CTX_LEN = C_ARRAYS + 4 * len(ARRAY_KINDS)
 
 #: Scalars after the common ones: the riccati kernels' return values.
@@ -188,7 +188,7 @@ def _workspace(ctx):  # pragma: no cover - compiled
         _f2(ctx, w + 30), _f2(ctx, w + 31), _f2(ctx, w + 32), _f3(ctx, w + 33),
         _f3(ctx, w + 34), _f2(ctx, w + 35), _f2(ctx, w + 36), _f1(ctx, w + 37),
         _f2(ctx, w + 38), _f2(ctx, w + 39), _f2(ctx, w + 40), _f2(ctx, w + 41),
-        _f1(ctx, w + 42), _f1(ctx, w + 43), _f1(ctx, w + 44))
+        _f1(ctx, w + 42), _f1(ctx, w + 43), _f1(ctx, w + 44), _i1(ctx, w + 45))
 
 
 @njit(cache=True, nogil=True)
