@@ -819,28 +819,28 @@ def _slope(fx, fu, Zs, zs, sv, dx, du, dsv, Q, S, R, soft, N):  # pragma: no cov
 
 
 @njit(cache=True, nogil=True)
-def _penalty_slope(alpha, act, rp, lam, d, rho):  # pragma: no cover - compiled
+def _penalty_slope(alpha, slots, rp, lam, d, rho):  # pragma: no cover - compiled
     """The penalty's part of the line search's derivative at ``alpha``, and its slope."""
     g = h = 0.0
-    for j in range(rp.shape[0]):
-        if act[j] > 0.0:
-            z = rp[j] + alpha * d[j] + lam[j] / rho
-            if z > 0.0:
-                g += rho * d[j] * z
-                h += rho * d[j] * d[j]
+    for jj in range(1, slots[0] + 1):
+        j = slots[jj]
+        z = rp[j] + alpha * d[j] + lam[j] / rho
+        if z > 0.0:
+            g += rho * d[j] * z
+            h += rho * d[j] * d[j]
     return g, h
 
 
 @njit(cache=True, nogil=True)
-def _line_search(c1, c2, act, rp, lam, d, rho):  # pragma: no cover - compiled
+def _line_search(c1, c2, slots, rp, lam, d, rho):  # pragma: no cover - compiled
     """The exact minimizer in ``[0, 1]`` of the augmented Lagrangian along the step: the
     root of its piecewise-linear increasing derivative, by safeguarded Newton steps."""
-    g, h = _penalty_slope(1.0, act, rp, lam, d, rho)
+    g, h = _penalty_slope(1.0, slots, rp, lam, d, rho)
     if c1 + c2 + g <= 0.0:
         return 1.0
     lo, hi, alpha = 0.0, 1.0, 1.0
     for _ in range(60):
-        g, h = _penalty_slope(alpha, act, rp, lam, d, rho)
+        g, h = _penalty_slope(alpha, slots, rp, lam, d, rho)
         der = c1 + alpha * c2 + g
         if der > 0.0:
             hi = alpha
@@ -902,12 +902,14 @@ def solve_alm(A, B, b, Q, S, R, q, r, lbx, ubx, lbu, ubu, C, D, lg, ug, soft, Zs
     N = A.shape[0]
     if A.shape[1] != NX or B.shape[2] != NU or C.shape[1] != NG:
         return WRONG_SIZES, 0, 0.0
-    lam, rp, act, sig, w = ws.lam, ws.rp, ws.act, ws.sig, ws.w
+    lam, rp, act, sig, w, slots = ws.lam, ws.rp, ws.act, ws.sig, ws.w, ws.slots
     M = lam.shape[0]
     fix0 = start_point(lbx, ubx, lbu, ubu, lg, ug, soft, ws, N)
+    na = slots[0]  # the passes over slots below take the slots that exist only
     for j in range(M):
         lam[j] = max(lam[j], 0.0) * act[j] if warm else 0.0
-        sig[j] = -1.0  # no pattern yet
+        sig[j] = -act[j]  # no pattern yet (the others: zero weights and terms)
+        w[j] = 0.0
     for k in range(N + 1):
         for i in range(NG):
             if soft[k, i]:
@@ -924,9 +926,10 @@ def solve_alm(A, B, b, Q, S, R, q, r, lbx, ubx, lbu, ubu, C, D, lg, ug, soft, Zs
         if not (math.isfinite(rp_max) and math.isfinite(e_max)):
             return NOT_FINITE, newton, rho
         changed = False
-        for j in range(M):
+        for jj in range(1, na + 1):
+            j = slots[jj]
             on = 0.0
-            if act[j] > 0.0 and rp[j] + lam[j] / rho > 0.0:
+            if rp[j] + lam[j] / rho > 0.0:
                 on = rho
             if on != sig[j]:
                 changed = True
@@ -936,11 +939,11 @@ def solve_alm(A, B, b, Q, S, R, q, r, lbx, ubx, lbu, ubu, C, D, lg, ug, soft, Zs
             # The inner minimizer (ws.y holds its dynamics multipliers): update the
             # multipliers and stop when the violation and complementarity are small.
             viol = comp = 0.0
-            for j in range(M):
-                if act[j] > 0.0:
-                    viol = max(viol, rp[j])
-                    comp += w[j] * abs(rp[j])  # (our duality gap counts lam x violation)
-                    lam[j] = w[j]
+            for jj in range(1, na + 1):
+                j = slots[jj]
+                viol = max(viol, rp[j])
+                comp += w[j] * abs(rp[j])  # (our duality gap counts lam x violation)
+                lam[j] = w[j]
             updates += 1
             if viol <= tol and comp <= 0.1 * tol:
                 # (comp absolute: our check's gap scale sums inner products, which cancel,
@@ -972,7 +975,7 @@ def solve_alm(A, B, b, Q, S, R, q, r, lbx, ubx, lbu, ubu, C, D, lg, ug, soft, Zs
         alpha = 1.0
         if e_max <= 1e-3 * tol:  # on the dynamics already: the line search is valid
             c1, c2 = _slope(ws.fx, ws.fu, Zs, zs, ws.sv, ws.dx, ws.du, ws.dsv, Q, S, R, soft, N)
-            alpha = _line_search(c1, c2, act, rp, lam, ws.d, rho)
+            alpha = _line_search(c1, c2, slots, rp, lam, ws.d, rho)
         _move(ws, alpha, alpha, N)
         # A full step (up to rounding), or one too small to move the point: the active set
         # it was computed for is the inner minimizer's (else the line search would crawl
