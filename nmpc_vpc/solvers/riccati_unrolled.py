@@ -10,22 +10,31 @@ load the others again, and a loop over a few entries leaves most of the machine 
 scalars live in registers and the compiler schedules a stage's few hundred operations
 at once (about 3x on the factorization for 4 states and 1 input, measured).
 
-The code grows like ``nx^2 (nx + nu)``; above :data:`MAX_TERMS` products the template's
-loops are kept (:func:`unrolls`), where they cost little more per entry.
+The code grows like the cube of the stage's size (:func:`factor_products`); above
+:data:`MAX_PRODUCTS` products the template's loops are kept (:func:`unrolls`): written
+out, a stage of 5 states and 20 inputs (a block of 10 stages of the figure 8, §12.8) took
+115 s to compile, against some 15 s for its loops.
 """
 
 from __future__ import annotations
 
 from collections.abc import Iterable
 
-#: The most products of the factorization's ``P A`` (``nx^2 (nx + nu)``) written out.
-#: 8 states and 2 inputs is 640.
-MAX_TERMS = 640
+#: The most products of a stage's factorization written out: 8 states and 2 inputs
+#: take 1169, 4 and 1 take 150, 5 and 20 take 5783.
+MAX_PRODUCTS = 1200
+
+
+def factor_products(nx: int, nu: int) -> int:
+    """The products of one stage of the factorization: ``P A``, ``P B``, ``B'P B``,
+    ``B'P A``, the Cholesky factor of ``R_k``, ``L^-1 S_k``, and ``P_k``'s triangle."""
+    return (nx ** 3 + 2 * nx * nx * nu + nu * nu * nx + nu ** 3 // 6
+            + nu * (nu - 1) // 2 * nx + nx * (nx + 1) // 2 * (nx + nu))
 
 
 def unrolls(nx: int, nu: int) -> bool:
     """Whether the kernels of these sizes get the straight-line stage loops."""
-    return nx >= 1 and nu >= 1 and nx * nx * (nx + nu) <= MAX_TERMS
+    return nx >= 1 and nu >= 1 and factor_products(nx, nu) <= MAX_PRODUCTS
 
 
 def _sum(first: str, terms: Iterable[str], sign: str = "+") -> str:
