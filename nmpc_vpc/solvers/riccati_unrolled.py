@@ -10,19 +10,24 @@ load the others again, and a loop over a few entries leaves most of the machine 
 scalars live in registers and the compiler schedules a stage's few hundred operations
 at once (about 3x on the factorization for 4 states and 1 input, measured).
 
-The code grows like the cube of the stage's size (:func:`factor_products`); above
-:data:`MAX_PRODUCTS` products the template's loops are kept (:func:`unrolls`): written
-out, a stage of 5 states and 20 inputs (a block of 10 stages of the figure 8, §12.8) took
-115 s to compile, against some 15 s for its loops.
+The code grows like the cube of the stage's size (:func:`factor_products`), and its
+compilation with it; above :data:`MAX_PRODUCTS` products the template's loops are kept
+(:func:`unrolls`). (Written out, a stage of 5 states and 20 inputs, a block of 10 stages
+of the figure 8, §12.8, took 115 s to compile.)
 """
 
 from __future__ import annotations
 
 from collections.abc import Iterable
 
-#: The most products of a stage's factorization written out: 8 states and 2 inputs
-#: take 1169, 4 and 1 take 150, 5 and 20 take 5783.
-MAX_PRODUCTS = 1200
+#: The most products of a stage's factorization written out: 4 states and 1 input (the
+#: cart-pole) take 150, 5 and 2 (the figure 8) 356, 8 and 2 take 1169. Written out, a
+#: stage compiles slower (each function about 1 s more at 4 and 1, 2 s at 5 and 2, 3 s at
+#: 8 and 2, measured), and numba compiles it again into each caller; the figure 8's first
+#: controller took 48.4-48.8 s against 41.5-42.5 s with loops, for an interior-point
+#: iteration 20 % faster where the ALM does most of the work. So only the smallest stages,
+#: whose loops are shortest, are written out.
+MAX_PRODUCTS = 200
 
 
 def factor_products(nx: int, nu: int) -> int:
