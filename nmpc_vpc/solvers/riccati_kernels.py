@@ -658,8 +658,9 @@ def solve_ipm(A, B, b, Q, S, R, q, r, lbx, ubx, lbu, ubu, C, D, lg, ug, soft, Zs
     Returns ``(code, iterations, mu)``: :data:`SOLVED` when every residual (stationarity,
     dynamics, the slots' ``r_p``, the sum of the complementarity products) is below
     ``tol``, or, once the iterate is near that, as soon as our residual check certifies
-    it; :data:`MAX_ITER`, :data:`STALLED`, :data:`NOT_CONVEX` (a Riccati pivot was not
-    positive) or :data:`NOT_FINITE` otherwise. The point (of the first three) is left in
+    it (and when it certifies the last iterate); :data:`MAX_ITER`, :data:`STALLED`,
+    :data:`NOT_CONVEX` (a Riccati pivot was not positive) or :data:`NOT_FINITE`
+    otherwise. The point (of the first three) is left in
     ``ws``, written into ``v, y, z, zb`` with our check of it in ``kkt``
     (:func:`checked_point`).
     """
@@ -706,12 +707,13 @@ def solve_ipm(A, B, b, Q, S, R, q, r, lbx, ubx, lbu, ubu, C, D, lg, ug, soft, Zs
                 for i in range(9):
                     kkt[i] = res[i]
                 return SOLVED, it, mu
-            # The gap, feasible, is the complementarity sum: it passes once that sum has
-            # fallen by the factor it missed by. (A check costs a third of an iteration,
-            # and ran at every iteration until then.)
-            missed = res[2] / (tol * res[7])
-            if missed > 1.0:
-                near = mu * m / missed
+            # The gap of a feasible iterate is mostly the complementarity sum: the check is
+            # tried again once that sum has fallen by the factor the gap missed by. (A
+            # check costs a third of an iteration, and ran at every one until it passed;
+            # should the gap fall faster, the last iterate is checked below all the same.)
+            want = tol * res[7]
+            if res[2] > want:  # (NaN: no; an infinite gap: not before the end)
+                near = mu * m * (want / res[2])
         if it == max_iter:
             break
         for jj in range(1, na + 1):  # predictor (affine scaling)
@@ -751,6 +753,8 @@ def solve_ipm(A, B, b, Q, S, R, q, r, lbx, ubx, lbu, ubu, C, D, lg, ug, soft, Zs
                         ws, xi, ui, sli, sui, v, y, z, zb)
     for i in range(9):
         kkt[i] = res[i]
+    if code != SOLVED and certified(res, tol):  # our check passes the last iterate
+        code = SOLVED
     return code, it, mu
 
 

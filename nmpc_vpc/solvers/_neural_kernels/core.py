@@ -110,7 +110,9 @@ OPTIONS = {"cache": True, "nogil": True, "error_model": "numpy"}
 # (``inline="always"``): a call passes each array as its fields and returns views through
 # a tuple, and a warm-started solve of about 1.5 us made dozens of them. Measured on the
 # figure 8 at N = 3 (one network step per QP): 2.26 us per solve before, 1.50 us after,
-# of which the views made without ``reshape`` (:func:`matrix_view`) gave 0.28 us.
+# of which the views made without ``reshape`` (:func:`matrix_view`) gave 0.28 us. An
+# inlined function is compiled with its caller's flags (vpcdnn's error evaluation lost
+# its fastmath so; the kernels' own results are what the tests compare).
 
 if HAVE_NUMBA:
     from ..._native import f64_array2
@@ -119,7 +121,8 @@ if HAVE_NUMBA:
     def matrix_view(v, o, n0, n1):  # pragma: no cover - compiled
         """``v[o:o + n0 n1]`` as an ``(n0, n1)`` C-ordered view: made at once from its
         address, not by ``reshape`` (a runtime call of some 20-60 ns per array, which the
-        kernels would pay at every solve for each of their matrices)."""
+        kernels would pay at every solve for each of their matrices). The view does not
+        keep ``v`` alive: for arrays the caller holds (``data``), never fresh ones."""
         return f64_array2(v.ctypes.data + 8 * o, n0, n1)
 else:  # pragma: no cover - exercised with NMPC_VPC_NO_JIT=1
     def matrix_view(v, o, n0, n1):

@@ -51,7 +51,6 @@ from .core import (
     gain,
     init_scalars,
     lu_solve,
-    matrix_view,
     norms,
     scratch,
     settle,
@@ -70,11 +69,12 @@ def _fb_rows(a, b, mu, phi, ida, db):  # pragma: no cover - compiled
         phi[r], ida[r], db[r] = fb_terms(a[r], b[r], mu)
 
 
-@njit(fastmath=FASTMATH, inline="always", **OPTIONS)
+@njit(inline="always", **OPTIONS)
 def _vp_eval(P, q, GT, hk, A, b, lb, ub, uidx, lidx, p, mu, e, s, iDa, Db, Pd):
     # pragma: no cover - compiled
     """Error ``e = Phi_mu(p)`` (§7.1), slacks ``s = ht - Gt d``, ``1/D_a``, ``D_b``
-    and ``P d``.
+    and ``P d``. (Inlined into the kernel, it is compiled with the kernel's flags, which
+    have no fastmath; the Fischer-Burmeister terms, :func:`_fb_rows`, keep theirs.)
 
     ``p = [d | y_G | y_ub | y_lb | w]``, ``e`` in the same layout: the Lagrangian
     gradient ``P d + q + Gt' y + A' w``, then ``phi_mu(y_i, s_i)`` per row of ``Gt``,
@@ -276,7 +276,9 @@ def vpcdnn_run(data, ints, buf, warm, rec, ctl):
     Pd, Pd2, zb = work[o:o + n], work[o + n:o + 2 * n], work[o + 2 * n:o + 3 * n]
     o += 3 * n
     rhs = work[o:o + nk]
-    M = matrix_view(work, o + nk, nk, nk)
+    # (a reshape, not a view from the address: on a short ``buf``, ``work`` is a fresh
+    # array that such a view would not keep alive)
+    M = work[o + nk:o + nk * (nk + 1)].reshape((nk, nk))
 
     k = k0
     if k0 == 0:  # start at zero or at the warm start (§7.7)
