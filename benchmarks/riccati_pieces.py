@@ -1,12 +1,12 @@
 """The ``"riccati"`` kernels piece by piece, on one QP of a closed loop.
 
 Runs ``--steps`` steps of the cart-pole or the figure 8 (``Nu = N``, the Python
-structured step), takes the stage-structured QP of the last step and times, each in a
-compiled loop (best of five blocks), the interior-point method alone from its cold start
-(per solve and per iteration) and its pieces: the slot residuals, the Newton LQ's
-matrices with the Riccati factorization, the factorization alone, one Riccati solve, and
-our residual check. Where the time of an iteration goes (docs/formulation.md §12.2,
-§12.9). Run:
+structured step, as ``horizon_scaling.py`` sets them up), takes the stage-structured QP
+of the last step and times, each in a compiled loop (best of five blocks), the
+interior-point method alone from its cold start (per solve and per iteration) and its
+pieces: the slot residuals, the Newton LQ's matrices with the Riccati factorization, the
+factorization alone, one Riccati solve, and our residual check: where the time of an
+iteration goes (docs/formulation.md §12.2, §12.9). Run:
 
     python benchmarks/riccati_pieces.py [--problem cartpole] [--horizon 100] [--steps 12]
 """
@@ -32,20 +32,13 @@ PIECES = ("solve_ipm", "slot residuals", "matrices + factorization", "factorizat
 
 
 def closed_loop_qp(problem: str, N: int, steps: int) -> nv.OcpQP:
-    """The structured QP of the last of ``steps`` closed-loop steps (the scenarios of
-    ``horizon_scaling.py``, beside this script)."""
+    """The structured QP of the last of ``steps`` closed-loop steps: the controller and
+    the loop of ``horizon_scaling.py`` (beside this script), with the Python step."""
     sys.path.insert(0, str(Path(__file__).parent))
     hs = importlib.import_module("horizon_scaling")
-    sc = hs.scenario(problem, N)
-    opts = {"solver": "riccati", "qp_form": "structured", "compiled_step": False}
-    ctrl = (nv.NMPC(sc.problem, **opts) if sc.problem is not None else
-            nv.NMPC(sc.model, sc.reference, **{**sc.controller, **opts, "horizon": N,
-                                                "control_horizon": N}))
-    plant = hs.plant_stepper(sc.model, sc.dt, "auto")
-    x = np.array(sc.x0, float)
-    for k in range(steps):
-        u, _ = ctrl.step(x, k * sc.dt)
-        x = plant(x, u)
+    ctrl = hs.make_controller(problem, N, hs.Path_("structured + riccati, Python step",
+                                                   "structured", "riccati", False))
+    hs.closed_loop(ctrl, hs.scenario(problem, N), steps)
     return ctrl.structured_step.qp
 
 

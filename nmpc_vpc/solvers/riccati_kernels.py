@@ -49,8 +49,9 @@ STEP_FRACTION = 0.995
 #: pivots: from about 1e16 a convex QP looked not strictly convex to it).
 RHO_OVER_SOFT = 1e4
 RHO_MAX = 1e10
-#: The IPM runs our residual check on a feasible iterate whose complementarity sum is
-#: below this many times ``tol`` (and stops if it certifies); the absolute test is 0.1.
+#: The IPM first runs our residual check on a feasible iterate whose complementarity sum
+#: is below this many times ``tol`` (and stops if it certifies; a failed check sets the
+#: next try lower, :func:`solve_ipm`); the absolute test is 0.1.
 NEAR_GAP = 1e3
 #: The most solves in a row :func:`solve` gives to the IPM alone after the ALM handed
 #: its QPs over (its back-off doubles from 1 up to this; §12.2).

@@ -58,7 +58,7 @@ def workspace(N: int, nx: int, nu: int, ng: int) -> Workspace:
         # last IPM answer's active slots (riccati_kernels.solve's docstring)
         z(4 + M),
         # the slots that exist: their count, then their indices (riccati_kernels.
-        # start_point), so that the IPM's passes over slots skip the others
+        # start_point), so that both methods' passes over slots skip the others
         np.zeros(M + 1, dtype=np.int64),
     )
 
