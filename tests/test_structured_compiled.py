@@ -8,6 +8,7 @@ and ``"vpcdnn"``'s network on the stages, §12.7).
 from __future__ import annotations
 
 import pickle
+import sys
 
 import numpy as np
 import pytest
@@ -58,6 +59,18 @@ def test_the_compiled_step_is_the_python_step_bit_for_bit(solver):
     assert a.metrics.solve_success_rate == 1.0
     assert np.median(a.qp_iterations) == 1  # one Newton LQ per step, as in the Python step
     np.testing.assert_array_equal(compiled.last_qp.P.toarray(), python.last_qp.P.toarray())
+
+
+@pytest.mark.parametrize("solver", SOLVERS)
+def test_only_the_network_step_makes_the_networks_workspace(solver):
+    ctrl = _make(solver=solver)
+    for k in range(2):
+        ctrl.step(np.asarray(SC.x0, float), 0.1 * k)
+    copy = sys.modules[ctrl.structured_step.compiled.kernel.__module__]
+    # the riccati kernels take no network: their step neither types nor compiles its
+    # workspace (a constant False prunes the branch)
+    assert len(copy.network_workspace_of.signatures) == (solver == "vpcdnn")
+    assert len(copy.workspace_of.signatures) == 1
 
 
 @pytest.mark.parametrize("solver", SOLVERS)

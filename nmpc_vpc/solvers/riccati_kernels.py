@@ -41,6 +41,9 @@ SKIPPED = 8
 #: sizes; this template itself is never run (its drivers answer WRONG_SIZES).
 NX, NU, NG = -1, -1, -1  # @sizes
 
+#: Whether :func:`qp_solve` takes the stage-structured network's workspace (the compiled
+#: structured step makes one only for a solver that does).
+TAKES_NETWORK = False
 #: Fraction of the step to the boundary taken (keeps the iterates interior).
 STEP_FRACTION = 0.995
 #: The ALM's penalty starts at least this many times the largest weight ``Zs`` of a soft

@@ -60,6 +60,9 @@ from nmpc_vpc.solvers.riccati_kernels import (  # @riccati
 #: direction decreases ``||Phi||``. After NOT_CONVEX, NOT_FINITE and WRONG_SIZES there is
 #: no answer (nothing is written), as from the riccati kernels.
 SOLVED, MAX_ITER, NOT_CONVEX, NOT_FINITE, WRONG_SIZES, STALLED = 0, 1, 2, 3, 4, 5
+#: :func:`qp_solve` takes the network's workspace (the compiled structured step makes it
+#: for this solver only).
+TAKES_NETWORK = True
 #: When a Riccati pivot is lost, the step is solved again with every slot's weight
 #: ``D_b / D_a`` capped at this times the stationarity's scale: the weights of both sides
 #: of an equality (equal bounds, ``lg = ug``) grow without bound as the smoothing ends

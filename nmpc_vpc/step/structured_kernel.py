@@ -44,6 +44,7 @@ from nmpc_vpc.solvers.riccati_kernels import (  # @riccati
     NOT_CONVEX,
     NOT_FINITE,
     SOLVED,
+    TAKES_NETWORK,
     WRONG_SIZES,
     qp_solve,
 )
@@ -174,7 +175,7 @@ def _i2(ctx, i):  # pragma: no cover - compiled
 
 
 @njit(cache=True, nogil=True)
-def _workspace(ctx):  # pragma: no cover - compiled
+def workspace_of(ctx):  # pragma: no cover - compiled
     """The riccati workspace (its fields in Workspace's order, kinds as ARRAY_KINDS)."""
     w = A_WS
     return Workspace(
@@ -192,7 +193,7 @@ def _workspace(ctx):  # pragma: no cover - compiled
 
 
 @njit(cache=True, nogil=True)
-def _network_workspace(ctx):  # pragma: no cover - compiled
+def network_workspace_of(ctx):  # pragma: no cover - compiled
     """The network's workspace (its fields in NetworkWorkspace's order)."""
     w = A_NET
     return NetworkWorkspace(
@@ -249,7 +250,10 @@ def structured_step(ctx, x, t, rec):  # pragma: no cover - compiled
                         _i2(ctx, A_LAYOUT + 3))
     v, y, z, zb = _f1(ctx, A_SOL), _f1(ctx, A_SOL + 1), _f1(ctx, A_SOL + 2), _f1(ctx, A_SOL + 3)
     kkt = _f1(ctx, A_SOL + 4)
-    ws, nw, net_par = _workspace(ctx), _network_workspace(ctx), _f1(ctx, A_NPAR)
+    # (the riccati kernels take no network: a constant False prunes the branch, so its
+    # workspace is neither typed nor compiled into their step)
+    nw = network_workspace_of(ctx) if TAKES_NETWORK else None
+    ws, net_par = workspace_of(ctx), _f1(ctx, A_NPAR)
     u_prev = block(mem, mb, MEM_U_PREV)
     linearization_plan(mem, mb, N, plan_x, plan_u)
     # The report, with the input before the step (as StructuredStep reports it).
