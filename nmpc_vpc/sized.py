@@ -96,11 +96,13 @@ def _import_and_compile(path: Path, name: str, compile_copy: Callable[[ModuleTyp
 ASIDE_TIMEOUT = 300.0
 
 
-def compile_aside(modules: Sequence[ModuleType], function: str, args: tuple
-                  ) -> subprocess.Popen | None:
+def compile_aside(modules: Sequence[ModuleType], function: str, args: tuple,
+                  niceness: int = 0) -> subprocess.Popen | None:
     """Start compiling the function ``function`` of the copy ``modules[-1]`` in a helper
     process, by calling it with ``args`` (picklable, and cheap to run), for numba to cache
-    while the caller compiles something else.
+    while the caller compiles something else. A helper of positive ``niceness`` yields
+    the cores to the processes of the default priority (where the system has one): for
+    work the caller needs last, not to slow what it needs first.
 
     ``modules`` are the copies the helper imports, in order (the others are those the
     last one imports). Returns the helper (for :func:`join_aside`), or None where one
@@ -113,7 +115,8 @@ def compile_aside(modules: Sequence[ModuleType], function: str, args: tuple
     if not sys.executable or getattr(sys, "frozen", False):  # no interpreter to start
         return None
     try:
-        request = pickle.dumps(([(m.__name__, m.__file__) for m in modules], function, args))
+        request = pickle.dumps(([(m.__name__, m.__file__) for m in modules], function, args,
+                                niceness))
     except (pickle.PicklingError, TypeError, AttributeError):
         return None
     # (the helper's imports resolve as this process's do: its nmpc_vpc, not one that
@@ -162,10 +165,14 @@ def _usable_cores() -> int:
 def serve_aside() -> None:
     """The helper process of :func:`compile_aside`: reads its request on standard input,
     imports the copies and calls the function (numba compiles and caches it)."""
-    copies, function, args = pickle.load(sys.stdin.buffer)
+    copies, function, args, niceness = pickle.load(sys.stdin.buffer)
+    if niceness > 0 and hasattr(os, "nice"):
+        os.nice(niceness)
     module = None
     for name, file in copies:
-        module = _import_copy(name, Path(file))
+        known = sys.modules.get(name)  # (a module of the package, imported already)
+        module = known if getattr(known, "__file__", None) == file else \
+            _import_copy(name, Path(file))
     getattr(module, function)(*args)
 
 

@@ -7,7 +7,9 @@ and ``"vpcdnn"``'s network on the stages, §12.7).
 
 from __future__ import annotations
 
+import os
 import pickle
+import subprocess
 import sys
 
 import numpy as np
@@ -61,16 +63,47 @@ def test_the_compiled_step_is_the_python_step_bit_for_bit(solver):
     np.testing.assert_array_equal(compiled.last_qp.P.toarray(), python.last_qp.P.toarray())
 
 
-@pytest.mark.parametrize("solver", SOLVERS)
-def test_only_the_network_step_makes_the_networks_workspace(solver):
-    ctrl = _make(solver=solver)
-    for k in range(2):
-        ctrl.step(np.asarray(SC.x0, float), 0.1 * k)
-    copy = sys.modules[ctrl.structured_step.compiled.kernel.__module__]
-    # the riccati kernels take no network: their step neither types nor compiles its
-    # workspace (a constant False prunes the branch)
-    assert len(copy.network_workspace_of.signatures) == (solver == "vpcdnn")
-    assert len(copy.workspace_of.signatures) == 1
+_FIRST_USE = """
+import numpy as np, nmpc_vpc as nv
+from nmpc_vpc import sized
+from nmpc_vpc.step import structured_compiled as sc, structured_kernel as sk
+helpers, priorities = [], []
+def watched(*args, **options):
+    priorities.append(options.get("niceness", 0))
+    helpers.append(sized.compile_aside(*args, **options))
+    return helpers[-1]
+sc.compile_aside = watched
+SC = nv.scenarios.paper_figure8(tuning="tuned")
+ctrl = nv.NMPC(SC.model, SC.reference, **{**SC.controller, "formulation": "rti",
+               "horizon": 6, "control_horizon": 6, "solver": "riccati",
+               "qp_form": "structured", "codegen": "jit"})
+u, info = ctrl.step(np.asarray(SC.x0, float), 0.0)
+assert ctrl.compiled_step and info.result.success
+stats = sk.structured_step.stats
+print(len(helpers), [h is not None and h.returncode for h in helpers], priorities,
+      sum(stats.cache_hits.values()), sum(stats.cache_misses.values()),
+      sc.compile_step_aside() is None)
+"""
+
+
+@pytest.mark.skipif(len(os.sched_getaffinity(0)) < 2 if hasattr(os, "sched_getaffinity")
+                    else (os.cpu_count() or 1) < 2, reason="one core: no helper process")
+def test_the_step_kernel_compiles_in_a_helper_while_the_solver_compiles(tmp_path):
+    """The first time on a machine (empty caches, a fresh process), the step kernel is
+    compiled by a helper process while this one compiles the solver, and loaded from
+    numba's cache here; then no helper is started again, in this process or the next
+    (docs/formulation.md §12.6)."""
+    env = {**os.environ, "NUMBA_CACHE_DIR": str(tmp_path / "numba"),
+           "NMPC_VPC_CACHE": str(tmp_path / "nv")}
+    runs = [subprocess.run([sys.executable, "-c", _FIRST_USE], env=env, capture_output=True,
+                           text=True, timeout=600) for _ in range(2)]
+    for run in runs:
+        assert run.returncode == 0, run.stderr[-2000:]
+    first, second = (run.stdout.split() for run in runs)
+    # one helper, which succeeded, at the lowest priority (the solver's compilation comes
+    # first); the kernel a cache hit here; no helper wanted after
+    assert first == ["1", "[0]", "[19]", "1", "0", "True"]
+    assert second == ["0", "[]", "[]", "1", "0", "True"]  # the stamp says it is compiled
 
 
 @pytest.mark.parametrize("solver", SOLVERS)

@@ -42,7 +42,7 @@ SKIPPED = 8
 NX, NU, NG = -1, -1, -1  # @sizes
 
 #: Whether :func:`qp_solve` takes the stage-structured network's workspace (the compiled
-#: structured step makes one only for a solver that does).
+#: structured step's solver callback makes one only for a solver that does).
 TAKES_NETWORK = False
 #: Fraction of the step to the boundary taken (keeps the iterates interior).
 STEP_FRACTION = 0.995
@@ -1137,8 +1137,9 @@ def qp_solve(qp, ws, nw, npar, tol, max_iter, alm_steps, rho, shift, warm, xi, u
     :data:`~nmpc_vpc.step.structured_compiled.QP_FIELDS`' order; ``nw`` and ``npar``, the
     stage-structured network's workspace and parameters, are unused here;
     :func:`nmpc_vpc.solvers.riccati_network.qp_solve` is the network's). Inlined into
-    the step (a call of at most 30 arguments, which numba can inline), so that the step's
-    compilation does not link the solver's code once more through this wrapper."""
+    the step's solver callback (:func:`nmpc_vpc.step.structured_solve.solve_entry`; a
+    call of at most 30 arguments, which numba can inline), so that its compilation does
+    not link the solver's code once more through this wrapper."""
     A, B, b, Q, S, R, q, r, lbx, ubx, lbu, ubu, C, D, lg, ug, soft, Zs, zs = qp
     return solve(A, B, b, Q, S, R, q, r, lbx, ubx, lbu, ubu, C, D, lg, ug, soft, Zs, zs, ws,
                  tol, max_iter, alm_steps, rho, shift, warm, xi, ui, sli, sui, v, y, z, zb, kkt)

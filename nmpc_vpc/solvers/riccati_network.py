@@ -8,7 +8,7 @@ multipliers from ``J dp = -F(e)`` leaves a Newton LQ whose slot weights are ``D_
 solved by the Riccati recursion of the ``"riccati"`` kernels in ``O(N (nx + nu)^3)``
 instead of a dense factorization of ``O((N (nx + nu))^3)``.
 
-This file is a template, like :mod:`nmpc_vpc.step.structured_kernel`: the import marked
+This file is a template, like :mod:`nmpc_vpc.step.structured_solve`: the import marked
 ``@riccati`` names the riccati kernels of the QP's sizes in each copy
 (:func:`nmpc_vpc.solvers.riccati_codegen.network_for`). Its imports are absolute, so that
 the copy (a module outside the package) reads the same.
@@ -60,8 +60,8 @@ from nmpc_vpc.solvers.riccati_kernels import (  # @riccati
 #: direction decreases ``||Phi||``. After NOT_CONVEX, NOT_FINITE and WRONG_SIZES there is
 #: no answer (nothing is written), as from the riccati kernels.
 SOLVED, MAX_ITER, NOT_CONVEX, NOT_FINITE, WRONG_SIZES, STALLED = 0, 1, 2, 3, 4, 5
-#: :func:`qp_solve` takes the network's workspace (the compiled structured step makes it
-#: for this solver only).
+#: :func:`qp_solve` takes the network's workspace (the compiled structured step's solver
+#: callback makes it for this solver only).
 TAKES_NETWORK = True
 #: When a Riccati pivot is lost, the step is solved again with every slot's weight
 #: ``D_b / D_a`` capped at this times the stationarity's scale: the weights of both sides

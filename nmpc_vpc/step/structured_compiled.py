@@ -2,8 +2,9 @@
 
 :class:`CompiledStructuredStep` runs a structured controller's step with the
 ``"riccati"`` solver, or with ``"vpcdnn"`` on the stages (§12.7), as one call of
-:func:`.structured_kernel.structured_step`, compiled for the QP's sizes and solver
-(:func:`kernel_for`), and wraps what it wrote in a
+:func:`.structured_kernel.structured_step` (:func:`step_kernel`: one for every size and
+solver), which solves the QP through a C callback compiled for its sizes and solver
+(:func:`solver_entry`), and wraps what it wrote in a
 :class:`~.info.RecordStepInfo`, as :class:`~.compiled.CompiledStep` does for the
 condensed QP. It computes what :class:`~.structured.StructuredStep` computes from Python
 (tested equal), without the Python between the pieces: 2-3x faster on the figure 8
@@ -18,6 +19,7 @@ has (:func:`nmpc_vpc.solvers.vpcdnn_structured.unsupported`).
 
 from __future__ import annotations
 
+import subprocess
 from pathlib import Path
 from time import perf_counter
 from types import ModuleType
@@ -31,7 +33,7 @@ from ..errors import ModelError
 from ..ocp_build import OcpBuild
 from ..ocp_qp import SHAPES, OcpQP
 from ..qp import Residuals
-from ..sized import load_copy
+from ..sized import compile_aside, join_aside, load_copy
 from ..solvers import QPResult, Solver
 from ..solvers.result import assemble_result, infeasible_result
 from ..solvers.riccati import RiccatiBackend, RiccatiSettings, raw_solution
@@ -64,6 +66,7 @@ from .policy import FallbackPolicy
 from .structured_kernel import (
     A_CONST,
     A_IN,
+    A_IO,
     A_LAYOUT,
     A_NET,
     A_NPAR,
@@ -82,22 +85,27 @@ from .structured_kernel import (
     C_N,
     C_REC_BOUNDS,
     C_REPORT,
+    C_SELF,
+    C_SOLVER,
     C_SQP,
     CTX_LEN,
+    IO_LEN,
     P_DT,
     P_RHO,
     P_SOLVED,
     P_TOL,
     RECORD_BLOCKS,
     SCALARS,
-    SIGNATURE,
     STEP_BAD_STATE,
     STEP_IMPOSSIBLE,
     STEP_RESTRUCTURED,
     STEP_SOLVED,
 )
 
-#: The template's import of the riccati kernels, which each copy points at its sizes'.
+#: The solver callback's template (:mod:`.structured_solve`: read, never imported here,
+#: as it names no solver of any size).
+ENTRY_TEMPLATE = Path(structured_kernel.__file__).with_name("structured_solve.py")
+#: The entry template's import of the solver, which each copy points at its sizes' solver.
 RICCATI_IMPORT = "from nmpc_vpc.solvers.riccati_kernels import (  # @riccati"
 
 #: The OcpQP's arrays in the kernel's order (structured_kernel.ARRAY_KINDS).
@@ -109,33 +117,75 @@ assert set(QP_FIELDS) == set(SHAPES)
 #: its ``qp_solve``.
 SOLVERS = {"riccati": kernels_for, "vpcdnn": network_for}
 
-_loaded: dict[tuple[str, int, int, int], ModuleType] = {}
+_entries: dict[tuple[str, int, int, int], ModuleType] = {}
 _DTYPES = {"f": np.float64, "b": np.bool_, "i": np.int64}
 
 
-def kernel_source(solver: ModuleType) -> str:
-    """The template's text importing the QP solver ``solver`` (a sized copy of the riccati
-    kernels or of the network on them)."""
-    text = Path(structured_kernel.__file__).read_text()
+def entry_source(solver: ModuleType) -> str:
+    """The entry template's text (:mod:`.structured_solve`) calling the QP solver
+    ``solver`` (a sized copy of the riccati kernels or of the network on them)."""
+    path = ENTRY_TEMPLATE
+    text = path.read_text()
     if RICCATI_IMPORT not in text:  # pragma: no cover - a broken install
-        raise RuntimeError(f"{structured_kernel.__file__} lacks {RICCATI_IMPORT!r}")
+        raise RuntimeError(f"{path} lacks {RICCATI_IMPORT!r}")
     return text.replace(RICCATI_IMPORT, f"from {solver.__name__} import (  # generated")
 
 
-def kernel_for(nx: int, nu: int, ng: int, solver: str = "riccati"):
-    """The step kernel for QPs of ``nx`` states, ``nu`` inputs, ``ng`` rows per stage with
-    ``solver`` (a key of :data:`SOLVERS`), compiled (once per machine) or loaded from
+def solver_entry(nx: int, nu: int, ng: int, solver: str = "riccati"):
+    """The step's QP solver callback (:func:`.structured_solve.solve_entry`) for QPs of
+    ``nx`` states, ``nu`` inputs, ``ng`` rows per stage with ``solver`` (a key of
+    :data:`SOLVERS`), compiled with the solver (once per machine) or loaded from
     numba's cache."""
     key = (solver, int(nx), int(nu), int(ng))
-    module = _loaded.get(key)
+    module = _entries.get(key)
     if module is None:
-        text = kernel_source(SOLVERS[solver](*key[1:]))
-        deps = [ocp_build, ocp_kkt, kkt, core, layout, _native]
-        stem = "structured_step" if solver == "riccati" else f"structured_{solver}"
-        module = _loaded[key] = load_copy(
-            text, "structured_step", f"{stem}_{key[1]}_{key[2]}_{key[3]}", deps,
-            lambda copy: copy.structured_step.compile(SIGNATURE))
-    return module.structured_step
+        text = entry_source(SOLVERS[solver](*key[1:]))
+        deps = [structured_kernel, ocp_build, ocp_kkt, kkt, core, layout, _native]
+        module = _entries[key] = load_copy(
+            text, "structured_solve", f"{solver}_entry_{key[1]}_{key[2]}_{key[3]}", deps,
+            lambda copy: None)  # (a C callback compiles as it is defined: on import)
+    return module.solve_entry
+
+
+def step_kernel():
+    """The compiled structured step kernel, compiled once per machine (or loaded from
+    numba's cache)."""
+    kernel = structured_kernel.structured_step
+    if not kernel.signatures:
+        structured_kernel.compile_kernel()
+        try:
+            _compiled_stamp().write_text(_sources_digest())
+        except OSError:  # (only the next first compilation's helper is lost)
+            pass
+    return kernel
+
+
+def _compiled_stamp() -> Path:
+    return Path(structured_kernel.structured_step._cache.cache_path) / "structured_step.built"
+
+
+def _sources_digest() -> str:
+    return (Path(_compiled_stamp().parent) / "structured_step.deps").read_text()
+
+
+def compile_step_aside() -> subprocess.Popen | None:
+    """Start compiling the step kernel in a helper process (:func:`.sized.compile_aside`)
+    if it was never compiled on this machine for these sources, so that it compiles
+    while this process compiles a solver (§12.6); None if not needed or not possible."""
+    if structured_kernel.structured_step.signatures:
+        return None
+    try:
+        digest = _sources_digest()
+    except OSError:  # no disk cache to share the helper's work through
+        return None
+    try:
+        if _compiled_stamp().read_text() == digest:
+            return None
+    except OSError:
+        pass
+    # (at the lowest priority: the solver's compilation, here and in its own helper, is
+    # what the step waits for first; this one takes the core the solver's helper frees)
+    return compile_aside([structured_kernel], "compile_kernel", (), niceness=19)
 
 
 def unsupported_reason(build: OcpBuild, solver: Solver) -> str | None:
@@ -207,8 +257,17 @@ class CompiledStructuredStep:
             assert isinstance(backend, RiccatiBackend)
             self.settings = backend.settings()
             self._npar = np.zeros(1)
-        self._riccati = kernels_for(qp.nx, qp.nu, qp.ng)
-        self.kernel = kernel_for(qp.nx, qp.nu, qp.ng, solver.name)
+        # (the step kernel, one for every size and solver, compiles in a helper process
+        # the first time, while this one compiles the solver: §12.6)
+        helper = compile_step_aside()
+        try:
+            self._riccati = kernels_for(qp.nx, qp.nu, qp.ng)
+            self._entry = solver_entry(qp.nx, qp.nu, qp.ng, solver.name)
+        except BaseException:  # (an interrupt, say): no helper left behind
+            join_aside(helper, stop=True)
+            raise
+        join_aside(helper)
+        self.kernel = step_kernel()
         self._nxm, self._nu, self._N = ocp.model.nx, ocp.model.nu, ocp.N
         # The report function, compiled like the horizon function.
         _, library = load_function(report)
@@ -220,6 +279,7 @@ class CompiledStructuredStep:
         self._horizon = CFunction(build.library, build.function.name(), build.inputs,
                                    build.outputs)
         self._params = np.zeros(4)
+        self._io = np.zeros(IO_LEN)  # the exchange vector of the kernel and its solver
         self._params[[P_TOL, P_RHO, P_DT]] = self.settings.tol, self.settings.rho, ocp.dt
         self._timespec = np.zeros(2, dtype=np.int64)
         # The structure (which rows are soft, which of their sides finite) is the
@@ -252,12 +312,13 @@ class CompiledStructuredStep:
                    self._rep_out, *(np.ascontiguousarray(lay[k], dtype=np.int64) for k in
                                     ("x", "u", "sl", "su")), *solution, *rows,
                    *(getattr(ws, f) for f in Workspace._fields),
-                   *(getattr(nw, f) for f in NetworkWorkspace._fields), self._npar]
+                   *(getattr(nw, f) for f in NetworkWorkspace._fields), self._npar,
+                   self._io]
         assert [len(arrays), A_CONST, A_OUT, A_IN, A_REP, A_LAYOUT, A_SOL, A_ROWS, A_WS, A_NET,
-                A_NPAR] == [
+                A_NPAR, A_IO] == [
             len(ARRAY_KINDS), A_QP + len(QP_FIELDS), A_CONST + 19, A_OUT + 15, A_IN + 4,
             A_REP + 5, A_LAYOUT + 4, A_SOL + 5, A_ROWS + 3, A_WS + len(Workspace._fields),
-            A_NET + len(NetworkWorkspace._fields)]
+            A_NET + len(NetworkWorkspace._fields), A_NPAR + 1]
         self._arrays = arrays  # the kernel's data: kept alive, never moved
         self.layout = Layout(RECORD_BLOCKS, (nu, (N + 1) * nxm, N * nu, n, N * qp.nx, m, n,
                                              n_rep, len(RECORD_SCALARS) + len(SCALARS)))
@@ -268,9 +329,10 @@ class CompiledStructuredStep:
         ctx[C_CLOCK:C_HORIZON] = [_native.clock_gettime_address(), self._timespec.ctypes.data]
         ctx[C_HORIZON:C_REPORT] = self._horizon.slots
         ctx[C_REPORT:C_MEM] = self._report.slots
-        ctx[C_MEM:C_MEM_BOUNDS] = [memory.array.ctypes.data, memory.array.size]
+        ctx[C_MEM:C_SOLVER] = [memory.array.ctypes.data, memory.array.size]
         ctx[C_MEM_BOUNDS:C_REC_BOUNDS] = memory.bounds
         ctx[C_REC_BOUNDS:C_ARRAYS] = self.layout.bounds
+        ctx[C_SOLVER], ctx[C_SELF] = self._entry.address, ctx.ctypes.data
         for i, (a, kind) in enumerate(zip(arrays, ARRAY_KINDS, strict=True)):
             if a.dtype != _DTYPES[kind[0]] or a.ndim != int(kind[1]) or \
                     not a.flags.c_contiguous:  # pragma: no cover - a bug of this file

@@ -9,11 +9,11 @@ the answer (:func:`~nmpc_vpc.ocp_kkt.ocp_kkt_flat`), and
 commits the plan, writing what the step reports into a record. Python is back only to
 wrap the record (:mod:`.structured_compiled`), or to run the failure policy.
 
-This file is a template, like :mod:`nmpc_vpc.solvers.riccati_kernels`: the import marked
-``@riccati`` names, in each copy, the QP solver of the QP's sizes, the riccati kernels or
-the network on them (:func:`nmpc_vpc.step.structured_compiled.kernel_for`), which have
-the same ``qp_solve``. Its imports are absolute, so
-that the copy (a module outside the package) reads the same.
+The solver is a C callback, found by its address in ``ctx``
+(:func:`nmpc_vpc.step.structured_solve.solve_entry`, compiled for the QP's sizes and
+solver), which reads the QP from ``ctx`` itself: so this kernel is one for every size and
+solver, compiled once per machine (:func:`compile_kernel`), and never with the solver's
+code.
 
 Everything is found through ``ctx``, an int64 array: sizes and switches (the ``C_*``
 slots), the memory's and the record's block offsets, then four numbers per array
@@ -29,6 +29,7 @@ from nmpc_vpc._native import (
     b1_array,
     b1_array2,
     call_casadi,
+    call_void_ptr_ptr,
     f64_array,
     f64_array2,
     f64_array3,
@@ -36,18 +37,11 @@ from nmpc_vpc._native import (
     i64_array2,
     monotonic_ns,
 )
-from nmpc_vpc.jit import njit
+from nmpc_vpc.jit import HAVE_NUMBA, njit, refresh_stale_caches
 from nmpc_vpc.kkt import all_finite, certifies
 from nmpc_vpc.ocp_build import fill
 from nmpc_vpc.ocp_kkt import bound_facts
-from nmpc_vpc.solvers.riccati_kernels import (  # @riccati
-    NOT_CONVEX,
-    NOT_FINITE,
-    SOLVED,
-    TAKES_NETWORK,
-    WRONG_SIZES,
-    qp_solve,
-)
+from nmpc_vpc.solvers.riccati_kernels import NOT_CONVEX, NOT_FINITE, SOLVED, WRONG_SIZES
 from nmpc_vpc.solvers.riccati_workspace import NetworkWorkspace, Workspace
 from nmpc_vpc.step.core import commit, copy_into, linearization_plan
 from nmpc_vpc.step.layout import (
@@ -90,8 +84,11 @@ from nmpc_vpc.step.layout import (
     C_REPORT, C_R_ARGS, C_R_RES, C_R_IW, C_R_W,
     # the memory and its length
     C_MEM, C_MEM_LEN,
-) = range(27)
-C_MEM_BOUNDS = 27
+    # the QP solver's callback (structured_solve.solve_entry, for the QP's sizes and
+    # solver), and this context's own address, which the callback is given
+    C_SOLVER, C_SELF,
+) = range(29)
+C_MEM_BOUNDS = 29
 C_REC_BOUNDS = C_MEM_BOUNDS + len(MEMORY_BLOCKS) + 1
 #: Float parameters: the solver's tolerance, its first ALM penalty, the sample time,
 #: whether the last solve was solved (its multipliers start the next one).
@@ -111,17 +108,23 @@ C_ARRAYS = C_REC_BOUNDS + len(RECORD_BLOCKS) + 1
 #: layout; the answer's vectors and our residuals of it; the structure the layout was
 #: made for (which sides of the rows are finite, which rows are soft); the riccati
 #: workspace's fields; the network's workspace and parameters (unused by the riccati
-#: kernels).
+#: kernels); the exchange vector of the step and its solver (IO_*).
 ARRAY_KINDS = (
     "f3 f3 f2 f3 f3 f3 f2 f2 f2 f2 f2 f2 f3 f3 f2 f2 b2 f2 f2 "
     "f1 f1 f1 f1 b1 i1 f1 f1 f1 b1 f2 b1 f1 f1 b1 f2 f2 f1 f1 "
     + "f1 " * 15 + "f1 " * 4 + "f1 " * 5 + "i2 " * 4 + "f1 " * 5 + "b2 " * 3 +
     "f2 f2 f2 f3 f2 f2 f2 f3 " + "f1 " * 12 + "f3 f3 f3 f2 f2 f3 f2 f3 f3 f2 f2 f2 f2 f3 f3 "
     "f2 f2 f1 f2 f2 f2 f2 f1 f1 f1 i1 "
-    "f2 f2 f3 f2 f1 f2 f1 f2 f2 f3 f2 f1 f1 f1 f1 f1 f2 f2 f1").split()
-A_QP, A_CONST, A_OUT, A_IN, A_REP, A_LAYOUT, A_SOL, A_ROWS, A_WS, A_NET, A_NPAR = (
-    0, 19, 38, 53, 57, 62, 66, 71, 74, 120, 138)
+    "f2 f2 f3 f2 f1 f2 f1 f2 f2 f3 f2 f1 f1 f1 f1 f1 f2 f2 f1 f1").split()
+A_QP, A_CONST, A_OUT, A_IN, A_REP, A_LAYOUT, A_SOL, A_ROWS, A_WS, A_NET, A_NPAR, A_IO = (
+    0, 19, 38, 53, 57, 62, 66, 71, 74, 120, 138, 139)
 CTX_LEN = C_ARRAYS + 4 * len(ARRAY_KINDS)
+
+#: The exchange vector of the step and its solver callback: the settings it solves with,
+#: then the six numbers the solver returns (IO_RET stays negative if it did not return).
+(IO_TOL, IO_MAX_ITER, IO_ALM_STEPS, IO_RHO, IO_SHIFT, IO_WARM,
+ IO_RET, IO_ALM_CODE, IO_NEWTON, IO_IPM, IO_RHO_OUT, IO_MU) = range(12)
+IO_LEN = 12
 
 #: Scalars after the common ones: the riccati kernels' return values.
 SCALARS = ("alm_code", "newton_steps", "ipm_iterations", "rho", "mu")
@@ -172,6 +175,37 @@ def _i1(ctx, i):  # pragma: no cover - compiled
 def _i2(ctx, i):  # pragma: no cover - compiled
     o = C_ARRAYS + 4 * i
     return i64_array2(ctx[o], ctx[o + 1], ctx[o + 2])
+
+
+@njit(cache=True, nogil=True, inline="always")
+def qp_of(ctx):  # pragma: no cover - compiled
+    """The OcpQP's arrays, in :data:`~.structured_compiled.QP_FIELDS`' order."""
+    q0 = A_QP
+    return (_f3(ctx, q0), _f3(ctx, q0 + 1), _f2(ctx, q0 + 2), _f3(ctx, q0 + 3),
+            _f3(ctx, q0 + 4), _f3(ctx, q0 + 5), _f2(ctx, q0 + 6), _f2(ctx, q0 + 7),
+            _f2(ctx, q0 + 8), _f2(ctx, q0 + 9), _f2(ctx, q0 + 10), _f2(ctx, q0 + 11),
+            _f3(ctx, q0 + 12), _f3(ctx, q0 + 13), _f2(ctx, q0 + 14), _f2(ctx, q0 + 15),
+            _b2(ctx, q0 + 16), _f2(ctx, q0 + 17), _f2(ctx, q0 + 18))
+
+
+@njit(cache=True, nogil=True, inline="always")
+def layout_of(ctx):  # pragma: no cover - compiled
+    """The answer's layout (:meth:`OcpQP.layout`'s ``x, u, sl, su``)."""
+    return (_i2(ctx, A_LAYOUT), _i2(ctx, A_LAYOUT + 1), _i2(ctx, A_LAYOUT + 2),
+            _i2(ctx, A_LAYOUT + 3))
+
+
+@njit(cache=True, nogil=True, inline="always")
+def solution_of(ctx):  # pragma: no cover - compiled
+    """The answer's vectors ``v, y, z, z_box`` and our nine residuals of it."""
+    return (_f1(ctx, A_SOL), _f1(ctx, A_SOL + 1), _f1(ctx, A_SOL + 2), _f1(ctx, A_SOL + 3),
+            _f1(ctx, A_SOL + 4))
+
+
+@njit(cache=True, nogil=True, inline="always")
+def vector_of(ctx, i):  # pragma: no cover - compiled
+    """The ``i``-th array of ctx, a vector (kind ``f1``)."""
+    return _f1(ctx, i)
 
 
 @njit(cache=True, nogil=True)
@@ -237,23 +271,13 @@ def structured_step(ctx, x, t, rec):  # pragma: no cover - compiled
     rb = ctx[C_REC_BOUNDS:C_REC_BOUNDS + len(RECORD_BLOCKS) + 1]
     sc = block(rec, rb, R_SCALARS)
     ns = sc.shape[0] - len(SCALARS)  # the riccati scalars follow the common ones
-    q0 = A_QP
-    A, B, b, Q, S, R = (_f3(ctx, q0), _f3(ctx, q0 + 1), _f2(ctx, q0 + 2), _f3(ctx, q0 + 3),
-                        _f3(ctx, q0 + 4), _f3(ctx, q0 + 5))
-    q, r, lbx, ubx = _f2(ctx, q0 + 6), _f2(ctx, q0 + 7), _f2(ctx, q0 + 8), _f2(ctx, q0 + 9)
-    lbu, ubu, C, D = _f2(ctx, q0 + 10), _f2(ctx, q0 + 11), _f3(ctx, q0 + 12), _f3(ctx, q0 + 13)
-    lg, ug, soft = _f2(ctx, q0 + 14), _f2(ctx, q0 + 15), _b2(ctx, q0 + 16)
-    Zs, zs = _f2(ctx, q0 + 17), _f2(ctx, q0 + 18)
+    qp = qp_of(ctx)
+    A, B, b, Q, S, R, q, r, lbx, ubx, lbu, ubu, C, D, lg, ug, soft, Zs, zs = qp
     plan_x, plan_u, times, given = (_f1(ctx, A_IN), _f1(ctx, A_IN + 1), _f1(ctx, A_IN + 2),
                                     _f1(ctx, A_IN + 3))
-    xi, ui, sli, sui = (_i2(ctx, A_LAYOUT), _i2(ctx, A_LAYOUT + 1), _i2(ctx, A_LAYOUT + 2),
-                        _i2(ctx, A_LAYOUT + 3))
-    v, y, z, zb = _f1(ctx, A_SOL), _f1(ctx, A_SOL + 1), _f1(ctx, A_SOL + 2), _f1(ctx, A_SOL + 3)
-    kkt = _f1(ctx, A_SOL + 4)
-    # (the riccati kernels take no network: a constant False prunes the branch, so its
-    # workspace is neither typed nor compiled into their step)
-    nw = network_workspace_of(ctx) if TAKES_NETWORK else None
-    ws, net_par = workspace_of(ctx), _f1(ctx, A_NPAR)
+    xi, ui = layout_of(ctx)[:2]
+    v, y, z, zb, kkt = solution_of(ctx)
+    io = _f1(ctx, A_IO)
     u_prev = block(mem, mb, MEM_U_PREV)
     linearization_plan(mem, mb, N, plan_x, plan_u)
     # The report, with the input before the step (as StructuredStep reports it).
@@ -294,13 +318,19 @@ def structured_step(ctx, x, t, rec):  # pragma: no cover - compiled
         before = par[P_SOLVED] != 0.0
         shift = before and ctx[C_SHIFT] != 0 and it == 0  # (later QPs: the same horizon)
         warm = before and ctx[C_WARM] != 0
-        max_iter, alm_steps, rho0 = ctx[C_MAX_ITER], ctx[C_ALM_STEPS], par[P_RHO]
-        # (the QP's arrays as one tuple: a call of more than 30 arguments compiles to
-        # CALL_FUNCTION_EX, which numba cannot inline)
-        qp = (A, B, b, Q, S, R, q, r, lbx, ubx, lbu, ubu, C, D, lg, ug, soft, Zs, zs)
-        ret, alm_code, newton, ipm, rho, mu = qp_solve(
-            qp, ws, nw, net_par, tol, max_iter, alm_steps, rho0, shift, warm, xi, ui, sli, sui,
-            v, y, z, zb, kkt)
+        # the solver, through its callback (structured_solve.solve_entry): the settings
+        # in, its six return values out
+        io[IO_TOL], io[IO_MAX_ITER], io[IO_ALM_STEPS] = tol, ctx[C_MAX_ITER], ctx[C_ALM_STEPS]
+        io[IO_RHO] = par[P_RHO]
+        io[IO_SHIFT], io[IO_WARM] = 1.0 if shift else 0.0, 1.0 if warm else 0.0
+        io[IO_RET] = -1.0
+        call_void_ptr_ptr(ctx[C_SOLVER], ctx[C_SELF], ctx[C_ARRAYS + 4 * A_IO])
+        if io[IO_RET] < 0.0:  # it raised (numba reports it on stderr): no answer
+            ret = NOT_FINITE
+        else:
+            ret = int(io[IO_RET])
+        alm_code, newton, ipm = int(io[IO_ALM_CODE]), int(io[IO_NEWTON]), int(io[IO_IPM])
+        rho, mu = io[IO_RHO_OUT], io[IO_MU]
         par[P_SOLVED] = 1.0 if ret == SOLVED else 0.0
         tc = _now(ctx)
         found = not (ret == NOT_CONVEX or ret == NOT_FINITE or ret == WRONG_SIZES)
@@ -352,3 +382,20 @@ def structured_step(ctx, x, t, rec):  # pragma: no cover - compiled
         copy_into(u, 0, u_plan[:nu])
         commit(mem, mb, z_plan, u_plan, v[:0], v[:0], v[:0], False, u)
     return code
+
+
+def compile_kernel() -> None:
+    """Compile :func:`structured_step` (or load it from numba's cache): what a helper
+    process runs while its caller compiles a solver (§12.6)."""
+    structured_step.compile(SIGNATURE)
+
+
+if HAVE_NUMBA:  # the kernel compiles its imports' code into its own
+    from nmpc_vpc import _native, kkt, ocp_build, ocp_kkt
+    from nmpc_vpc.solvers import riccati_kernels, riccati_workspace
+    from nmpc_vpc.step import core, layout
+
+    refresh_stale_caches(globals(), [__file__, ocp_build.__file__, ocp_kkt.__file__,
+                                     kkt.__file__, core.__file__, layout.__file__,
+                                     _native.__file__, riccati_workspace.__file__,
+                                     riccati_kernels.__file__], "structured_step")
