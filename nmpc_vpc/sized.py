@@ -105,9 +105,11 @@ def compile_aside(modules: Sequence[ModuleType], function: str, args: tuple,
     work the caller needs last, not to slow what it needs first.
 
     ``modules`` are the copies the helper imports, in order (the others are those the
-    last one imports). Returns the helper (for :func:`join_aside`), or None where one
-    cannot help or be started: a single core, a copy compiled on this machine before, no
-    Python interpreter to run (a frozen application).
+    last one imports; a module of the package may stand in for a copy, and then keeps
+    its own record of being compiled: it has no ``.built`` stamp). Returns the helper
+    (for :func:`join_aside`), or None where one cannot help or be started: a single core,
+    a copy compiled on this machine before, no Python interpreter to run (a frozen
+    application).
     """
     target = Path(modules[-1].__file__)
     if _usable_cores() < 2 or _built_stamp(target).is_file():

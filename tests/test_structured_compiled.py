@@ -18,6 +18,7 @@ import pytest
 import nmpc_vpc as nv
 from nmpc_vpc import codegen, jit
 from nmpc_vpc.errors import ModelError
+from nmpc_vpc.step.structured_compiled import NICENESS
 
 pytestmark = pytest.mark.skipif(codegen.compiler() is None or not jit.HAVE_NUMBA,
                                 reason="needs a C compiler and numba (not disabled)")
@@ -82,7 +83,7 @@ assert ctrl.compiled_step and info.result.success
 stats = sk.structured_step.stats
 print(len(helpers), [h is not None and h.returncode for h in helpers], priorities,
       sum(stats.cache_hits.values()), sum(stats.cache_misses.values()),
-      sc.compile_step_aside() is None)
+      sc.compile_step_aside() is None, len(sk.network_workspace_of.signatures))
 """
 
 
@@ -100,10 +101,11 @@ def test_the_step_kernel_compiles_in_a_helper_while_the_solver_compiles(tmp_path
     for run in runs:
         assert run.returncode == 0, run.stderr[-2000:]
     first, second = (run.stdout.split() for run in runs)
-    # one helper, which succeeded, at the lowest priority (the solver's compilation comes
-    # first); the kernel a cache hit here; no helper wanted after
-    assert first == ["1", "[0]", "[19]", "1", "0", "True"]
-    assert second == ["0", "[]", "[]", "1", "0", "True"]  # the stamp says it is compiled
+    # one helper, which succeeded, at a low priority (the solver's compilation comes
+    # first); the kernel a cache hit here; no helper wanted after; and the riccati
+    # callback made no network workspace (TAKES_NETWORK prunes it)
+    assert first == ["1", "[0]", f"[{NICENESS}]", "1", "0", "True", "0"]
+    assert second == ["0", "[]", "[]", "1", "0", "True", "0"]  # the stamp: compiled
 
 
 @pytest.mark.parametrize("solver", SOLVERS)

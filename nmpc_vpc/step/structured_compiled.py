@@ -19,7 +19,9 @@ has (:func:`nmpc_vpc.solvers.vpcdnn_structured.unsupported`).
 
 from __future__ import annotations
 
+import os
 import subprocess
+import sys
 from pathlib import Path
 from time import perf_counter
 from types import ModuleType
@@ -30,6 +32,7 @@ import numpy as np
 from .. import _native, kkt, ocp_build, ocp_kkt
 from ..codegen import CFunction, load_function
 from ..errors import ModelError
+from ..jit import cache_folder
 from ..ocp_build import OcpBuild
 from ..ocp_qp import SHAPES, OcpQP
 from ..qp import Residuals
@@ -102,6 +105,11 @@ from .structured_kernel import (
     STEP_SOLVED,
 )
 
+#: The step kernel's helper process yields to the solver's compilation (here and in its
+#: own helper), which the step waits for first, and takes the core the solver's helper
+#: frees (§12.6); not at the lowest priority, so that other work at the default
+#: priority cannot starve it while this process waits for it.
+NICENESS = 10
 #: The solver callback's template (:mod:`.structured_solve`: read, never imported here,
 #: as it names no solver of any size).
 ENTRY_TEMPLATE = Path(structured_kernel.__file__).with_name("structured_solve.py")
@@ -153,19 +161,28 @@ def step_kernel():
     kernel = structured_kernel.structured_step
     if not kernel.signatures:
         structured_kernel.compile_kernel()
+        kernel.disable_compile()  # (a call of other types is an error, not 18 s more)
         try:
-            _compiled_stamp().write_text(_sources_digest())
+            stamp = _compiled_stamp()
+            tmp = stamp.with_name(f"{stamp.name}.{os.getpid()}.tmp")
+            tmp.write_text(_sources_digest())
+            os.replace(tmp, stamp)  # atomic: a concurrent process reads old or new
         except OSError:  # (only the next first compilation's helper is lost)
             pass
     return kernel
 
 
 def _compiled_stamp() -> Path:
-    return Path(structured_kernel.structured_step._cache.cache_path) / "structured_step.built"
+    return cache_folder(structured_kernel.structured_step) / "structured_step.built"
 
 
 def _sources_digest() -> str:
-    return (Path(_compiled_stamp().parent) / "structured_step.deps").read_text()
+    """What the stamp holds: the digest of the kernel's sources (written beside the cache
+    when it was last flushed) and the versions that compiled it."""
+    from numba import __version__ as numba_version
+
+    deps = (_compiled_stamp().parent / "structured_step.deps").read_text()
+    return f"{deps} {sys.version} numba {numba_version}"
 
 
 def compile_step_aside() -> subprocess.Popen | None:
@@ -185,7 +202,7 @@ def compile_step_aside() -> subprocess.Popen | None:
         pass
     # (at the lowest priority: the solver's compilation, here and in its own helper, is
     # what the step waits for first; this one takes the core the solver's helper frees)
-    return compile_aside([structured_kernel], "compile_kernel", (), niceness=19)
+    return compile_aside([structured_kernel], "compile_kernel", (), niceness=NICENESS)
 
 
 def unsupported_reason(build: OcpBuild, solver: Solver) -> str | None:

@@ -323,7 +323,9 @@ def structured_step(ctx, x, t, rec):  # pragma: no cover - compiled
         io[IO_TOL], io[IO_MAX_ITER], io[IO_ALM_STEPS] = tol, ctx[C_MAX_ITER], ctx[C_ALM_STEPS]
         io[IO_RHO] = par[P_RHO]
         io[IO_SHIFT], io[IO_WARM] = 1.0 if shift else 0.0, 1.0 if warm else 0.0
-        io[IO_RET] = -1.0
+        # (what a callback that raised leaves: no answer, no steps, the settings' rho)
+        io[IO_RET], io[IO_ALM_CODE], io[IO_NEWTON], io[IO_IPM] = -1.0, -1.0, 0.0, -1.0
+        io[IO_RHO_OUT], io[IO_MU] = par[P_RHO], math.nan
         call_void_ptr_ptr(ctx[C_SOLVER], ctx[C_SELF], ctx[C_ARRAYS + 4 * A_IO])
         if io[IO_RET] < 0.0:  # it raised (numba reports it on stderr): no answer
             ret = NOT_FINITE
