@@ -200,7 +200,7 @@ def compile_step_aside() -> subprocess.Popen | None:
             return None
     except OSError:
         pass
-    # (at the lowest priority: the solver's compilation, here and in its own helper, is
+    # (at a low priority: the solver's compilation, here and in its own helper, is
     # what the step waits for first; this one takes the core the solver's helper frees)
     return compile_aside([structured_kernel], "compile_kernel", (), niceness=NICENESS)
 
