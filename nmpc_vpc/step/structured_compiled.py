@@ -132,10 +132,9 @@ _DTYPES = {"f": np.float64, "b": np.bool_, "i": np.int64}
 def entry_source(solver: ModuleType) -> str:
     """The entry template's text (:mod:`.structured_solve`) calling the QP solver
     ``solver`` (a sized copy of the riccati kernels or of the network on them)."""
-    path = ENTRY_TEMPLATE
-    text = path.read_text()
+    text = ENTRY_TEMPLATE.read_text()
     if RICCATI_IMPORT not in text:  # pragma: no cover - a broken install
-        raise RuntimeError(f"{path} lacks {RICCATI_IMPORT!r}")
+        raise RuntimeError(f"{ENTRY_TEMPLATE} lacks {RICCATI_IMPORT!r}")
     return text.replace(RICCATI_IMPORT, f"from {solver.__name__} import (  # generated")
 
 
@@ -163,10 +162,11 @@ def step_kernel():
         structured_kernel.compile_kernel()
         kernel.disable_compile()  # (a call of other types is an error, not 18 s more)
         try:
-            stamp = _compiled_stamp()
-            tmp = stamp.with_name(f"{stamp.name}.{os.getpid()}.tmp")
-            tmp.write_text(_sources_digest())
-            os.replace(tmp, stamp)  # atomic: a concurrent process reads old or new
+            stamp, digest = _compiled_stamp(), _sources_digest()
+            if not (stamp.is_file() and stamp.read_text() == digest):  # (once, not per run)
+                tmp = stamp.with_name(f"{stamp.name}.{os.getpid()}.tmp")
+                tmp.write_text(digest)
+                os.replace(tmp, stamp)  # atomic: a concurrent process reads old or new
         except OSError:  # (only the next first compilation's helper is lost)
             pass
     return kernel

@@ -271,8 +271,7 @@ def structured_step(ctx, x, t, rec):  # pragma: no cover - compiled
     rb = ctx[C_REC_BOUNDS:C_REC_BOUNDS + len(RECORD_BLOCKS) + 1]
     sc = block(rec, rb, R_SCALARS)
     ns = sc.shape[0] - len(SCALARS)  # the riccati scalars follow the common ones
-    qp = qp_of(ctx)
-    A, B, b, Q, S, R, q, r, lbx, ubx, lbu, ubu, C, D, lg, ug, soft, Zs, zs = qp
+    A, B, b, Q, S, R, q, r, lbx, ubx, lbu, ubu, C, D, lg, ug, soft, Zs, zs = qp_of(ctx)
     plan_x, plan_u, times, given = (_f1(ctx, A_IN), _f1(ctx, A_IN + 1), _f1(ctx, A_IN + 2),
                                     _f1(ctx, A_IN + 3))
     xi, ui = layout_of(ctx)[:2]
