@@ -111,23 +111,50 @@ OPTIONS = {"cache": True, "nogil": True, "error_model": "numpy"}
 # a tuple, and a warm-started solve of about 1.5 us made dozens of them. Measured on the
 # figure 8 at N = 3 (one network step per QP): 2.26 us per solve before, 1.50 us after,
 # of which the views made without ``reshape`` (:func:`matrix_view`) gave 0.28 us. An
-# inlined function is compiled with its caller's flags (vpcdnn's error evaluation lost
-# its fastmath so; the kernels' own results are what the tests compare).
+# inlined function is compiled with its caller's flags. Every view of a kernel's
+# arguments is made from its address (:func:`vector_view`, :func:`matrix_view`), not by
+# slicing: a slice clamps its bounds and counts a reference, some 30-40 instructions
+# each, and a solve made about fifty (docs/formulation.md §7.8).
 
 if HAVE_NUMBA:
-    from ..._native import f64_array2
+    from ..._native import f64_array, f64_array2, i64_array
+
+    @njit(inline="always", **OPTIONS)
+    def vector_view(v, o, n):  # pragma: no cover - compiled
+        """``v[o:o + n]`` of a float64 array, made at once from its address: no bounds
+        clamped, no reference counted. The view does not keep ``v`` alive: for arrays
+        the caller holds (the kernels' arguments), or ones kept alive by :func:`hold`."""
+        return f64_array(v.ctypes.data + 8 * o, n)
+
+    @njit(inline="always", **OPTIONS)
+    def index_view(v, o, n):  # pragma: no cover - compiled
+        """``v[o:o + n]`` of an int64 array (``ints``), as :func:`vector_view`."""
+        return i64_array(v.ctypes.data + 8 * o, n)
 
     @njit(inline="always", **OPTIONS)
     def matrix_view(v, o, n0, n1):  # pragma: no cover - compiled
         """``v[o:o + n0 n1]`` as an ``(n0, n1)`` C-ordered view: made at once from its
         address, not by ``reshape`` (a runtime call of some 20-60 ns per array, which the
         kernels would pay at every solve for each of their matrices). The view does not
-        keep ``v`` alive: for arrays the caller holds (``data``), never fresh ones."""
+        keep ``v`` alive, as :func:`vector_view`."""
         return f64_array2(v.ctypes.data + 8 * o, n0, n1)
 else:  # pragma: no cover - exercised with NMPC_VPC_NO_JIT=1
+    def vector_view(v, o, n):
+        """``v[o:o + n]``."""
+        return v[o:o + n]
+
+    index_view = vector_view
+
     def matrix_view(v, o, n0, n1):
         """``v[o:o + n0 n1]`` as an ``(n0, n1)`` C-ordered view."""
         return v[o:o + n0 * n1].reshape((n0, n1))
+
+
+@njit(inline="always", **OPTIONS)
+def hold(v):  # pragma: no cover - compiled
+    """Use ``v`` here, so that it lives until this point: numba frees an array after its
+    last use, and views made from its address (:func:`vector_view`) do not count."""
+    return v.shape[0]
 
 
 def out_size(n: int, m: int, p: int) -> int:
@@ -144,29 +171,29 @@ def buffer_size(n: int, m: int, p: int, nv: int, work: int) -> int:
 @njit(inline="always", **OPTIONS)
 def data_views(data, n, m, p, mg):  # pragma: no cover - compiled
     """``par, P, q, G, h, A, b, lb, ub, GT, hk, extra`` as views of the packed ``data``."""
-    par = data[:N_PAR]
+    par = vector_view(data, 0, N_PAR)
     o = N_PAR
     P = matrix_view(data, o, n, n)
     o += n * n
-    q = data[o:o + n]
+    q = vector_view(data, o, n)
     o += n
     G = matrix_view(data, o, m, n)
     o += m * n
-    h = data[o:o + m]
+    h = vector_view(data, o, m)
     o += m
     A = matrix_view(data, o, p, n)
     o += p * n
-    b = data[o:o + p]
+    b = vector_view(data, o, p)
     o += p
-    lb = data[o:o + n]
+    lb = vector_view(data, o, n)
     o += n
-    ub = data[o:o + n]
+    ub = vector_view(data, o, n)
     o += n
     GT = matrix_view(data, o, n, mg)
     o += n * mg
-    hk = data[o:o + mg]
+    hk = vector_view(data, o, mg)
     o += mg
-    return par, P, q, G, h, A, b, lb, ub, GT, hk, data[o:]
+    return par, P, q, G, h, A, b, lb, ub, GT, hk, vector_view(data, o, data.shape[0] - o)
 
 
 @njit(**OPTIONS)
@@ -215,8 +242,8 @@ def refill(data, ints, P, q, G, h, A, b, lb, ub):  # pragma: no cover - compiled
 def state_views(buf, n, m, pe, nv):  # pragma: no cover - compiled
     """``(out, p, best p, scalars)`` as views of ``buf``."""
     no = 2 * n + m + pe
-    return (buf[:no], buf[no:no + nv], buf[no + nv:no + 2 * nv],
-            buf[no + 2 * nv:no + 2 * nv + N_SCALARS])
+    return (vector_view(buf, 0, no), vector_view(buf, no, nv), vector_view(buf, no + nv, nv),
+            vector_view(buf, no + 2 * nv, N_SCALARS))
 
 
 @njit(inline="always", **OPTIONS)
@@ -235,7 +262,8 @@ def scratch(buf, n, m, pe, nv, size):  # pragma: no cover - compiled
 @njit(inline="always", **OPTIONS)
 def warm_views(warm, n, m, pe):  # pragma: no cover - compiled
     """``(x, y, z, z_box)`` of a warm start in the layout of the head of ``buf``."""
-    return warm[:n], warm[n:n + pe], warm[n + pe:n + pe + m], warm[n + pe + m:2 * n + pe + m]
+    return (vector_view(warm, 0, n), vector_view(warm, n, pe), vector_view(warm, n + pe, m),
+            vector_view(warm, n + pe + m, n))
 
 
 # --------------------------------------------------------------------------- FB function

@@ -49,13 +49,17 @@ from .core import (
     finite_and_bounded,
     full_step_tau,
     gain,
+    hold,
+    index_view,
     init_scalars,
     lu_solve,
+    matrix_view,
     norms,
     scratch,
     settle,
     state_views,
     unpack_rows,
+    vector_view,
     warm_block,
     warm_rows,
     warm_views,
@@ -73,8 +77,8 @@ def _fb_rows(a, b, mu, phi, ida, db):  # pragma: no cover - compiled
 def _vp_eval(P, q, GT, hk, A, b, lb, ub, uidx, lidx, p, mu, e, s, iDa, Db, Pd):
     # pragma: no cover - compiled
     """Error ``e = Phi_mu(p)`` (§7.1), slacks ``s = ht - Gt d``, ``1/D_a``, ``D_b``
-    and ``P d``. (Inlined into the kernel, it is compiled with the kernel's flags, which
-    have no fastmath; the Fischer-Burmeister terms, :func:`_fb_rows`, keep theirs.)
+    and ``P d``. (Inlined into the kernel, it is compiled with the kernel's flags:
+    :data:`~.core.FASTMATH`, as :func:`_fb_rows`.)
 
     ``p = [d | y_G | y_ub | y_lb | w]``, ``e`` in the same layout: the Lagrangian
     gradient ``P d + q + Gt' y + A' w``, then ``phi_mu(y_i, s_i)`` per row of ``Gt``,
@@ -114,7 +118,7 @@ def _vp_eval(P, q, GT, hk, A, b, lb, ub, uidx, lidx, p, mu, e, s, iDa, Db, Pd):
             ad += A[r, j] * p[j]
             e[j] += A[r, j] * w
         e[n + mt + r] = ad - b[r]
-    _fb_rows(p[n:n + mt], s, mu, e[n:n + mt], iDa, Db)
+    _fb_rows(vector_view(p, n, mt), s, mu, vector_view(e, n, mt), iDa, Db)
 
 
 @njit(inline="always", **OPTIONS)
@@ -236,7 +240,7 @@ def vpcdnn_work(n, mg, mt, pe):  # pragma: no cover - compiled
     return 6 * nv + 6 * mt + 3 * mg + 3 * n + nk * (nk + 1)
 
 
-@njit(**OPTIONS)
+@njit(fastmath=FASTMATH, **OPTIONS)
 def vpcdnn_run(data, ints, buf, warm, rec, ctl):
     # pragma: no cover - compiled
     """Corrected VPCDNN (§7) from step ``k0`` to at most ``k1`` (arguments: :mod:`.core`).
@@ -246,9 +250,9 @@ def vpcdnn_run(data, ints, buf, warm, rec, ctl):
     Armijo backtracking on ``||Phi||``, then the smoothing continuation ``mu_k``.
     """
     n, m, pe, mg, nu, nl = ints[0], ints[1], ints[2], ints[3], ints[4], ints[5]
-    gidx = ints[I_HEAD:I_HEAD + mg]
-    uidx = ints[I_HEAD + mg:I_HEAD + mg + nu]
-    lidx = ints[I_HEAD + mg + nu:I_HEAD + mg + nu + nl]
+    gidx = index_view(ints, I_HEAD, mg)
+    uidx = index_view(ints, I_HEAD + mg, nu)
+    lidx = index_view(ints, I_HEAD + mg + nu, nl)
     par, P, q, G, h, A, b, lb, ub, GT, hk, _ = data_views(data, n, m, pe, mg)
     k0, k1, final = ctl[0], ctl[1], ctl[2]
     mt = mg + nu + nl
@@ -261,24 +265,29 @@ def vpcdnn_run(data, ints, buf, warm, rec, ctl):
     backtrack, adaptive, keep = par[P_BACKTRACK] != 0.0, par[P_ADAPTIVE] != 0.0, par[P_BEST]
     recording = rec.shape[0] > 0
     kbase = k0 if k0 == 0 else k0 + 1
-    xo, yo, zo, zbo = out[:n], out[n:n + pe], out[n + pe:n + pe + m], out[n + pe + m:]
+    xo, yo, zo, zbo = warm_views(out, n, m, pe)  # the same layout
     nk = n + pe
     work = scratch(buf, n, m, pe, nv, vpcdnn_work(n, mg, mt, pe))
-    e, e2, F, dp, pt, p0 = (work[:nv], work[nv:2 * nv], work[2 * nv:3 * nv],
-                            work[3 * nv:4 * nv], work[4 * nv:5 * nv], work[5 * nv:6 * nv])
+    # Views from addresses (.core.vector_view); ``work`` may be a fresh array (a short
+    # ``buf``), which ``hold(work)`` at the end keeps alive as long as they are used.
+    e, e2, F, dp, pt, p0 = (vector_view(work, 0, nv), vector_view(work, nv, nv),
+                            vector_view(work, 2 * nv, nv), vector_view(work, 3 * nv, nv),
+                            vector_view(work, 4 * nv, nv), vector_view(work, 5 * nv, nv))
     o = 6 * nv
-    s, s2, iDa, iDa2, Db, Db2 = (work[o:o + mt], work[o + mt:o + 2 * mt],
-                                 work[o + 2 * mt:o + 3 * mt], work[o + 3 * mt:o + 4 * mt],
-                                 work[o + 4 * mt:o + 5 * mt], work[o + 5 * mt:o + 6 * mt])
+    s, s2, iDa, iDa2, Db, Db2 = (vector_view(work, o, mt), vector_view(work, o + mt, mt),
+                                 vector_view(work, o + 2 * mt, mt),
+                                 vector_view(work, o + 3 * mt, mt),
+                                 vector_view(work, o + 4 * mt, mt),
+                                 vector_view(work, o + 5 * mt, mt))
     o += 6 * mt
-    wv, ry, tmp = work[o:o + mg], work[o + mg:o + 2 * mg], work[o + 2 * mg:o + 3 * mg]
+    wv, ry, tmp = (vector_view(work, o, mg), vector_view(work, o + mg, mg),
+                   vector_view(work, o + 2 * mg, mg))
     o += 3 * mg
-    Pd, Pd2, zb = work[o:o + n], work[o + n:o + 2 * n], work[o + 2 * n:o + 3 * n]
+    Pd, Pd2, zb = (vector_view(work, o, n), vector_view(work, o + n, n),
+                   vector_view(work, o + 2 * n, n))
     o += 3 * n
-    rhs = work[o:o + nk]
-    # (a reshape, not a view from the address: on a short ``buf``, ``work`` is a fresh
-    # array that such a view would not keep alive)
-    M = work[o + nk:o + nk * (nk + 1)].reshape((nk, nk))
+    rhs = vector_view(work, o, nk)
+    M = matrix_view(work, o + nk, nk, nk)
 
     k = k0
     if k0 == 0:  # start at zero or at the warm start (§7.7)
@@ -287,15 +296,15 @@ def vpcdnn_run(data, ints, buf, warm, rec, ctl):
                 p[i] = 0.0
         else:
             wx, wy, wz, wzb = warm_views(warm, n, m, pe)
-            warm_block(p[:n], wx)
-            warm_rows(p[n:n + mg], wz, gidx, False)  # y_G = z on the kept rows
+            warm_block(vector_view(p, 0, n), wx)
+            warm_rows(vector_view(p, n, mg), wz, gidx, False)  # y_G = z on the kept rows
             for r in range(nu):  # y_ub, y_lb from the sign of z_box
                 v = wzb[uidx[r]]
                 p[n + mg + r] = v if (v > 0.0 and math.isfinite(v)) else 0.0
             for r in range(nl):
                 v = -wzb[lidx[r]]
                 p[n + mg + nu + r] = v if (v > 0.0 and math.isfinite(v)) else 0.0
-            warm_block(p[n + mt:], wy)
+            warm_block(vector_view(p, n + mt, pe), wy)
         init_scalars(sc, pbest, p)
         sc[S_MU] = mu
         if warm.shape[0] != 0 and par[P_RESUME] != 0.0:
@@ -390,7 +399,7 @@ def vpcdnn_run(data, ints, buf, warm, rec, ctl):
                     new = max(mu, min(mu_k, cand))
                 if new != mu_k:
                     mu_k = new
-                    _fb_rows(p[n:n + mt], s, mu_k, e[n:n + mt], iDa, Db)
+                    _fb_rows(vector_view(p, n, mt), s, mu_k, vector_view(e, n, mt), iDa, Db)
                     err = norms(e)[0]
             code = settle(rec, k - kbase, sc, pbest, p, k, tau, err, pri, du, gap, sg, met)
         if code != RUNNING or k >= k1:
@@ -415,6 +424,7 @@ def vpcdnn_run(data, ints, buf, warm, rec, ctl):
     done = code != RUNNING or final != 0
     unpack_rows(pbest if (done and keep != 0.0 and sc[S_BEST_K] != k) else p,
                n, m, pe, gidx, uidx, lidx, out)
+    hold(work)
     return k, code
 
 
