@@ -50,9 +50,9 @@ of ``Gt`` in qpsolvers' form).
 
 All kernels compile with :data:`OPTIONS`: ``error_model="numpy"`` (a division by zero
 gives inf, which the finiteness checks catch, instead of a per-division Python exception
-check that blocks vectorization); the numerical helpers add :data:`FASTMATH`,
-reassociation and contraction only: never ``nnan`` / ``ninf``, so NaN and inf tests stay
-valid.
+check that blocks vectorization); the numerical helpers and vpcdnn's kernel add
+:data:`FASTMATH` (reassociation, contraction, no signed zeros, reciprocals): never
+``nnan`` / ``ninf``, so NaN and inf tests stay valid.
 """
 
 from __future__ import annotations
@@ -111,32 +111,35 @@ OPTIONS = {"cache": True, "nogil": True, "error_model": "numpy"}
 # a tuple, and a warm-started solve of about 1.5 us made dozens of them. Measured on the
 # figure 8 at N = 3 (one network step per QP): 2.26 us per solve before, 1.50 us after,
 # of which the views made without ``reshape`` (:func:`matrix_view`) gave 0.28 us. An
-# inlined function is compiled with its caller's flags. Every view of a kernel's
-# arguments is made from its address (:func:`vector_view`, :func:`matrix_view`), not by
-# slicing: a slice clamps its bounds and counts a reference, some 30-40 instructions
-# each, and a solve made about fifty (docs/formulation.md §7.8).
+# inlined function is compiled with its caller's flags. The layout views here and every
+# view vpcdnn's kernel makes are made from their addresses (:func:`vector_view`,
+# :func:`matrix_view`), not by slicing: a slice clamps its bounds and counts a reference,
+# some 30-40 instructions each, and a vpcdnn solve made about fifty (docs/formulation.md
+# §7.8). The gradient kernels still slice their scratch: no target is on their path.
 
 if HAVE_NUMBA:
     from ..._native import f64_array, f64_array2, i64_array
 
     @njit(inline="always", **OPTIONS)
     def vector_view(v, o, n):  # pragma: no cover - compiled
-        """``v[o:o + n]`` of a float64 array, made at once from its address: no bounds
-        clamped, no reference counted. The view does not keep ``v`` alive: for arrays
-        the caller holds (the kernels' arguments), or ones kept alive by :func:`hold`."""
+        """``v[o:o + n]`` of a C-contiguous float64 array, made at once from its
+        address: no bounds clamped (``0 <= o``, ``o + n <= v.size`` are the caller's), no
+        reference counted. The view does not keep ``v`` alive: for arrays the caller
+        holds (the kernels' arguments), or ones kept alive by :func:`hold`."""
         return f64_array(v.ctypes.data + 8 * o, n)
 
     @njit(inline="always", **OPTIONS)
     def index_view(v, o, n):  # pragma: no cover - compiled
-        """``v[o:o + n]`` of an int64 array (``ints``), as :func:`vector_view`."""
+        """``v[o:o + n]`` of a C-contiguous int64 array (``ints``), as
+        :func:`vector_view`."""
         return i64_array(v.ctypes.data + 8 * o, n)
 
     @njit(inline="always", **OPTIONS)
     def matrix_view(v, o, n0, n1):  # pragma: no cover - compiled
-        """``v[o:o + n0 n1]`` as an ``(n0, n1)`` C-ordered view: made at once from its
-        address, not by ``reshape`` (a runtime call of some 20-60 ns per array, which the
-        kernels would pay at every solve for each of their matrices). The view does not
-        keep ``v`` alive, as :func:`vector_view`."""
+        """``v[o:o + n0 n1]`` of a C-contiguous float64 array as an ``(n0, n1)``
+        C-ordered view: made at once from its address, not by ``reshape`` (a runtime call
+        of some 20-60 ns per array, which the kernels would pay at every solve for each of
+        their matrices). The view does not keep ``v`` alive, as :func:`vector_view`."""
         return f64_array2(v.ctypes.data + 8 * o, n0, n1)
 else:  # pragma: no cover - exercised with NMPC_VPC_NO_JIT=1
     def vector_view(v, o, n):
@@ -150,10 +153,12 @@ else:  # pragma: no cover - exercised with NMPC_VPC_NO_JIT=1
         return v[o:o + n0 * n1].reshape((n0, n1))
 
 
-@njit(inline="always", **OPTIONS)
+@njit(**OPTIONS)
 def hold(v):  # pragma: no cover - compiled
     """Use ``v`` here, so that it lives until this point: numba frees an array after its
-    last use, and views made from its address (:func:`vector_view`) do not count."""
+    last use, and views made from its address (:func:`vector_view`) do not count. A call,
+    not inlined: numba's dead-code pass would drop an inlined read whose value is unused
+    (LLVM inlines the call afterwards all the same)."""
     return v.shape[0]
 
 
@@ -193,7 +198,8 @@ def data_views(data, n, m, p, mg):  # pragma: no cover - compiled
     o += n * mg
     hk = vector_view(data, o, mg)
     o += mg
-    return par, P, q, G, h, A, b, lb, ub, GT, hk, vector_view(data, o, data.shape[0] - o)
+    return (par, P, q, G, h, A, b, lb, ub, GT, hk,
+            vector_view(data, o, max(data.shape[0] - o, 0)))
 
 
 @njit(**OPTIONS)
