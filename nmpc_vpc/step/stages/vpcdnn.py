@@ -50,8 +50,8 @@ def vpcdnn_update(context, report):  # pragma: no cover - compiled
     data = f64_array(c[NS_DATA], c[NS_DATA_LEN])
     ints = i64_array(c[NS_INTS], c[NS_INTS_LEN])
     q = f64_array(c[NS_Q], n)
-    G = f64_array(c[NS_G], m * n).reshape((m, n))
-    ok = kernel_core.refill(data, ints, f64_array(c[NS_P], n * n).reshape((n, n)), q, G,
+    G = f64_array2(c[NS_G], m, n)  # (views from addresses: no runtime reshape per step)
+    ok = kernel_core.refill(data, ints, f64_array2(c[NS_P], n, n), q, G,
                             f64_array(c[NS_H], m), G[:0], q[:0],  # no equality rows
                             f64_array(c[NS_LB], n), f64_array(c[NS_UB], n))
     return STAGE_UPDATED if ok else STAGE_RESTRUCTURED
