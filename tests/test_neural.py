@@ -323,10 +323,15 @@ def test_jit_and_numpy_agree_stateful_with_traces():
 
 @needs_numba
 def test_jit_compile_time_is_recorded_and_kept_out_of_solves():
-    nv.solve(paper_qp(), "vpcdnn")  # the first setup warms every kernel
-    assert set(K.COMPILE_SECONDS) == {"vpcdnn_run", "grnn_run", "wnet_run"}
-    assert all(t >= 0 for t in K.COMPILE_SECONDS.values())
-    assert K.compile_kernels() is K.COMPILE_SECONDS  # once per process
+    nv.solve(paper_qp(), "vpcdnn")  # the first setup warms the back-end's kernel
+    assert "vpcdnn_run" in K.COMPILE_SECONDS
+    first = dict(K.compile_kernels())  # and the others, once each
+    assert set(first) == {"vpcdnn_run", "grnn_run", "wnet_run"}
+    assert all(t >= 0 for t in first.values())
+    assert K.compile_kernels(["grnn_run"]) is K.COMPILE_SECONDS  # once per process
+    assert K.COMPILE_SECONDS == first
+    with pytest.raises(ValueError, match=r"no kernel named.*the kernels: vpcdnn_run"):
+        K.compile_kernels(["vpcdnn"])
 
 
 @needs_numba
@@ -355,6 +360,44 @@ def test_the_kernels_scratch_is_the_buffers_tail_or_a_fresh_array(name, kernel):
     k, _ = kernel(backend.data, backend.packed.ints, short, short[:0], np.zeros((0, 1)), ctl)
     assert k == full.iterations
     np.testing.assert_array_equal(short[:qp.n], full.x)
+
+
+@needs_numba
+def test_the_kernel_compiled_for_a_problems_sizes_gives_the_packages_answers():
+    """The copy of vpcdnn's kernel with the sizes filled in (§7.9) runs the same steps
+    to the same point, up to the rounding its unrolled loops reorder, cold and warm; on
+    a problem of other sizes it runs nothing and says so."""
+    from nmpc_vpc.solvers.vpcdnn_codegen import kernel_for, kernel_source
+
+    qps = paper_qp_sequence(4, seed=3)
+    backend = backend_class("vpcdnn")(nv.SolverOptions())
+    backend.setup(qps[0])
+    sizes = tuple(int(v) for v in backend.packed.ints[:6])
+    sized = kernel_for(sizes)
+    assert sized.SIZES == sizes and kernel_for(sizes) is sized  # once per process
+    ctl = np.array([0, backend.max_iter, 1], dtype=np.int64)
+    solver, prev = nv.make_solver("vpcdnn"), None
+    for qp in qps:
+        ref = solver.solve(qp, warm_start=prev)
+        backend.setup(qp)
+        warm = np.empty(0) if prev is None else np.concatenate([prev.x, prev.z, prev.z_box])
+        buf = np.zeros(backend.buf_size)
+        k, code = sized.vpcdnn_run(backend.data, backend.packed.ints, buf, warm,
+                                   np.zeros((0, 1)), ctl)
+        assert (k, code) == (ref.iterations, K.CONVERGED)
+        np.testing.assert_allclose(buf[:qp.n], ref.x, rtol=1e-9, atol=1e-10)
+        prev = ref
+
+    other = backend_class("vpcdnn")(nv.SolverOptions())
+    other.setup(random_qp(3, n=5, m_ineq=7, m_eq=1))
+    buf = np.full(other.buf_size, 7.0)
+    k, code = sized.vpcdnn_run(other.data, other.packed.ints, buf, buf[:0], np.zeros((0, 1)),
+                               ctl)
+    assert (k, code) == (0, K.MISFIT) and np.all(buf == 7.0)
+    status, text = other.claim(code, k, False)
+    assert status is nv.Status.NUMERICAL_ERROR and "other sizes" in text
+    with pytest.raises(ValueError, match="six counts"):
+        kernel_source((4, 8, 0))
 
 
 def test_fischer_burmeister_has_no_cancellation():

@@ -247,8 +247,8 @@ def _block(v: Any, zero: np.ndarray) -> Any:
 class NeuralBackend(Backend):
     """Setup, update and the chunked solve driver shared by the four networks.
 
-    Subclasses declare ``OPTIONS``, ``PRESETS``, ``DEFAULT_MAX_ITER`` and
-    ``KEEPS_BEST`` and implement :meth:`_make_network` (kernel, numpy twin, ``par``) and
+    Subclasses declare ``OPTIONS``, ``PRESETS``, ``DEFAULT_MAX_ITER``, ``KEEPS_BEST``
+    and ``KERNEL`` and implement :meth:`_make_network` (kernel, numpy twin, ``par``) and
     :meth:`_claim`.
     """
 
@@ -258,6 +258,8 @@ class NeuralBackend(Backend):
     #: Return the state with the smallest residual when not converged (corrected
     #: networks); the faithful paper networks return their final state.
     KEEPS_BEST: ClassVar[bool] = True
+    #: The name of the compiled kernel the network runs (:func:`.compile_kernels`).
+    KERNEL: ClassVar[str]
 
     @classmethod
     def native_options(cls) -> Mapping[str, str]:
@@ -285,7 +287,13 @@ class NeuralBackend(Backend):
     # ------------------------------------------------------------------ workspace
     def setup(self, qp: QP) -> None:
         if self.settings["jit"]:
-            K.compile_kernels()  # compile / load the kernels now, never inside a timed solve
+            K.compile_kernels([self.KERNEL])  # now, never inside a timed solve
+        self.pack(qp)
+
+    def pack(self, qp: QP) -> None:
+        """Pack ``qp`` and make the network, compiling nothing: :meth:`setup` but for the
+        kernel's compilation (the compiled step's stage runs a kernel of its own,
+        docs/formulation.md §7.9)."""
         self.packed = Packed(qp)
         self._last_buf: np.ndarray | None = None  # the buf of the previous solve
         self._make_network()
@@ -455,6 +463,9 @@ class NeuralBackend(Backend):
             return Status.SOLVED, _CONVERGED % k
         if code == K.DIVERGED:
             return Status.NUMERICAL_ERROR, f"diverged: the state left the finite range at step {k}"
+        if code == K.MISFIT:
+            return (Status.NUMERICAL_ERROR,
+                    "not run: the kernel was compiled for a problem of other sizes")
         if timed_out:
             return Status.TIME_LIMIT, f"time limit after {k} steps"
         return Status.MAX_ITER, f"max_iter: {k} steps without meeting tol"

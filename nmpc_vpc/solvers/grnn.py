@@ -61,6 +61,7 @@ _H_OPTION = Option(1e-3, positive, "a positive finite number",
 class GRNNBackend(NeuralBackend):
     """Projected primal-dual gradient network (§8.1); see the module docstring."""
 
+    KERNEL: ClassVar[str] = "grnn_run"
     info: ClassVar[SolverInfo] = solver_info("grnn")
     OPTIONS: ClassVar[dict[str, Option]] = {"h": _H_OPTION, "record": RECORD_OPTION,
                                             "jit": JIT_OPTION}

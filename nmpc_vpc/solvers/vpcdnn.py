@@ -96,6 +96,7 @@ def _gain_options(lambda0: float, kappa: float, presets: tuple[str, ...], preset
 class VPCDNNBackend(NeuralBackend):
     """Corrected VPCDNN (§7); see the module docstring."""
 
+    KERNEL: ClassVar[str] = "vpcdnn_run"
     info: ClassVar[SolverInfo] = solver_info("vpcdnn")
     OPTIONS: ClassVar[dict[str, Option]] = {
         **_gain_options(DEFAULT_GAIN["lambda0"], DEFAULT_GAIN["kappa"],
@@ -193,6 +194,7 @@ class WNetBackend(NeuralBackend):
     """The paper's ``W p = l`` networks (shared by "vpcdnn-paper" and "grnn-paper")."""
 
     KEEPS_BEST: ClassVar[bool] = False
+    KERNEL: ClassVar[str] = "wnet_run"
 
     def _refresh(self) -> None:
         self._make_network()  # W and its pseudo-inverse follow the data

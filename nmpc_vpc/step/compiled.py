@@ -418,7 +418,7 @@ class CompiledStep:
         assert cls is not None  # unsupported_reason said so
         self.stage: Stage = cls(options, c.output.qp, warm)
         ctx[CTX_STAGE_UPDATE:CTX_WARM_BUF + 1] = [
-            cls.update_callback.address, cls.solve_callback.address,
+            self.stage.update_callback.address, self.stage.solve_callback.address,
             _addr(self.stage.context), cls.uses_warm_start, _addr(self._warm)]
         self.id = next(_IDS)
         ctx[CTX_ID], ctx[CTX_REC_LEN] = self.id, self._rec_len

@@ -18,6 +18,10 @@ and two numba C callbacks with these signatures:
     ``out``. ``warm`` is the warm start in the same layout (§5.2), read only if
     ``warm_given``. Returns 0.
 
+A stage may compile its callbacks for the sizes of the QP it is set up on: vpcdnn's
+solve is a copy compiled per size (:func:`nmpc_vpc.step.stages.vpcdnn.solve_callback_for`),
+which the kernel finds as the instance's :attr:`Stage.solve_callback`.
+
 ``context`` is the stage's own int64 array (:attr:`Stage.context`); ``report`` is the
 head of the record's scalars: ``RS_RAW``, ``RS_QP_ITER``, ``RS_FOUND``, ``RS_WARM``,
 ``RS_UPDATE_FAILED`` (:mod:`.layout`), which the stage writes.
@@ -83,9 +87,10 @@ class Stage(abc.ABC):
     solver: ClassVar[str]
     #: Whether the kernel should prepare the shifted warm start for :attr:`solve`.
     uses_warm_start: ClassVar[bool]
-    #: The two C callbacks, ``update`` and ``solve`` (numba ``CFunc`` objects).
-    update_callback: ClassVar[Any]
-    solve_callback: ClassVar[Any]
+    #: The two C callbacks, ``update`` and ``solve`` (numba ``CFunc`` objects): class
+    #: attributes, or set by the constructor where they are compiled for the QP's sizes.
+    update_callback: Any
+    solve_callback: Any
 
     #: The int64 array the callbacks receive.
     context: np.ndarray

@@ -27,6 +27,7 @@ the kernels up (:func:`compile_kernels`).
 from __future__ import annotations
 
 import time
+from collections.abc import Iterable
 
 import numpy as np
 
@@ -44,6 +45,7 @@ from .core import (
     GAIN_POWER,
     I_HEAD,
     MAX_HALVINGS,
+    MISFIT,
     N_PAR,
     N_SCALARS,
     P_ACT,
@@ -110,6 +112,7 @@ __all__ = [
     "HAVE_NUMBA",
     "I_HEAD",
     "MAX_HALVINGS",
+    "MISFIT",
     "N_PAR",
     "N_SCALARS",
     "PS_POWER",
@@ -171,14 +174,16 @@ __all__ = [
 COMPILE_SECONDS: dict[str, float] = {}
 
 
-def compile_kernels() -> dict[str, float]:
-    """Compile every kernel (or load it from the cache) once, on a tiny problem.
+def compile_kernels(names: Iterable[str] | None = None) -> dict[str, float]:
+    """Compile the kernels ``names`` (default: every kernel), or load them from the cache,
+    once per process, on a tiny problem.
 
-    Called by the first ``setup`` of a neural back-end so that JIT cost never lands in
-    a measured solve. Returns the seconds per kernel (also kept in
-    :data:`COMPILE_SECONDS`); later calls return the first call's figures.
+    Called by the first ``setup`` of a neural back-end, for its own kernel, so that JIT
+    cost never lands in a measured solve. Returns the seconds per kernel compiled so far
+    in this process (:data:`COMPILE_SECONDS`); a kernel is compiled once, and later calls
+    report the first call's figure.
     """
-    if COMPILE_SECONDS or not HAVE_NUMBA:
+    if not HAVE_NUMBA:
         return COMPILE_SECONDS
     n, m, pe, mg = 2, 1, 1, 1
     G = np.ones((m, n))
@@ -196,11 +201,17 @@ def compile_kernels() -> dict[str, float]:
     kernels = {"vpcdnn_run": (vpcdnn_run, data, nv, vpcdnn_work(n, mg, mg + 2 * n, pe)),
                "grnn_run": (grnn_run, data, N, grnn_work(n, N)),
                "wnet_run": (wnet_run, wdata, N, wnet_work(N))}
-    for name, (kernel, d, nv, work) in kernels.items():
+    wanted = list(kernels) if names is None else list(names)
+    unknown = sorted(set(wanted) - set(kernels))
+    if unknown:
+        raise ValueError(f"no kernel named {unknown}; the kernels: {', '.join(kernels)}")
+    for name in wanted:
+        if name in COMPILE_SECONDS:
+            continue
+        kernel, d, nv, work = kernels[name]
         buf = np.zeros(buffer_size(n, m, pe, nv, work))
         rec = np.zeros((3, R_STATE + nv))
         t0 = time.perf_counter()
         kernel(d, ints, buf, buf[:0], rec, ctl)
         COMPILE_SECONDS[name] = time.perf_counter() - t0
     return COMPILE_SECONDS
-

@@ -39,7 +39,8 @@ The kernels (:func:`~.vpcdnn.vpcdnn_run`, :func:`~.gradient.grnn_run`,
 Each kernel returns ``(k, code)``: the last step evaluated and one of ``RUNNING``
 (reached ``k1``), ``CONVERGED`` (our residuals meet ``tol``), ``STALLED`` (the step
 vanished, or no step decreases ``||e||``), ``DIVERGED`` (the next state would be
-non-finite or beyond ``BLOWUP``; the state is left at the last good point).
+non-finite or beyond ``BLOWUP``; the state is left at the last good point), ``MISFIT``
+(a kernel compiled for other sizes than ``ints`` gives, which ran nothing).
 
 Besides the layouts (the constants, :func:`data_views`, :func:`state_views`,
 :func:`warm_views`, :func:`refill`), the pieces of a step: the gain schedule and where a
@@ -64,7 +65,7 @@ import numpy as np
 from ...jit import HAVE_NUMBA, njit
 
 # Return codes.
-RUNNING, CONVERGED, STALLED, DIVERGED = 0, 1, 2, 3
+RUNNING, CONVERGED, STALLED, DIVERGED, MISFIT = 0, 1, 2, 3, 4
 # Gain types, lambda(tau) (§7.2): lambda0 exp(kappa tau), lambda0 (tau^q + q), lambda0.
 GAIN_EXP, GAIN_POWER, GAIN_CONSTANT = 0, 1, 2
 # Activation F of the error dynamics e' = -lambda F(e).

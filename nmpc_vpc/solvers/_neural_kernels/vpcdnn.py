@@ -2,6 +2,11 @@
 Fischer-Burmeister KKT map, one reduced ``(n + p)``-square solve per step, with its error
 evaluation (§7.1), residual screen and reduced system (§7.4). Packed arguments and return
 codes: :mod:`.core`.
+
+This file is also a template: :data:`SIZES` holds ``-1`` here, and the kernels read the
+problem's sizes from ``ints`` and the arrays' shapes; a copy compiled for one problem's
+sizes (:func:`nmpc_vpc.solvers.vpcdnn_codegen.kernel_for`) has them on that line, so that
+every loop's bound is a constant the compiler unrolls (§7.9).
 """
 
 from __future__ import annotations
@@ -20,6 +25,7 @@ from .core import (
     FLOOR_NEAR,
     I_HEAD,
     MAX_HALVINGS,
+    MISFIT,
     OPTIONS,
     P_ACT,
     P_ADAPTIVE,
@@ -65,11 +71,32 @@ from .core import (
     warm_views,
 )
 
+#: The sizes ``(n, m, pe, mg, nu, nl)`` of the packed problems (:mod:`.core`) these
+#: kernels are compiled for; ``-1``: any, read at run time (the package's kernels).
+SIZES = (-1, -1, -1, -1, -1, -1)  # @sizes
+N_AT, M_AT, PE_AT, MG_AT, NU_AT, NL_AT = range(6)
+
+
+@njit(inline="always", **OPTIONS)
+def _size(at, runtime):  # pragma: no cover - compiled
+    """``SIZES[at]`` in a copy compiled for its sizes (a constant), else ``runtime``."""
+    return SIZES[at] if SIZES[at] >= 0 else runtime
+
+
+@njit(inline="always", **OPTIONS)
+def _fits(ints):  # pragma: no cover - compiled
+    """Whether the packed problem has the sizes these kernels are compiled for."""
+    fits = True
+    for at in range(6):
+        fits = fits and (SIZES[at] < 0 or ints[at] == SIZES[at])
+    return fits
+
 
 @njit(fastmath=FASTMATH, **OPTIONS)
 def _fb_rows(a, b, mu, phi, ida, db):  # pragma: no cover - compiled
     """:func:`~.core.fb_terms` of every row: ``phi_mu(a_i, b_i)``, ``1 / D_a``, ``D_b``."""
-    for r in range(a.shape[0]):
+    rows = a.shape[0] if SIZES[0] < 0 else SIZES[MG_AT] + SIZES[NU_AT] + SIZES[NL_AT]
+    for r in range(rows):
         phi[r], ida[r], db[r] = fb_terms(a[r], b[r], mu)
 
 
@@ -84,10 +111,10 @@ def _vp_eval(P, q, GT, hk, A, b, lb, ub, uidx, lidx, p, mu, e, s, iDa, Db, Pd):
     gradient ``P d + q + Gt' y + A' w``, then ``phi_mu(y_i, s_i)`` per row of ``Gt``,
     then ``A d - b``.
     """
-    n = q.shape[0]
-    mg, nu, nl = hk.shape[0], uidx.shape[0], lidx.shape[0]
+    n, pe = _size(N_AT, q.shape[0]), _size(PE_AT, b.shape[0])
+    mg, nu, nl = (_size(MG_AT, hk.shape[0]), _size(NU_AT, uidx.shape[0]),
+                  _size(NL_AT, lidx.shape[0]))
     mt = mg + nu + nl
-    pe = b.shape[0]
     for i in range(n):
         acc = 0.0
         for j in range(n):
@@ -126,8 +153,9 @@ def _vp_inline(q, hk, b, lb, ub, uidx, lidx, p, e, s, Pd, zb):  # pragma: no cov
     """Our residuals (§4.3) at ``p`` from the quantities the error evaluation has
     already computed: the formulas of ``dense_kkt`` in ``O(n + m)``, equal to its result
     up to rounding. A screen: convergence is confirmed by ``dense_kkt`` itself."""
-    n = q.shape[0]
-    mg, nu, nl = hk.shape[0], uidx.shape[0], lidx.shape[0]
+    n, pe = _size(N_AT, q.shape[0]), _size(PE_AT, b.shape[0])
+    mg, nu, nl = (_size(MG_AT, hk.shape[0]), _size(NU_AT, uidx.shape[0]),
+                  _size(NL_AT, lidx.shape[0]))
     mt = mg + nu + nl
     pri = 0.0
     du = 0.0
@@ -148,7 +176,7 @@ def _vp_inline(q, hk, b, lb, ub, uidx, lidx, p, e, s, Pd, zb):  # pragma: no cov
     for r in range(nl):
         pri = max(pri, -s[mg + nu + r])
         zb[lidx[r]] -= p[n + mg + nu + r]
-    for r in range(b.shape[0]):
+    for r in range(pe):
         pri = max(pri, abs(e[n + mt + r]))
         gap += b[r] * p[n + mt + r]
     for i in range(n):
@@ -176,10 +204,10 @@ def _vp_direction(P, GT, A, uidx, lidx, F, iDa, Db, scale, M, rhs, dp, wv, ry, t
     with ``r = scale F``: one ``(n + p)``-square solve per step (:func:`lu_solve`).
     ``wv, ry, tmp`` are scratch of length ``mg``.
     """
-    n = P.shape[0]
-    mg, nu, nl = GT.shape[1], uidx.shape[0], lidx.shape[0]
+    n, pe = _size(N_AT, P.shape[0]), _size(PE_AT, A.shape[0])
+    mg, nu, nl = (_size(MG_AT, GT.shape[1]), _size(NU_AT, uidx.shape[0]),
+                  _size(NL_AT, lidx.shape[0]))
     mt = mg + nu + nl
-    pe = A.shape[0]
     scl = 1.0
     for r in range(mg):
         wv[r] = Db[r] * iDa[r]
@@ -249,7 +277,10 @@ def vpcdnn_run(data, ints, buf, warm, rec, ctl):
     lambda)`` for the linear activation), ``dp`` from ``J dp = -alpha_k F(e)``, optional
     Armijo backtracking on ``||Phi||``, then the smoothing continuation ``mu_k``.
     """
-    n, m, pe, mg, nu, nl = ints[0], ints[1], ints[2], ints[3], ints[4], ints[5]
+    if not _fits(ints):  # a copy compiled for other sizes: touch nothing
+        return 0, MISFIT
+    n, m, pe = _size(N_AT, ints[0]), _size(M_AT, ints[1]), _size(PE_AT, ints[2])
+    mg, nu, nl = _size(MG_AT, ints[3]), _size(NU_AT, ints[4]), _size(NL_AT, ints[5])
     gidx = index_view(ints, I_HEAD, mg)
     uidx = index_view(ints, I_HEAD + mg, nu)
     lidx = index_view(ints, I_HEAD + mg + nu, nl)
@@ -429,4 +460,6 @@ def vpcdnn_run(data, ints, buf, warm, rec, ctl):
 
 
 # The kernels above compile the helpers of .core and kkt.dense_kkt into their own code.
-refresh_stale_caches(globals(), [__file__, core.__file__, kkt.__file__], "neural_vpcdnn")
+# (A copy's cache is named by the digest of its text and theirs: nothing to refresh.)
+if __name__ == "nmpc_vpc.solvers._neural_kernels.vpcdnn":
+    refresh_stale_caches(globals(), [__file__, core.__file__, kkt.__file__], "neural_vpcdnn")

@@ -1,26 +1,29 @@
 """The corrected VPCDNN in the compiled step: the back-end's packed problem, refilled
-by the same :func:`~nmpc_vpc.solvers._neural_kernels.core.refill` and run by the same
+by the same :func:`~nmpc_vpc.solvers._neural_kernels.core.refill` and run by the
 :func:`~nmpc_vpc.solvers._neural_kernels.vpcdnn.vpcdnn_run` that
-:class:`~nmpc_vpc.solvers.vpcdnn.VPCDNNBackend` calls (see :mod:`nmpc_vpc.step.stage`)."""
+:class:`~nmpc_vpc.solvers.vpcdnn.VPCDNNBackend` calls (see :mod:`nmpc_vpc.step.stage`),
+compiled for the controller's QP sizes: the solve callback is a copy of
+:mod:`.vpcdnn_solve` on the kernel of those sizes (:func:`solve_callback_for`, §7.9)."""
 
 from __future__ import annotations
 
-from typing import ClassVar
+from pathlib import Path
+from typing import Any, ClassVar
 
 import numpy as np
 from numba import carray
 
-from ... import _native, kkt
+from ... import _native
 from ..._native import f64_array, f64_array2, i64_array
 from ...jit import cached_cfunc
 from ...qp import QP
+from ...sized import load_copy
 from ...solvers import SolverOptions, Status, WarmStart
 from ...solvers._neural_kernels import core as kernel_core
-from ...solvers._neural_kernels import vpcdnn as vpcdnn_kernel
 from ...solvers.vpcdnn import VPCDNNBackend
-from ..layout import RS_FOUND, RS_QP_ITER, RS_RAW, RS_WARM, STAGE_REPORT_LEN
+from ...solvers.vpcdnn_codegen import kernel_for
+from .. import layout, stage
 from ..stage import (
-    SOLVE_SIGNATURE,
     STAGE_RESTRUCTURED,
     STAGE_UPDATED,
     UPDATE_SIGNATURE,
@@ -28,17 +31,30 @@ from ..stage import (
     Stage,
     address,
 )
+from .vpcdnn_solve import (
+    NS_DATA,
+    NS_DATA_LEN,
+    NS_G,
+    NS_H,
+    NS_INTS,
+    NS_INTS_LEN,
+    NS_LB,
+    NS_LEN,
+    NS_M,
+    NS_N,
+    NS_P,
+    NS_Q,
+    NS_UB,
+)
 
-# The stage's context: the packed problem, its index array, the network's buffer (state
-# and scratch; lengths after each), the kernel's ``ctl`` (one run of at most max_iter
-# steps); where the built QP is; its sizes. Nothing is allocated per solve.
-(NS_DATA, NS_DATA_LEN, NS_INTS, NS_INTS_LEN, NS_BUF, NS_BUF_LEN, NS_CTL, NS_P, NS_Q,
- NS_G, NS_H, NS_LB, NS_UB, NS_N, NS_M) = range(15)
-NS_LEN = 15
+# The files the update callback compiles in: refill (core).
+_SOURCES = [__file__, kernel_core.__file__, _native.__file__]
+#: The solve callback's template, and its import of the kernel, which each copy points at
+#: the kernel of its sizes.
+SOLVE_TEMPLATE = Path(__file__).with_name("vpcdnn_solve.py")
+KERNEL_IMPORT = "from nmpc_vpc.solvers._neural_kernels.vpcdnn import vpcdnn_run  # @kernel"
 
-# The files the callbacks compile in: refill (core), vpcdnn_run (its module, core, kkt).
-_SOURCES = [__file__, kernel_core.__file__, vpcdnn_kernel.__file__, kkt.__file__,
-            _native.__file__]
+_solve_callbacks: dict[tuple[int, ...], Any] = {}
 
 
 @cached_cfunc(UPDATE_SIGNATURE, _SOURCES, "stage_vpcdnn_update", error_model="numpy")
@@ -57,22 +73,25 @@ def vpcdnn_update(context, report):  # pragma: no cover - compiled
     return STAGE_UPDATED if ok else STAGE_RESTRUCTURED
 
 
-@cached_cfunc(SOLVE_SIGNATURE, _SOURCES, "stage_vpcdnn_solve", error_model="numpy")
-def vpcdnn_solve(context, warm, warm_given, out, report):  # pragma: no cover - compiled
-    """Run the network (from ``warm`` if given, which has the network's warm-start
-    layout ``x | z | z_box`` here: the built QP has no equality rows)."""
-    c = carray(context, (NS_LEN,))
-    rep = carray(report, (STAGE_REPORT_LEN,))
-    n, m = c[NS_N], c[NS_M]
-    buf = f64_array(c[NS_BUF], c[NS_BUF_LEN])
-    start = carray(warm, (2 * n + m,)) if warm_given else buf[:0]
-    steps, code = vpcdnn_kernel.vpcdnn_run(f64_array(c[NS_DATA], c[NS_DATA_LEN]),
-                                           i64_array(c[NS_INTS], c[NS_INTS_LEN]), buf, start,
-                                           f64_array2(c[NS_BUF], 0, 1),  # no trace
-                                           i64_array(c[NS_CTL], 3))
-    carray(out, (2 * n + m,))[:] = buf[:2 * n + m]  # buf = [x | z | z_box | state]
-    rep[RS_RAW], rep[RS_QP_ITER], rep[RS_FOUND], rep[RS_WARM] = code, steps, 1, warm_given
-    return 0
+def solve_callback_for(sizes: tuple[int, int, int, int, int, int]) -> Any:
+    """The stage's solve callback (a numba ``CFunc``) for packed problems of these sizes
+    ``(n, m, pe, mg, nu, nl)``: a copy of :mod:`.vpcdnn_solve` on
+    :func:`~nmpc_vpc.solvers.vpcdnn_codegen.kernel_for`'s kernel, compiled as it is
+    first imported on a machine (about 10 s; announced on the ``"nmpc_vpc"`` logger),
+    then loaded from numba's cache."""
+    key = tuple(int(v) for v in sizes)
+    entry = _solve_callbacks.get(key)
+    if entry is None:
+        text = SOLVE_TEMPLATE.read_text()
+        if KERNEL_IMPORT not in text:  # pragma: no cover - a broken install
+            raise RuntimeError(f"{SOLVE_TEMPLATE} lacks {KERNEL_IMPORT!r}")
+        kernel = kernel_for(key)
+        text = text.replace(KERNEL_IMPORT, f"from {kernel.__name__} import vpcdnn_run  # generated")
+        copy = load_copy(text, "vpcdnn", "solve_" + "_".join(map(str, key)),
+                         [_native, layout, stage],
+                         lambda copy: None)  # (a C callback compiles as it is defined)
+        entry = _solve_callbacks[key] = copy.solve_entry
+    return entry
 
 
 class VPCDNNStage(Stage):
@@ -81,7 +100,6 @@ class VPCDNNStage(Stage):
     solver: ClassVar[str] = "vpcdnn"
     uses_warm_start: ClassVar[bool] = True
     update_callback = vpcdnn_update
-    solve_callback = vpcdnn_solve
 
     @classmethod
     def unsupported_reason(cls, options: SolverOptions) -> str | None:
@@ -94,11 +112,12 @@ class VPCDNNStage(Stage):
 
     def __init__(self, options: SolverOptions, qp: QP, warm: WarmStart | None) -> None:
         backend = VPCDNNBackend(options)
-        backend.setup(qp)
+        backend.pack(qp)  # (its kernel is not the one the stage runs: not compiled)
         pk = backend.packed
         if not pk.all_rows or pk.pe or not pk.has_bounds:
             raise SetupFailed("vpcdnn's compiled step needs every row bound finite")
         self.backend = backend  # owns the packed problem
+        self.solve_callback = solve_callback_for(tuple(int(v) for v in pk.ints[:6]))
         self._buf = np.empty(backend.buf_size)
         self._ctl = np.array([0, backend.max_iter, 1], dtype=np.int64)
         n, m = qp.n, qp.m_ineq
