@@ -226,22 +226,30 @@ def refill(data, ints, P, q, G, h, A, b, lb, ub):  # pragma: no cover - compiled
     the back-end and of the compiled step's vpcdnn stage alike.
     """
     n, m, pe, mg, nu, nl = ints[0], ints[1], ints[2], ints[3], ints[4], ints[5]
-    gidx = ints[I_HEAD:I_HEAD + mg]
-    if not (_kept_at(h, gidx) and _kept_at(ub, ints[I_HEAD + mg:I_HEAD + mg + nu])
-            and _kept_at(lb, ints[I_HEAD + mg + nu:I_HEAD + mg + nu + nl])):
+    gidx = index_view(ints, I_HEAD, mg)
+    if not (_kept_at(h, gidx) and _kept_at(ub, index_view(ints, I_HEAD + mg, nu))
+            and _kept_at(lb, index_view(ints, I_HEAD + mg + nu, nl))):
         return False
     _, Pd, qd, Gd, hd, Ad, bd, lbd, ubd, GT, hk, _ = data_views(data, n, m, pe, mg)
-    Pd[:, :] = P
-    qd[:] = q
-    Gd[:, :] = G
-    hd[:] = h
-    Ad[:, :] = A
-    bd[:] = b
-    lbd[:] = lb
-    ubd[:] = ub
+    # (loops, not slice assignments: numba's broadcasting copy costs more than these
+    # few entries, at every step of the compiled step)
+    for i in range(n):
+        for j in range(n):
+            Pd[i, j] = P[i, j]
+        qd[i], lbd[i], ubd[i] = q[i], lb[i], ub[i]
+    for r in range(m):
+        for j in range(n):
+            Gd[r, j] = G[r, j]
+        hd[r] = h[r]
+    for r in range(pe):
+        for j in range(n):
+            Ad[r, j] = A[r, j]
+        bd[r] = b[r]
     for r in range(mg):  # the kept rows, transposed (the loops over rows run contiguous)
-        hk[r] = h[gidx[r]]
-        GT[:, r] = G[gidx[r], :]
+        i = gidx[r]
+        hk[r] = h[i]
+        for j in range(n):
+            GT[j, r] = G[i, j]
     return True
 
 
