@@ -210,6 +210,8 @@ class NMPC:
         if self.ocp is not None:  # the structured step owns its compiled step
             self._python.use_compiled(reason is None)
         elif reason is None:  # compile (or load) the kernel and the stage now, not in a step
+            # (but for callbacks compiled for the QP's sizes, vpcdnn's solve: they compile
+            # when the stage is set up on the first QP, docs/formulation.md §7.9)
             load_step_kernel()
             load_stage(self.solver.name)
 

@@ -2,13 +2,13 @@
 
 A kernel whose loops have bounds known to the compiler is unrolled and pipelined (about
 2.5x faster than the same loops over runtime sizes, measured on the ``"riccati"``
-kernels). A template module holds its sizes as constants on one line; :func:`load_copy`
-writes a copy of it with the sizes (and whatever else differs) filled in under the
-cache directory (``NMPC_VPC_CACHE``, :func:`nmpc_vpc.codegen.cache_dir`) and imports
-it, and numba compiles it once per machine, caching the machine code next to the copy
-(as acados generates its solver once per problem). A copy whose text is not what the
-template gives (damaged, or from an older template) is rewritten; one whose numba cache
-does not load is recompiled.
+kernels). A template module holds its sizes as constants on one line;
+:func:`fill_template` fills them (and whatever else differs) in, and :func:`load_copy`
+writes the copy under the cache directory (``NMPC_VPC_CACHE``,
+:func:`nmpc_vpc.codegen.cache_dir`) and imports it, and numba compiles it once per
+machine, caching the machine code next to the copy (as acados generates its solver once
+per problem). A copy whose text is not what the template gives (damaged, or from an older
+template) is rewritten; one whose numba cache does not load is recompiled.
 
 The first compilation of a copy can be shared between two processes
 (:func:`compile_aside`): a helper compiles one of its functions, numba caches it, and the
@@ -26,7 +26,7 @@ import subprocess
 import sys
 import tempfile
 import warnings
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from types import ModuleType
 
@@ -72,6 +72,24 @@ def load_copy(text: str, folder: str, stem: str, dependencies: Sequence[ModuleTy
         _built_stamp(path).unlink(missing_ok=True)
         _write_atomically(path, text)
         return _import_and_compile(path, name, compile_copy)
+
+
+def fill_template(path: str | Path, replacements: Mapping[str, str]) -> str:
+    """The text of the template ``path`` with each line (or fragment) of
+    ``replacements`` replaced by its value: a copy's sizes, its imports.
+
+    Raises
+    ------
+    RuntimeError
+        The template lacks one of them (a broken install).
+    """
+    text = Path(path).read_text()
+    missing = [old for old in replacements if old not in text]
+    if missing:
+        raise RuntimeError(f"the template {path} lacks {missing!r}")
+    for old, new in replacements.items():
+        text = text.replace(old, new)
+    return text
 
 
 def module_name(stem_and_digest: str) -> str:

@@ -83,9 +83,10 @@ def _same_steps(a, b, sc, steps=40, x0=None, swap=None):
         np.testing.assert_allclose(ia.predicted_inputs, ib.predicted_inputs, atol=1e-10)
         np.testing.assert_allclose(ia.error, ib.error, atol=1e-12)
         for name in ("build_time", "solve_time", "glue_time", "total_time"):
-            # (the first step sets the compiled step up, which compiles a stage's
-            # callbacks for the QP's sizes on their first use on a machine)
-            assert 0.0 <= getattr(ia, name) < (np.inf if k == 0 else 1.0), name
+            # (a step that sets the compiled step up, the first and a swap's, compiles
+            # a stage's callbacks for the QP's sizes on their first use on a machine)
+            set_up = k == 0 or (swap is not None and k in swap)
+            assert 0.0 <= getattr(ia, name) < (np.inf if set_up else 1.0), name
         infos.append(ia)
         x = sc.model.exact_step(x, ua, 0.1)
     assert a.fallbacks == b.fallbacks

@@ -10,13 +10,12 @@ same sizes, compiled only when first asked for.
 
 from __future__ import annotations
 
-from pathlib import Path
 from types import ModuleType
 
 import numpy as np
 
 from .. import kkt, ocp_kkt
-from ..sized import compile_aside, join_aside, load_copy
+from ..sized import compile_aside, fill_template, join_aside, load_copy
 from . import riccati_kernels, riccati_network, riccati_workspace
 from ._neural_kernels import core as neural_core
 from .riccati_unrolled import unrolled_source, unrolls
@@ -33,19 +32,16 @@ _loaded: dict[tuple[int, int, int], ModuleType] = {}
 _networks: dict[tuple[int, int, int], ModuleType] = {}
 
 
-def _sized(module: ModuleType, nx: int, nu: int, ng: int) -> str:
-    text = Path(module.__file__).read_text()
-    if SIZES_LINE not in text:  # pragma: no cover - a broken install
-        raise RuntimeError(f"{module.__file__} lacks its sizes line {SIZES_LINE!r}")
-    return text.replace(SIZES_LINE, f"NX, NU, NG = {nx}, {nu}, {ng}  # generated")
+def _sizes(nx: int, nu: int, ng: int) -> dict[str, str]:
+    return {SIZES_LINE: f"NX, NU, NG = {nx}, {nu}, {ng}  # generated"}
 
 
 def ocp_kkt_source(nx: int, nu: int, ng: int) -> str:
     """:mod:`nmpc_vpc.ocp_kkt`'s text with these sizes (and absolute imports): our
     residual check, as the kernels of these sizes call it."""
-    text = _sized(ocp_kkt, nx, nu, ng)
-    text = text.replace("from .jit import njit", "from nmpc_vpc.jit import njit")
-    return text.replace("from .kkt import", "from nmpc_vpc.kkt import")
+    return fill_template(ocp_kkt.__file__, {
+        **_sizes(nx, nu, ng), "from .jit import njit": "from nmpc_vpc.jit import njit",
+        "from .kkt import": "from nmpc_vpc.kkt import"})
 
 
 def kernel_source(nx: int, nu: int, ng: int, check: str = "nmpc_vpc.ocp_kkt",
@@ -54,18 +50,18 @@ def kernel_source(nx: int, nu: int, ng: int, check: str = "nmpc_vpc.ocp_kkt",
     with the module ``check`` (the sized copy of :mod:`nmpc_vpc.ocp_kkt`), its stage loops
     written out (:mod:`.riccati_unrolled`) if ``unrolled`` (default: where
     :func:`~.riccati_unrolled.unrolls` says so)."""
-    text = _sized(riccati_kernels, nx, nu, ng)
+    text = fill_template(riccati_kernels.__file__, {
+        **_sizes(nx, nu, ng), "from ..jit import njit": "from nmpc_vpc.jit import njit",
+        "from ..ocp_kkt import": f"from {check} import",
+        "from ..kkt import": "from nmpc_vpc.kkt import",
+        "from .riccati_workspace import": "from nmpc_vpc.solvers.riccati_workspace import"})
     if unrolls(nx, nu) if unrolled is None else unrolled:
         begin, end = text.find(UNROLLED_BEGIN), text.find(UNROLLED_END)
         if begin < 0 or end < begin:  # pragma: no cover - a broken install
             raise RuntimeError(f"{riccati_kernels.__file__} lacks its {UNROLLED_BEGIN!r} "
                                f"... {UNROLLED_END!r} lines")
         text = text[:begin] + unrolled_source(nx, nu) + text[end:]
-    text = text.replace("from ..jit import njit", "from nmpc_vpc.jit import njit")
-    text = text.replace("from ..ocp_kkt import", f"from {check} import")
-    text = text.replace("from ..kkt import", "from nmpc_vpc.kkt import")
-    return text.replace("from .riccati_workspace import",
-                        "from nmpc_vpc.solvers.riccati_workspace import")
+    return text
 
 
 def kernels_for(nx: int, nu: int, ng: int) -> ModuleType:
@@ -90,10 +86,8 @@ def kernels_for(nx: int, nu: int, ng: int) -> ModuleType:
 def network_source(riccati: ModuleType) -> str:
     """:mod:`.riccati_network`'s text importing the riccati kernels ``riccati`` (a sized
     copy)."""
-    text = Path(riccati_network.__file__).read_text()
-    if RICCATI_IMPORT not in text:  # pragma: no cover - a broken install
-        raise RuntimeError(f"{riccati_network.__file__} lacks {RICCATI_IMPORT!r}")
-    return text.replace(RICCATI_IMPORT, f"from {riccati.__name__} import (  # generated")
+    return fill_template(riccati_network.__file__,
+                         {RICCATI_IMPORT: f"from {riccati.__name__} import (  # generated"})
 
 
 def network_for(nx: int, nu: int, ng: int) -> ModuleType:

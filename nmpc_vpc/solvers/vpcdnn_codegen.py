@@ -11,11 +11,10 @@ controller with the copy of its sizes (:mod:`nmpc_vpc.step.stages.vpcdnn`); a on
 
 from __future__ import annotations
 
-from pathlib import Path
 from types import ModuleType
 
 from .. import kkt
-from ..sized import load_copy
+from ..sized import fill_template, load_copy
 from ._neural_kernels import core
 from ._neural_kernels import vpcdnn as template
 
@@ -39,14 +38,8 @@ def kernel_source(sizes: tuple[int, int, int, int, int, int]) -> str:
     packed problem's ``ints``, :mod:`._neural_kernels.core`) and absolute imports."""
     if len(sizes) != 6 or min(sizes) < 0:
         raise ValueError(f"sizes must be six counts (n, m, pe, mg, nu, nl), got {sizes!r}")
-    text = Path(template.__file__).read_text()
-    missing = [line for line in (SIZES_LINE, *_IMPORTS) if line not in text]
-    if missing:  # pragma: no cover - a broken install
-        raise RuntimeError(f"{template.__file__} lacks the lines {missing!r}")
-    text = text.replace(SIZES_LINE, f"SIZES = {tuple(int(v) for v in sizes)!r}  # generated")
-    for relative, absolute in _IMPORTS.items():
-        text = text.replace(relative, absolute)
-    return text
+    return fill_template(template.__file__, {
+        SIZES_LINE: f"SIZES = {tuple(int(v) for v in sizes)!r}  # generated", **_IMPORTS})
 
 
 def kernel_for(sizes: tuple[int, int, int, int, int, int]) -> ModuleType:

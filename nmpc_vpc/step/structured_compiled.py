@@ -36,7 +36,7 @@ from ..jit import cache_folder
 from ..ocp_build import OcpBuild
 from ..ocp_qp import SHAPES, OcpQP
 from ..qp import Residuals
-from ..sized import compile_aside, join_aside, load_copy
+from ..sized import compile_aside, fill_template, join_aside, load_copy
 from ..solvers import QPResult, Solver
 from ..solvers.result import assemble_result, infeasible_result
 from ..solvers.riccati import RiccatiBackend, RiccatiSettings, raw_solution
@@ -132,10 +132,8 @@ _DTYPES = {"f": np.float64, "b": np.bool_, "i": np.int64}
 def entry_source(solver: ModuleType) -> str:
     """The entry template's text (:mod:`.structured_solve`) calling the QP solver
     ``solver`` (a sized copy of the riccati kernels or of the network on them)."""
-    text = ENTRY_TEMPLATE.read_text()
-    if RICCATI_IMPORT not in text:  # pragma: no cover - a broken install
-        raise RuntimeError(f"{ENTRY_TEMPLATE} lacks {RICCATI_IMPORT!r}")
-    return text.replace(RICCATI_IMPORT, f"from {solver.__name__} import (  # generated")
+    return fill_template(ENTRY_TEMPLATE,
+                         {RICCATI_IMPORT: f"from {solver.__name__} import (  # generated"})
 
 
 def solver_entry(nx: int, nu: int, ng: int, solver: str = "riccati"):

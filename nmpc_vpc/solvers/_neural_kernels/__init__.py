@@ -179,9 +179,23 @@ def compile_kernels(names: Iterable[str] | None = None) -> dict[str, float]:
     once per process, on a tiny problem.
 
     Called by the first ``setup`` of a neural back-end, for its own kernel, so that JIT
-    cost never lands in a measured solve. Returns the seconds per kernel compiled so far
-    in this process (:data:`COMPILE_SECONDS`); a kernel is compiled once, and later calls
-    report the first call's figure.
+    cost never lands in a measured solve.
+
+    Parameters
+    ----------
+    names : iterable of str, optional
+        Kernel names: ``"vpcdnn_run"``, ``"grnn_run"``, ``"wnet_run"``.
+
+    Returns
+    -------
+    dict
+        :data:`COMPILE_SECONDS`: the seconds per kernel compiled so far in this process
+        (a kernel is compiled once; later calls keep the first call's figure).
+
+    Raises
+    ------
+    ValueError
+        An unknown name (the message lists the kernels).
     """
     if not HAVE_NUMBA:
         return COMPILE_SECONDS

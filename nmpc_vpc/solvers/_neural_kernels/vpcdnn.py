@@ -14,7 +14,7 @@ from __future__ import annotations
 import math
 
 from ... import kkt
-from ...jit import njit, refresh_stale_caches
+from ...jit import guard_caches, njit, refresh_stale_caches
 from ...kkt import certifies, dense_kkt, smallest_scale
 from . import core
 from .core import (
@@ -460,6 +460,7 @@ def vpcdnn_run(data, ints, buf, warm, rec, ctl):
 
 
 # The kernels above compile the helpers of .core and kkt.dense_kkt into their own code.
-# (A copy's cache is named by the digest of its text and theirs: nothing to refresh.)
-if __name__ == "nmpc_vpc.solvers._neural_kernels.vpcdnn":
+if all(size < 0 for size in SIZES):  # the package's kernels
     refresh_stale_caches(globals(), [__file__, core.__file__, kkt.__file__], "neural_vpcdnn")
+else:  # a copy, named by the digest of its text and theirs: never stale, maybe damaged
+    guard_caches(globals())

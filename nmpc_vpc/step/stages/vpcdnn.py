@@ -17,7 +17,7 @@ from ... import _native
 from ..._native import f64_array, f64_array2, i64_array
 from ...jit import cached_cfunc
 from ...qp import QP
-from ...sized import load_copy
+from ...sized import fill_template, load_copy
 from ...solvers import SolverOptions, Status, WarmStart
 from ...solvers._neural_kernels import core as kernel_core
 from ...solvers.vpcdnn import VPCDNNBackend
@@ -47,11 +47,13 @@ from .vpcdnn_solve import (
     NS_UB,
 )
 
-# The files the update callback compiles in: refill (core).
-_SOURCES = [__file__, kernel_core.__file__, _native.__file__]
 #: The solve callback's template, and its import of the kernel, which each copy points at
 #: the kernel of its sizes.
 SOLVE_TEMPLATE = Path(__file__).with_name("vpcdnn_solve.py")
+# The files the update callback compiles in: refill (core), the context's layout (the
+# template), the return codes (stage).
+_SOURCES = [__file__, str(SOLVE_TEMPLATE), stage.__file__, kernel_core.__file__,
+            _native.__file__]
 KERNEL_IMPORT = "from nmpc_vpc.solvers._neural_kernels.vpcdnn import vpcdnn_run  # @kernel"
 
 _solve_callbacks: dict[tuple[int, ...], Any] = {}
@@ -77,16 +79,15 @@ def solve_callback_for(sizes: tuple[int, int, int, int, int, int]) -> Any:
     """The stage's solve callback (a numba ``CFunc``) for packed problems of these sizes
     ``(n, m, pe, mg, nu, nl)``: a copy of :mod:`.vpcdnn_solve` on
     :func:`~nmpc_vpc.solvers.vpcdnn_codegen.kernel_for`'s kernel, compiled as it is
-    first imported on a machine (about 10 s; announced on the ``"nmpc_vpc"`` logger),
-    then loaded from numba's cache."""
+    first imported on a machine (15-25 s, announced on the ``"nmpc_vpc"`` logger; in the
+    controller's first step, which sets the stage up on its QP), then loaded from
+    numba's cache."""
     key = tuple(int(v) for v in sizes)
     entry = _solve_callbacks.get(key)
     if entry is None:
-        text = SOLVE_TEMPLATE.read_text()
-        if KERNEL_IMPORT not in text:  # pragma: no cover - a broken install
-            raise RuntimeError(f"{SOLVE_TEMPLATE} lacks {KERNEL_IMPORT!r}")
         kernel = kernel_for(key)
-        text = text.replace(KERNEL_IMPORT, f"from {kernel.__name__} import vpcdnn_run  # generated")
+        text = fill_template(SOLVE_TEMPLATE, {
+            KERNEL_IMPORT: f"from {kernel.__name__} import vpcdnn_run  # generated"})
         copy = load_copy(text, "vpcdnn", "solve_" + "_".join(map(str, key)),
                          [_native, layout, stage],
                          lambda copy: None)  # (a C callback compiles as it is defined)

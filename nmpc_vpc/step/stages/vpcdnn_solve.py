@@ -14,6 +14,7 @@ from numba import carray
 
 from nmpc_vpc._native import f64_array, f64_array2, i64_array
 from nmpc_vpc.jit import cached_cfunc
+from nmpc_vpc.solvers._neural_kernels.core import MISFIT
 from nmpc_vpc.solvers._neural_kernels.vpcdnn import vpcdnn_run  # @kernel
 from nmpc_vpc.step.layout import RS_FOUND, RS_QP_ITER, RS_RAW, RS_WARM, STAGE_REPORT_LEN
 from nmpc_vpc.step.stage import SOLVE_SIGNATURE
@@ -38,8 +39,10 @@ def vpcdnn_solve(context, warm, warm_given, out, report):  # pragma: no cover - 
                              i64_array(c[NS_INTS], c[NS_INTS_LEN]), buf, start,
                              f64_array2(c[NS_BUF], 0, 1),  # no trace
                              i64_array(c[NS_CTL], 3))
-    carray(out, (2 * n + m,))[:] = buf[:2 * n + m]  # buf = [x | z | z_box | state]
-    rep[RS_RAW], rep[RS_QP_ITER], rep[RS_FOUND], rep[RS_WARM] = code, steps, 1, warm_given
+    ran = code != MISFIT  # (a kernel of other sizes runs nothing: there is no answer)
+    if ran:
+        carray(out, (2 * n + m,))[:] = buf[:2 * n + m]  # buf = [x | z | z_box | state]
+    rep[RS_RAW], rep[RS_QP_ITER], rep[RS_FOUND], rep[RS_WARM] = code, steps, ran, warm_given
     return 0
 
 
