@@ -164,7 +164,9 @@ def dense_kkt(P, q, G, h, A, b, lb, ub, x, y, z, zb):  # pragma: no cover - comp
             primal / primal_n if primal_n > 0.0 else 1.0, s_dual, s_gap, s_sign)
 
 
-@njit(cache=True, nogil=True)
+# (inlined into the kernels that call it once per solve, vpcdnn's: a call and its generic
+# loops cost more there than the early-returning scan itself)
+@njit(cache=True, nogil=True, inline="always")
 def _rows_floor(M, r):  # pragma: no cover - compiled
     """The floor of rows ``M x <= r`` or ``= r``: ``_floor(max(|M|, |finite r|))``, done
     at the first entry of ordinary magnitude (the floor is then 1)."""
@@ -179,7 +181,7 @@ def _rows_floor(M, r):  # pragma: no cover - compiled
     return _floor(big)
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, inline="always")
 def smallest_scale(P, q, G, h, A, b, lb, ub):  # pragma: no cover - compiled
     """The smallest scale :func:`dense_kkt` can measure a residual of this QP against: the
     least of its floors (§4.4), whatever the point. Residuals each at most ``tol`` times

@@ -365,7 +365,7 @@ def activate(act, e, F):  # pragma: no cover - compiled
     return ratio, slope
 
 
-@njit(fastmath=FASTMATH, **OPTIONS)
+@njit(inline="always", fastmath=FASTMATH, **OPTIONS)  # (in vpcdnn's reduced solve: §7.9)
 def lu_solve(M, rhs, eps):  # pragma: no cover - compiled
     """Solve ``M u = rhs`` in place (``u`` in ``rhs``) by Gaussian elimination with
     partial pivoting; ``M`` is overwritten.

@@ -194,10 +194,12 @@ def _vp_inline(q, hk, b, lb, ub, uidx, lidx, p, e, s, Pd, zb):  # pragma: no cov
     return pri, du, abs(gap), sg
 
 
-@njit(fastmath=FASTMATH, **OPTIONS)
+@njit(inline="always", fastmath=FASTMATH, **OPTIONS)
 def _vp_direction(P, GT, A, uidx, lidx, F, iDa, Db, scale, M, rhs, dp, wv, ry, tmp):
     # pragma: no cover - compiled
-    """Solve ``J dp = -scale F`` (§7.4) through the reduced system.
+    """Solve ``J dp = -scale F`` (§7.4) through the reduced system. (Inlined, with
+    :func:`~.core.lu_solve`: in a copy compiled for its sizes, ``M`` then has the
+    constant shape the kernel made it with, and the elimination is unrolled, §7.9.)
 
     Eliminating the row multipliers, ``dy = (-r_y + D_b Gt dd) / D_a``, leaves
     ``[[P + Gt' diag(D_b/D_a) Gt, A'], [A, 0]] [dd; dw] = [-r_d + Gt'(r_y / D_a); -r_eq]``
