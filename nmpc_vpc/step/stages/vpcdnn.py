@@ -50,11 +50,11 @@ from .vpcdnn_solve import (
 #: The solve callback's template, and its import of the kernel, which each copy points at
 #: the kernel of its sizes.
 SOLVE_TEMPLATE = Path(__file__).with_name("vpcdnn_solve.py")
+KERNEL_IMPORT = "from nmpc_vpc.solvers._neural_kernels.vpcdnn import vpcdnn_run  # @kernel"
 # The files the update callback compiles in: refill (core), the context's layout (the
 # template), the return codes (stage).
 _SOURCES = [__file__, str(SOLVE_TEMPLATE), stage.__file__, kernel_core.__file__,
             _native.__file__]
-KERNEL_IMPORT = "from nmpc_vpc.solvers._neural_kernels.vpcdnn import vpcdnn_run  # @kernel"
 
 _solve_callbacks: dict[tuple[int, ...], Any] = {}
 
