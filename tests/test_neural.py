@@ -322,7 +322,7 @@ def test_jit_and_numpy_agree_stateful_with_traces():
 
 
 @needs_numba
-def test_jit_compile_time_is_recorded_and_kept_out_of_solves():
+def test_jit_compile_time_is_recorded_and_kept_out_of_solves(monkeypatch):
     nv.solve(paper_qp(), "vpcdnn")  # the first setup warms the back-end's kernel
     assert "vpcdnn_run" in K.COMPILE_SECONDS
     first = dict(K.compile_kernels())  # and the others, once each
@@ -332,6 +332,12 @@ def test_jit_compile_time_is_recorded_and_kept_out_of_solves():
     assert K.COMPILE_SECONDS == first
     with pytest.raises(ValueError, match=r"no kernel named.*the kernels: vpcdnn_run"):
         K.compile_kernels(["vpcdnn"])
+
+    def build_nothing(*args):  # every setup asks: once compiled, nothing is built
+        raise AssertionError("compile_kernels built its warm-up problem again")
+
+    monkeypatch.setattr(K, "vpcdnn_work", build_nothing)
+    assert K.compile_kernels(["vpcdnn_run"]) is K.COMPILE_SECONDS
 
 
 @needs_numba

@@ -169,6 +169,8 @@ __all__ = [
     "wnet_work",
 ]
 
+#: The kernels' names, as :func:`compile_kernels` takes them.
+KERNELS = ("vpcdnn_run", "grnn_run", "wnet_run")
 #: Seconds spent compiling (or loading from numba's on-disk cache) each kernel in this
 #: process, filled by :func:`compile_kernels`.
 COMPILE_SECONDS: dict[str, float] = {}
@@ -197,8 +199,12 @@ def compile_kernels(names: Iterable[str] | None = None) -> dict[str, float]:
     ValueError
         An unknown name (the message lists the kernels).
     """
-    if not HAVE_NUMBA:
-        return COMPILE_SECONDS
+    wanted = list(KERNELS) if names is None else list(names)
+    unknown = sorted(set(wanted) - set(KERNELS))
+    if unknown:
+        raise ValueError(f"no kernel named {unknown}; the kernels: {', '.join(KERNELS)}")
+    if not HAVE_NUMBA or all(name in COMPILE_SECONDS for name in wanted):
+        return COMPILE_SECONDS  # (the common case, at every setup: nothing to build)
     n, m, pe, mg = 2, 1, 1, 1
     G = np.ones((m, n))
     par = np.zeros(N_PAR)
@@ -215,10 +221,6 @@ def compile_kernels(names: Iterable[str] | None = None) -> dict[str, float]:
     kernels = {"vpcdnn_run": (vpcdnn_run, data, nv, vpcdnn_work(n, mg, mg + 2 * n, pe)),
                "grnn_run": (grnn_run, data, N, grnn_work(n, N)),
                "wnet_run": (wnet_run, wdata, N, wnet_work(N))}
-    wanted = list(kernels) if names is None else list(names)
-    unknown = sorted(set(wanted) - set(kernels))
-    if unknown:
-        raise ValueError(f"no kernel named {unknown}; the kernels: {', '.join(kernels)}")
     for name in wanted:
         if name in COMPILE_SECONDS:
             continue
