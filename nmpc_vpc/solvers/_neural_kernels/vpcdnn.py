@@ -84,6 +84,15 @@ def _size(at, runtime):  # pragma: no cover - compiled
 
 
 @njit(inline="always", **OPTIONS)
+def _sizes(n, pe, mg, uidx, lidx):  # pragma: no cover - compiled
+    """``(n, pe, mg, nu, nl, mt)`` of the problem whose arrays' shapes give ``n``, ``pe``,
+    ``mg`` and whose bound rows are ``uidx``, ``lidx`` (``mt = mg + nu + nl``): the
+    constants of :data:`SIZES` in a copy compiled for them."""
+    mg, nu, nl = _size(MG_AT, mg), _size(NU_AT, uidx.shape[0]), _size(NL_AT, lidx.shape[0])
+    return _size(N_AT, n), _size(PE_AT, pe), mg, nu, nl, mg + nu + nl
+
+
+@njit(inline="always", **OPTIONS)
 def _fits(ints):  # pragma: no cover - compiled
     """Whether the packed problem has the sizes these kernels are compiled for."""
     fits = True
@@ -111,10 +120,7 @@ def _vp_eval(P, q, GT, hk, A, b, lb, ub, uidx, lidx, p, mu, e, s, iDa, Db, Pd):
     gradient ``P d + q + Gt' y + A' w``, then ``phi_mu(y_i, s_i)`` per row of ``Gt``,
     then ``A d - b``.
     """
-    n, pe = _size(N_AT, q.shape[0]), _size(PE_AT, b.shape[0])
-    mg, nu, nl = (_size(MG_AT, hk.shape[0]), _size(NU_AT, uidx.shape[0]),
-                  _size(NL_AT, lidx.shape[0]))
-    mt = mg + nu + nl
+    n, pe, mg, nu, nl, mt = _sizes(q.shape[0], b.shape[0], hk.shape[0], uidx, lidx)
     for i in range(n):
         acc = 0.0
         for j in range(n):
@@ -153,10 +159,7 @@ def _vp_inline(q, hk, b, lb, ub, uidx, lidx, p, e, s, Pd, zb):  # pragma: no cov
     """Our residuals (§4.3) at ``p`` from the quantities the error evaluation has
     already computed: the formulas of ``dense_kkt`` in ``O(n + m)``, equal to its result
     up to rounding. A screen: convergence is confirmed by ``dense_kkt`` itself."""
-    n, pe = _size(N_AT, q.shape[0]), _size(PE_AT, b.shape[0])
-    mg, nu, nl = (_size(MG_AT, hk.shape[0]), _size(NU_AT, uidx.shape[0]),
-                  _size(NL_AT, lidx.shape[0]))
-    mt = mg + nu + nl
+    n, pe, mg, nu, nl, mt = _sizes(q.shape[0], b.shape[0], hk.shape[0], uidx, lidx)
     pri = 0.0
     du = 0.0
     gap = 0.0
@@ -206,10 +209,7 @@ def _vp_direction(P, GT, A, uidx, lidx, F, iDa, Db, scale, M, rhs, dp, wv, ry, t
     with ``r = scale F``: one ``(n + p)``-square solve per step (:func:`lu_solve`).
     ``wv, ry, tmp`` are scratch of length ``mg``.
     """
-    n, pe = _size(N_AT, P.shape[0]), _size(PE_AT, A.shape[0])
-    mg, nu, nl = (_size(MG_AT, GT.shape[1]), _size(NU_AT, uidx.shape[0]),
-                  _size(NL_AT, lidx.shape[0]))
-    mt = mg + nu + nl
+    n, pe, mg, nu, nl, mt = _sizes(P.shape[0], A.shape[0], GT.shape[1], uidx, lidx)
     scl = 1.0
     for r in range(mg):
         wv[r] = Db[r] * iDa[r]

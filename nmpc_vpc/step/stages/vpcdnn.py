@@ -7,6 +7,7 @@ compiled for the controller's QP sizes: the solve callback is a copy of
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any, ClassVar
 
@@ -75,7 +76,7 @@ def vpcdnn_update(context, report):  # pragma: no cover - compiled
     return STAGE_UPDATED if ok else STAGE_RESTRUCTURED
 
 
-def solve_callback_for(sizes: tuple[int, int, int, int, int, int]) -> Any:
+def solve_callback_for(sizes: Sequence[int]) -> Any:
     """The stage's solve callback (a numba ``CFunc``) for packed problems of these sizes
     ``(n, m, pe, mg, nu, nl)``: a copy of :mod:`.vpcdnn_solve` on
     :func:`~nmpc_vpc.solvers.vpcdnn_codegen.kernel_for`'s kernel, compiled as it is
@@ -118,7 +119,7 @@ class VPCDNNStage(Stage):
         if not pk.all_rows or pk.pe or not pk.has_bounds:
             raise SetupFailed("vpcdnn's compiled step needs every row bound finite")
         self.backend = backend  # owns the packed problem
-        self.solve_callback = solve_callback_for(tuple(int(v) for v in pk.ints[:6]))
+        self.solve_callback = solve_callback_for(pk.ints[:6])
         self._buf = np.empty(backend.buf_size)
         self._ctl = np.array([0, backend.max_iter, 1], dtype=np.int64)
         n, m = qp.n, qp.m_ineq
