@@ -197,7 +197,7 @@ def fill(oA, oB, ob, oQ, oS, oR, oq, orr, oh, oHx, oHu, oQN, oqN, ohN, oHxN,
     for j in range(nxm):  # the initial state, fixed (angles nearest the plan, §1.6)
         d = x[j] - plan_x[j]
         if angles[j]:
-            d = math.atan2(math.sin(d), math.cos(d))
+            d += 2.0 * math.pi * math.floor((math.pi - d) / (2.0 * math.pi))  # as wrap_angle
         lbx[0, j] = d
         ubx[0, j] = d
     g = max(n_path, n_term)

@@ -102,6 +102,14 @@ def test_wrap_angle():
     w = wrap_angle(a)
     assert np.all(w > -np.pi) and np.all(w <= np.pi)
     np.testing.assert_allclose(np.sin(w), np.sin(a), atol=1e-12)
+    np.testing.assert_allclose(np.cos(w), np.cos(a), atol=1e-12)
+    # The CasADi expression: the same values, and derivative 1 away from the jumps
+    s = ca.SX.sym("a")
+    f = ca.Function("wrap", [s], [wrap_angle(s), ca.jacobian(wrap_angle(s), s)])
+    for ai, wi in zip(a, w, strict=True):
+        value, slope = (float(v) for v in f(ai))
+        assert value == pytest.approx(wi, abs=1e-15)
+        assert slope == 1.0
 
 
 # --------------------------------------------------------------------------- references

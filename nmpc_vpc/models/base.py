@@ -285,7 +285,13 @@ def integrate(f: ca.Function, x: Any, u: Any, dt: float, method: str = "rk4",
 
 
 def wrap_angle(a: Any) -> Any:
-    """Map angles to (-pi, pi] (numpy arrays or CasADi expressions)."""
+    """Map angles to (-pi, pi] (numpy arrays or CasADi expressions), docs §1.6.
+
+    One formula for both, ``a + 2 pi floor((pi - a) / (2 pi))``: in a CasADi expression
+    it is one ``floor`` where ``atan2(sin a, cos a)`` is three transcendental calls, and
+    its derivative is exactly 1.
+    """
     if isinstance(a, (ca.SX, ca.MX, ca.DM)):
-        return ca.atan2(ca.sin(a), ca.cos(a))
-    return np.pi - np.mod(np.pi - np.asarray(a, dtype=float), 2.0 * np.pi)
+        return a + 2.0 * np.pi * ca.floor((np.pi - a) / (2.0 * np.pi))
+    a = np.asarray(a, dtype=float)
+    return a + 2.0 * np.pi * np.floor((np.pi - a) / (2.0 * np.pi))

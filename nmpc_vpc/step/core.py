@@ -107,8 +107,7 @@ def error_input(u, heading, ref0, out):  # pragma: no cover - compiled
 
     The map is its own inverse: the same call turns ``u_e`` back into ``u``.
     """
-    diff = ref0[2] - heading
-    theta_e = math.atan2(math.sin(diff), math.cos(diff))  # eq. (3), wrapped
+    theta_e = ref0[2] - heading  # eq. (3); only its cosine enters, so no wrap
     a, b = u[0], u[1]
     out[0] = ref0[3] * math.cos(theta_e) - a
     out[1] = ref0[4] - b
