@@ -47,12 +47,6 @@ def _cache_path(obj: Any = None) -> str:
     return f"{Path(__file__).parent}/**/__pycache__"
 
 
-def cache_folder(dispatcher: Any) -> Path:
-    """The folder where numba caches the compiled kernel ``dispatcher`` (one with
-    ``cache=True``)."""
-    return Path(dispatcher._cache.cache_path)
-
-
 _LISTENING = False
 
 

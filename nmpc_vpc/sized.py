@@ -36,7 +36,8 @@ from .notices import compiling
 
 def load_copy(text: str, folder: str, stem: str, dependencies: Sequence[ModuleType],
               compile_copy: Callable[[ModuleType], None]) -> ModuleType:
-    """Write (if needed), import and compile the copy of a template.
+    """Write (if needed), import and compile the copy of a template: :func:`written_copy`,
+    then :func:`compiled_copy`.
 
     Parameters
     ----------
@@ -55,23 +56,41 @@ def load_copy(text: str, folder: str, stem: str, dependencies: Sequence[ModuleTy
         Compiles (or loads from numba's cache) the copy's kernels; announced on the
         ``"nmpc_vpc"`` logger.
     """
+    return compiled_copy(written_copy(text, folder, stem, dependencies), compile_copy)
+
+
+def written_copy(text: str, folder: str, stem: str, dependencies: Sequence[ModuleType]
+                 ) -> ModuleType:
+    """The copy of a template written (if needed) and imported, not compiled yet: what
+    :func:`compile_aside` hands a helper before this process compiles it too
+    (:func:`compiled_copy`). The arguments are :func:`load_copy`'s."""
     deps = "".join(Path(m.__file__).read_text() for m in dependencies)
     digest = hashlib.sha256((text + deps).encode()).hexdigest()[:16]
     name = f"{stem}_{digest}"
     path = cache_dir() / folder / f"{name}.py"
     if not path.is_file() or path.read_text(errors="replace") != text:
         _write_atomically(path, text)
+    return _import_copy(module_name(name), path)
+
+
+def compiled_copy(copy: ModuleType, compile_copy: Callable[[ModuleType], None]
+                  ) -> ModuleType:
+    """The copy of :func:`written_copy`, compiled by ``compile_copy`` (or loaded from
+    numba's cache), and stamped as compiled on this machine. A numba cache that does not
+    load (damaged) is deleted and the copy compiled again, once, imported afresh: the
+    module returned is then not ``copy``."""
     try:
-        return _import_and_compile(path, name, compile_copy)
+        return _compile(copy, compile_copy)
     except Exception as exc:  # a damaged numba cache of the copy: rebuild it, once
+        path = Path(copy.__file__)
         warnings.warn(f"the compiled kernels {path} could not be loaded "
                       f"({type(exc).__name__}: {exc}); recompiling them.", RuntimeWarning,
                       stacklevel=3)
-        for stale in (path.parent / "__pycache__").glob(f"{name}.*"):
+        stem = path.stem
+        for stale in (path.parent / "__pycache__").glob(f"{stem}.*"):
             stale.unlink(missing_ok=True)  # this copy's cache only (others may be in use)
         _built_stamp(path).unlink(missing_ok=True)
-        _write_atomically(path, text)
-        return _import_and_compile(path, name, compile_copy)
+        return _compile(_import_copy(copy.__name__, path), compile_copy)
 
 
 def fill_template(path: str | Path, replacements: Mapping[str, str]) -> str:
@@ -97,16 +116,15 @@ def module_name(stem_and_digest: str) -> str:
     return f"nmpc_vpc_{stem_and_digest}"
 
 
-def _import_and_compile(path: Path, name: str, compile_copy: Callable[[ModuleType], None]
-                        ) -> ModuleType:
-    module = _import_copy(module_name(name), path)
+def _compile(copy: ModuleType, compile_copy: Callable[[ModuleType], None]) -> ModuleType:
+    path = Path(copy.__file__)
     with compiling(path.parent):
-        compile_copy(module)
+        compile_copy(copy)
     try:
         _built_stamp(path).touch()
     except OSError:  # (only the next first compilation's helper is lost)
         pass
-    return module
+    return copy
 
 
 #: Seconds a helper of :func:`compile_aside` may take; one that takes longer is stopped
@@ -123,8 +141,7 @@ def compile_aside(modules: Sequence[ModuleType], function: str, args: tuple,
     work the caller needs last, not to slow what it needs first.
 
     ``modules`` are the copies the helper imports, in order (the others are those the
-    last one imports; a module of the package may stand in for a copy, and then keeps
-    its own record of being compiled: it has no ``.built`` stamp). Returns the helper
+    last one imports). Returns the helper
     (for :func:`join_aside`), or None where one cannot help or be started: a single core,
     a copy compiled on this machine before, no Python interpreter to run (a frozen
     application).
@@ -190,9 +207,7 @@ def serve_aside() -> None:
         os.nice(niceness)
     module = None
     for name, file in copies:
-        known = sys.modules.get(name)  # (a module of the package, imported already)
-        module = known if getattr(known, "__file__", None) == file else \
-            _import_copy(name, Path(file))
+        module = _import_copy(name, Path(file))
     getattr(module, function)(*args)
 
 

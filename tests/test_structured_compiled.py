@@ -69,10 +69,12 @@ import numpy as np, nmpc_vpc as nv
 from nmpc_vpc import sized
 from nmpc_vpc.step import structured_compiled as sc, structured_kernel as sk
 helpers, priorities = [], []
-def watched(*args, **options):
-    priorities.append(options.get("niceness", 0))
-    helpers.append(sized.compile_aside(*args, **options))
-    return helpers[-1]
+def watched(*args, **options):  # the helpers started
+    helper = sized.compile_aside(*args, **options)
+    if helper is not None:
+        priorities.append(options.get("niceness", 0))
+        helpers.append(helper)
+    return helper
 sc.compile_aside = watched
 SC = nv.scenarios.paper_figure8(tuning="tuned")
 ctrl = nv.NMPC(SC.model, SC.reference, **{**SC.controller, "formulation": "rti",
@@ -80,7 +82,7 @@ ctrl = nv.NMPC(SC.model, SC.reference, **{**SC.controller, "formulation": "rti",
                "qp_form": "structured", "codegen": "jit"})
 u, info = ctrl.step(np.asarray(SC.x0, float), 0.0)
 assert ctrl.compiled_step and info.result.success
-stats = sk.structured_step.stats
+stats = sc.step_kernel().stats
 print(len(helpers), [h is not None and h.returncode for h in helpers], priorities,
       sum(stats.cache_hits.values()), sum(stats.cache_misses.values()),
       sc.compile_step_aside() is None, len(sk.network_workspace_of.signatures))
@@ -105,7 +107,7 @@ def test_the_step_kernel_compiles_in_a_helper_while_the_solver_compiles(tmp_path
     # first); the kernel a cache hit here; no helper wanted after; and the riccati
     # callback made no network workspace (TAKES_NETWORK prunes it)
     assert first == ["1", "[0]", f"[{NICENESS}]", "1", "0", "True", "0"]
-    assert second == ["0", "[]", "[]", "1", "0", "True", "0"]  # the stamp: compiled
+    assert second == ["0", "[]", "[]", "1", "0", "True", "0"]  # its copy's stamp: compiled
 
 
 @pytest.mark.parametrize("solver", SOLVERS)

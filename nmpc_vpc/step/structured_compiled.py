@@ -19,9 +19,7 @@ has (:func:`nmpc_vpc.solvers.vpcdnn_structured.unsupported`).
 
 from __future__ import annotations
 
-import os
 import subprocess
-import sys
 from pathlib import Path
 from time import perf_counter
 from types import ModuleType
@@ -32,12 +30,18 @@ import numpy as np
 from .. import _native, kkt, ocp_build, ocp_kkt
 from ..codegen import CFunction, load_function
 from ..errors import ModelError
-from ..jit import cache_folder
 from ..ocp_build import OcpBuild
 from ..ocp_qp import SHAPES, OcpQP
 from ..qp import Residuals
-from ..sized import compile_aside, fill_template, join_aside, load_copy
-from ..solvers import QPResult, Solver
+from ..sized import (
+    compile_aside,
+    compiled_copy,
+    fill_template,
+    join_aside,
+    load_copy,
+    written_copy,
+)
+from ..solvers import QPResult, Solver, riccati_kernels, riccati_workspace
 from ..solvers.result import assemble_result, infeasible_result
 from ..solvers.riccati import RiccatiBackend, RiccatiSettings, raw_solution
 from ..solvers.riccati_codegen import kernels_for, network_for
@@ -126,6 +130,12 @@ assert set(QP_FIELDS) == set(SHAPES)
 SOLVERS = {"riccati": kernels_for, "vpcdnn": network_for}
 
 _entries: dict[tuple[str, int, int, int], ModuleType] = {}
+#: The step kernel's template line that says which module is the copy.
+COPY_LINE = "COPY = False  # @copy"
+#: The modules whose compiled functions the step kernel compiles into its own.
+STEP_DEPENDENCIES = (ocp_build, ocp_kkt, kkt, core, layout, _native, riccati_workspace,
+                     riccati_kernels)
+_step: list[ModuleType] = []  # the step kernel's copy (step_kernel_copy)
 _DTYPES = {"f": np.float64, "b": np.bool_, "i": np.int64}
 
 
@@ -152,55 +162,41 @@ def solver_entry(nx: int, nu: int, ng: int, solver: str = "riccati"):
     return module.solve_entry
 
 
+def step_kernel_copy() -> ModuleType:
+    """The copy of :mod:`.structured_kernel` the step runs, written and imported once
+    per process (:func:`nmpc_vpc.sized.written_copy`), compiled or not yet."""
+    if not _step:
+        text = fill_template(structured_kernel.__file__, {COPY_LINE: "COPY = True  # generated"})
+        _step.append(written_copy(text, "structured_step", "step", STEP_DEPENDENCIES))
+    return _step[0]
+
+
 def step_kernel():
-    """The compiled structured step kernel, compiled once per machine (or loaded from
-    numba's cache)."""
-    kernel = structured_kernel.structured_step
+    """The compiled structured step kernel (of :func:`step_kernel_copy`), compiled once
+    per machine (or loaded from numba's cache)."""
+    kernel = step_kernel_copy().structured_step
     if not kernel.signatures:
-        structured_kernel.compile_kernel()
-        kernel.disable_compile()  # (a call of other types is an error, not 18 s more)
-        try:
-            stamp, digest = _compiled_stamp(), _sources_digest()
-            if not (stamp.is_file() and stamp.read_text() == digest):  # (once, not per run)
-                tmp = stamp.with_name(f"{stamp.name}.{os.getpid()}.tmp")
-                tmp.write_text(digest)
-                os.replace(tmp, stamp)  # atomic: a concurrent process reads old or new
-        except OSError:  # (only the next first compilation's helper is lost)
-            pass
+        _step[0] = compiled_copy(_step[0], _compile_kernel)
+        kernel = _step[0].structured_step
     return kernel
 
 
-def _compiled_stamp() -> Path:
-    return cache_folder(structured_kernel.structured_step) / "structured_step.built"
-
-
-def _sources_digest() -> str:
-    """What the stamp holds: the digest of the kernel's sources (written beside the cache
-    when it was last flushed) and the versions that compiled it."""
-    from numba import __version__ as numba_version
-
-    deps = (_compiled_stamp().parent / "structured_step.deps").read_text()
-    return f"{deps} {sys.version} numba {numba_version}"
+def _compile_kernel(copy: ModuleType) -> None:
+    copy.compile_kernel()
+    copy.structured_step.disable_compile()  # (a call of other types is an error, not 18 s)
 
 
 def compile_step_aside() -> subprocess.Popen | None:
     """Start compiling the step kernel in a helper process (:func:`.sized.compile_aside`)
-    if it was never compiled on this machine for these sources, so that it compiles
-    while this process compiles a solver (§12.6); None if not needed or not possible."""
-    if structured_kernel.structured_step.signatures:
+    if it was never compiled on this machine for these sources (its copy's stamp), so
+    that it compiles while this process compiles a solver (§12.6); None if not needed
+    or not possible."""
+    copy = step_kernel_copy()
+    if copy.structured_step.signatures:
         return None
-    try:
-        digest = _sources_digest()
-    except OSError:  # no disk cache to share the helper's work through
-        return None
-    try:
-        if _compiled_stamp().read_text() == digest:
-            return None
-    except OSError:
-        pass
     # (at a low priority: the solver's compilation, here and in its own helper, is
     # what the step waits for first; this one takes the core the solver's helper frees)
-    return compile_aside([structured_kernel], "compile_kernel", (), niceness=NICENESS)
+    return compile_aside([copy], "compile_kernel", (), niceness=NICENESS)
 
 
 def unsupported_reason(build: OcpBuild, solver: Solver) -> str | None:

@@ -13,7 +13,10 @@ The solver is a C callback, found by its address in ``ctx``
 (:func:`nmpc_vpc.step.structured_solve.solve_entry`, compiled for the QP's sizes and
 solver), which reads the QP from ``ctx`` itself: so this kernel is one for every size and
 solver, compiled once per machine (:func:`compile_kernel`), and never with the solver's
-code.
+code. The step runs a copy of this module written under the cache directory
+(:func:`nmpc_vpc.step.structured_compiled.step_kernel`, :mod:`nmpc_vpc.sized`: a copy is
+named by the digest of its text and its imports', and stamped once compiled); the
+package's module holds the constants, and the helpers the solvers' callbacks call.
 
 Everything is found through ``ctx``, an int64 array: sizes and switches (the ``C_*``
 slots), the memory's and the record's block offsets, then four numbers per array
@@ -37,7 +40,7 @@ from nmpc_vpc._native import (
     i64_array2,
     monotonic_ns,
 )
-from nmpc_vpc.jit import HAVE_NUMBA, njit, refresh_stale_caches
+from nmpc_vpc.jit import HAVE_NUMBA, guard_caches, njit, refresh_stale_caches
 from nmpc_vpc.kkt import all_finite, certifies
 from nmpc_vpc.ocp_build import fill
 from nmpc_vpc.ocp_kkt import bound_facts
@@ -67,6 +70,9 @@ from nmpc_vpc.step.layout import (
     RS_WARM,
     block,
 )
+
+#: Whether this module is the copy the step runs (see the module docstring).
+COPY = False  # @copy
 
 # ---------------------------------------------------------------- ctx
 (
@@ -391,7 +397,9 @@ def compile_kernel() -> None:
     structured_step.compile(SIGNATURE)
 
 
-if HAVE_NUMBA:  # the kernel compiles its imports' code into its own
+if HAVE_NUMBA and COPY:  # named by its sources' digest: never stale, maybe damaged
+    guard_caches(globals())
+elif HAVE_NUMBA:  # the package's helpers, which compile their imports' code into theirs
     from nmpc_vpc import _native, kkt, ocp_build, ocp_kkt
     from nmpc_vpc.solvers import riccati_kernels, riccati_workspace
     from nmpc_vpc.step import core, layout
