@@ -244,6 +244,14 @@ def _wrap(a):
     return np.pi - np.mod(np.pi - np.asarray(a, dtype=float), 2.0 * np.pi)
 
 
+def _wrap_expr(a):
+    """nmpc-vpc's ``wrap_angle`` of a CasADi expression, the same formula: one floor, not
+    ``atan2(sin a, cos a)``, so that both tools evaluate the same cost."""
+    import casadi as ca
+    r = a + 2 * ca.pi * ca.floor((ca.pi - a) / (2 * ca.pi))
+    return r - 2 * ca.pi * (r > ca.pi)
+
+
 def _event_times(time_, inside) -> tuple[float | None, float | None]:
     """nmpc-vpc's metrics.event_times: (first time inside, time from which it stays)."""
     import numpy as np
@@ -308,7 +316,7 @@ def run_cartpole(steps: int, build_dir: Path, verbose: bool = False,
     model.x, model.u, model.xdot = x, u, xdot
     model.f_expl_expr = f
     model.f_impl_expr = xdot - f
-    wrapped = ca.atan2(ca.sin(th), ca.cos(th))  # nmpc-vpc's wrap_angle, (-pi, pi]
+    wrapped = _wrap_expr(th)
     model.cost_y_expr = ca.vertcat(x[0], wrapped, x[2], x[3], u)
     model.cost_y_expr_e = ca.vertcat(x[0], wrapped, x[2], x[3])
 
@@ -397,9 +405,9 @@ def run_cartpole(steps: int, build_dir: Path, verbose: bool = False,
         "state": X.tolist(), "input": U[:, None].tolist(),
         "notes": (
             f"cartpole (N = {N}, dt = {dt}): acados NONLINEAR_LS with "
-            "y = (p, atan2(sin th, cos th), v, omega, F), "
+            "y = (p, wrap(th), v, omega, F) (wrap: nmpc-vpc's wrap_angle formula), "
             "W = blockdiag(Q, R) (acados multiplies stages 0..N-1 by dt = nmpc-vpc's dt W), "
-            "y_e = (p, atan2(sin th, cos th), v, omega), W_e = Q; acados' cost is 1/2 of "
+            "y_e = (p, wrap(th), v, omega), W_e = Q; acados' cost is 1/2 of "
             "nmpc-vpc's (0.5 r'Wr vs r'Wr), the same minimizer. ERK RK4 1 step, "
             "PARTIAL_CONDENSING_HPIPM SPEED_ABS, qp_solver_cond_N = N (default), other "
             "options acados defaults (qp_solver_iter_max 50, no QP warm start). Initial "
@@ -590,7 +598,7 @@ def run_obstacles(steps: int, build_dir: Path, verbose: bool = False,
     dx, dy = z[0] - p[0], z[1] - p[1]
     cr, sr = ca.cos(p[2]), ca.sin(p[2])
     dth = z[2] - p[2]
-    e = ca.vertcat(cr * dx + sr * dy, -sr * dx + cr * dy, ca.atan2(ca.sin(dth), ca.cos(dth)))
+    e = ca.vertcat(cr * dx + sr * dy, -sr * dx + cr * dy, _wrap_expr(dth))
     h = ca.vertcat((z[0] - p[3]) ** 2 + (z[1] - p[4]) ** 2,
                    (z[0] - p[5]) ** 2 + (z[1] - p[6]) ** 2)
 
@@ -690,7 +698,7 @@ def run_obstacles(steps: int, build_dir: Path, verbose: bool = False,
             "as one RK4 step of the unicycle over dt (the same map as nmpc-vpc's "
             "rk4 discretization; acados' ERK cannot express z+ = u exactly) plus "
             "(v_prev, omega_prev)+ = u. NONLINEAR_LS y_k = (e_k, u_k - u_{k-1}) with "
-            "e = (R(theta_r)^T (x - x_r, y - y_r), atan2(sin, cos)(theta - theta_r)), "
+            "e = (R(theta_r)^T (x - x_r, y - y_r), wrap(theta - theta_r)), "
             "W = 2 blockdiag(Q, R) / dt so that acados' 0.5 dt y'Wy equals nmpc-vpc's "
             "e'Qe + Du'R Du exactly (stage 0: e_0 constant, Du_0 = u_0 - u_prev with "
             "u_prev pinned in x_0). Terminal y_e = e_N, W_e = 2 (Q + 3 P(t + N dt)), P "
@@ -754,7 +762,7 @@ def run_figure8(steps: int, build_dir: Path, verbose: bool = False,
     dx, dy = z[0] - p[0], z[1] - p[1]
     cr, sr = ca.cos(p[2]), ca.sin(p[2])
     dth = z[2] - p[2]
-    e = ca.vertcat(cr * dx + sr * dy, -sr * dx + cr * dy, ca.atan2(ca.sin(dth), ca.cos(dth)))
+    e = ca.vertcat(cr * dx + sr * dy, -sr * dx + cr * dy, _wrap_expr(dth))
 
     model = AcadosModel()
     model.name = "nvpc_figure8"
@@ -823,7 +831,7 @@ def run_figure8(steps: int, build_dir: Path, verbose: bool = False,
             "theta, v_prev, omega_prev), u = (v, omega); DISCRETE dynamics one RK4 step of "
             "the unicycle over dt (nmpc-vpc's rk4 discretization) plus (v_prev, "
             "omega_prev)+ = u. NONLINEAR_LS y_k = (e_k, u_k - u_{k-1}), e = "
-            "(R(theta_r)^T (x - x_r, y - y_r), atan2(sin, cos)(theta - theta_r)), W = 2 "
+            "(R(theta_r)^T (x - x_r, y - y_r), wrap(theta - theta_r)), W = 2 "
             "blockdiag(Q, R) / dt with Q = diag(10, 100, 1), R = I (acados' 0.5 dt y'Wy = "
             "nmpc-vpc's e'Qe + Du'R Du). No Ru term (nmpc-vpc: Ru None). Terminal y_e = "
             "e_N, W_e = 2 (Q + 3 P(t + N dt)), P the DARE of the path-frame error model at "

@@ -197,7 +197,9 @@ def fill(oA, oB, ob, oQ, oS, oR, oq, orr, oh, oHx, oHu, oQN, oqN, ohN, oHxN,
     for j in range(nxm):  # the initial state, fixed (angles nearest the plan, §1.6)
         d = x[j] - plan_x[j]
         if angles[j]:
-            d += 2.0 * math.pi * math.floor((math.pi - d) / (2.0 * math.pi))  # as wrap_angle
+            d += 2.0 * math.pi * np.floor((math.pi - d) / (2.0 * math.pi))  # as wrap_angle
+            if d > math.pi:  # (the quotient rounded up)
+                d -= 2.0 * math.pi
         lbx[0, j] = d
         ubx[0, j] = d
     g = max(n_path, n_term)

@@ -70,7 +70,11 @@ def written_copy(text: str, folder: str, stem: str, dependencies: Sequence[Modul
     path = cache_dir() / folder / f"{name}.py"
     if not path.is_file() or path.read_text(errors="replace") != text:
         _write_atomically(path, text)
-    return _import_copy(module_name(name), path)
+    try:
+        return _import_copy(module_name(name), path)
+    except Exception as exc:  # a damaged bytecode cache (or its numba cache at import)
+        _discard_caches(path, exc)
+        return _import_copy(module_name(name), path)
 
 
 def compiled_copy(copy: ModuleType, compile_copy: Callable[[ModuleType], None]
@@ -83,14 +87,20 @@ def compiled_copy(copy: ModuleType, compile_copy: Callable[[ModuleType], None]
         return _compile(copy, compile_copy)
     except Exception as exc:  # a damaged numba cache of the copy: rebuild it, once
         path = Path(copy.__file__)
-        warnings.warn(f"the compiled kernels {path} could not be loaded "
-                      f"({type(exc).__name__}: {exc}); recompiling them.", RuntimeWarning,
-                      stacklevel=3)
-        stem = path.stem
-        for stale in (path.parent / "__pycache__").glob(f"{stem}.*"):
-            stale.unlink(missing_ok=True)  # this copy's cache only (others may be in use)
-        _built_stamp(path).unlink(missing_ok=True)
+        _discard_caches(path, exc)
         return _compile(_import_copy(copy.__name__, path), compile_copy)
+
+
+def _discard_caches(path: Path, exc: Exception) -> None:
+    """Delete the caches of the copy at ``path`` (its bytecode, numba's machine code, its
+    stamp) that failed to load with ``exc``, saying so: it is then imported and
+    compiled afresh."""
+    warnings.warn(f"the compiled kernels {path} could not be loaded "
+                  f"({type(exc).__name__}: {exc}); recompiling them.", RuntimeWarning,
+                  stacklevel=4)
+    for stale in (path.parent / "__pycache__").glob(f"{path.stem}.*"):
+        stale.unlink(missing_ok=True)  # this copy's caches only (others may be in use)
+    _built_stamp(path).unlink(missing_ok=True)
 
 
 def fill_template(path: str | Path, replacements: Mapping[str, str]) -> str:
@@ -121,7 +131,7 @@ def _compile(copy: ModuleType, compile_copy: Callable[[ModuleType], None]) -> Mo
     with compiling(path.parent):
         compile_copy(copy)
     try:
-        _built_stamp(path).touch()
+        _write_atomically(_built_stamp(path), _compiled_by())
     except OSError:  # (only the next first compilation's helper is lost)
         pass
     return copy
@@ -147,7 +157,7 @@ def compile_aside(modules: Sequence[ModuleType], function: str, args: tuple,
     application).
     """
     target = Path(modules[-1].__file__)
-    if _usable_cores() < 2 or _built_stamp(target).is_file():
+    if _usable_cores() < 2 or _compiled_here(target):
         return None
     if not sys.executable or getattr(sys, "frozen", False):  # no interpreter to start
         return None
@@ -222,9 +232,28 @@ def _import_copy(name: str, path: Path) -> ModuleType:
 
 
 def _built_stamp(path: Path) -> Path:
-    """The file that says the copy at ``path`` was compiled here once (numba's cache
-    then holds it, unless damaged: then it is compiled again, without a helper)."""
+    """The file that says the copy at ``path`` was compiled here once, and by what
+    (:func:`_compiled_by`): numba's cache then holds it, unless damaged (then it is
+    compiled again, without a helper)."""
     return path.with_suffix(".built")
+
+
+def _compiled_by() -> str:
+    """What a copy's stamp records: the Python and numba that compiled it, and where
+    numba cached it (after an upgrade, or with another cache, it is compiled afresh)."""
+    from numba import __version__ as numba_version
+    from numba.core import config
+
+    return f"{sys.version} numba {numba_version} cache {config.CACHE_DIR or '-'}"
+
+
+def _compiled_here(path: Path) -> bool:
+    """Whether the copy at ``path`` was compiled by this Python and numba, into this
+    cache (its stamp says so)."""
+    try:
+        return _built_stamp(path).read_text() == _compiled_by()
+    except OSError:
+        return False
 
 
 def _write_atomically(path: Path, text: str) -> None:

@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import os
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -67,7 +70,6 @@ def test_trivially_infeasible_same_on_both_paths():
 
 def test_a_damaged_numba_cache_is_recompiled(tmp_path):
     """Numba reads its cache with pickle: a truncated index or data file once crashed."""
-    import os
     import subprocess
     import sys
 
@@ -89,3 +91,52 @@ def test_a_damaged_numba_cache_is_recompiled(tmp_path):
     again = run()
     assert again.returncode == 0 and again.stdout.strip() == "solved", again.stderr
     assert "damaged" in again.stderr and "recompiling" in again.stderr
+
+
+def test_a_copy_with_damaged_bytecode_is_imported_afresh(tmp_path):
+    """A sized copy whose ``.pyc`` is damaged warns and loads (it once raised on every
+    run until the cache was cleared); bytecode is written here, as by default."""
+    import subprocess
+    import sys
+
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONDONTWRITEBYTECODE"}
+    env["NMPC_VPC_CACHE"] = str(tmp_path)
+    script = ("import warnings\n"
+              "from nmpc_vpc.sized import load_copy\n"
+              "warnings.simplefilter('always')\n"
+              "copy = load_copy('VALUE = 42\\n', 'plain', 'plain', [], lambda m: None)\n"
+              "print(copy.VALUE)\n")
+
+    def run():
+        return subprocess.run([sys.executable, "-c", script], env=env, capture_output=True,
+                              text=True, timeout=120)
+
+    first = run()
+    assert first.returncode == 0 and first.stdout.strip() == "42", first.stderr
+    pycs = list(tmp_path.rglob("plain_*.pyc"))
+    assert pycs
+    for p in pycs:
+        p.write_bytes(p.read_bytes()[:16] + b"\x00garbage")
+    again = run()
+    assert again.returncode == 0 and again.stdout.strip() == "42", again.stderr
+    assert "could not be loaded" in again.stderr and "recompiling" in again.stderr
+    assert run().stderr == ""  # rebuilt: quiet again
+
+
+@pytest.mark.skipif(len(os.sched_getaffinity(0)) < 2 if hasattr(os, "sched_getaffinity")
+                    else (os.cpu_count() or 1) < 2, reason="one core: no helper process")
+def test_a_helper_compiles_a_copy_unless_this_python_and_numba_did(tmp_path, monkeypatch):
+    """A copy's stamp says what compiled it: after an upgrade (another stamp) a first
+    compilation may be shared with a helper again (``sized.compile_aside``)."""
+    from nmpc_vpc import sized
+
+    monkeypatch.setenv("NMPC_VPC_CACHE", str(tmp_path))
+    copy = sized.written_copy("def noop():\n    return 0\n", "plain", "noop", [])
+    assert sized.compiled_copy(copy, lambda m: None) is copy
+    assert sized.compile_aside([copy], "noop", ()) is None  # compiled by this one
+    stamp = Path(copy.__file__).with_suffix(".built")
+    stamp.write_text("3.10.0 numba 0.57.0 cache -")
+    helper = sized.compile_aside([copy], "noop", ())
+    assert helper is not None
+    sized.join_aside(helper)
+    assert helper.returncode == 0

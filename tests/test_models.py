@@ -98,11 +98,13 @@ def test_user_model_validation():
 
 
 def test_wrap_angle():
-    a = np.array([0.0, np.pi, -np.pi, 3 * np.pi, 7.0, -7.0])
+    odd = (2 * np.arange(-2000, 2001) + 1) * np.pi  # near the jumps: rounding decides
+    a = np.concatenate([[0.0, np.pi, -np.pi, 3 * np.pi, 7.0, -7.0], np.nextafter(odd, 0.0),
+                        np.nextafter(odd, np.inf), np.nextafter(odd, -np.inf)])
     w = wrap_angle(a)
     assert np.all(w > -np.pi) and np.all(w <= np.pi)
-    np.testing.assert_allclose(np.sin(w), np.sin(a), atol=1e-12)
-    np.testing.assert_allclose(np.cos(w), np.cos(a), atol=1e-12)
+    np.testing.assert_allclose(np.sin(w), np.sin(a), atol=1e-11)  # (|a| up to 4000 pi)
+    np.testing.assert_allclose(np.cos(w), np.cos(a), atol=1e-11)
     # The CasADi expression: the same values, and derivative 1 away from the jumps
     s = ca.SX.sym("a")
     f = ca.Function("wrap", [s], [wrap_angle(s), ca.jacobian(wrap_angle(s), s)])

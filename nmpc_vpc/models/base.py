@@ -287,11 +287,14 @@ def integrate(f: ca.Function, x: Any, u: Any, dt: float, method: str = "rk4",
 def wrap_angle(a: Any) -> Any:
     """Map angles to (-pi, pi] (numpy arrays or CasADi expressions), docs §1.6.
 
-    One formula for both, ``a + 2 pi floor((pi - a) / (2 pi))``: in a CasADi expression
-    it is one ``floor`` where ``atan2(sin a, cos a)`` is three transcendental calls, and
-    its derivative is exactly 1.
+    One formula for both: ``r = a + 2 pi floor((pi - a) / (2 pi))``, less ``2 pi`` where
+    the quotient's rounding left ``r`` above ``pi``. In a CasADi expression it is one
+    ``floor`` where ``atan2(sin a, cos a)`` is three transcendental calls, and its
+    derivative is exactly 1.
     """
     if isinstance(a, (ca.SX, ca.MX, ca.DM)):
-        return a + 2.0 * np.pi * ca.floor((np.pi - a) / (2.0 * np.pi))
+        r = a + 2.0 * np.pi * ca.floor((np.pi - a) / (2.0 * np.pi))
+        return r - 2.0 * np.pi * (r > np.pi)
     a = np.asarray(a, dtype=float)
-    return a + 2.0 * np.pi * np.floor((np.pi - a) / (2.0 * np.pi))
+    r = a + 2.0 * np.pi * np.floor((np.pi - a) / (2.0 * np.pi))
+    return np.where(r > np.pi, r - 2.0 * np.pi, r)
