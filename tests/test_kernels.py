@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import os
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -68,27 +70,25 @@ def test_trivially_infeasible_same_on_both_paths():
     assert qp.dense().trivially_infeasible() == "QP.lb[1] = inf"
 
 
+def _python(script: str, env: dict) -> subprocess.CompletedProcess:
+    """``script`` run by a fresh interpreter with the environment ``env``, warnings on."""
+    return subprocess.run([sys.executable, "-c", "import warnings\n"
+                           "warnings.simplefilter('always')\n" + script], env=env,
+                          capture_output=True, text=True, timeout=600)
+
+
 def test_a_damaged_numba_cache_is_recompiled(tmp_path):
     """Numba reads its cache with pickle: a truncated index or data file once crashed."""
-    import subprocess
-    import sys
-
     env = {**os.environ, "NUMBA_CACHE_DIR": str(tmp_path)}
-    script = ("import warnings, nmpc_vpc as nv, nmpc_vpc.testing as T\n"
-              "warnings.simplefilter('always')\n"
+    script = ("import nmpc_vpc as nv, nmpc_vpc.testing as T\n"
               "print(nv.solve(T.paper_qp(), 'daqp').status.value)\n")
-
-    def run():
-        return subprocess.run([sys.executable, "-c", script], env=env, capture_output=True,
-                              text=True, timeout=600)
-
-    first = run()
+    first = _python(script, env)
     assert first.returncode == 0 and first.stdout.strip() == "solved", first.stderr
     damaged = [p for p in tmp_path.rglob("*kkt*") if p.suffix in (".nbi", ".nbc")]
     assert damaged
     for p in damaged:
         p.write_bytes(p.read_bytes()[:20])
-    again = run()
+    again = _python(script, env)
     assert again.returncode == 0 and again.stdout.strip() == "solved", again.stderr
     assert "damaged" in again.stderr and "recompiling" in again.stderr
 
@@ -96,20 +96,14 @@ def test_a_damaged_numba_cache_is_recompiled(tmp_path):
 def test_a_copy_with_damaged_bytecode_is_imported_afresh(tmp_path):
     """A sized copy whose ``.pyc`` is damaged warns and loads (it once raised on every
     run until the cache was cleared); bytecode is written here, as by default."""
-    import subprocess
-    import sys
-
     env = {k: v for k, v in os.environ.items() if k != "PYTHONDONTWRITEBYTECODE"}
     env["NMPC_VPC_CACHE"] = str(tmp_path)
-    script = ("import warnings\n"
-              "from nmpc_vpc.sized import load_copy\n"
-              "warnings.simplefilter('always')\n"
+    script = ("from nmpc_vpc.sized import load_copy\n"
               "copy = load_copy('VALUE = 42\\n', 'plain', 'plain', [], lambda m: None)\n"
               "print(copy.VALUE)\n")
 
     def run():
-        return subprocess.run([sys.executable, "-c", script], env=env, capture_output=True,
-                              text=True, timeout=120)
+        return _python(script, env)
 
     first = run()
     assert first.returncode == 0 and first.stdout.strip() == "42", first.stderr
