@@ -241,9 +241,11 @@ def _built_stamp(path: Path) -> Path:
 def _compiled_by() -> str:
     """What a copy's stamp records: the Python and numba that compiled it, and where
     numba cached it (after an upgrade, or with another cache, it is compiled afresh)."""
-    from numba import __version__ as numba_version
-    from numba.core import config
-
+    try:
+        from numba import __version__ as numba_version
+        from numba.core import config
+    except ImportError:  # (a broken numba: the copies run as plain Python)
+        return f"{sys.version} numba -"
     return f"{sys.version} numba {numba_version} cache {config.CACHE_DIR or '-'}"
 
 
